@@ -1,0 +1,306 @@
+"""Experiment configs: frozen dataclasses loaded from TOML, validated at load time.
+
+A config file holds top-level fields of :class:`Config` and one table per section:
+``[env]`` (settings of the task named by ``task``) and one table named after the
+learner (``[pg]``, ``[reps]``). Unknown keys, wrong types and out-of-range values
+raise :class:`ConfigError` naming the field (``env.mass``, ``beta[2]``) and what is
+allowed. Nothing is clipped.
+
+Static fields (counts, shapes, names) are closed over when a grid is compiled; the
+grid axes (``beta``, ``alpha``) and ``seed`` are traced, so grids that differ only in
+them share one compiled program.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import tomllib
+import types
+import typing
+from pathlib import Path
+from typing import Any, Mapping
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+DEFAULT_CONFIG = CONFIG_DIR / "fig1a_linear_pg.toml"
+
+# task name -> (module, config class, env class)
+TASKS: dict[str, tuple[str, str, str]] = {
+    "point_mass": ("envs.point_mass", "PointMassConfig", "PointMass"),
+}
+# learner name -> (module, config class); the module provides make_experiment(cfg)
+LEARNERS: dict[str, tuple[str, str]] = {
+    "pg": ("gexplore.pg", "PGConfig"),
+}
+
+
+class ConfigError(ValueError):
+    """A config value is missing, of the wrong type, or out of its allowed range."""
+
+
+def _load(module: str, name: str):
+    return getattr(importlib.import_module(module), name)
+
+
+def task_config_class(task: str):
+    if task not in TASKS:
+        raise ConfigError(f"task must be one of {sorted(TASKS)}, got {task!r}")
+    return _load(*TASKS[task][:2])
+
+
+def learner_config_class(learner: str):
+    if learner not in LEARNERS:
+        raise ConfigError(f"learner must be one of {sorted(LEARNERS)}, got {learner!r}")
+    return _load(*LEARNERS[learner])
+
+
+def learner_module(learner: str):
+    return importlib.import_module(LEARNERS[learner][0])
+
+
+@dataclasses.dataclass(frozen=True)
+class AnalysisConfig:
+    """Exploration under the initial policy (Fig. 2).
+
+    episodes: episodes per (beta, trial) for the standard deviation of x_t (Fig. 2b).
+    example_betas: betas of the example trajectories (Fig. 2a); each must be in ``beta``.
+    example_paths: example trajectories drawn per beta.
+    """
+
+    episodes: int = 100
+    example_betas: tuple[float, ...] = (0.0, 0.5, 1.0)
+    example_paths: int = 5
+
+    def validate(self, prefix: str = "analysis") -> None:
+        _positive_int(f"{prefix}.episodes", self.episodes)
+        _positive_int(f"{prefix}.example_paths", self.example_paths)
+        _unit_interval(f"{prefix}.example_betas", self.example_betas)
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """One experiment: a grid over beta x alpha x trial of one learner on one task.
+
+    experiment: name, used in file names and the summary.
+    task / learner: registered names (see ``TASKS`` / ``LEARNERS``).
+    seed: run seed; trial k's key is fold_in(PRNGKey(seed), k), the same for every
+      grid cell (common random numbers across beta and alpha), so a cell's numbers
+      do not depend on the grid it runs in.
+    trials, iterations, episodes (per iteration), horizon (steps per episode).
+    beta: coherence values in [0, 1] (Eq. 5); alpha: step sizes > 0.
+    x64: run in float64 (``jax_enable_x64``).
+    figures: figure names to draw (``gexplore.plots.FIGURES``).
+    """
+
+    experiment: str = "fig1a_linear_pg"
+    task: str = "point_mass"
+    learner: str = "pg"
+    seed: int = 0
+    trials: int = 20
+    iterations: int = 15
+    episodes: int = 7
+    horizon: int = 50
+    beta: tuple[float, ...] = (0.0, 0.1, 0.3, 0.5, 0.7, 1.0)
+    alpha: tuple[float, ...] = (0.1, 0.03, 0.01, 0.003, 0.001)
+    x64: bool = False
+    figures: tuple[str, ...] = ("fig1a", "fig2a", "fig2b")
+    env: Any = None
+    pg: Any = None
+    reps: Any = None
+    analysis: AnalysisConfig = AnalysisConfig()
+
+    def validate(self) -> None:
+        if not self.experiment or not isinstance(self.experiment, str):
+            raise ConfigError("experiment must be a non-empty string")
+        task_config_class(self.task)
+        learner_config_class(self.learner)
+        if self.seed < 0:
+            raise ConfigError(f"seed must be >= 0, got {self.seed}")
+        for name in ("trials", "iterations", "episodes", "horizon"):
+            _positive_int(name, getattr(self, name))
+        _unit_interval("beta", self.beta)
+        if len(self.beta) == 0:
+            raise ConfigError("beta must list at least one value in [0, 1]")
+        if len(self.alpha) == 0:
+            raise ConfigError("alpha must list at least one step size > 0")
+        for i, a in enumerate(self.alpha):
+            if not (a > 0.0 and a < float("inf")):
+                raise ConfigError(f"alpha[{i}] must be a finite step size > 0, got {a}")
+        from gexplore.plots import FIGURES
+
+        for name in self.figures:
+            if name not in FIGURES:
+                raise ConfigError(f"figures: unknown figure {name!r}; allowed: {sorted(FIGURES)}")
+        for section in ("env", self.learner, "analysis"):
+            value = getattr(self, section)
+            try:
+                value.validate(section)
+            except ConfigError:
+                raise
+            except ValueError as err:
+                raise ConfigError(str(err)) from None
+        missing = [b for b in self.analysis.example_betas if b not in self.beta]
+        if missing and "fig2a" in self.figures:
+            raise ConfigError(f"analysis.example_betas {missing} are not in beta {list(self.beta)}")
+
+    def to_dict(self) -> dict:
+        return _to_plain(self)
+
+
+def _positive_int(name: str, value) -> None:
+    if value < 1:
+        raise ConfigError(f"{name} must be an integer >= 1, got {value}")
+
+
+def _unit_interval(name: str, values) -> None:
+    for i, b in enumerate(values):
+        if not 0.0 <= b <= 1.0:
+            raise ConfigError(f"{name}[{i}] must lie in [0, 1], got {b}")
+
+
+def _to_plain(obj):
+    if dataclasses.is_dataclass(obj):
+        return {f.name: _to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, tuple):
+        return [_to_plain(v) for v in obj]
+    return obj
+
+
+# ------------------------------------------------------------------- conversion
+
+
+def _coerce(name: str, value, annotation):
+    """Checks ``value`` against a field annotation and converts lists to tuples."""
+    origin = typing.get_origin(annotation)
+    if annotation is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{name} must be true or false, got {value!r}")
+        return value
+    if annotation is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{name} must be an integer, got {type(value).__name__} {value!r}")
+        return value
+    if annotation is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{name} must be a number, got {type(value).__name__} {value!r}")
+        return float(value)
+    if annotation is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{name} must be a string, got {type(value).__name__} {value!r}")
+        return value
+    if origin is tuple:
+        args = typing.get_args(annotation)
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and args and args[0] is float:
+            value = [value]
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{name} must be a list, got {type(value).__name__} {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(f"{name}[{i}]", v, args[0]) for i, v in enumerate(value))
+        if len(args) != len(value):
+            raise ConfigError(f"{name} must have {len(args)} entries, got {len(value)}")
+        return tuple(_coerce(f"{name}[{i}]", v, a) for i, (v, a) in enumerate(zip(value, args)))
+    if origin in (typing.Union, types.UnionType):
+        errors = []
+        for arg in typing.get_args(annotation):
+            if arg is type(None):
+                if value is None:
+                    return None
+                continue
+            try:
+                return _coerce(name, value, arg)
+            except ConfigError as err:
+                errors.append(str(err))
+        raise ConfigError(errors[0] if errors else f"{name}: unsupported value {value!r}")
+    if dataclasses.is_dataclass(annotation):
+        return from_dict(annotation, value, name)
+    return value
+
+
+def from_dict(cls, data: Mapping[str, Any], prefix: str = ""):
+    """Builds dataclass ``cls`` from a mapping, checking keys and types by field."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{prefix or 'config'} must be a table, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - fields)
+    if unknown:
+        where = f"[{prefix}]" if prefix else "the top level"
+        raise ConfigError(f"unknown key {unknown[0]!r} in {where}; allowed: {sorted(fields)}")
+    kwargs = {}
+    for key, value in data.items():
+        name = f"{prefix}.{key}" if prefix else key
+        kwargs[key] = _coerce(name, value, hints[key])
+    return cls(**kwargs)
+
+
+def config_from_dict(data: Mapping[str, Any]) -> Config:
+    """A validated :class:`Config` from a (TOML-shaped) mapping."""
+    data = dict(data)
+    task = data.get("task", Config.task)
+    learner = data.get("learner", Config.learner)
+    if not isinstance(task, str):
+        raise ConfigError(f"task must be a string, got {task!r}")
+    if not isinstance(learner, str):
+        raise ConfigError(f"learner must be a string, got {learner!r}")
+    env_cls = task_config_class(task)
+    learner_cls = learner_config_class(learner)
+    sections = {"env": env_cls, learner: learner_cls}
+    built = {}
+    for name, cls in sections.items():
+        built[name] = from_dict(cls, data.pop(name, {}), name)
+    for other in set(LEARNERS) - {learner}:
+        if other in data:
+            raise ConfigError(f"section [{other}] given but learner is {learner!r}")
+    top = {k: v for k, v in data.items()}
+    cfg = from_dict(Config, top)
+    cfg = dataclasses.replace(cfg, **built)
+    cfg.validate()
+    return cfg
+
+
+def parse_value(text: str):
+    """Parses a ``--set`` value as TOML (``0.5``, ``[0, 1]``, ``true``), else a string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_overrides(data: dict, overrides: list[str]) -> dict:
+    """Applies ``key=value`` overrides (dotted keys reach into sections) to a mapping."""
+    data = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"--set expects key=value, got {item!r}")
+        key, text = item.split("=", 1)
+        parts = key.strip().split(".")
+        target = data
+        for part in parts[:-1]:
+            target = target.setdefault(part, {})
+            if not isinstance(target, dict):
+                raise ConfigError(f"--set {key}: {part} is not a section")
+        target[parts[-1]] = parse_value(text.strip())
+    return data
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> Config:
+    """Loads, overrides and validates a TOML config (default: Fig. 1a)."""
+    path = Path(path) if path is not None else DEFAULT_CONFIG
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"config file not found: {path}") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: not valid TOML: {err}") from None
+    return config_from_dict(apply_overrides(data, list(overrides)))
+
+
+def make_config(**fields) -> Config:
+    """A validated config from keyword fields; sections may be given as dicts."""
+    return config_from_dict(fields)
+
+
+def make_env(cfg: Config):
+    """The brax ``Env`` of ``cfg.task`` built from ``cfg.env``."""
+    module, _, env_cls = TASKS[cfg.task]
+    return _load(module, env_cls)(cfg.env)

@@ -1,0 +1,53 @@
+"""The contract between a learner and the sweep.
+
+A learner (``gexplore.pg``, ``gexplore.reps``) turns a validated config into an
+:class:`Experiment`: a pure ``init`` that builds one trial's carry from a PRNG key and
+its traced hyper-parameters, and a pure ``iteration`` that advances the carry by one
+learning iteration (sample rollouts, update). The sweep vmaps both over the flattened
+grid and scans ``iteration`` over the iteration count, so that a whole grid is one XLA
+program. Everything that changes a shape is static and closed over; everything that is
+a grid axis (beta, alpha, ...) arrives in ``hyper`` as a traced scalar.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+import jax
+
+Hyper = dict[str, jax.Array]
+Metrics = dict[str, jax.Array]
+
+
+class Experiment(NamedTuple):
+    """One trial of a learner, split into pure pieces the sweep can vmap and scan.
+
+    Attributes:
+      axes: names of the traced grid axes, e.g. ``("beta", "alpha")``; ``hyper`` holds
+        one scalar per name.
+      init: ``init(key, hyper) -> carry`` for one trial.
+      iteration: ``iteration(carry, hyper) -> (carry, metrics)``; ``metrics`` is a dict
+        of fixed-shape arrays and always holds ``"reward"``, the average reward per
+        step of that iteration's rollouts.
+      num_iterations: how many times the sweep applies ``iteration``.
+    """
+
+    axes: tuple[str, ...]
+    init: Callable[[jax.Array, Hyper], Any]
+    iteration: Callable[[Any, Hyper], tuple[Any, Metrics]]
+    num_iterations: int
+
+
+def run_trial(experiment: Experiment, key: jax.Array, hyper: Hyper) -> Metrics:
+    """Runs one trial to the end; metrics gain a leading ``(num_iterations,)`` axis.
+
+    Pure and jit/vmap-able: ``jax.jit(jax.vmap(partial(run_trial, exp)))(keys, hypers)``
+    runs a grid of trials under the caller's own transformations.
+    """
+    carry = experiment.init(key, hyper)
+
+    def body(carry, _):
+        return experiment.iteration(carry, hyper)
+
+    _, metrics = jax.lax.scan(body, carry, None, length=experiment.num_iterations)
+    return metrics

@@ -1,0 +1,107 @@
+"""The paper's figures, drawn from a :class:`~gexplore.results.Results` (matplotlib, Agg).
+
+Each figure function takes ``(results, path)`` and writes one PNG; ``FIGURES`` maps
+the names used in configs (``figures = [...]``) to them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from gexplore.results import Results, best_alpha_curves  # noqa: E402
+
+
+def _beta_colors(betas):
+    cmap = plt.get_cmap("viridis")
+    n = max(len(betas) - 1, 1)
+    return {float(b): cmap(i / n) for i, b in enumerate(betas)}
+
+
+def learning_curves(
+    results: Results, path: Path, *, metric: str = "reward", ylabel: str = "average reward",
+    title: str = "", error_scale: float = 1.0, xlabel: str = "iteration",
+) -> None:
+    """Mean over trials of ``metric`` per iteration, best alpha per beta, ± error_scale SE."""
+    arr = results[metric]
+    curves = best_alpha_curves(arr)
+    colors = _beta_colors(list(curves))
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for beta, (alpha, mean, se) in curves.items():
+        x = np.arange(1, len(mean) + 1)
+        label = f"beta={beta:g}" + (f" (alpha={alpha:g})" if alpha is not None else "")
+        ax.errorbar(x, mean, yerr=error_scale * se, color=colors[beta], label=label, capsize=2, lw=1.5)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    n = arr.values.shape[arr.axis("trial")]
+    scale = "" if error_scale == 1 else f"{error_scale:g} x "
+    ax.set_title(title or f"{results.config.get('experiment', '')}: error bars {scale}SE over {n} trials")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def fig1a(results: Results, path: Path) -> None:
+    """Fig. 1a: average reward per iteration, best step size per beta, ± SE."""
+    learning_curves(results, path, title="Fig. 1a: generalized PG on the point mass (± SE)")
+
+
+def fig2a(results: Results, path: Path) -> None:
+    """Fig. 2a: example trajectories of x under the initial policy, one panel per beta."""
+    ex = results["x_examples"]  # (beta, path, step)
+    betas = ex.coords["beta"]
+    fig, axes = plt.subplots(1, len(betas), figsize=(3.2 * len(betas), 3), sharey=True, squeeze=False)
+    for ax, beta in zip(axes[0], betas):
+        paths = ex.sel(beta=float(beta)).values
+        for p in paths:
+            ax.plot(np.arange(len(p)), p, lw=1)
+        ax.set_title(f"beta={float(beta):g}")
+        ax.set_xlabel("time step")
+    axes[0][0].set_ylabel("position x")
+    fig.suptitle("Fig. 2a: trajectories under the initial policy")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def fig2b(results: Results, path: Path) -> None:
+    """Fig. 2b: standard deviation of x over time under the initial policy, ± SE over trials."""
+    std = results["x_std_initial"]  # (beta, trial, step)
+    colors = _beta_colors(std.coords["beta"])
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for beta in std.coords["beta"]:
+        per = std.sel(beta=float(beta))
+        mean, se = per.mean("trial").values, per.se("trial").values
+        ax.errorbar(np.arange(len(mean)), mean, yerr=se, color=colors[float(beta)], label=f"beta={float(beta):g}",
+                    capsize=1.5, lw=1.2, errorevery=5)
+    ax.set_xlabel("time step")
+    ax.set_ylabel("std of position x")
+    ax.set_title("Fig. 2b: spread of x under the initial policy (± SE)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+FIGURES: dict[str, Callable[[Results, Path], None]] = {
+    "fig1a": fig1a,
+    "fig2a": fig2a,
+    "fig2b": fig2b,
+}
+
+
+def draw(results: Results, names, directory: Path) -> list[Path]:
+    """Draws the named figures into ``directory``; returns the written paths."""
+    paths = []
+    for name in names:
+        path = Path(directory) / f"{name}.png"
+        FIGURES[name](results, path)
+        paths.append(path)
+    return paths

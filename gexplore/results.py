@@ -1,0 +1,172 @@
+"""Labelled result arrays, saved without pickle, and the summary of a sweep.
+
+A :class:`Results` maps names to :class:`LabelledArray` (values + dimension names +
+coordinates). On disk it is ``results.npz`` (plain numeric arrays plus one JSON
+string of dims and coords), read back with ``allow_pickle=False``: loading a results
+file never executes code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+RESULTS_FILE = "results.npz"
+_META_KEY = "__meta__"
+
+
+@dataclasses.dataclass(frozen=True)
+class LabelledArray:
+    """``values`` with one name per axis in ``dims`` and optional ``coords`` per dim."""
+
+    values: np.ndarray
+    dims: tuple[str, ...]
+    coords: Mapping[str, np.ndarray] = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.values.ndim != len(self.dims):
+            raise ValueError(f"values have {self.values.ndim} axes but dims are {self.dims}")
+        for dim, coord in self.coords.items():
+            axis = self.dims.index(dim)
+            if len(coord) != self.values.shape[axis]:
+                raise ValueError(f"coords[{dim!r}] has {len(coord)} entries, axis has {self.values.shape[axis]}")
+
+    def axis(self, dim: str) -> int:
+        return self.dims.index(dim)
+
+    def sel(self, **where) -> "LabelledArray":
+        """Picks one coordinate value per named dim (``sel(beta=0.5, alpha=0.01)``)."""
+        values, dims, coords = self.values, list(self.dims), dict(self.coords)
+        for dim, value in where.items():
+            if dim not in dims:
+                raise KeyError(f"no dim {dim!r}; dims are {tuple(dims)}")
+            coord = np.asarray(coords.get(dim, np.arange(values.shape[dims.index(dim)])))
+            hits = np.flatnonzero(np.isclose(coord, value, rtol=1e-9, atol=1e-12))
+            if hits.size == 0:
+                raise KeyError(f"{dim}={value} not in {coord.tolist()}")
+            values = np.take(values, hits[0], axis=dims.index(dim))
+            dims.remove(dim)
+            coords.pop(dim, None)
+        return LabelledArray(np.asarray(values), tuple(dims), coords)
+
+    def reduce(self, fn, dim: str) -> "LabelledArray":
+        axis = self.axis(dim)
+        dims = tuple(d for d in self.dims if d != dim)
+        coords = {k: v for k, v in self.coords.items() if k != dim}
+        return LabelledArray(np.asarray(fn(self.values, axis=axis)), dims, coords)
+
+    def mean(self, dim: str) -> "LabelledArray":
+        return self.reduce(np.mean, dim)
+
+    def se(self, dim: str) -> "LabelledArray":
+        """Standard error over ``dim``: std (ddof 1) / sqrt(n); 0 for n = 1."""
+        n = self.values.shape[self.axis(dim)]
+        return self.reduce(lambda v, axis: standard_error(v, axis), dim)
+
+
+def standard_error(values: np.ndarray, axis: int) -> np.ndarray:
+    n = values.shape[axis]
+    if n < 2:
+        return np.zeros(np.delete(values.shape, axis))
+    return np.std(values, axis=axis, ddof=1) / math.sqrt(n)
+
+
+@dataclasses.dataclass
+class Results:
+    """The arrays of one sweep plus its resolved config and provenance."""
+
+    arrays: dict[str, LabelledArray]
+    config: dict
+    provenance: dict
+
+    def __getitem__(self, name: str) -> LabelledArray:
+        return self.arrays[name]
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.arrays
+
+    def save(self, directory: str | Path) -> Path:
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        payload = {}
+        meta = {"arrays": {}, "config": self.config, "provenance": self.provenance}
+        for name, arr in self.arrays.items():
+            payload[name] = np.asarray(arr.values)
+            meta["arrays"][name] = {
+                "dims": list(arr.dims),
+                "coords": {k: np.asarray(v).tolist() for k, v in arr.coords.items()},
+            }
+        payload[_META_KEY] = np.array(json.dumps(meta))
+        path = directory / RESULTS_FILE
+        tmp = directory / (RESULTS_FILE + ".tmp.npz")
+        np.savez(tmp, **payload)
+        os.replace(tmp, path)
+        return path
+
+
+def load_results(path: str | Path) -> Results:
+    """Reads ``results.npz`` (or a run folder holding it) without unpickling anything."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / RESULTS_FILE
+    with np.load(path, allow_pickle=False) as data:
+        meta = json.loads(str(data[_META_KEY]))
+        arrays = {}
+        for name, info in meta["arrays"].items():
+            coords = {k: np.asarray(v) for k, v in info["coords"].items()}
+            arrays[name] = LabelledArray(np.asarray(data[name]), tuple(info["dims"]), coords)
+    return Results(arrays=arrays, config=meta["config"], provenance=meta["provenance"])
+
+
+def summarize_conditions(reward: LabelledArray) -> list[dict]:
+    """Per-condition statistics of ``reward`` with dims (*axes, trial, iteration).
+
+    For each cell of the axes: ``final_mean`` / ``final_se`` (mean and standard error
+    over trials of the last iteration), ``mean_over_iterations`` (mean over trials and
+    iterations), and ``best_alpha_for_beta`` (this alpha has the highest final mean
+    among the cells sharing its beta; always true without an alpha axis).
+    """
+    axes = [d for d in reward.dims if d not in ("trial", "iteration")]
+    final = reward.values[..., -1]  # (*axes, trial)
+    final_mean = np.mean(final, axis=-1)
+    final_se = standard_error(final, axis=-1)
+    overall = np.mean(reward.values, axis=(-2, -1))
+    best = np.ones(final_mean.shape, bool)
+    if "alpha" in axes:
+        a = axes.index("alpha")
+        filled = np.where(np.isfinite(final_mean), final_mean, -np.inf)
+        best = np.arange(final_mean.shape[a]).reshape(
+            [-1 if i == a else 1 for i in range(len(axes))]) == np.expand_dims(np.argmax(filled, axis=a), a)
+    conditions = []
+    for idx in np.ndindex(*final_mean.shape):
+        cond = {dim: float(reward.coords[dim][i]) for dim, i in zip(axes, idx)}
+        cond.update(
+            final_mean=float(final_mean[idx]),
+            final_se=float(final_se[idx]),
+            mean_over_iterations=float(overall[idx]),
+            best_alpha_for_beta=bool(best[idx]),
+        )
+        conditions.append(cond)
+    return conditions
+
+
+def best_alpha_curves(reward: LabelledArray) -> dict[float, tuple[float | None, np.ndarray, np.ndarray]]:
+    """beta -> (best alpha, mean curve (iteration,), standard-error curve (iteration,))."""
+    out = {}
+    for i, beta in enumerate(reward.coords["beta"]):
+        per_beta = reward.sel(beta=float(beta))
+        if "alpha" in per_beta.dims:
+            final = per_beta.values[..., -1].mean(axis=-1)
+            j = int(np.argmax(np.where(np.isfinite(final), final, -np.inf)))
+            alpha = float(per_beta.coords["alpha"][j])
+            curve = per_beta.sel(alpha=alpha)
+        else:
+            alpha, curve = None, per_beta
+        out[float(beta)] = (alpha, curve.mean("trial").values, curve.se("trial").values)
+    return out

@@ -1,0 +1,416 @@
+"""Run a whole experiment grid as one jitted, vmapped XLA program.
+
+``python -m gexplore.sweep`` (no arguments) runs ``configs/fig1a_linear_pg.toml``:
+beta x alpha x 20 trials of the generalized policy gradient on the point mass, then
+writes to the output folder:
+
+* ``results.npz``: labelled arrays (dims beta, alpha, trial, iteration for learning
+  metrics; see :mod:`gexplore.results`), loaded with :func:`load_results`;
+* ``summary.json``: timings, env steps and per-condition statistics;
+* ``config.toml`` / ``config.json``: the resolved config; ``provenance.json``;
+* the figures the config names (``fig1a.png``, ``fig2a.png``, ``fig2b.png``).
+
+The grid (axes x trials) is flattened to one vmapped axis; iterations are a
+``lax.scan`` around the vmapped iteration, so progress is reported once per iteration
+from the host. Compiled programs are cached by the config's static part and the
+grid size: grids that differ only in beta, alpha or seed compile once.
+
+From Python::
+
+    from gexplore.config import make_config
+    from gexplore.sweep import run
+    results, summary = run(make_config(trials=3, beta=[0.0, 0.5, 1.0], alpha=[0.01]))
+    results["reward"].sel(beta=0.5, alpha=0.01).mean("trial").values   # (iteration,)
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime as _dt
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from importlib import metadata
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gexplore.config import Config, ConfigError, learner_module, load_config
+from gexplore.experiment import Experiment
+from gexplore.results import LabelledArray, Results, summarize_conditions
+
+PACKAGES = ("gexplore", "jax", "jaxlib", "optax", "chex", "jaxopt", "brax", "mujoco", "mujoco-mjx", "numpy")
+
+
+# --------------------------------------------------------------------- keys, grid
+
+
+def run_keys(seed: int) -> tuple[jax.Array, jax.Array]:
+    """(experiment stream, analysis stream) of a run seed."""
+    return tuple(jax.random.split(jax.random.PRNGKey(seed)))
+
+
+def trial_key(seed: int, trial: int) -> jax.Array:
+    """The key of trial ``trial``: fold_in(experiment stream of ``seed``, trial).
+
+    It depends on the run seed and the trial index only, so a cell's numbers are the
+    same whichever grid, order or device it runs in (common random numbers across
+    beta and alpha).
+    """
+    return jax.random.fold_in(run_keys(seed)[0], trial)
+
+
+@dataclasses.dataclass(frozen=True)
+class Grid:
+    """The flattened grid: ``axes`` name -> values, then trials, in C order."""
+
+    axes: dict[str, tuple[float, ...]]
+    trials: int
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(len(v) for v in self.axes.values()) + (self.trials,)
+
+    @property
+    def size(self) -> int:
+        return int(np.prod(self.shape))
+
+    def flat(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """(hyper name -> (C,) values, trial index (C,)) with C = ``size``."""
+        mesh = np.meshgrid(*[np.asarray(v, float) for v in self.axes.values()], np.arange(self.trials), indexing="ij")
+        hyper = {name: m.ravel() for name, m in zip(self.axes, mesh[:-1])}
+        return hyper, mesh[-1].ravel().astype(np.int32)
+
+
+def make_grid(cfg: Config, experiment: Experiment) -> Grid:
+    return Grid(axes={name: tuple(getattr(cfg, name)) for name in experiment.axes}, trials=cfg.trials)
+
+
+# ----------------------------------------------------------------- the program
+
+
+class _Progress:
+    """Host-side sink of the per-iteration callback (one report per iteration)."""
+
+    sink = None
+
+
+def _report(i) -> None:
+    if _Progress.sink is not None:
+        _Progress.sink(int(i))
+
+
+def grid_program(experiment: Experiment, progress: bool = True):
+    """``program(keys (C, 2), hyper {axis: (C,)}) -> metrics {name: (iterations, C, ...)}``.
+
+    vmap over the C cells, ``lax.scan`` over iterations; pure apart from the progress
+    callback, which is fired once per iteration from outside the vmap.
+    """
+
+    def program(keys, hyper):
+        carry = jax.vmap(experiment.init)(keys, hyper)
+
+        def body(carry, i):
+            carry, metrics = jax.vmap(experiment.iteration)(carry, hyper)
+            if progress:
+                jax.debug.callback(_report, i)
+            return carry, metrics
+
+        _, metrics = jax.lax.scan(body, carry, jnp.arange(experiment.num_iterations))
+        return metrics
+
+    return program
+
+
+def static_part(cfg: Config) -> Config:
+    """The config with its traced fields blanked: the key of the compilation cache."""
+    return dataclasses.replace(cfg, experiment="", beta=(), alpha=(), seed=0, figures=(),
+                               analysis=type(cfg.analysis)())
+
+
+_COMPILED: dict = {}
+COMPILE_COUNT = {"grid": 0}
+
+
+def compiled_program(cfg: Config, num_cells: int, progress: bool = True):
+    """(executable, experiment, compile seconds) for this config's static part and size."""
+    key = (static_part(cfg), num_cells, progress)
+    if key in _COMPILED:
+        exe, experiment = _COMPILED[key]
+        return exe, experiment, 0.0
+    experiment = learner_module(cfg.learner).make_experiment(cfg)
+    dtype = jnp.float64 if cfg.x64 else jnp.float32
+    keys = jax.ShapeDtypeStruct((num_cells, 2), jnp.uint32)
+    hyper = {name: jax.ShapeDtypeStruct((num_cells,), dtype) for name in experiment.axes}
+    start = time.perf_counter()
+    exe = jax.jit(grid_program(experiment, progress)).lower(keys, hyper).compile()
+    seconds = time.perf_counter() - start
+    COMPILE_COUNT["grid"] += 1
+    _COMPILED[key] = (exe, experiment)
+    return exe, experiment, seconds
+
+
+# ------------------------------------------------------------------------- run
+
+
+def _x64(cfg: Config):
+    if cfg.x64 and not jax.config.jax_enable_x64:
+        jax.config.update("jax_enable_x64", True)
+
+
+def run(cfg: Config, progress: bool = True, log=None) -> tuple[Results, dict]:
+    """Runs the grid of ``cfg``; returns (labelled results, summary dict).
+
+    ``log`` (default: stderr) receives progress lines. Nothing is written to disk;
+    see :func:`write_outputs`.
+    """
+    cfg.validate()
+    _x64(cfg)
+    log = log if log is not None else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    t0 = time.perf_counter()
+    experiment = learner_module(cfg.learner).make_experiment(cfg)
+    grid = make_grid(cfg, experiment)
+    dtype = np.float64 if cfg.x64 else np.float32
+    hyper_np, trial_idx = grid.flat()
+    keys = jax.vmap(lambda t: jax.random.fold_in(run_keys(cfg.seed)[0], t))(jnp.asarray(trial_idx))
+    hyper = {k: jnp.asarray(v, dtype) for k, v in hyper_np.items()}
+
+    if progress:
+        log(f"[gexplore] {cfg.experiment}: {grid.size} cells ({' x '.join(map(str, grid.shape))}), "
+            f"{experiment.num_iterations} iterations; compiling ...")
+    exe, experiment, compile_s = compiled_program(cfg, grid.size, progress)
+    run_start = time.perf_counter()
+
+    def sink(i):
+        done = i + 1
+        log(f"[gexplore] iteration {done}/{experiment.num_iterations}  ({time.perf_counter() - run_start:.2f} s)")
+
+    _Progress.sink = sink if progress else None
+    try:
+        metrics = jax.block_until_ready(exe(keys, hyper))
+    finally:
+        _Progress.sink = None
+    run_s = time.perf_counter() - run_start
+
+    coords = {name: np.asarray(v) for name, v in grid.axes.items()}
+    coords["trial"] = np.arange(cfg.trials)
+    coords["iteration"] = np.arange(1, experiment.num_iterations + 1)
+    dims = tuple(grid.axes) + ("trial", "iteration")
+    arrays = {}
+    for name, value in metrics.items():
+        value = np.asarray(value)  # (iterations, C, ...)
+        extra = value.shape[2:]
+        value = np.moveaxis(value, 0, 1).reshape(grid.shape + (experiment.num_iterations,) + extra)
+        extra_dims = tuple(f"{name}_dim{i}" for i in range(len(extra)))
+        arrays[name] = LabelledArray(value, dims + extra_dims, coords)
+
+    module = learner_module(cfg.learner)
+    analysis_s = 0.0
+    if hasattr(module, "analysis"):
+        a0 = time.perf_counter()
+        arrays.update(module.analysis(cfg, run_keys(cfg.seed)[1]))
+        analysis_s = time.perf_counter() - a0
+
+    wall_s = time.perf_counter() - t0
+    results = Results(arrays=arrays, config=cfg.to_dict(), provenance=provenance(cfg))
+    summary = make_summary(cfg, results, grid, experiment, wall_s, compile_s, run_s, analysis_s)
+    return results, summary
+
+
+def env_steps(cfg: Config, grid: Grid, experiment: Experiment) -> int:
+    per_iteration = getattr(learner_module(cfg.learner), "env_steps_per_iteration", None)
+    steps = per_iteration(cfg) if per_iteration else cfg.episodes * cfg.horizon
+    return int(grid.size * experiment.num_iterations * steps)
+
+
+def nonfinite_report(results: Results) -> list[dict]:
+    """Where any metric holds NaN/inf: one entry per metric and grid cell."""
+    report = []
+    for name, arr in results.arrays.items():
+        if "trial" not in arr.dims or not np.issubdtype(arr.values.dtype, np.floating):
+            continue
+        bad = ~np.isfinite(arr.values)
+        if not bad.any():
+            continue
+        lead = [d for d in arr.dims if d != "iteration" and not d.startswith(name + "_dim")]
+        reduce_axes = tuple(i for i, d in enumerate(arr.dims) if d not in lead)
+        cells = np.argwhere(bad.any(axis=reduce_axes) if reduce_axes else bad)
+        for idx in cells:
+            cell = {d: float(arr.coords[d][i]) if d in arr.coords else int(i) for d, i in zip(lead, idx)}
+            report.append({"metric": name, **cell})
+    return report
+
+
+def make_summary(cfg, results, grid, experiment, wall_s, compile_s, run_s, analysis_s) -> dict:
+    steps = env_steps(cfg, grid, experiment)
+    summary = {
+        "experiment": cfg.experiment,
+        "wall_s": wall_s,
+        "compile_s": compile_s,
+        "run_s": run_s,
+        "analysis_s": analysis_s,
+        "env_steps": steps,
+        "env_steps_per_s": steps / run_s if run_s > 0 else None,
+        "cells": grid.size,
+        "grid_shape": dict(zip(list(grid.axes) + ["trial"], grid.shape)),
+        "device": results.provenance["device"],
+        "conditions": summarize_conditions(results["reward"]),
+        "nonfinite": nonfinite_report(results),
+    }
+    extra = getattr(learner_module(cfg.learner), "summary_fields", None)
+    if extra:
+        summary.update(extra(cfg, results))
+    return summary
+
+
+# ------------------------------------------------------------------ provenance
+
+
+def _git_commit() -> dict:
+    root = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
+                                timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=root, capture_output=True, text=True,
+                               timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "dirty": None}
+    return {"commit": commit or None, "dirty": bool(dirty) if commit else None}
+
+
+def provenance(cfg: Config) -> dict:
+    versions = {}
+    for name in PACKAGES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    devices = jax.devices()
+    return {
+        "packages": versions,
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "device": {"platform": devices[0].platform, "kind": devices[0].device_kind, "count": len(devices)},
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "x64": bool(jax.config.jax_enable_x64),
+        "git": _git_commit(),
+        "seeds": {"seed": cfg.seed, "trial_key": "fold_in(split(PRNGKey(seed))[0], trial)",
+                  "analysis_key": "split(PRNGKey(seed))[1]"},
+        "time": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "argv": list(sys.argv),
+    }
+
+
+# --------------------------------------------------------------------- outputs
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+def config_to_toml(data: dict) -> str:
+    """A TOML text of a config dict (tables after the top-level keys)."""
+    lines, tables = [], []
+    for key, value in data.items():
+        if value is None:
+            continue
+        if isinstance(value, dict):
+            tables.append((key, value))
+        else:
+            lines.append(f"{key} = {_toml_value(value)}")
+    for key, table in tables:
+        lines.append(f"\n[{key}]")
+        lines.extend(f"{k} = {_toml_value(v)}" for k, v in table.items() if v is not None)
+    return "\n".join(lines) + "\n"
+
+
+def _write_json(path: Path, obj) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2, allow_nan=True) + "\n")
+    os.replace(tmp, path)
+
+
+def write_outputs(cfg: Config, results: Results, summary: dict, out: Path) -> list[Path]:
+    """Writes results, summary, config, provenance and figures into ``out``."""
+    from gexplore.plots import draw
+
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [results.save(out)]
+    _write_json(out / "summary.json", summary)
+    (out / "config.toml").write_text(config_to_toml(cfg.to_dict()))
+    _write_json(out / "config.json", cfg.to_dict())
+    _write_json(out / "provenance.json", results.provenance)
+    paths += [out / "summary.json", out / "config.toml", out / "config.json", out / "provenance.json"]
+    paths += draw(results, cfg.figures, out)
+    return paths
+
+
+def default_out(cfg: Config) -> Path:
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    base = Path("runs") / f"{cfg.experiment}-{stamp}"
+    out, n = base, 1
+    while out.exists():
+        n += 1
+        out = Path(f"{base}-{n}")
+    return out
+
+
+def print_table(summary: dict, file=sys.stdout) -> None:
+    best = [c for c in summary["conditions"] if c["best_alpha_for_beta"]]
+    print(f"{summary['experiment']}: {summary['env_steps']:,} env steps, compile {summary['compile_s']:.2f} s, "
+          f"run {summary['run_s']:.2f} s, wall {summary['wall_s']:.2f} s", file=file)
+    for c in best:
+        tag = " ".join(f"{k}={c[k]:g}" for k in c if k not in
+                       ("final_mean", "final_se", "mean_over_iterations", "best_alpha_for_beta")
+                       and isinstance(c[k], float))
+        print(f"  {tag:<28} final {c['final_mean']:+.4f} ± {c['final_se']:.4f}   "
+              f"mean over iterations {c['mean_over_iterations']:+.4f}", file=file)
+    if summary["nonfinite"]:
+        print(f"  WARNING: non-finite values in {len(summary['nonfinite'])} metric/cell pairs; "
+              f"see 'nonfinite' in summary.json", file=file)
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="python -m gexplore.sweep",
+        description="Run an experiment grid of gexplore as one jitted, vmapped program.")
+    p.add_argument("--config", type=Path, default=None,
+                   help="TOML config (default: configs/fig1a_linear_pg.toml)")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default: a fresh folder under runs/)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value, e.g. --set trials=5 --set beta=[0,0.5,1] --set pg.estimator=parameter")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    try:
+        cfg = load_config(args.config, args.overrides)
+    except ConfigError as err:
+        print(f"config error: {err}", file=sys.stderr)
+        return 2
+    out = args.out if args.out is not None else default_out(cfg)
+    results, summary = run(cfg, progress=not args.quiet)
+    write_outputs(cfg, results, summary, out)
+    print_table(summary)
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
