@@ -11,7 +11,7 @@ a grid axis (beta, alpha, ...) arrives in ``hyper`` as a traced scalar.
 
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple
+from typing import Any, Callable, Mapping, NamedTuple
 
 import jax
 
@@ -30,12 +30,20 @@ class Experiment(NamedTuple):
         of fixed-shape arrays and always holds ``"reward"``, the average reward per
         step of that iteration's rollouts.
       num_iterations: how many times the sweep applies ``iteration``.
+      coords: optional axis -> coordinate labels for axes whose values are not a
+        config field of the same name (e.g. ``"condition"`` -> ``("chain b=0.5",
+        "white noise", ...)``). For such an axis ``hyper`` holds the label's index
+        (as a float scalar); numeric axes take their values from ``cfg.<axis>``.
+      condition_fields: optional ``condition_fields(index: dict axis -> int) -> dict``
+        of extra per-condition entries for ``summary.json`` (e.g. ``{"scheme": ...}``).
     """
 
     axes: tuple[str, ...]
     init: Callable[[jax.Array, Hyper], Any]
     iteration: Callable[[Any, Hyper], tuple[Any, Metrics]]
     num_iterations: int
+    coords: Mapping[str, tuple] = {}
+    condition_fields: Callable[[dict], dict] | None = None
 
 
 def run_trial(experiment: Experiment, key: jax.Array, hyper: Hyper) -> Metrics:

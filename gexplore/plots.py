@@ -21,21 +21,23 @@ from gexplore.results import Results, best_alpha_curves  # noqa: E402
 def _beta_colors(betas):
     cmap = plt.get_cmap("viridis")
     n = max(len(betas) - 1, 1)
-    return {float(b): cmap(i / n) for i, b in enumerate(betas)}
+    key = lambda b: float(b) if not isinstance(b, str) else b
+    return {key(b): cmap(i / n) for i, b in enumerate(betas)}
 
 
 def learning_curves(
     results: Results, path: Path, *, metric: str = "reward", ylabel: str = "average reward",
-    title: str = "", error_scale: float = 1.0, xlabel: str = "iteration",
+    title: str = "", error_scale: float = 1.0, xlabel: str = "iteration", dim: str = "beta",
 ) -> None:
-    """Mean over trials of ``metric`` per iteration, best alpha per beta, ± error_scale SE."""
+    """Mean over trials of ``metric`` per iteration, best alpha per ``dim``, ± error_scale SE."""
     arr = results[metric]
-    curves = best_alpha_curves(arr)
+    curves = best_alpha_curves(arr, dim)
     colors = _beta_colors(list(curves))
     fig, ax = plt.subplots(figsize=(6, 4))
     for beta, (alpha, mean, se) in curves.items():
         x = np.arange(1, len(mean) + 1)
-        label = f"beta={beta:g}" + (f" (alpha={alpha:g})" if alpha is not None else "")
+        name = f"beta={beta:g}" if isinstance(beta, float) else str(beta)
+        label = name + (f" (alpha={alpha:g})" if alpha is not None else "")
         ax.errorbar(x, mean, yerr=error_scale * se, color=colors[beta], label=label, capsize=2, lw=1.5)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)

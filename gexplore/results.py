@@ -47,7 +47,10 @@ class LabelledArray:
             if dim not in dims:
                 raise KeyError(f"no dim {dim!r}; dims are {tuple(dims)}")
             coord = np.asarray(coords.get(dim, np.arange(values.shape[dims.index(dim)])))
-            hits = np.flatnonzero(np.isclose(coord, value, rtol=1e-9, atol=1e-12))
+            if coord.dtype.kind in "US":
+                hits = np.flatnonzero(coord == value)
+            else:
+                hits = np.flatnonzero(np.isclose(coord, value, rtol=1e-9, atol=1e-12))
             if hits.size == 0:
                 raise KeyError(f"{dim}={value} not in {coord.tolist()}")
             values = np.take(values, hits[0], axis=dims.index(dim))
@@ -124,13 +127,19 @@ def load_results(path: str | Path) -> Results:
     return Results(arrays=arrays, config=meta["config"], provenance=meta["provenance"])
 
 
-def summarize_conditions(reward: LabelledArray) -> list[dict]:
+def _coord(value):
+    value = value.item() if hasattr(value, "item") else value
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else value
+
+
+def summarize_conditions(reward: LabelledArray, condition_fields=None) -> list[dict]:
     """Per-condition statistics of ``reward`` with dims (*axes, trial, iteration).
 
     For each cell of the axes: ``final_mean`` / ``final_se`` (mean and standard error
     over trials of the last iteration), ``mean_over_iterations`` (mean over trials and
     iterations), and ``best_alpha_for_beta`` (this alpha has the highest final mean
-    among the cells sharing its beta; always true without an alpha axis).
+    among the cells sharing its other coordinates; always true without an alpha axis).
+    ``condition_fields(index)`` may add entries per condition (index: dim -> int).
     """
     axes = [d for d in reward.dims if d not in ("trial", "iteration")]
     final = reward.values[..., -1]  # (*axes, trial)
@@ -145,7 +154,9 @@ def summarize_conditions(reward: LabelledArray) -> list[dict]:
             [-1 if i == a else 1 for i in range(len(axes))]) == np.expand_dims(np.argmax(filled, axis=a), a)
     conditions = []
     for idx in np.ndindex(*final_mean.shape):
-        cond = {dim: float(reward.coords[dim][i]) for dim, i in zip(axes, idx)}
+        cond = {dim: _coord(reward.coords[dim][i]) for dim, i in zip(axes, idx)}
+        if condition_fields is not None:
+            cond.update(condition_fields(dict(zip(axes, map(int, idx)))))
         cond.update(
             final_mean=float(final_mean[idx]),
             final_se=float(final_se[idx]),
@@ -156,11 +167,17 @@ def summarize_conditions(reward: LabelledArray) -> list[dict]:
     return conditions
 
 
-def best_alpha_curves(reward: LabelledArray) -> dict[float, tuple[float | None, np.ndarray, np.ndarray]]:
-    """beta -> (best alpha, mean curve (iteration,), standard-error curve (iteration,))."""
+def best_alpha_curves(reward: LabelledArray, dim: str = "beta") -> dict:
+    """coordinate of ``dim`` -> (best alpha, mean curve (iteration,), SE curve (iteration,)).
+
+    ``dim`` is the leading grid axis (``"beta"``, or ``"condition"`` for a list of
+    exploration schemes); the best alpha is the one with the highest final mean.
+    """
     out = {}
-    for i, beta in enumerate(reward.coords["beta"]):
-        per_beta = reward.sel(beta=float(beta))
+    for i, beta in enumerate(reward.coords[dim]):
+        per_beta = LabelledArray(np.take(reward.values, i, axis=reward.axis(dim)),
+                                 tuple(d for d in reward.dims if d != dim),
+                                 {k: v for k, v in reward.coords.items() if k != dim})
         if "alpha" in per_beta.dims:
             final = per_beta.values[..., -1].mean(axis=-1)
             j = int(np.argmax(np.where(np.isfinite(final), final, -np.inf)))
@@ -168,5 +185,5 @@ def best_alpha_curves(reward: LabelledArray) -> dict[float, tuple[float | None, 
             curve = per_beta.sel(alpha=alpha)
         else:
             alpha, curve = None, per_beta
-        out[float(beta)] = (alpha, curve.mean("trial").values, curve.se("trial").values)
+        out[_coord(beta)] = (alpha, curve.mean("trial").values, curve.se("trial").values)
     return out

@@ -82,14 +82,26 @@ class Grid:
         return int(np.prod(self.shape))
 
     def flat(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
-        """(hyper name -> (C,) values, trial index (C,)) with C = ``size``."""
-        mesh = np.meshgrid(*[np.asarray(v, float) for v in self.axes.values()], np.arange(self.trials), indexing="ij")
+        """(hyper name -> (C,) values, trial index (C,)) with C = ``size``.
+
+        A label axis (non-numeric coordinates) contributes the label's index.
+        """
+        mesh = np.meshgrid(*[_numeric(v) for v in self.axes.values()], np.arange(self.trials), indexing="ij")
         hyper = {name: m.ravel() for name, m in zip(self.axes, mesh[:-1])}
         return hyper, mesh[-1].ravel().astype(np.int32)
 
 
+def _numeric(values) -> np.ndarray:
+    if all(isinstance(v, (int, float, np.number)) and not isinstance(v, bool) for v in values):
+        return np.asarray(values, float)
+    return np.arange(len(values), dtype=float)
+
+
 def make_grid(cfg: Config, experiment: Experiment) -> Grid:
-    return Grid(axes={name: tuple(getattr(cfg, name)) for name in experiment.axes}, trials=cfg.trials)
+    axes = {}
+    for name in experiment.axes:
+        axes[name] = tuple(experiment.coords[name]) if name in experiment.coords else tuple(getattr(cfg, name))
+    return Grid(axes=axes, trials=cfg.trials)
 
 
 # ----------------------------------------------------------------- the program
@@ -129,7 +141,12 @@ def grid_program(experiment: Experiment, progress: bool = True):
 
 
 def static_part(cfg: Config) -> Config:
-    """The config with its traced fields blanked: the key of the compilation cache."""
+    """The config with its traced fields blanked: the key of the compilation cache.
+
+    A learner whose static structure depends on other fields (e.g. a list of
+    conditions) keeps them: only ``beta``, ``alpha``, ``seed`` and presentation fields
+    are blanked.
+    """
     return dataclasses.replace(cfg, experiment="", beta=(), alpha=(), seed=0, figures=(),
                                analysis=type(cfg.analysis)())
 
@@ -260,7 +277,7 @@ def make_summary(cfg, results, grid, experiment, wall_s, compile_s, run_s, analy
         "cells": grid.size,
         "grid_shape": dict(zip(list(grid.axes) + ["trial"], grid.shape)),
         "device": results.provenance["device"],
-        "conditions": summarize_conditions(results["reward"]),
+        "conditions": summarize_conditions(results["reward"], experiment.condition_fields),
         "nonfinite": nonfinite_report(results),
     }
     extra = getattr(learner_module(cfg.learner), "summary_fields", None)
