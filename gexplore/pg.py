@@ -28,29 +28,160 @@ Estimators of the prefix scores (all unbiased for the same gradient):
 
 Tiny beta: for 0 < beta the action covariance becomes ill-conditioned as beta -> 0
 (the innovation variance of step j shrinks like 2 beta |s_j|^2 once theta is
-pinned down), and at beta = 0 it is singular. For beta < ``beta_switch`` the
-``"action"`` estimator therefore uses the parameter-path scores instead, which at
-beta = 0 are exactly PEPG with the correct Sigma_theta^{-1} (the paper's Lambda^{-1}
-(theta_0 - mu) is the same only for unit covariance). The threshold is a config field;
+pinned down), and at beta = 0 it is singular. The Kalman form with a Joseph-form
+covariance update stays accurate far down: on point-mass episodes its float32 scores
+are within 2e-4 (relative) of float64 at beta = 1e-6 and within 1.5e-2 at 1e-9
+(``python benchmarks/tiny_beta.py``). For beta < ``beta_switch`` (default 1e-6) the
+``"action"`` estimator uses the parameter-path scores instead, which at beta = 0 are
+exactly PEPG with the correct Sigma_theta^{-1} (the paper's Lambda^{-1}(theta_0 - mu)
+is the same only for unit covariance). The threshold is a config field;
 per iteration, ``metrics["used_parameter_scores"]`` says which form was used and
 ``metrics["nonfinite_grad"]`` flags a non-finite gradient, in which case mu is left
 unchanged for that iteration rather than poisoned with NaN.
+
+Baselines (Sec. 3.1-3.2; ``pg.conditions``). Every exploration scheme of
+:mod:`gexplore.exploration` makes an episode's actions Gaussian given its states,
+a ~ N(S mu, Sigma_a), so the prefix scores are those of Sec. 2.1 with the scheme's own
+T x T covariance (:func:`action_covariance`; sigma = the action-noise std)::
+
+    chain        Sigma_jk = s_j^T Sigma_theta s_k (1-beta)^|j-k|
+    white        Sigma_jk = sigma^2 delta_jk
+    coherent     Sigma_jk = sigma^2 (1-beta)^|j-k|
+    ou           Sigma_jk = sigma^2 exp(-kappa dt |j-k|)
+    colored      Sigma_jk = sigma^2 K_jk,  K = exploration.colored_correlation(c, T)
+    piecewise    Sigma_jk = s_j^T Sigma_theta s_k 1[floor(j/n) == floor(k/n)]
+
+* Action noise (white, coherent, ou, colored): Sigma_a = sigma^2 K does not depend on
+  the states, and a - S mu is the noise itself. White, coherent and OU noise are AR(1)
+  (rho = 0, 1 - beta, exp(-kappa dt)), whose Cholesky factor is the innovation form:
+  g_0 = n_0 / sigma^2 s_0, g_j = (n_j - rho n_{j-1}) / ((1 - rho^2) sigma^2)
+  (s_j - rho s_{j-1}) with n_j = a_j - s_j^T mu (:func:`prefix_scores_ar1`, O(T)).
+  Colored noise has no finite state: one Cholesky of sigma^2 K per iteration, shared
+  by all episodes (:func:`prefix_scores_from_cholesky`, the general form
+  :func:`prefix_scores_gaussian` with a precomputed factor). Coherent noise needs
+  beta > 0: at beta = 0 the noise is one constant offset, Sigma_a has rank 1 and its
+  support moves with mu, so no score exists.
+* Piecewise constant: within a block the actions are a = S_b theta_b, so Sigma_a is
+  singular as soon as a block is longer than d (and, with consecutive states nearly
+  collinear, ill-conditioned already at n = 2 = d), exactly as at beta = 0. For n >= 2
+  the scores are the parameter-path / PEPG form per block,
+  g_j = Sigma_theta^{-1}(theta_j - mu) at each block start j = 0, n, 2n, ... and 0
+  elsewhere (:func:`prefix_scores_piecewise`): the exact likelihood gradient of the
+  block draws, unbiased for the same gradient. For n = 1 (no repeat) Sigma_a is
+  diagonal and the action form is G(PO)MDP, as for the chain at beta = 1; with
+  ``estimator = "parameter"`` the block form is used for every n. So n = 1 gives the
+  same gradient as beta = 1 and n >= T the same as beta = 0.
+
+Action-noise scale: the paper does not give it. ``pg.action_noise_std`` (default 9.03)
+matches the noise's standard deviation to that of the initial policy's action
+a_0 = s_0^T theta at the first state: E[s_0^T Sigma_theta s_0] = 7.5^2 + 5^2 + 0^2 +
+0.5^2 = 81.5 for Sec. 3.1's x_0 ~ N(-7.5, 5^2), xdot_0 ~ N(0, 0.5^2), Sigma_theta = I,
+and sqrt(81.5) = 9.03.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import optax
 
+from gexplore import exploration as ex
 from gexplore.experiment import Experiment
 from gexplore.exploration import correlation_matrix
 from gexplore.rollout import Episode, rollout
 
 ESTIMATORS = ("action", "parameter")
+
+# scheme name -> the fields of a condition it takes (noise_std may fall back to
+# pg.action_noise_std); the order is that of the summary entries.
+SCHEME_FIELDS: dict[str, tuple[str, ...]] = {
+    "chain": ("beta",),
+    "white": ("noise_std",),
+    "coherent": ("noise_std", "beta"),
+    "piecewise": ("n",),
+    "colored": ("noise_std", "color_exponent"),
+    "ou": ("noise_std", "reversion_rate"),
+}
+SCHEMES = tuple(SCHEME_FIELDS)
+_LABEL_SYMBOLS = {"beta": "beta", "n": "n", "noise_std": "sigma", "color_exponent": "c",
+                  "reversion_rate": "kappa"}
+
+
+@dataclasses.dataclass(frozen=True)
+class Condition:
+    """One exploration scheme of a baseline comparison (``[[pg.conditions]]``).
+
+    scheme: one of ``SCHEMES``: ``"chain"`` (Eq. 5, the proposed method), ``"white"``
+      / ``"coherent"`` (additive Gaussian action noise, independent / AR(1) with
+      coherence beta), ``"piecewise"`` (theta redrawn every n steps), ``"colored"``
+      (1/f^c action noise), ``"ou"`` (Ornstein-Uhlenbeck action noise).
+    beta: coherence; chain: [0, 1]; coherent: (0, 1].
+    n: piecewise block length, an integer >= 1 (n >= horizon: one block).
+    noise_std: action-noise standard deviation > 0 (default ``pg.action_noise_std``);
+      for OU the stationary one.
+    color_exponent: colored noise's c in [0, 2] (power spectral density ~ 1/f^c).
+    reversion_rate: OU kappa > 0 in 1/s; the per-step correlation is exp(-kappa dt)
+      with dt = ``env.dt``.
+    label: the condition's coordinate in results and figures (default from the fields,
+      e.g. ``"piecewise n=5"``); labels must be unique.
+
+    A field the scheme does not take is an error, as is a missing required one.
+    """
+
+    scheme: str
+    beta: float | None = None
+    n: int | None = None
+    noise_std: float | None = None
+    color_exponent: float | None = None
+    reversion_rate: float | None = None
+    label: str | None = None
+
+    def validate(self, prefix: str = "condition") -> None:
+        if self.scheme not in SCHEMES:
+            raise ValueError(f"{prefix}.scheme must be one of {SCHEMES}, got {self.scheme!r}")
+        allowed = SCHEME_FIELDS[self.scheme]
+        for name in _LABEL_SYMBOLS:
+            value = getattr(self, name)
+            if value is not None and name not in allowed:
+                raise ValueError(f"{prefix}.{name} does not apply to scheme {self.scheme!r} "
+                                 f"(its fields: {', '.join(allowed)})")
+            if value is None and name in allowed and name != "noise_std":
+                raise ValueError(f"{prefix}.{name} is required for scheme {self.scheme!r}")
+        checks = {
+            "beta": lambda v: (0.0 <= v <= 1.0, "[0, 1]") if self.scheme == "chain" else (0.0 < v <= 1.0, "(0, 1]"),
+            "n": lambda v: (v >= 1, "an integer >= 1"),
+            "noise_std": lambda v: (0.0 < v < float("inf"), "finite and > 0"),
+            "color_exponent": lambda v: (0.0 <= v <= ex.MAX_COLOR_EXPONENT, f"[0, {ex.MAX_COLOR_EXPONENT:g}]"),
+            "reversion_rate": lambda v: (0.0 < v < float("inf"), "finite and > 0 (1/s)"),
+        }
+        for name in allowed:
+            value = getattr(self, name)
+            if value is None:
+                continue
+            ok, allowed_range = checks[name](value)
+            if not ok:
+                raise ValueError(f"{prefix}.{name} must be {allowed_range} for scheme {self.scheme!r}, got {value}")
+        if self.label is not None and not self.label.strip():
+            raise ValueError(f"{prefix}.label must be a non-empty string")
+
+    def values(self, action_noise_std: float) -> dict:
+        """The scheme's fields with defaults filled in (noise_std), in summary order."""
+        out = {}
+        for name in SCHEME_FIELDS[self.scheme]:
+            value = getattr(self, name)
+            out[name] = action_noise_std if (name == "noise_std" and value is None) else value
+        return out
+
+    def name(self) -> str:
+        """The label: ``label`` if given, else the scheme and its explicit fields."""
+        if self.label is not None:
+            return self.label
+        parts = [f"{_LABEL_SYMBOLS[k]}={getattr(self, k):g}" for k in SCHEME_FIELDS[self.scheme]
+                 if getattr(self, k) is not None]
+        return " ".join([self.scheme] + parts)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,15 +191,22 @@ class PGConfig:
     estimator: ``"action"`` (prefix action likelihood, the paper's) or ``"parameter"``
       (parameter-path likelihood).
     beta_switch: below this beta the action estimator uses the parameter-path scores
-      (see module docstring); in [0, 1).
+      (see module docstring); in [0, 1). Default 1e-6.
     param_std: Sigma_theta = param_std^2 I (the paper: 1).
     mean_init: initial value of every entry of mu (the paper: 0).
+    action_noise_std: standard deviation of the action-noise baselines when a condition
+      does not set ``noise_std`` (see the module docstring for the default 9.03).
+    conditions: exploration schemes to compare (:class:`Condition`). Empty (default):
+      the grid is beta x alpha over the chain. Given: the grid is condition x alpha,
+      ``beta`` is not an axis, and each condition names its scheme and parameters.
     """
 
     estimator: str = "action"
-    beta_switch: float = 1e-3
+    beta_switch: float = 1e-6
     param_std: float = 1.0
     mean_init: float = 0.0
+    action_noise_std: float = 9.03
+    conditions: tuple[Condition, ...] = ()
 
     def validate(self, prefix: str = "pg") -> None:
         if self.estimator not in ESTIMATORS:
@@ -77,6 +215,18 @@ class PGConfig:
             raise ValueError(f"{prefix}.beta_switch must lie in [0, 1), got {self.beta_switch}")
         if not self.param_std > 0.0:
             raise ValueError(f"{prefix}.param_std must be > 0, got {self.param_std}")
+        if not 0.0 < self.action_noise_std < float("inf"):
+            raise ValueError(f"{prefix}.action_noise_std must be finite and > 0, got {self.action_noise_std}")
+        seen = {}
+        for i, cond in enumerate(self.conditions):
+            if not isinstance(cond, Condition):
+                raise ValueError(f"{prefix}.conditions[{i}] must be a table with a scheme, got {cond!r}")
+            cond.validate(f"{prefix}.conditions[{i}]")
+            label = cond.name()
+            if label in seen:
+                raise ValueError(f"{prefix}.conditions[{i}].label {label!r} repeats conditions[{seen[label]}]; "
+                                 f"labels must be unique (set label = ...)")
+            seen[label] = i
 
 
 # --------------------------------------------------------------------------- scores
@@ -93,7 +243,25 @@ def prefix_scores_cholesky(
     """
     T = features.shape[0]
     sigma = (features @ cov @ features.T) * correlation_matrix(beta, T)
-    chol = jnp.linalg.cholesky(sigma)
+    return prefix_scores_gaussian(features, actions, mean, sigma)
+
+
+def prefix_scores_gaussian(features: jax.Array, actions: jax.Array, mean: jax.Array,
+                           action_cov: jax.Array) -> jax.Array:
+    """Prefix-score increments g (T, d) of a ~ N(S mu, Sigma_a) for any positive
+    definite ``action_cov`` Sigma_a (T, T) (Sec. 2.1 with the scheme's covariance).
+
+    ``features`` S (T, d), ``actions`` a (T,), ``mean`` mu (d,). With L = chol(Sigma_a),
+    z = L^{-1}(a - S mu) and G = L^{-1} S, g_j = z_j G_j and
+    grad_mu log p(a_0..a_t | s_0..s_t) = sum_{j<=t} g_j.
+    """
+    return prefix_scores_from_cholesky(features, actions, mean, jnp.linalg.cholesky(action_cov))
+
+
+def prefix_scores_from_cholesky(features: jax.Array, actions: jax.Array, mean: jax.Array,
+                                chol: jax.Array) -> jax.Array:
+    """:func:`prefix_scores_gaussian` given the lower Cholesky factor (T, T) of Sigma_a,
+    so that a factor that does not depend on the states is computed once per batch."""
     solve = lambda b: jax.scipy.linalg.solve_triangular(chol, b, lower=True)
     z = solve(actions - features @ mean)
     G = solve(features)
@@ -180,6 +348,106 @@ def pepg_scores(thetas: jax.Array, mean: jax.Array, cov: jax.Array) -> jax.Array
     return jnp.zeros_like(thetas).at[0].set(first)
 
 
+def prefix_scores_ar1(features: jax.Array, actions: jax.Array, mean: jax.Array, noise_std: jax.Array,
+                      rho: jax.Array) -> jax.Array:
+    """Prefix-score increments g (T, d) under stationary AR(1) action noise, O(T).
+
+    a_t = s_t^T mu + n_t with n_0 ~ N(0, sigma^2), n_{t+1} = rho n_t + sqrt(1 - rho^2)
+    sigma eps_t, i.e. Sigma_a = sigma^2 rho^|j-k| (white: rho = 0; coherent: rho =
+    1 - beta; OU: rho = exp(-kappa dt)); rho in [0, 1). With n_j = a_j - s_j^T mu:
+    g_0 = n_0 / sigma^2 s_0 and g_j = (n_j - rho n_{j-1}) / ((1 - rho^2) sigma^2)
+    (s_j - rho s_{j-1}), the Cholesky form of :func:`prefix_scores_gaussian` for this
+    covariance written out. ``features`` (T, d), ``actions`` (T,), ``mean`` (d,).
+    """
+    rho = jnp.asarray(rho, features.dtype)
+    var = jnp.asarray(noise_std, features.dtype) ** 2
+    n = actions - features @ mean
+    innov = n.at[1:].add(-rho * n[:-1])
+    ds = features.at[1:].add(-rho * features[:-1])
+    innov_var = jnp.full_like(n, (1.0 - rho**2) * var).at[0].set(var)
+    return (innov / innov_var)[:, None] * ds
+
+
+def prefix_scores_piecewise(thetas: jax.Array, mean: jax.Array, cov: jax.Array, n: jax.Array) -> jax.Array:
+    """Block parameter-path (PEPG per block) increments (T, d), piecewise constant.
+
+    ``thetas`` (T, d) the parameters in force, ``n`` the block length. The blocks'
+    draws theta_b ~ N(mu, Sigma_theta) are independent, so
+    grad_mu log p(theta_0..theta_t) = sum over blocks started by t of
+    Sigma_theta^{-1}(theta_b - mu): g_j = Sigma_theta^{-1}(theta_j - mu) at j = 0, n,
+    2n, ... and 0 elsewhere. n >= T gives PEPG (:func:`pepg_scores`).
+    """
+    T = thetas.shape[0]
+    start = jnp.mod(jnp.arange(T), jnp.asarray(n).astype(jnp.int32)) == 0
+    raw = jnp.where(start[:, None], thetas - mean, 0.0)
+    return jnp.linalg.solve(cov, raw.T).T
+
+
+def action_covariance(scheme: str, params, features: jax.Array, cov: jax.Array) -> jax.Array:
+    """The (T, T) covariance Sigma_a of an episode's actions given its states under
+    ``scheme`` (module docstring table). ``params``: the scheme's parameter NamedTuple
+    (the chain: beta). Singular for the piecewise scheme with blocks longer than d."""
+    T = features.shape[0]
+    state_cov = features @ cov @ features.T
+    if scheme == "chain":
+        return state_cov * correlation_matrix(params, T)
+    if scheme == "piecewise":
+        return state_cov * ex.piecewise_correlation(params.n, T)
+    var = jnp.asarray(params.noise_std, features.dtype) ** 2
+    if scheme == "white":
+        return var * jnp.eye(T, dtype=features.dtype)
+    if scheme == "coherent":
+        return var * correlation_matrix(params.beta, T).astype(features.dtype)
+    if scheme == "ou":
+        return var * ex.ar1_correlation(ex.ou_correlation_per_step(params), T).astype(features.dtype)
+    if scheme == "colored":
+        return var * ex.colored_correlation(params.color_exponent, T).astype(features.dtype)
+    raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
+
+
+def scheme_scores(
+    scheme: str, episodes: Episode, mean: jax.Array, cov: jax.Array, params,
+    estimator: str = "action", beta_switch: float = 1e-6,
+) -> jax.Array:
+    """Prefix-score increments (E, T, d) of a batch of episodes under ``scheme``.
+
+    ``episodes`` holds arrays with a leading (E,) axis; ``params`` is the scheme's
+    parameter NamedTuple (the chain: beta). The form per scheme is in the module
+    docstring; ``estimator``/``beta_switch`` matter for the chain and piecewise only.
+    """
+    per_episode = lambda fn: jax.vmap(fn)(episodes)
+    dtype = episodes.features.dtype
+    if scheme == "chain":
+        return per_episode(lambda ep: episode_scores(ep, mean, cov, params, estimator, beta_switch))
+    if scheme == "piecewise":
+        block = per_episode(lambda ep: prefix_scores_piecewise(ep.thetas, mean, cov, params.n))
+        if estimator == "parameter":
+            return block
+        single = per_episode(lambda ep: gpomdp_scores(ep.features, ep.actions, mean, cov))
+        return jnp.where(jnp.asarray(params.n).astype(jnp.int32) == 1, single, block)
+    if scheme == "colored":
+        K = ex.colored_correlation(params.color_exponent, episodes.actions.shape[-1]).astype(dtype)
+        chol = jnp.linalg.cholesky(jnp.asarray(params.noise_std, dtype) ** 2 * K)
+        return per_episode(lambda ep: prefix_scores_from_cholesky(ep.features, ep.actions, mean, chol))
+    rho = {"white": lambda p: 0.0, "coherent": lambda p: 1.0 - jnp.asarray(p.beta, dtype),
+           "ou": ex.ou_correlation_per_step}
+    if scheme in rho:
+        r = jnp.asarray(rho[scheme](params), dtype)
+        return per_episode(lambda ep: prefix_scores_ar1(ep.features, ep.actions, mean, params.noise_std, r))
+    raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
+
+
+def uses_parameter_scores(scheme: str, params, estimator: str = "action", beta_switch: float = 1e-3) -> jax.Array:
+    """() bool: whether :func:`scheme_scores` used a parameter-path form (chain below
+    ``beta_switch`` or with the parameter estimator; piecewise with n >= 2 or the
+    parameter estimator); never for action noise."""
+    if scheme == "chain":
+        return jnp.asarray((estimator == "parameter") | (jnp.asarray(params) < beta_switch))
+    if scheme == "piecewise":
+        return jnp.asarray((estimator == "parameter") | (jnp.asarray(params.n) >= 2))
+    return jnp.asarray(False)
+
+
 # ----------------------------------------------------------------------- estimator
 
 
@@ -202,7 +470,7 @@ def episode_scores(
 
 def gradient(
     episodes: Episode, mean: jax.Array, cov: jax.Array, beta: jax.Array,
-    estimator: str = "action", beta_switch: float = 1e-3,
+    estimator: str = "action", beta_switch: float = 1e-6,
 ) -> jax.Array:
     """The generalized policy gradient (Sec. 2.1) from a batch of episodes.
 
@@ -210,9 +478,24 @@ def gradient(
     episodes of r_t. Returns (d,): mean over episodes of sum_j g_j R_j.
     """
     scores = jax.vmap(lambda ep: episode_scores(ep, mean, cov, beta, estimator, beta_switch))(episodes)
-    baseline = jnp.mean(episodes.rewards, axis=0)
-    R = returns_to_go(episodes.rewards, baseline)
+    return gradient_from_scores(scores, episodes.rewards)
+
+
+def gradient_from_scores(scores: jax.Array, rewards: jax.Array) -> jax.Array:
+    """mean_e sum_j g_ej R_ej (d,) from scores (E, T, d) and rewards (E, T), with the
+    per-step baseline b_t = mean_e r_et and R_ej = sum_{t>=j} (r_et - b_t)."""
+    baseline = jnp.mean(rewards, axis=0)
+    R = returns_to_go(rewards, baseline)
     return jnp.mean(jnp.einsum("etd,et->ed", scores, R), axis=0)
+
+
+def scheme_gradient(
+    scheme: str, episodes: Episode, mean: jax.Array, cov: jax.Array, params,
+    estimator: str = "action", beta_switch: float = 1e-6,
+) -> jax.Array:
+    """The policy gradient (d,) of Sec. 2.1 for any scheme (``gradient`` for the chain)."""
+    return gradient_from_scores(scheme_scores(scheme, episodes, mean, cov, params, estimator, beta_switch),
+                                episodes.rewards)
 
 
 # ------------------------------------------------------------------------ learner
@@ -231,8 +514,133 @@ def _optimizer(alpha):
     return optax.inject_hyperparams(optax.sgd)(learning_rate=alpha)
 
 
+# ------------------------------------------------------------- conditions
+
+
+def scheme_sampler(scheme: str, horizon: int) -> ex.ExplorationScheme:
+    """The :class:`~gexplore.exploration.ExplorationScheme` of a scheme name."""
+    samplers = {
+        "chain": ex.beta_chain, "white": ex.white_noise, "coherent": ex.coherent_noise,
+        "piecewise": ex.piecewise_constant, "ou": ex.ou_noise,
+    }
+    if scheme == "colored":
+        return ex.colored_noise(horizon)
+    if scheme not in samplers:
+        raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
+    return samplers[scheme]
+
+
+# Valid stand-in values for the parameters of a scheme in the rows of other schemes.
+_STAND_IN = {"beta": 1.0, "n": 1, "noise_std": 1.0, "color_exponent": 0.0, "reversion_rate": 1.0}
+
+
+def scheme_params(scheme: str, values: dict, dtype=jnp.float32, dt: float | None = None):
+    """The parameter pytree of ``scheme`` from ``Condition.values`` (the chain: beta).
+
+    ``dt`` (the env's step in s) is needed by the OU scheme only.
+    """
+    f = lambda name: jnp.asarray(values[name], dtype)
+    if scheme == "chain":
+        return f("beta")
+    if scheme == "white":
+        return ex.WhiteNoiseParams(f("noise_std"))
+    if scheme == "coherent":
+        return ex.CoherentNoiseParams(f("noise_std"), f("beta"))
+    if scheme == "piecewise":
+        return ex.PiecewiseParams(jnp.asarray(values["n"], jnp.int32))
+    if scheme == "colored":
+        return ex.ColoredNoiseParams(f("noise_std"), f("color_exponent"))
+    if scheme == "ou":
+        if dt is None:
+            raise ValueError("scheme 'ou' needs the env's time step (env.dt)")
+        return ex.OUParams(f("noise_std"), f("reversion_rate"), jnp.asarray(dt, dtype))
+    raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
+
+
+class ConditionSet(NamedTuple):
+    """The conditions of ``pg.conditions`` as one switch over the schemes present.
+
+    labels: (C,) condition labels. kinds: the distinct schemes, in order of first use.
+    scheme: :func:`~gexplore.exploration.switch_scheme` over them. params(c): the
+    :class:`~gexplore.exploration.SwitchParams` of condition index c (a traced int32),
+    selected from constant per-condition tables. scores(episodes, mean, cov, params):
+    (E, T, d) prefix scores of the active scheme (:func:`scheme_scores`).
+    used_parameter(params): () bool, as :func:`uses_parameter_scores`.
+    """
+
+    labels: tuple[str, ...]
+    kinds: tuple[str, ...]
+    scheme: ex.ExplorationScheme
+    params: Callable
+    scores: Callable
+    used_parameter: Callable
+
+
+def condition_set(cfg, dtype=jnp.float32) -> ConditionSet:
+    """Builds the :class:`ConditionSet` of ``cfg.pg.conditions`` (non-empty)."""
+    pg = cfg.pg
+    conditions = pg.conditions
+    kinds = tuple(dict.fromkeys(c.scheme for c in conditions))
+    dt = getattr(cfg.env, "dt", None)
+    index = jnp.asarray([kinds.index(c.scheme) for c in conditions], jnp.int32)
+    tables = []
+    for kind in kinds:
+        rows = [scheme_params(kind, c.values(pg.action_noise_std) if c.scheme == kind
+                              else {k: _STAND_IN[k] for k in SCHEME_FIELDS[kind]}, dtype, dt)
+                for c in conditions]
+        tables.append(jax.tree.map(lambda *xs: jnp.stack(xs), *rows))
+    tables = tuple(tables)
+
+    def params(c) -> ex.SwitchParams:
+        return ex.SwitchParams(index=index[c], params=tuple(jax.tree.map(lambda a: a[c], t) for t in tables))
+
+    def scores(episodes, mean, cov, sp: ex.SwitchParams):
+        branches = [
+            (lambda i: lambda: scheme_scores(kinds[i], episodes, mean, cov, sp.params[i], pg.estimator,
+                                             pg.beta_switch))(i)
+            for i in range(len(kinds))
+        ]
+        return jax.lax.switch(sp.index, branches)
+
+    def used_parameter(sp: ex.SwitchParams):
+        flags = [uses_parameter_scores(k, sp.params[i], pg.estimator, pg.beta_switch) for i, k in enumerate(kinds)]
+        return jnp.stack(flags)[sp.index]
+
+    union = ex.switch_scheme(tuple(scheme_sampler(k, cfg.horizon) for k in kinds))
+    return ConditionSet(labels=tuple(c.name() for c in conditions), kinds=kinds, scheme=union, params=params,
+                        scores=scores, used_parameter=used_parameter)
+
+
+def _update(state: "PGState", key, episodes: Episode, grad, used_parameter, hyper, dtype):
+    """One optax step from ``grad`` and the iteration's metrics (shared by both grids)."""
+    finite = jnp.all(jnp.isfinite(grad))
+    safe_grad = jnp.where(finite, grad, 0.0)
+    updates, opt_state = _optimizer(hyper["alpha"]).update(-safe_grad, state.opt_state, state.mean)
+    mean = optax.apply_updates(state.mean, updates)
+    diffs = jnp.diff(episodes.actions, axis=-1)
+    metrics = {
+        "reward": jnp.mean(episodes.rewards),
+        "return": jnp.mean(jnp.sum(episodes.rewards, axis=-1)),
+        "grad_norm": jnp.linalg.norm(safe_grad),
+        "rms_action_diff": jnp.sqrt(jnp.mean(diffs**2)),
+        "used_parameter_scores": jnp.asarray(used_parameter, dtype),
+        "nonfinite_grad": 1.0 - finite.astype(dtype),
+    }
+    return PGState(mean=mean, opt_state=opt_state, key=key), metrics
+
+
+def _condition_index(hyper) -> jax.Array:
+    return jnp.round(hyper["condition"]).astype(jnp.int32)
+
+
 def make_experiment(cfg) -> Experiment:
     """The Fig. 1a experiment of one trial as an :class:`Experiment` (axes beta, alpha).
+
+    With ``cfg.pg.conditions`` (Fig. 1b) the axes are ("condition", "alpha"):
+    ``hyper["condition"]`` is the index of a condition, whose scheme and parameters are
+    selected inside the program (:class:`ConditionSet`), so the whole comparison is one
+    compiled program; ``coords`` gives the labels and ``condition_fields`` the scheme
+    and its parameters for the summary. The metrics are the same in both cases.
 
     ``cfg`` is a :class:`gexplore.config.Config` with ``learner == "pg"``. Each iteration
     samples ``cfg.episodes`` episodes of ``cfg.horizon`` steps with the current mean,
@@ -254,29 +662,40 @@ def make_experiment(cfg) -> Experiment:
         opt_state = _optimizer(jnp.asarray(hyper["alpha"], dtype)).init(mean)
         return PGState(mean=mean, opt_state=opt_state, key=key)
 
+    if pg.conditions:
+        return _condition_experiment(cfg, env, init, cov, dtype)
+
     def iteration(state: PGState, hyper):
         beta = jnp.asarray(hyper["beta"], dtype)
         key, sample_key = jax.random.split(state.key)
         keys = jax.random.split(sample_key, cfg.episodes)
         episodes = jax.vmap(lambda k: rollout(env, k, beta, state.mean, cov, cfg.horizon))(keys)
         grad = gradient(episodes, state.mean, cov, beta, pg.estimator, pg.beta_switch)
-        finite = jnp.all(jnp.isfinite(grad))
-        safe_grad = jnp.where(finite, grad, 0.0)
-        updates, opt_state = _optimizer(hyper["alpha"]).update(-safe_grad, state.opt_state, state.mean)
-        mean = optax.apply_updates(state.mean, updates)
-        diffs = jnp.diff(episodes.actions, axis=-1)
-        metrics = {
-            "reward": jnp.mean(episodes.rewards),
-            "return": jnp.mean(jnp.sum(episodes.rewards, axis=-1)),
-            "grad_norm": jnp.linalg.norm(safe_grad),
-            "rms_action_diff": jnp.sqrt(jnp.mean(diffs**2)),
-            "used_parameter_scores": jnp.asarray(
-                (pg.estimator == "parameter") | (beta < pg.beta_switch), dtype),
-            "nonfinite_grad": 1.0 - finite.astype(dtype),
-        }
-        return PGState(mean=mean, opt_state=opt_state, key=key), metrics
+        used = (pg.estimator == "parameter") | (beta < pg.beta_switch)
+        return _update(state, key, episodes, grad, used, hyper, dtype)
 
     return Experiment(axes=("beta", "alpha"), init=init, iteration=iteration, num_iterations=cfg.iterations)
+
+
+def _condition_experiment(cfg, env, init, cov, dtype) -> Experiment:
+    conds = condition_set(cfg, dtype)
+    pg = cfg.pg
+
+    def iteration(state: PGState, hyper):
+        params = conds.params(_condition_index(hyper))
+        key, sample_key = jax.random.split(state.key)
+        keys = jax.random.split(sample_key, cfg.episodes)
+        episodes = jax.vmap(
+            lambda k: rollout(env, k, params, state.mean, cov, cfg.horizon, scheme=conds.scheme))(keys)
+        grad = gradient_from_scores(conds.scores(episodes, state.mean, cov, params), episodes.rewards)
+        return _update(state, key, episodes, grad, conds.used_parameter(params), hyper, dtype)
+
+    def condition_fields(index: dict) -> dict:
+        cond = pg.conditions[index["condition"]]
+        return {"scheme": cond.scheme, **cond.values(pg.action_noise_std)}
+
+    return Experiment(axes=("condition", "alpha"), init=init, iteration=iteration, num_iterations=cfg.iterations,
+                      coords={"condition": conds.labels}, condition_fields=condition_fields)
 
 
 def initial_policy_positions(cfg, key: jax.Array, beta: jax.Array, num_episodes: int) -> jax.Array:
@@ -301,6 +720,9 @@ def env_steps_per_iteration(cfg) -> int:
 def analysis(cfg, key: jax.Array) -> dict:
     """Exploration under the initial policy (Fig. 2), as labelled arrays.
 
+    With ``cfg.pg.conditions``: ``x_std_initial`` (condition, trial, step) only, the
+    spread of x_t under each condition's scheme (no example paths).
+
     ``x_std_initial`` (beta, trial, step): standard deviation over
     ``cfg.analysis.episodes`` episodes of the position x_t, per beta and trial;
     ``x_examples`` (beta, path, step): ``cfg.analysis.example_paths`` trajectories of x
@@ -310,6 +732,8 @@ def analysis(cfg, key: jax.Array) -> dict:
 
     from gexplore.results import LabelledArray
 
+    if cfg.pg.conditions:
+        return _condition_analysis(cfg, key)
     dtype = np.float64 if cfg.x64 else np.float32
     betas = jnp.asarray(cfg.beta, dtype)
     trial_keys = jax.vmap(lambda t: jax.random.fold_in(key, t))(jnp.arange(cfg.trials))
@@ -331,3 +755,58 @@ def analysis(cfg, key: jax.Array) -> dict:
                                     {"beta": np.asarray(cfg.analysis.example_betas),
                                      "path": np.arange(cfg.analysis.example_paths), "step": steps}),
     }
+
+
+def _condition_analysis(cfg, key: jax.Array) -> dict:
+    import numpy as np
+
+    from gexplore.config import make_env
+    from gexplore.results import LabelledArray
+
+    env = make_env(cfg)
+    dtype = jnp.float64 if cfg.x64 else jnp.float32
+    d = env.observation_size
+    conds = condition_set(cfg, dtype)
+    mean = jnp.full((d,), cfg.pg.mean_init, dtype)
+    cov = (cfg.pg.param_std**2) * jnp.eye(d, dtype=dtype)
+    trial_keys = jax.vmap(lambda t: jax.random.fold_in(key, t))(jnp.arange(cfg.trials))
+
+    def per(c, k):
+        params = conds.params(c)
+        eps = jax.vmap(lambda kk: rollout(env, kk, params, mean, cov, cfg.horizon, scheme=conds.scheme))(
+            jax.random.split(k, cfg.analysis.episodes))
+        return jnp.std(eps.obs[..., 0], axis=0)
+
+    spread = jax.jit(jax.vmap(lambda c: jax.vmap(lambda k: per(c, k))(trial_keys)))(
+        jnp.arange(len(conds.labels), dtype=jnp.int32))
+    return {"x_std_initial": LabelledArray(
+        np.asarray(spread), ("condition", "trial", "step"),
+        {"condition": np.asarray(conds.labels), "trial": np.arange(cfg.trials), "step": np.arange(cfg.horizon)})}
+
+
+def summary_fields(cfg, results) -> dict:
+    """Extra summary entries for a condition grid (none for the plain beta grid).
+
+    ``smoothness``: per condition at its best alpha (highest final mean reward), the
+    mean over trials of ``rms_action_diff`` (RMS of a_{t+1} - a_t) at the first and the
+    last iteration, and ``x_std_initial_last`` (spread of x at the last step under the
+    initial policy, mean over trials).
+    """
+    import numpy as np
+
+    from gexplore.results import best_alpha_curves
+
+    if not cfg.pg.conditions:
+        return {}
+    rms = results["rms_action_diff"]
+    best = best_alpha_curves(results["reward"], "condition")
+    out = []
+    for label, (alpha, _, _) in best.items():
+        curve = rms.sel(condition=label, alpha=alpha).mean("trial").values
+        entry = {"condition": label, "alpha": alpha, "rms_action_diff_first": float(curve[0]),
+                 "rms_action_diff_last": float(curve[-1])}
+        if "x_std_initial" in results:
+            entry["x_std_initial_last"] = float(
+                np.mean(results["x_std_initial"].sel(condition=label).values[:, -1]))
+        out.append(entry)
+    return {"smoothness": out}

@@ -92,8 +92,47 @@ def fig2b(results: Results, path: Path) -> None:
     plt.close(fig)
 
 
+def fig1b(results: Results, path: Path) -> None:
+    """Fig. 1b: the proposed method against the exploration baselines, ± SE.
+
+    Left: the paper's comparison, one curve per scheme (the chain, white and coherent
+    action noise, and piecewise constant at its best n), each at its best step size
+    (highest final mean reward). Right: every condition, the extra colored and OU
+    noise rows included. Reads the ``scheme`` of each condition from the run's config.
+    """
+    reward = results["reward"]
+    curves = best_alpha_curves(reward, "condition")
+    labels = list(curves)
+    conditions = results.config.get("pg", {}).get("conditions", [])
+    scheme_of = {lab: (conditions[i]["scheme"] if i < len(conditions) else "") for i, lab in enumerate(labels)}
+    finals = {lab: curves[lab][1][-1] for lab in labels}
+    piecewise = [lab for lab in labels if scheme_of[lab] == "piecewise"]
+    best_piecewise = max(piecewise, key=lambda lab: finals[lab]) if piecewise else None
+    paper = [lab for lab in labels if scheme_of[lab] in ("chain", "white", "coherent") or lab == best_piecewise]
+    colors = _beta_colors(labels)
+    n = reward.values.shape[reward.axis("trial")]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
+    for ax, chosen, title in ((axes[0], paper, "paper's baselines (best n, best alpha)"),
+                              (axes[1], labels, "all conditions (best alpha)")):
+        for lab in chosen:
+            alpha, mean, se = curves[lab]
+            x = np.arange(1, len(mean) + 1)
+            style = "-" if scheme_of[lab] in ("chain", "piecewise") else "--"
+            ax.errorbar(x, mean, yerr=se, color=colors[lab], ls=style, capsize=2, lw=1.5,
+                        label=f"{lab} (alpha={alpha:g})")
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel("iteration")
+        ax.legend(fontsize=6.5)
+    axes[0].set_ylabel("average reward")
+    fig.suptitle(f"Fig. 1b: exploration baselines on the point mass (± SE over {n} trials)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 FIGURES: dict[str, Callable[[Results, Path], None]] = {
     "fig1a": fig1a,
+    "fig1b": fig1b,
     "fig2a": fig2a,
     "fig2b": fig2b,
 }

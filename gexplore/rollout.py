@@ -3,7 +3,9 @@
 A rollout runs ``horizon`` steps of a brax ``Env`` under the linear policy
 a_t = f(s_t)^T theta_t (Sec. 2.1; f = identity on the point mass), with theta_t drawn
 from an :class:`~gexplore.exploration.ExplorationScheme` (the beta chain of Eq. 5 by
-default). Shapes below: T = horizon, d = number of policy features.
+default). Action-space schemes (white, coherent, OU, colored noise) keep theta_t = mu
+and add their noise: a_t = f(s_t)^T mu + n_t. Shapes below: T = horizon, d = number
+of policy features.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gexplore.exploration import ExplorationScheme, beta_chain
+from gexplore.exploration import ExplorationScheme, action_offset, beta_chain
 
 
 class Episode(NamedTuple):
@@ -43,7 +45,8 @@ def rollout(
     Args:
       env: a brax ``Env`` with a scalar action (``action_size == 1``).
       key: PRNG key of the episode (initial state and exploration noise).
-      beta: coherence in [0, 1].
+      beta: coherence in [0, 1] for the beta chain; for another ``scheme``, its
+        parameter pytree (e.g. ``PiecewiseParams(n=5)``), passed to init/step as is.
       mean: (d,) mean mu of the parameter distribution.
       cov: (d, d) its covariance Sigma_theta.
       horizon: T, static.
@@ -58,6 +61,9 @@ def rollout(
         env_state, chain = carry
         f = feature_fn(env_state.obs)
         action = f @ chain.theta
+        noise = action_offset(chain)
+        if noise is not None:  # static: the state type decides
+            action = action + noise
         next_state = env.step(env_state, action[None])
         step = Episode(env_state.obs, f, action, next_state.reward, chain.theta)
         return (next_state, scheme.step(k, chain, beta, mean, cov)), step
