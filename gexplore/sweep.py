@@ -221,7 +221,7 @@ def run(cfg: Config, progress: bool = True, log=None) -> tuple[Results, dict]:
     dims = tuple(grid.axes) + ("trial", "iteration")
     arrays = {}
     for name, value in metrics.items():
-        value = np.asarray(value)  # (iterations, C, ...)
+        value = np.array(value)  # (iterations, C, ...), a writable host copy
         extra = value.shape[2:]
         value = np.moveaxis(value, 0, 1).reshape(grid.shape + (experiment.num_iterations,) + extra)
         extra_dims = tuple(f"{name}_dim{i}" for i in range(len(extra)))

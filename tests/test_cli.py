@@ -1,0 +1,40 @@
+"""``python -m gexplore.sweep`` end to end."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def run_cli(*args, cwd=ROOT):
+    return subprocess.run([sys.executable, "-m", "gexplore.sweep", *args], cwd=cwd, capture_output=True,
+                          text=True, timeout=600)
+
+
+def test_cli_small_run_writes_results_summary_and_figures(tmp_path):
+    out = tmp_path / "run"
+    proc = run_cli("--set", "trials=2", "--set", "iterations=3", "--set", "beta=[0,0.5,1]",
+                   "--set", "alpha=[0.1,0.01]", "--set", "analysis.episodes=10", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert "iteration 3/3" in proc.stderr  # visible progress
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["experiment"] == "fig1a_linear_pg"
+    assert len(summary["conditions"]) == 6
+    for name in ("results.npz", "fig1a.png", "fig2a.png", "fig2b.png", "config.toml", "provenance.json"):
+        assert (out / name).exists(), name
+
+
+def test_cli_help_lists_the_options():
+    proc = run_cli("--help")
+    assert proc.returncode == 0
+    for opt in ("--config", "--out", "--set"):
+        assert opt in proc.stdout
+
+
+def test_cli_bad_value_exits_with_an_error_naming_the_field(tmp_path):
+    proc = run_cli("--set", "beta=[1.5]", "--out", str(tmp_path / "x"))
+    assert proc.returncode == 2
+    assert "beta[0]" in proc.stderr and "[0, 1]" in proc.stderr
+    assert not (tmp_path / "x").exists()
