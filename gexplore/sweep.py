@@ -31,6 +31,7 @@ import datetime as _dt
 import json
 import os
 import platform
+import signal
 import subprocess
 import sys
 import time
@@ -155,9 +156,24 @@ _COMPILED: dict = {}
 COMPILE_COUNT = {"grid": 0}
 
 
+def grid_mesh():
+    """A 1-d ``Mesh`` named ``"grid"`` over every visible device (all hosts' devices
+    once ``jax.distributed`` is initialised), or None with a single device."""
+    devices = jax.devices()
+    if len(devices) == 1:
+        return None
+    return jax.sharding.Mesh(np.asarray(devices), ("grid",))
+
+
 def compiled_program(cfg: Config, num_cells: int, progress: bool = True):
-    """(executable, experiment, compile seconds) for this config's static part and size."""
-    key = (static_part(cfg), num_cells, progress)
+    """(executable, experiment, compile seconds) for this config's static part and size.
+
+    With several devices the cell axis of inputs and outputs is sharded over the
+    ``"grid"`` mesh axis (``NamedSharding``; jit partitions the program), so
+    ``num_cells`` must be a multiple of the device count.
+    """
+    mesh = grid_mesh()
+    key = (static_part(cfg), num_cells, progress, None if mesh is None else mesh.devices.size)
     if key in _COMPILED:
         exe, experiment = _COMPILED[key]
         return exe, experiment, 0.0
@@ -165,8 +181,16 @@ def compiled_program(cfg: Config, num_cells: int, progress: bool = True):
     dtype = jnp.float64 if cfg.x64 else jnp.float32
     keys = jax.ShapeDtypeStruct((num_cells, 2), jnp.uint32)
     hyper = {name: jax.ShapeDtypeStruct((num_cells,), dtype) for name in experiment.axes}
+    program = grid_program(experiment, progress)
+    if mesh is None:
+        jitted = jax.jit(program)
+    else:
+        P = jax.sharding.PartitionSpec
+        cells = jax.sharding.NamedSharding(mesh, P("grid"))
+        per_iteration = jax.sharding.NamedSharding(mesh, P(None, "grid"))
+        jitted = jax.jit(program, in_shardings=(cells, cells), out_shardings=per_iteration)
     start = time.perf_counter()
-    exe = jax.jit(grid_program(experiment, progress)).lower(keys, hyper).compile()
+    exe = jitted.lower(keys, hyper).compile()
     seconds = time.perf_counter() - start
     COMPILE_COUNT["grid"] += 1
     _COMPILED[key] = (exe, experiment)
@@ -176,16 +200,143 @@ def compiled_program(cfg: Config, num_cells: int, progress: bool = True):
 # ------------------------------------------------------------------------- run
 
 
+class Interrupted(RuntimeError):
+    """A sweep stopped between chunks at the caller's request; its folder resumes."""
+
+
 def _x64(cfg: Config):
     if cfg.x64 and not jax.config.jax_enable_x64:
         jax.config.update("jax_enable_x64", True)
 
 
-def run(cfg: Config, progress: bool = True, log=None) -> tuple[Results, dict]:
+def parse_bytes(text: str) -> int:
+    """``"512MiB"``, ``"4GiB"``, ``"2e9"`` -> bytes."""
+    units = {"kib": 2**10, "mib": 2**20, "gib": 2**30, "tib": 2**40, "kb": 10**3, "mb": 10**6, "gb": 10**9,
+             "tb": 10**12, "b": 1}
+    t = text.strip().lower().replace(" ", "")
+    for unit, factor in units.items():
+        if t.endswith(unit):
+            number = t[: -len(unit)]
+            break
+    else:
+        number, factor = t, 1
+    try:
+        value = float(number) * factor
+    except ValueError:
+        raise ConfigError(f"memory limit must look like 512MiB or 4GiB, got {text!r}") from None
+    if not value > 0:
+        raise ConfigError(f"memory limit must be > 0, got {text!r}")
+    return int(value)
+
+
+def program_bytes(exe) -> int | None:
+    """Device memory one call of a compiled program needs (arguments, outputs, temporaries)."""
+    try:
+        m = exe.memory_analysis()
+    except Exception:  # backends without memory analysis
+        return None
+    if m is None:
+        return None
+    return int(m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes)
+
+
+def plan_chunk_size(cfg: Config, num_cells: int, chunk_size: int | None, memory_limit: int | None,
+                    progress: bool = True) -> int:
+    """Cells per chunk: all of them, ``chunk_size``, or as many as ``memory_limit`` allows.
+
+    The memory estimate compiles the program for a probe width and scales its memory
+    analysis linearly in the cell count. The result is rounded up to a multiple of
+    the device count (sharding) and never exceeds the grid.
+    """
+    ndev = jax.device_count()
+    size = num_cells if chunk_size is None else int(chunk_size)
+    if size < 1:
+        raise ConfigError(f"chunk size must be >= 1, got {chunk_size}")
+    if memory_limit is not None:
+        probe = min(num_cells, 64)
+        probe = -(-probe // ndev) * ndev
+        exe, _, _ = compiled_program(cfg, probe, progress)
+        used = program_bytes(exe)
+        if used is not None:
+            fits = int(memory_limit // max(used / probe, 1))
+            if fits < 1:
+                raise ConfigError(f"memory limit {memory_limit} B is below one grid cell (~{used // probe} B)")
+            size = min(size, fits)
+    size = min(size, num_cells)
+    return -(-size // ndev) * ndev
+
+
+def _chunk_path(folder: Path, index: int) -> Path:
+    return folder / "chunks" / f"chunk-{index:05d}.npz"
+
+
+def _save_chunk(path: Path, metrics: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, **metrics)
+    os.replace(tmp, path)  # a kill leaves a complete chunk or none
+
+
+def _load_chunk(path: Path) -> dict:
+    with np.load(path, allow_pickle=False) as data:
+        return {k: np.array(data[k]) for k in data.files}
+
+
+def _shard_cells(mesh, tree):
+    """Host arrays with a leading cell axis -> global arrays sharded over ``"grid"``.
+
+    Built shard by shard from the host copy, so the same code serves one process or
+    several (each process supplies the shards of its own devices).
+    """
+    sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("grid"))
+    return jax.tree.map(lambda a: jax.make_array_from_callback(a.shape, sharding, lambda idx: a[idx]), tree)
+
+
+def _host(value) -> np.ndarray:
+    """A (possibly multi-process) global array as one host array."""
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        return np.array(multihost_utils.process_allgather(value, tiled=True))
+    return np.array(value)
+
+
+def maybe_initialize_distributed() -> bool:
+    """Joins a multi-host run if ``GEXPLORE_COORDINATOR`` is set.
+
+    Environment: ``GEXPLORE_COORDINATOR`` (host:port of process 0),
+    ``GEXPLORE_NUM_PROCESSES`` and ``GEXPLORE_PROCESS_ID``; passed to
+    ``jax.distributed.initialize``. Every process runs the same command; the grid is
+    sharded over the devices of all of them and process 0 writes the outputs.
+    """
+    address = os.environ.get("GEXPLORE_COORDINATOR")
+    if not address:
+        return False
+    try:
+        num = int(os.environ["GEXPLORE_NUM_PROCESSES"])
+        pid = int(os.environ["GEXPLORE_PROCESS_ID"])
+    except (KeyError, ValueError):
+        raise ConfigError("GEXPLORE_COORDINATOR needs GEXPLORE_NUM_PROCESSES and GEXPLORE_PROCESS_ID "
+                          "(integers, 0 <= id < processes)") from None
+    if not 0 <= pid < num:
+        raise ConfigError(f"GEXPLORE_PROCESS_ID must lie in [0, {num}), got {pid}")
+    jax.distributed.initialize(coordinator_address=address, num_processes=num, process_id=pid)
+    return True
+
+
+def run(cfg: Config, progress: bool = True, log=None, *, chunk_size: int | None = None,
+        memory_limit: int | None = None, folder: Path | None = None, should_stop=None,
+        on_plan=None) -> tuple[Results, dict]:
     """Runs the grid of ``cfg``; returns (labelled results, summary dict).
 
-    ``log`` (default: stderr) receives progress lines. Nothing is written to disk;
-    see :func:`write_outputs`.
+    The flattened grid runs in chunks of cells (all at once by default; ``chunk_size``
+    cells, or as many as ``memory_limit`` bytes allow), each chunk one call of the same
+    compiled program, its cell axis sharded over all devices. With ``folder``, each
+    chunk is written to ``folder/chunks`` as soon as it finishes and chunks already
+    there are loaded instead of recomputed (resume). ``should_stop()`` is asked
+    between chunks; if true, :class:`Interrupted` is raised. ``log`` (default: stderr)
+    receives progress lines; ``on_plan(chunk_size)`` is told the chunk size before the
+    first chunk runs.
     """
     cfg.validate()
     _x64(cfg)
@@ -195,33 +346,59 @@ def run(cfg: Config, progress: bool = True, log=None) -> tuple[Results, dict]:
     grid = make_grid(cfg, experiment)
     dtype = np.float64 if cfg.x64 else np.float32
     hyper_np, trial_idx = grid.flat()
-    keys = jax.vmap(lambda t: jax.random.fold_in(run_keys(cfg.seed)[0], t))(jnp.asarray(trial_idx))
-    hyper = {k: jnp.asarray(v, dtype) for k, v in hyper_np.items()}
+    keys_all = np.asarray(jax.vmap(lambda t: jax.random.fold_in(run_keys(cfg.seed)[0], t))(jnp.asarray(trial_idx)))
+    hyper_all = {k: v.astype(dtype) for k, v in hyper_np.items()}
 
+    size = plan_chunk_size(cfg, grid.size, chunk_size, memory_limit, progress)
+    num_chunks = -(-grid.size // size)
+    if on_plan is not None:
+        on_plan(size)
     if progress:
         log(f"[gexplore] {cfg.experiment}: {grid.size} cells ({' x '.join(map(str, grid.shape))}), "
-            f"{experiment.num_iterations} iterations; compiling ...")
-    exe, experiment, compile_s = compiled_program(cfg, grid.size, progress)
+            f"{experiment.num_iterations} iterations, {num_chunks} chunk(s) of {size} on "
+            f"{jax.device_count()} device(s); compiling ...")
+    exe, experiment, compile_s = compiled_program(cfg, size, progress)
+    mesh = grid_mesh()
     run_start = time.perf_counter()
+    chunk_label = ""
 
     def sink(i):
-        done = i + 1
-        log(f"[gexplore] iteration {done}/{experiment.num_iterations}  ({time.perf_counter() - run_start:.2f} s)")
+        log(f"[gexplore] {chunk_label}iteration {i + 1}/{experiment.num_iterations}  "
+            f"({time.perf_counter() - run_start:.2f} s)")
 
+    parts, computed = [], 0
     _Progress.sink = sink if progress else None
     try:
-        metrics = jax.block_until_ready(exe(keys, hyper))
+        for c in range(num_chunks):
+            lo, hi = c * size, min((c + 1) * size, grid.size)
+            path = _chunk_path(folder, c) if folder is not None else None
+            if path is not None and path.exists():
+                parts.append({k: v[:, : hi - lo] for k, v in _load_chunk(path).items()})
+                continue
+            if should_stop is not None and should_stop():
+                raise Interrupted(f"stopped before chunk {c + 1}/{num_chunks}")
+            chunk_label = f"chunk {c + 1}/{num_chunks} " if num_chunks > 1 else ""
+            pad = np.r_[np.arange(lo, hi), np.full(size - (hi - lo), lo)]
+            keys, hyper = keys_all[pad], {k: v[pad] for k, v in hyper_all.items()}
+            if mesh is not None:
+                keys, hyper = _shard_cells(mesh, (keys, hyper))
+            out = jax.block_until_ready(exe(keys, hyper))
+            metrics = {k: _host(v)[:, : hi - lo] for k, v in out.items()}  # drop the padding
+            if path is not None:
+                _save_chunk(path, metrics)
+            parts.append(metrics)
+            computed += 1
     finally:
         _Progress.sink = None
     run_s = time.perf_counter() - run_start
+    metrics = {k: np.concatenate([p[k] for p in parts], axis=1) for k in parts[0]}
 
     coords = {name: np.asarray(v) for name, v in grid.axes.items()}
     coords["trial"] = np.arange(cfg.trials)
     coords["iteration"] = np.arange(1, experiment.num_iterations + 1)
     dims = tuple(grid.axes) + ("trial", "iteration")
     arrays = {}
-    for name, value in metrics.items():
-        value = np.array(value)  # (iterations, C, ...), a writable host copy
+    for name, value in metrics.items():  # (iterations, C, ...)
         extra = value.shape[2:]
         value = np.moveaxis(value, 0, 1).reshape(grid.shape + (experiment.num_iterations,) + extra)
         extra_dims = tuple(f"{name}_dim{i}" for i in range(len(extra)))
@@ -237,6 +414,8 @@ def run(cfg: Config, progress: bool = True, log=None) -> tuple[Results, dict]:
     wall_s = time.perf_counter() - t0
     results = Results(arrays=arrays, config=cfg.to_dict(), provenance=provenance(cfg))
     summary = make_summary(cfg, results, grid, experiment, wall_s, compile_s, run_s, analysis_s)
+    summary.update(chunks=num_chunks, chunk_size=size, chunks_computed=computed,
+                   devices=jax.device_count())
     return results, summary
 
 
@@ -401,6 +580,9 @@ def print_table(summary: dict, file=sys.stdout) -> None:
               f"see 'nonfinite' in summary.json", file=file)
 
 
+MANIFEST = "manifest.json"
+
+
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(
         prog="python -m gexplore.sweep",
@@ -410,23 +592,86 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--out", type=Path, default=None, help="output folder (default: a fresh folder under runs/)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value, e.g. --set trials=5 --set beta=[0,0.5,1] --set pg.estimator=parameter")
+    p.add_argument("--chunk-size", type=int, default=None, metavar="CELLS",
+                   help="run the grid in chunks of this many cells (one compiled program for all chunks)")
+    p.add_argument("--memory-limit", default=None, metavar="BYTES",
+                   help="largest chunk whose program fits this much device memory, e.g. 2GiB")
+    p.add_argument("--resume", type=Path, default=None, metavar="DIR",
+                   help="continue an interrupted sweep in DIR from the chunks already there")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     return p.parse_args(argv)
+
+
+class _StopFlag:
+    """Set by SIGINT/SIGTERM; the sweep stops after the running chunk."""
+
+    def __init__(self):
+        self.signal = None
+
+    def __call__(self, signum, frame):
+        self.signal = signum
+        print(f"[gexplore] signal {signum}: stopping after the running chunk", file=sys.stderr, flush=True)
+
+    def __bool__(self):
+        return self.signal is not None
+
+
+def _prepare(args) -> tuple[Config, Path, int | None, int | None]:
+    if args.resume is not None:
+        if args.config is not None or args.overrides or args.out is not None:
+            raise ConfigError("--resume DIR takes its config from DIR; do not combine it with --config, --set or --out")
+        folder = args.resume
+        manifest_path = folder / MANIFEST
+        if not manifest_path.exists():
+            raise ConfigError(f"--resume: {folder} holds no {MANIFEST}; it is not a sweep folder")
+        manifest = json.loads(manifest_path.read_text())
+        cfg = load_config(folder / "config.toml")
+        return cfg, folder, manifest["chunk_size"], None
+    cfg = load_config(args.config, args.overrides)
+    memory = parse_bytes(args.memory_limit) if args.memory_limit is not None else None
+    if args.chunk_size is not None and args.chunk_size < 1:
+        raise ConfigError(f"--chunk-size must be >= 1, got {args.chunk_size}")
+    out = args.out if args.out is not None else default_out(cfg)
+    return cfg, out, args.chunk_size, memory
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
-        cfg = load_config(args.config, args.overrides)
+        maybe_initialize_distributed()
+        cfg, out, chunk_size, memory = _prepare(args)
     except ConfigError as err:
         print(f"config error: {err}", file=sys.stderr)
         return 2
-    out = args.out if args.out is not None else default_out(cfg)
-    results, summary = run(cfg, progress=not args.quiet)
-    write_outputs(cfg, results, summary, out)
-    print_table(summary)
-    print(f"wrote {out}")
+    writer = jax.process_index() == 0
+    if writer and args.resume is None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "config.toml").write_text(config_to_toml(cfg.to_dict()))
+    stop = _StopFlag()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, stop)
+    try:
+        results, summary = run(cfg, progress=not args.quiet, chunk_size=chunk_size, memory_limit=memory,
+                               folder=out if writer else None, should_stop=lambda: bool(stop),
+                               log=None, on_plan=(lambda size: _write_manifest(out, cfg, size)) if writer else None)
+    except Interrupted as err:
+        print(f"[gexplore] {err}; resume with: python -m gexplore.sweep --resume {out}", file=sys.stderr)
+        return 130
+    except ConfigError as err:
+        print(f"config error: {err}", file=sys.stderr)
+        return 2
+    if writer:
+        write_outputs(cfg, results, summary, out)
+        print_table(summary)
+        print(f"wrote {out}")
     return 0
+
+
+def _write_manifest(out: Path, cfg: Config, chunk_size: int) -> None:
+    path = out / MANIFEST
+    if path.exists():
+        return
+    _write_json(path, {"experiment": cfg.experiment, "chunk_size": chunk_size, "devices": jax.device_count()})
 
 
 if __name__ == "__main__":

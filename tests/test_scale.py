@@ -1,0 +1,122 @@
+"""Sweeps past one device and one call: sharding, chunking, resume after interruption."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gexplore import sweep
+from gexplore.config import ConfigError, make_config
+from gexplore.results import load_results
+
+ROOT = Path(__file__).resolve().parent.parent
+SMALL = dict(trials=2, iterations=3, episodes=3, horizon=10, figures=[], beta=[0.0, 0.5, 1.0], alpha=[0.1, 0.01])
+
+
+def small(**kw):
+    return make_config(**{**SMALL, **kw})
+
+
+def cli(*args, env=None, **kw):
+    return subprocess.run([sys.executable, "-m", "gexplore.sweep", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=600, env={**os.environ, **(env or {})}, **kw)
+
+
+def test_chunks_reuse_one_compiled_program():
+    before = sweep.COMPILE_COUNT["grid"]
+    _, summary = sweep.run(small(), progress=False, chunk_size=4)
+    assert summary["chunks"] == 3  # 12 cells in chunks of 4
+    assert sweep.COMPILE_COUNT["grid"] == before + 1
+
+
+def test_chunked_results_equal_an_unchunked_run():
+    whole, _ = sweep.run(small(), progress=False)
+    parts, _ = sweep.run(small(), progress=False, chunk_size=5)  # last chunk padded
+    np.testing.assert_allclose(parts["reward"].values, whole["reward"].values, rtol=1e-5, atol=1e-5)
+
+
+def test_each_chunk_is_on_disk_as_soon_as_it_finishes(tmp_path):
+    calls = []
+
+    def stop_after_two():
+        calls.append(len(list((tmp_path / "chunks").glob("chunk-*.npz"))) if (tmp_path / "chunks").exists() else 0)
+        return calls[-1] >= 2
+
+    with pytest.raises(sweep.Interrupted):
+        sweep.run(small(), progress=False, chunk_size=4, folder=tmp_path, should_stop=stop_after_two)
+    assert sorted(p.name for p in (tmp_path / "chunks").iterdir()) == ["chunk-00000.npz", "chunk-00001.npz"]
+
+
+def test_resume_recomputes_nothing_that_finished_and_matches_an_uninterrupted_run(tmp_path):
+    full, _ = sweep.run(small(), progress=False, chunk_size=4)
+    with pytest.raises(sweep.Interrupted):
+        sweep.run(small(), progress=False, chunk_size=4, folder=tmp_path,
+                  should_stop=lambda: (tmp_path / "chunks" / "chunk-00000.npz").exists())
+    resumed, summary = sweep.run(small(), progress=False, chunk_size=4, folder=tmp_path)
+    assert summary["chunks_computed"] == 2
+    np.testing.assert_array_equal(resumed["reward"].values, full["reward"].values)
+
+
+def test_memory_limit_picks_a_chunk_that_fits():
+    exe, _, _ = sweep.compiled_program(small(), 12, False)
+    per_cell = sweep.program_bytes(exe) / 12
+    size = sweep.plan_chunk_size(small(), 12, None, int(per_cell * 6), progress=False)
+    assert 1 <= size < 12
+
+
+def test_memory_limit_below_one_cell_is_an_error():
+    with pytest.raises(ConfigError, match="memory limit"):
+        sweep.plan_chunk_size(small(), 12, None, 10, progress=False)
+
+
+def test_memory_limit_text_is_parsed_and_bad_text_is_named():
+    assert sweep.parse_bytes("2GiB") == 2 * 2**30
+    assert sweep.parse_bytes("512MiB") == 512 * 2**20
+    with pytest.raises(ConfigError, match="memory limit"):
+        sweep.parse_bytes("lots")
+
+
+def test_sharded_over_four_devices_equals_one_device(tmp_path):
+    args = ["--quiet", "--set", "trials=3", "--set", "iterations=3", "--set", "beta=[0,0.5,1]",
+            "--set", "alpha=[0.1,0.01]", "--set", "figures=[]"]
+    one = cli(*args, "--out", str(tmp_path / "one"))
+    four = cli(*args, "--out", str(tmp_path / "four"), env={"XLA_FLAGS": "--xla_force_host_platform_device_count=4"})
+    assert one.returncode == 0 and four.returncode == 0, four.stderr
+    s4 = json.loads((tmp_path / "four" / "summary.json").read_text())
+    assert s4["devices"] == 4 and s4["chunk_size"] == 20  # 18 cells padded to a multiple of 4
+    np.testing.assert_allclose(load_results(tmp_path / "four")["reward"].values,
+                               load_results(tmp_path / "one")["reward"].values, rtol=1e-5, atol=1e-5)
+
+
+def test_sigterm_stops_after_a_chunk_and_resume_gives_the_same_bits(tmp_path):
+    args = ["--quiet", "--set", "trials=4", "--set", "iterations=15", "--set", "figures=[]", "--chunk-size", "4"]
+    full = cli(*args, "--out", str(tmp_path / "full"))
+    assert full.returncode == 0, full.stderr
+    run = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "gexplore.sweep", *args, "--out", str(run)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while time.time() < deadline and not list(run.glob("chunks/chunk-*.npz")):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, err
+    assert "--resume" in err
+    done = len(list((run / "chunks").glob("chunk-*.npz")))
+    assert 1 <= done < 30  # 120 cells in chunks of 4
+    resumed = cli("--quiet", "--resume", str(run))
+    assert resumed.returncode == 0, resumed.stderr
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["chunks_computed"] == 30 - done
+    np.testing.assert_array_equal(load_results(run)["reward"].values, load_results(tmp_path / "full")["reward"].values)
+
+
+def test_resume_of_a_folder_without_a_sweep_is_a_named_error(tmp_path):
+    proc = cli("--resume", str(tmp_path))
+    assert proc.returncode == 2 and "manifest.json" in proc.stderr
