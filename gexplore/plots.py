@@ -130,7 +130,38 @@ def fig1b(results: Results, path: Path) -> None:
     plt.close(fig)
 
 
+def landscape(results: Results, path: Path) -> None:
+    """Final and mean-over-iterations reward against beta (best alpha per beta, ± SE)."""
+    curves = best_alpha_curves(results["reward"])
+    reward = results["reward"]
+    betas = np.asarray(sorted(curves))
+    final, final_se, auc, auc_se = [], [], [], []
+    for beta in betas:
+        alpha, _, _ = curves[float(beta)]
+        per = reward.sel(beta=float(beta))
+        if alpha is not None:
+            per = per.sel(alpha=alpha)
+        v = per.values  # (trial, iteration)
+        n = v.shape[0]
+        final.append(v[:, -1].mean())
+        final_se.append(v[:, -1].std(ddof=1) / np.sqrt(n) if n > 1 else 0.0)
+        auc.append(v.mean(axis=1).mean())
+        auc_se.append(v.mean(axis=1).std(ddof=1) / np.sqrt(n) if n > 1 else 0.0)
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    ax.errorbar(betas, final, yerr=final_se, marker="o", ms=3, capsize=2, label="final iteration")
+    ax.errorbar(betas, auc, yerr=auc_se, marker="s", ms=3, capsize=2, label="mean over iterations")
+    ax.set_xlabel("coherence beta")
+    ax.set_ylabel("average reward (best step size per beta)")
+    n = reward.values.shape[reward.axis("trial")]
+    ax.set_title(f"Reward landscape over beta (± SE over {n} trials)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 FIGURES: dict[str, Callable[[Results, Path], None]] = {
+    "landscape": landscape,
     "fig1a": fig1a,
     "fig1b": fig1b,
     "fig2a": fig2a,
