@@ -86,7 +86,9 @@ from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
+import scipy.linalg
 
 from gexplore import exploration as ex
 from gexplore.experiment import Experiment
@@ -106,8 +108,10 @@ SCHEME_FIELDS: dict[str, tuple[str, ...]] = {
     "ou": ("noise_std", "reversion_rate"),
 }
 SCHEMES = tuple(SCHEME_FIELDS)
+# every parameter field of a condition -> its symbol in default labels
 _LABEL_SYMBOLS = {"beta": "beta", "n": "n", "noise_std": "sigma", "color_exponent": "c",
                   "reversion_rate": "kappa"}
+_PARAMETER_FIELDS = tuple(_LABEL_SYMBOLS)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,7 +147,7 @@ class Condition:
         if self.scheme not in SCHEMES:
             raise ValueError(f"{prefix}.scheme must be one of {SCHEMES}, got {self.scheme!r}")
         allowed = SCHEME_FIELDS[self.scheme]
-        for name in _LABEL_SYMBOLS:
+        for name in _PARAMETER_FIELDS:
             value = getattr(self, name)
             if value is not None and name not in allowed:
                 raise ValueError(f"{prefix}.{name} does not apply to scheme {self.scheme!r} "
@@ -268,6 +272,17 @@ def prefix_scores_from_cholesky(features: jax.Array, actions: jax.Array, mean: j
     return z[:, None] * G
 
 
+def prefix_scores_whitened(features: jax.Array, actions: jax.Array, mean: jax.Array,
+                           whitener: jax.Array) -> jax.Array:
+    """:func:`prefix_scores_gaussian` given W = L^{-1} (T, T), the inverse of the lower
+    Cholesky factor of Sigma_a: z = W (a - S mu), G = W S, g_j = z_j G_j. Matrix
+    products only, for a Sigma_a that is a constant of the run (see
+    :func:`noise_whitener`)."""
+    z = whitener @ (actions - features @ mean)
+    G = whitener @ features
+    return z[:, None] * G
+
+
 class _KalmanCarry(NamedTuple):
     m: jax.Array  # (d,) predicted mean of theta_t given a_0..a_{t-1}
     P: jax.Array  # (d, d) its covariance
@@ -324,16 +339,25 @@ def prefix_scores_kalman(features, actions, mean, cov, beta) -> jax.Array:
     return kalman_filter(features, actions, mean, cov, beta)[0]
 
 
-def prefix_scores_parameter(thetas: jax.Array, mean: jax.Array, cov: jax.Array, beta: jax.Array) -> jax.Array:
+def prefix_scores_parameter(thetas: jax.Array, mean: jax.Array, cov: jax.Array, beta: jax.Array,
+                            precision: jax.Array | None = None) -> jax.Array:
     """Increments (T, d) of grad_mu log p(theta_0..theta_t) (notes §2).
 
     g_0 = Sigma^{-1}(theta_0 - mu); g_j = Sigma^{-1}(theta_j - (1-beta) theta_{j-1}
-    - beta mu) / (2 - beta). At beta = 0 only g_0 is non-zero: PEPG.
+    - beta mu) / (2 - beta). At beta = 0 only g_0 is non-zero: PEPG. ``precision``
+    (d, d), if given, is Sigma^{-1} and replaces the solve with ``cov``.
     """
     beta = jnp.asarray(beta, thetas.dtype)
     innov = thetas[1:] - (1.0 - beta) * thetas[:-1] - beta * mean
     raw = jnp.concatenate([(thetas[0] - mean)[None], innov / (2.0 - beta)], axis=0)
-    return jnp.linalg.solve(cov, raw.T).T
+    return _times_precision(raw, cov, precision)
+
+
+def _times_precision(raw: jax.Array, cov: jax.Array, precision: jax.Array | None) -> jax.Array:
+    """Rows of ``raw`` (T, d) times Sigma^{-1}: a solve, or a product with ``precision``."""
+    if precision is None:
+        return jnp.linalg.solve(cov, raw.T).T
+    return raw @ precision
 
 
 def gpomdp_scores(features: jax.Array, actions: jax.Array, mean: jax.Array, cov: jax.Array) -> jax.Array:
@@ -368,19 +392,21 @@ def prefix_scores_ar1(features: jax.Array, actions: jax.Array, mean: jax.Array, 
     return (innov / innov_var)[:, None] * ds
 
 
-def prefix_scores_piecewise(thetas: jax.Array, mean: jax.Array, cov: jax.Array, n: jax.Array) -> jax.Array:
+def prefix_scores_piecewise(thetas: jax.Array, mean: jax.Array, cov: jax.Array, n: jax.Array,
+                            precision: jax.Array | None = None) -> jax.Array:
     """Block parameter-path (PEPG per block) increments (T, d), piecewise constant.
 
     ``thetas`` (T, d) the parameters in force, ``n`` the block length. The blocks'
     draws theta_b ~ N(mu, Sigma_theta) are independent, so
     grad_mu log p(theta_0..theta_t) = sum over blocks started by t of
     Sigma_theta^{-1}(theta_b - mu): g_j = Sigma_theta^{-1}(theta_j - mu) at j = 0, n,
-    2n, ... and 0 elsewhere. n >= T gives PEPG (:func:`pepg_scores`).
+    2n, ... and 0 elsewhere. n >= T gives PEPG (:func:`pepg_scores`). ``precision``
+    as in :func:`prefix_scores_parameter`.
     """
     T = thetas.shape[0]
     start = jnp.mod(jnp.arange(T), jnp.asarray(n).astype(jnp.int32)) == 0
     raw = jnp.where(start[:, None], thetas - mean, 0.0)
-    return jnp.linalg.solve(cov, raw.T).T
+    return _times_precision(raw, cov, precision)
 
 
 def action_covariance(scheme: str, params, features: jax.Array, cov: jax.Array) -> jax.Array:
@@ -405,27 +431,50 @@ def action_covariance(scheme: str, params, features: jax.Array, cov: jax.Array) 
     raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
 
 
+def noise_whitener(scheme: str, values: dict, num_steps: int, dt: float | None = None) -> np.ndarray:
+    """W = chol(Sigma_a)^{-1} (T, T), float64, of an action-noise scheme's covariance,
+    from its ``Condition.values`` (``dt``: the env step, for OU). Computed on the host
+    once per run: Sigma_a depends on the scheme's parameters only."""
+    params = scheme_params(scheme, values, jnp.float32, dt)
+    features = jnp.zeros((num_steps, 1), jnp.float32)
+    sigma = np.asarray(action_covariance(scheme, params, features, jnp.eye(1)), np.float64)
+    chol = np.linalg.cholesky(sigma)
+    return scipy.linalg.solve_triangular(chol, np.eye(num_steps), lower=True)
+
+
 def scheme_scores(
     scheme: str, episodes: Episode, mean: jax.Array, cov: jax.Array, params,
-    estimator: str = "action", beta_switch: float = 1e-6,
+    estimator: str = "action", beta_switch: float = 1e-6, *,
+    precision: jax.Array | None = None, whitener: jax.Array | None = None,
 ) -> jax.Array:
     """Prefix-score increments (E, T, d) of a batch of episodes under ``scheme``.
 
     ``episodes`` holds arrays with a leading (E,) axis; ``params`` is the scheme's
     parameter NamedTuple (the chain: beta). The form per scheme is in the module
     docstring; ``estimator``/``beta_switch`` matter for the chain and piecewise only.
+
+    Optional constants computed outside the program: ``precision`` (d, d) =
+    Sigma_theta^{-1} for the parameter-path forms, ``whitener`` (T, T) = chol(Sigma_a)^{-1}
+    for colored noise (:func:`noise_whitener`). Without them the linear algebra runs
+    in the program (a solve; a Cholesky factorisation and triangular solves). The
+    condition grid passes them: on XLA's CPU backend, batched LAPACK calls in branches
+    that run concurrently can wait on each other's thread-pool work forever (seen
+    with jax 0.10.2 on 2 cores), and a switch over schemes has such branches.
     """
     per_episode = lambda fn: jax.vmap(fn)(episodes)
     dtype = episodes.features.dtype
     if scheme == "chain":
-        return per_episode(lambda ep: episode_scores(ep, mean, cov, params, estimator, beta_switch))
+        return per_episode(lambda ep: episode_scores(ep, mean, cov, params, estimator, beta_switch,
+                                                     precision=precision))
     if scheme == "piecewise":
-        block = per_episode(lambda ep: prefix_scores_piecewise(ep.thetas, mean, cov, params.n))
+        block = per_episode(lambda ep: prefix_scores_piecewise(ep.thetas, mean, cov, params.n, precision))
         if estimator == "parameter":
             return block
         single = per_episode(lambda ep: gpomdp_scores(ep.features, ep.actions, mean, cov))
         return jnp.where(jnp.asarray(params.n).astype(jnp.int32) == 1, single, block)
     if scheme == "colored":
+        if whitener is not None:
+            return per_episode(lambda ep: prefix_scores_whitened(ep.features, ep.actions, mean, whitener))
         K = ex.colored_correlation(params.color_exponent, episodes.actions.shape[-1]).astype(dtype)
         chol = jnp.linalg.cholesky(jnp.asarray(params.noise_std, dtype) ** 2 * K)
         return per_episode(lambda ep: prefix_scores_from_cholesky(ep.features, ep.actions, mean, chol))
@@ -437,7 +486,7 @@ def scheme_scores(
     raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
 
 
-def uses_parameter_scores(scheme: str, params, estimator: str = "action", beta_switch: float = 1e-3) -> jax.Array:
+def uses_parameter_scores(scheme: str, params, estimator: str = "action", beta_switch: float = 1e-6) -> jax.Array:
     """() bool: whether :func:`scheme_scores` used a parameter-path form (chain below
     ``beta_switch`` or with the parameter estimator; piecewise with n >= 2 or the
     parameter estimator); never for action noise."""
@@ -458,10 +507,12 @@ def returns_to_go(rewards: jax.Array, baseline: jax.Array) -> jax.Array:
 
 
 def episode_scores(
-    episode: Episode, mean: jax.Array, cov: jax.Array, beta: jax.Array, estimator: str, beta_switch: float
+    episode: Episode, mean: jax.Array, cov: jax.Array, beta: jax.Array, estimator: str, beta_switch: float,
+    precision: jax.Array | None = None,
 ) -> jax.Array:
-    """Prefix-score increments (T, d) of one episode under the chosen estimator."""
-    param = prefix_scores_parameter(episode.thetas, mean, cov, beta)
+    """Prefix-score increments (T, d) of one episode under the chosen estimator
+    (``precision``: optional Sigma_theta^{-1}, see :func:`prefix_scores_parameter`)."""
+    param = prefix_scores_parameter(episode.thetas, mean, cov, beta, precision)
     if estimator == "parameter":
         return param
     action = prefix_scores_kalman(episode.features, episode.actions, mean, cov, beta)
@@ -563,9 +614,11 @@ class ConditionSet(NamedTuple):
     labels: (C,) condition labels. kinds: the distinct schemes, in order of first use.
     scheme: :func:`~gexplore.exploration.switch_scheme` over them. params(c): the
     :class:`~gexplore.exploration.SwitchParams` of condition index c (a traced int32),
-    selected from constant per-condition tables. scores(episodes, mean, cov, params):
-    (E, T, d) prefix scores of the active scheme (:func:`scheme_scores`).
-    used_parameter(params): () bool, as :func:`uses_parameter_scores`.
+    selected from constant per-condition tables. scores(episodes, mean, c): (E, T, d)
+    prefix scores of condition c's scheme (:func:`scheme_scores`) with the covariance
+    Sigma_theta given to :func:`condition_set`. used_parameter(c): () bool, as
+    :func:`uses_parameter_scores`. The constant linear algebra (Sigma_theta^{-1}, the
+    colored noise's whitening factors) is done on the host when the set is built.
     """
 
     labels: tuple[str, ...]
@@ -576,8 +629,9 @@ class ConditionSet(NamedTuple):
     used_parameter: Callable
 
 
-def condition_set(cfg, dtype=jnp.float32) -> ConditionSet:
-    """Builds the :class:`ConditionSet` of ``cfg.pg.conditions`` (non-empty)."""
+def condition_set(cfg, cov: jax.Array, dtype=jnp.float32) -> ConditionSet:
+    """Builds the :class:`ConditionSet` of ``cfg.pg.conditions`` (non-empty) for the
+    parameter covariance ``cov`` Sigma_theta (d, d), a concrete array."""
     pg = cfg.pg
     conditions = pg.conditions
     kinds = tuple(dict.fromkeys(c.scheme for c in conditions))
@@ -590,19 +644,28 @@ def condition_set(cfg, dtype=jnp.float32) -> ConditionSet:
                 for c in conditions]
         tables.append(jax.tree.map(lambda *xs: jnp.stack(xs), *rows))
     tables = tuple(tables)
+    precision = jnp.asarray(np.linalg.inv(np.asarray(cov, np.float64)), dtype)
+    whiteners = None
+    if "colored" in kinds:  # (C, T, T); identity in the rows of other schemes
+        whiteners = jnp.asarray(np.stack([
+            noise_whitener("colored", c.values(pg.action_noise_std), cfg.horizon, dt) if c.scheme == "colored"
+            else np.eye(cfg.horizon) for c in conditions]), dtype)
 
     def params(c) -> ex.SwitchParams:
         return ex.SwitchParams(index=index[c], params=tuple(jax.tree.map(lambda a: a[c], t) for t in tables))
 
-    def scores(episodes, mean, cov, sp: ex.SwitchParams):
+    def scores(episodes, mean, c):
+        sp = params(c)
+        whitener = None if whiteners is None else whiteners[c]
         branches = [
             (lambda i: lambda: scheme_scores(kinds[i], episodes, mean, cov, sp.params[i], pg.estimator,
-                                             pg.beta_switch))(i)
+                                             pg.beta_switch, precision=precision, whitener=whitener))(i)
             for i in range(len(kinds))
         ]
         return jax.lax.switch(sp.index, branches)
 
-    def used_parameter(sp: ex.SwitchParams):
+    def used_parameter(c):
+        sp = params(c)
         flags = [uses_parameter_scores(k, sp.params[i], pg.estimator, pg.beta_switch) for i, k in enumerate(kinds)]
         return jnp.stack(flags)[sp.index]
 
@@ -678,17 +741,18 @@ def make_experiment(cfg) -> Experiment:
 
 
 def _condition_experiment(cfg, env, init, cov, dtype) -> Experiment:
-    conds = condition_set(cfg, dtype)
+    conds = condition_set(cfg, cov, dtype)
     pg = cfg.pg
 
     def iteration(state: PGState, hyper):
-        params = conds.params(_condition_index(hyper))
+        c = _condition_index(hyper)
+        params = conds.params(c)
         key, sample_key = jax.random.split(state.key)
         keys = jax.random.split(sample_key, cfg.episodes)
         episodes = jax.vmap(
             lambda k: rollout(env, k, params, state.mean, cov, cfg.horizon, scheme=conds.scheme))(keys)
-        grad = gradient_from_scores(conds.scores(episodes, state.mean, cov, params), episodes.rewards)
-        return _update(state, key, episodes, grad, conds.used_parameter(params), hyper, dtype)
+        grad = gradient_from_scores(conds.scores(episodes, state.mean, c), episodes.rewards)
+        return _update(state, key, episodes, grad, conds.used_parameter(c), hyper, dtype)
 
     def condition_fields(index: dict) -> dict:
         cond = pg.conditions[index["condition"]]
@@ -726,7 +790,8 @@ def analysis(cfg, key: jax.Array) -> dict:
     ``x_std_initial`` (beta, trial, step): standard deviation over
     ``cfg.analysis.episodes`` episodes of the position x_t, per beta and trial;
     ``x_examples`` (beta, path, step): ``cfg.analysis.example_paths`` trajectories of x
-    for each of ``cfg.analysis.example_betas``. Trial k uses fold_in(key, k).
+    for each of ``cfg.analysis.example_betas``. Trial k uses fold_in(key, k). Computed
+    only when the config asks for ``fig2a`` or ``fig2b`` (one extra small program).
     """
     import numpy as np
 
@@ -734,24 +799,26 @@ def analysis(cfg, key: jax.Array) -> dict:
 
     if cfg.pg.conditions:
         return _condition_analysis(cfg, key)
+    if not {"fig2a", "fig2b"} & set(cfg.figures):
+        return {}
     dtype = np.float64 if cfg.x64 else np.float32
-    betas = jnp.asarray(cfg.beta, dtype)
     trial_keys = jax.vmap(lambda t: jax.random.fold_in(key, t))(jnp.arange(cfg.trials))
+    example_key = jax.random.fold_in(key, cfg.trials)
 
     @jax.jit
-    def spread(betas, trial_keys):
+    def program(betas, example_betas):
         per = lambda b, k: jnp.std(initial_policy_positions(cfg, k, b, cfg.analysis.episodes), axis=0)
-        return jax.vmap(lambda b: jax.vmap(lambda k: per(b, k))(trial_keys))(betas)
+        spread = jax.vmap(lambda b: jax.vmap(lambda k: per(b, k))(trial_keys))(betas)
+        examples = jax.vmap(lambda b: initial_policy_positions(cfg, example_key, b, cfg.analysis.example_paths))(
+            example_betas)
+        return spread, examples
 
-    example_betas = jnp.asarray(cfg.analysis.example_betas, dtype)
-    example_key = jax.random.fold_in(key, cfg.trials)
-    examples = jax.jit(jax.vmap(lambda b: initial_policy_positions(cfg, example_key, b, cfg.analysis.example_paths)))(
-        example_betas)
+    spread, examples = program(jnp.asarray(cfg.beta, dtype), jnp.asarray(cfg.analysis.example_betas, dtype))
     steps = np.arange(cfg.horizon)
     return {
-        "x_std_initial": LabelledArray(np.asarray(spread(betas, trial_keys)), ("beta", "trial", "step"),
+        "x_std_initial": LabelledArray(np.array(spread), ("beta", "trial", "step"),
                                        {"beta": np.asarray(cfg.beta), "trial": np.arange(cfg.trials), "step": steps}),
-        "x_examples": LabelledArray(np.asarray(examples), ("beta", "path", "step"),
+        "x_examples": LabelledArray(np.array(examples), ("beta", "path", "step"),
                                     {"beta": np.asarray(cfg.analysis.example_betas),
                                      "path": np.arange(cfg.analysis.example_paths), "step": steps}),
     }
@@ -766,9 +833,9 @@ def _condition_analysis(cfg, key: jax.Array) -> dict:
     env = make_env(cfg)
     dtype = jnp.float64 if cfg.x64 else jnp.float32
     d = env.observation_size
-    conds = condition_set(cfg, dtype)
     mean = jnp.full((d,), cfg.pg.mean_init, dtype)
     cov = (cfg.pg.param_std**2) * jnp.eye(d, dtype=dtype)
+    conds = condition_set(cfg, cov, dtype)
     trial_keys = jax.vmap(lambda t: jax.random.fold_in(key, t))(jnp.arange(cfg.trials))
 
     def per(c, k):

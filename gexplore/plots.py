@@ -109,7 +109,8 @@ def fig1b(results: Results, path: Path) -> None:
     piecewise = [lab for lab in labels if scheme_of[lab] == "piecewise"]
     best_piecewise = max(piecewise, key=lambda lab: finals[lab]) if piecewise else None
     paper = [lab for lab in labels if scheme_of[lab] in ("chain", "white", "coherent") or lab == best_piecewise]
-    colors = _beta_colors(labels)
+    palette = plt.get_cmap("tab10")  # qualitative: conditions are categories, not a scale
+    colors = {lab: palette(i % 10) for i, lab in enumerate(labels)}
     n = reward.values.shape[reward.axis("trial")]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
     for ax, chosen, title in ((axes[0], paper, "paper's baselines (best n, best alpha)"),
