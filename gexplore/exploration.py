@@ -68,9 +68,12 @@ class ChainState(NamedTuple):
 class ExplorationScheme(NamedTuple):
     """An exploration process with an optax-like pair of pure functions.
 
-    ``init(key, beta, mean, cov) -> state`` draws the state of step 0; ``step(key,
-    state, beta, mean, cov) -> state`` draws step t+1 given step t. ``mean`` is (dim,),
-    ``cov`` is (dim, dim) and positive definite. For the beta chain ``beta`` is the
+    ``init(key, beta, mean, scale_tril) -> state`` draws the state of step 0;
+    ``step(key, state, beta, mean, scale_tril) -> state`` draws step t+1 given step t.
+    ``mean`` is (dim,); ``scale_tril`` (dim, dim) is the lower Cholesky factor L of the
+    parameter covariance Sigma = L L^T, factorised once by the caller (:func:`sample_path`,
+    :func:`gexplore.rollout.rollout`) so that no factorisation runs inside the time
+    loop. For the beta chain ``beta`` is the
     scalar coherence in [0, 1]; for the other schemes this argument holds the scheme's
     parameter NamedTuple (e.g. :class:`PiecewiseParams`). Every state has ``theta``
     (dim,), the parameters in force at that step; action-space schemes also carry
@@ -95,25 +98,21 @@ def check_beta(beta, name: str = "beta") -> None:
         raise ValueError(f"{name} must lie in [0, 1] (coherence of Eq. 5), got {values.tolist()}")
 
 
-def _chol(cov: jax.Array) -> jax.Array:
-    return jnp.linalg.cholesky(cov)
-
-
-def chain_init(key: jax.Array, beta: jax.Array, mean: jax.Array, cov: jax.Array) -> ChainState:
-    """theta_0 ~ N(mean, cov). ``beta`` is unused but kept for a uniform signature."""
+def chain_init(key: jax.Array, beta: jax.Array, mean: jax.Array, scale_tril: jax.Array) -> ChainState:
+    """theta_0 ~ N(mean, L L^T). ``beta`` is unused but kept for a uniform signature."""
     del beta
     eps = jax.random.normal(key, mean.shape, mean.dtype)
-    return ChainState(theta=mean + _chol(cov) @ eps)
+    return ChainState(theta=mean + scale_tril @ eps)
 
 
 def chain_step(
-    key: jax.Array, state: ChainState, beta: jax.Array, mean: jax.Array, cov: jax.Array
+    key: jax.Array, state: ChainState, beta: jax.Array, mean: jax.Array, scale_tril: jax.Array
 ) -> ChainState:
     """One transition of Eq. 5: theta' = (1-b) theta + b mu + sqrt(2b - b^2) L eps."""
     beta = jnp.asarray(beta, mean.dtype)
     eps = jax.random.normal(key, mean.shape, mean.dtype)
     scale = jnp.sqrt(jnp.maximum(2.0 * beta - beta**2, 0.0))
-    theta = (1.0 - beta) * state.theta + beta * mean + scale * (_chol(cov) @ eps)
+    theta = (1.0 - beta) * state.theta + beta * mean + scale * (scale_tril @ eps)
     return ChainState(theta=theta)
 
 
@@ -141,10 +140,11 @@ def sample_path(
     chex.assert_rank(mean, 1)
     chex.assert_shape(cov, (mean.shape[0], mean.shape[0]))
     init_key, step_key = jax.random.split(key)
-    state = chain_init(init_key, beta, mean, cov)
+    scale_tril = jnp.linalg.cholesky(cov)
+    state = chain_init(init_key, beta, mean, scale_tril)
 
     def body(state, k):
-        return chain_step(k, state, beta, mean, cov), state.theta
+        return chain_step(k, state, beta, mean, scale_tril), state.theta
 
     _, path = jax.lax.scan(body, state, jax.random.split(step_key, num_steps))
     return path
@@ -284,19 +284,19 @@ def _check_noise_std(params) -> None:
 # ---------------------------------------------------------------- white noise
 
 
-def white_init(key: jax.Array, params: WhiteNoiseParams, mean: jax.Array, cov: jax.Array) -> NoiseState:
-    """n_0 ~ N(0, sigma^2); theta = mu. ``cov`` is unused (uniform signature)."""
-    del cov
+def white_init(key: jax.Array, params: WhiteNoiseParams, mean: jax.Array, scale_tril: jax.Array) -> NoiseState:
+    """n_0 ~ N(0, sigma^2); theta = mu. ``scale_tril`` is unused (uniform signature)."""
+    del scale_tril
     _check_noise_std(params)
     std = jnp.asarray(params.noise_std, mean.dtype)
     return NoiseState(theta=mean, noise=std * jax.random.normal(key, (), mean.dtype))
 
 
 def white_step(key: jax.Array, state: NoiseState, params: WhiteNoiseParams, mean: jax.Array,
-               cov: jax.Array) -> NoiseState:
+               scale_tril: jax.Array) -> NoiseState:
     """A fresh n_{t+1} ~ N(0, sigma^2), independent of n_t."""
     del state
-    return white_init(key, params, mean, cov)
+    return white_init(key, params, mean, scale_tril)
 
 
 white_noise = ExplorationScheme(init=white_init, step=white_step)
@@ -310,9 +310,9 @@ def _ar1_next(key, noise, keep, fresh_var, std):
     return keep * noise + jnp.sqrt(jnp.maximum(fresh_var, 0.0)) * std * eps
 
 
-def coherent_init(key: jax.Array, params: CoherentNoiseParams, mean: jax.Array, cov: jax.Array) -> NoiseState:
+def coherent_init(key: jax.Array, params: CoherentNoiseParams, mean: jax.Array, scale_tril: jax.Array) -> NoiseState:
     """n_0 ~ N(0, sigma^2), the stationary distribution of the AR(1); theta = mu."""
-    del cov
+    del scale_tril
     _check_noise_std(params)
     check_range(params.beta, "beta (coherence of the action noise)", 0.0, 1.0, low_open=True)
     std = jnp.asarray(params.noise_std, mean.dtype)
@@ -320,9 +320,9 @@ def coherent_init(key: jax.Array, params: CoherentNoiseParams, mean: jax.Array, 
 
 
 def coherent_step(key: jax.Array, state: NoiseState, params: CoherentNoiseParams, mean: jax.Array,
-                  cov: jax.Array) -> NoiseState:
+                  scale_tril: jax.Array) -> NoiseState:
     """n_{t+1} = (1-beta) n_t + sqrt(2 beta - beta^2) sigma eps: Eq. 5 on the noise."""
-    del cov
+    del scale_tril
     beta = jnp.asarray(params.beta, mean.dtype)
     std = jnp.asarray(params.noise_std, mean.dtype)
     return NoiseState(theta=mean, noise=_ar1_next(key, state.noise, 1.0 - beta, 2.0 * beta - beta**2, std))
@@ -336,9 +336,9 @@ def ou_correlation_per_step(params: OUParams) -> jax.Array:
     return jnp.exp(-jnp.asarray(params.reversion_rate) * jnp.asarray(params.dt))
 
 
-def ou_init(key: jax.Array, params: OUParams, mean: jax.Array, cov: jax.Array) -> NoiseState:
+def ou_init(key: jax.Array, params: OUParams, mean: jax.Array, scale_tril: jax.Array) -> NoiseState:
     """n_0 ~ N(0, sigma^2): the OU process's stationary law, not a reset to 0."""
-    del cov
+    del scale_tril
     _check_noise_std(params)
     check_range(params.reversion_rate, "reversion_rate (OU kappa, 1/s)", 0.0, low_open=True)
     check_range(params.dt, "dt (OU time step, s)", 0.0, low_open=True)
@@ -346,10 +346,10 @@ def ou_init(key: jax.Array, params: OUParams, mean: jax.Array, cov: jax.Array) -
     return NoiseState(theta=mean, noise=std * jax.random.normal(key, (), mean.dtype))
 
 
-def ou_step(key: jax.Array, state: NoiseState, params: OUParams, mean: jax.Array, cov: jax.Array) -> NoiseState:
+def ou_step(key: jax.Array, state: NoiseState, params: OUParams, mean: jax.Array, scale_tril: jax.Array) -> NoiseState:
     """Exact transition of dn = -kappa n dt + sigma sqrt(2 kappa) dW over one step:
     n' = rho n + sqrt(1 - rho^2) sigma eps, rho = exp(-kappa dt)."""
-    del cov
+    del scale_tril
     std = jnp.asarray(params.noise_std, mean.dtype)
     two_kdt = 2.0 * jnp.asarray(params.reversion_rate, mean.dtype) * jnp.asarray(params.dt, mean.dtype)
     rho = jnp.exp(-0.5 * two_kdt)
@@ -426,8 +426,9 @@ def colored_noise(num_steps: int) -> ExplorationScheme:
     stationary from the first step on, marginal N(0, sigma^2) at every step.
     """
 
-    def init(key: jax.Array, params: ColoredNoiseParams, mean: jax.Array, cov: jax.Array) -> ColoredNoiseState:
-        del cov
+    def init(key: jax.Array, params: ColoredNoiseParams, mean: jax.Array,
+             scale_tril: jax.Array) -> ColoredNoiseState:
+        del scale_tril
         _check_noise_std(params)
         w = colored_spectrum(params.color_exponent, num_steps).astype(mean.dtype)
         cos, sin = _colored_basis(num_steps, mean.dtype)
@@ -436,8 +437,8 @@ def colored_noise(num_steps: int) -> ExplorationScheme:
         return ColoredNoiseState(theta=mean, noise=path[0], t=jnp.zeros((), jnp.int32), path=path)
 
     def step(key: jax.Array, state: ColoredNoiseState, params: ColoredNoiseParams, mean: jax.Array,
-             cov: jax.Array) -> ColoredNoiseState:
-        del key, params, cov
+             scale_tril: jax.Array) -> ColoredNoiseState:
+        del key, params, scale_tril
         t = state.t + 1
         return state._replace(theta=mean, t=t, noise=state.path[jnp.minimum(t, num_steps - 1)])
 
@@ -451,14 +452,15 @@ def _check_block(params: PiecewiseParams) -> None:
     check_range(params.n, "n (piecewise block length, steps)", 1.0, integer=True)
 
 
-def piecewise_init(key: jax.Array, params: PiecewiseParams, mean: jax.Array, cov: jax.Array) -> PiecewiseState:
+def piecewise_init(key: jax.Array, params: PiecewiseParams, mean: jax.Array,
+                   scale_tril: jax.Array) -> PiecewiseState:
     """theta_0 ~ N(mu, Sigma) (the same draw as :func:`chain_init` for the same key)."""
     _check_block(params)
-    return PiecewiseState(theta=chain_init(key, None, mean, cov).theta, t=jnp.zeros((), jnp.int32))
+    return PiecewiseState(theta=chain_init(key, None, mean, scale_tril).theta, t=jnp.zeros((), jnp.int32))
 
 
 def piecewise_step(key: jax.Array, state: PiecewiseState, params: PiecewiseParams, mean: jax.Array,
-                   cov: jax.Array) -> PiecewiseState:
+                   scale_tril: jax.Array) -> PiecewiseState:
     """theta_{t+1} ~ N(mu, Sigma) afresh if t+1 is a multiple of n, else theta_t.
 
     Blocks start at t = 0, n, 2n, ... of the episode (the last one may be shorter).
@@ -466,7 +468,7 @@ def piecewise_step(key: jax.Array, state: PiecewiseState, params: PiecewiseParam
     """
     t = state.t + 1
     eps = jax.random.normal(key, mean.shape, mean.dtype)
-    fresh = mean + _chol(cov) @ eps
+    fresh = mean + scale_tril @ eps
     redraw = jnp.mod(t, jnp.asarray(params.n).astype(jnp.int32)) == 0
     return PiecewiseState(theta=jnp.where(redraw, fresh, state.theta), t=t)
 
@@ -517,15 +519,15 @@ def switch_scheme(schemes: tuple[ExplorationScheme, ...]) -> ExplorationScheme:
         noise = jnp.stack([_noise_or_zero(s, dtype) for s in states])[index]
         return theta, noise
 
-    def init(key, params: SwitchParams, mean, cov) -> SwitchState:
-        states = tuple(s.init(key, p, mean, cov) for s, p in zip(schemes, params.params))
+    def init(key, params: SwitchParams, mean, scale_tril) -> SwitchState:
+        states = tuple(s.init(key, p, mean, scale_tril) for s, p in zip(schemes, params.params))
         return SwitchState(*view(params.index, states, mean.dtype), states)
 
-    def step(key, state: SwitchState, params: SwitchParams, mean, cov) -> SwitchState:
+    def step(key, state: SwitchState, params: SwitchParams, mean, scale_tril) -> SwitchState:
         def branch(i):
             def advance(states):
                 new = list(states)
-                new[i] = schemes[i].step(key, states[i], params.params[i], mean, cov)
+                new[i] = schemes[i].step(key, states[i], params.params[i], mean, scale_tril)
                 return tuple(new)
             return advance
 
@@ -548,10 +550,11 @@ def sample_scheme(
     mean = jnp.asarray(mean)
     cov = jnp.asarray(cov, mean.dtype)
     init_key, step_key = jax.random.split(key)
-    state = scheme.init(init_key, params, mean, cov)
+    scale_tril = jnp.linalg.cholesky(cov)
+    state = scheme.init(init_key, params, mean, scale_tril)
 
     def body(state, k):
-        return scheme.step(k, state, params, mean, cov), (state.theta, _noise_or_zero(state, mean.dtype))
+        return scheme.step(k, state, params, mean, scale_tril), (state.theta, _noise_or_zero(state, mean.dtype))
 
     _, (thetas, noise) = jax.lax.scan(body, state, jax.random.split(step_key, num_steps))
     return thetas, noise

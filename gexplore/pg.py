@@ -521,14 +521,15 @@ def episode_scores(
 
 def gradient(
     episodes: Episode, mean: jax.Array, cov: jax.Array, beta: jax.Array,
-    estimator: str = "action", beta_switch: float = 1e-6,
+    estimator: str = "action", beta_switch: float = 1e-6, precision: jax.Array | None = None,
 ) -> jax.Array:
     """The generalized policy gradient (Sec. 2.1) from a batch of episodes.
 
     ``episodes`` holds arrays with a leading (E,) axis. Baseline b_t = mean over the E
-    episodes of r_t. Returns (d,): mean over episodes of sum_j g_j R_j.
+    episodes of r_t. Returns (d,): mean over episodes of sum_j g_j R_j. ``precision``
+    (d, d), if given, is Sigma_theta^{-1} (saves a solve per episode).
     """
-    scores = jax.vmap(lambda ep: episode_scores(ep, mean, cov, beta, estimator, beta_switch))(episodes)
+    scores = jax.vmap(lambda ep: episode_scores(ep, mean, cov, beta, estimator, beta_switch, precision))(episodes)
     return gradient_from_scores(scores, episodes.rewards)
 
 
@@ -696,6 +697,17 @@ def _condition_index(hyper) -> jax.Array:
     return jnp.round(hyper["condition"]).astype(jnp.int32)
 
 
+def _parameter_covariance(pg: PGConfig, d: int, dtype):
+    """(Sigma_theta, its Cholesky factor, its inverse), each (d, d), computed on the host.
+
+    Sigma_theta is a constant of the experiment; factorising it once here keeps every
+    LAPACK call out of the compiled time and iteration loops.
+    """
+    cov = (pg.param_std**2) * np.eye(d)
+    return (jnp.asarray(cov, dtype), jnp.asarray(np.linalg.cholesky(cov), dtype),
+            jnp.asarray(np.linalg.inv(cov), dtype))
+
+
 def make_experiment(cfg) -> Experiment:
     """The Fig. 1a experiment of one trial as an :class:`Experiment` (axes beta, alpha).
 
@@ -718,7 +730,7 @@ def make_experiment(cfg) -> Experiment:
     pg = cfg.pg
     dtype = jnp.float64 if cfg.x64 else jnp.float32
     d = env.observation_size
-    cov = (pg.param_std**2) * jnp.eye(d, dtype=dtype)
+    cov, scale_tril, precision = _parameter_covariance(pg, d, dtype)
 
     def init(key, hyper):
         mean = jnp.full((d,), pg.mean_init, dtype)
@@ -732,8 +744,9 @@ def make_experiment(cfg) -> Experiment:
         beta = jnp.asarray(hyper["beta"], dtype)
         key, sample_key = jax.random.split(state.key)
         keys = jax.random.split(sample_key, cfg.episodes)
-        episodes = jax.vmap(lambda k: rollout(env, k, beta, state.mean, cov, cfg.horizon))(keys)
-        grad = gradient(episodes, state.mean, cov, beta, pg.estimator, pg.beta_switch)
+        episodes = jax.vmap(lambda k: rollout(env, k, beta, state.mean, cov, cfg.horizon,
+                                              scale_tril=scale_tril))(keys)
+        grad = gradient(episodes, state.mean, cov, beta, pg.estimator, pg.beta_switch, precision)
         used = (pg.estimator == "parameter") | (beta < pg.beta_switch)
         return _update(state, key, episodes, grad, used, hyper, dtype)
 
@@ -742,6 +755,7 @@ def make_experiment(cfg) -> Experiment:
 
 def _condition_experiment(cfg, env, init, cov, dtype) -> Experiment:
     conds = condition_set(cfg, cov, dtype)
+    scale_tril = jnp.asarray(np.linalg.cholesky(np.asarray(cov, np.float64)), dtype)
     pg = cfg.pg
 
     def iteration(state: PGState, hyper):
@@ -750,7 +764,8 @@ def _condition_experiment(cfg, env, init, cov, dtype) -> Experiment:
         key, sample_key = jax.random.split(state.key)
         keys = jax.random.split(sample_key, cfg.episodes)
         episodes = jax.vmap(
-            lambda k: rollout(env, k, params, state.mean, cov, cfg.horizon, scheme=conds.scheme))(keys)
+            lambda k: rollout(env, k, params, state.mean, cov, cfg.horizon, scheme=conds.scheme,
+                              scale_tril=scale_tril))(keys)
         grad = gradient_from_scores(conds.scores(episodes, state.mean, c), episodes.rewards)
         return _update(state, key, episodes, grad, conds.used_parameter(c), hyper, dtype)
 
@@ -770,9 +785,10 @@ def initial_policy_positions(cfg, key: jax.Array, beta: jax.Array, num_episodes:
     dtype = jnp.float64 if cfg.x64 else jnp.float32
     d = env.observation_size
     mean = jnp.full((d,), cfg.pg.mean_init, dtype)
-    cov = (cfg.pg.param_std**2) * jnp.eye(d, dtype=dtype)
+    cov, scale_tril, _ = _parameter_covariance(cfg.pg, d, dtype)
     keys = jax.random.split(key, num_episodes)
-    eps = jax.vmap(lambda k: rollout(env, k, jnp.asarray(beta, dtype), mean, cov, cfg.horizon))(keys)
+    eps = jax.vmap(lambda k: rollout(env, k, jnp.asarray(beta, dtype), mean, cov, cfg.horizon,
+                                     scale_tril=scale_tril))(keys)
     return eps.obs[..., 0]
 
 
@@ -834,13 +850,14 @@ def _condition_analysis(cfg, key: jax.Array) -> dict:
     dtype = jnp.float64 if cfg.x64 else jnp.float32
     d = env.observation_size
     mean = jnp.full((d,), cfg.pg.mean_init, dtype)
-    cov = (cfg.pg.param_std**2) * jnp.eye(d, dtype=dtype)
+    cov, scale_tril, _ = _parameter_covariance(cfg.pg, d, dtype)
     conds = condition_set(cfg, cov, dtype)
     trial_keys = jax.vmap(lambda t: jax.random.fold_in(key, t))(jnp.arange(cfg.trials))
 
     def per(c, k):
         params = conds.params(c)
-        eps = jax.vmap(lambda kk: rollout(env, kk, params, mean, cov, cfg.horizon, scheme=conds.scheme))(
+        eps = jax.vmap(lambda kk: rollout(env, kk, params, mean, cov, cfg.horizon, scheme=conds.scheme,
+                                          scale_tril=scale_tril))(
             jax.random.split(k, cfg.analysis.episodes))
         return jnp.std(eps.obs[..., 0], axis=0)
 

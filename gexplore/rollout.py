@@ -39,6 +39,7 @@ def rollout(
     horizon: int,
     feature_fn: Callable[[jax.Array], jax.Array] = lambda s: s,
     scheme: ExplorationScheme = beta_chain,
+    scale_tril: jax.Array | None = None,
 ) -> Episode:
     """One episode of ``horizon`` steps; pure, so ``jax.vmap`` over keys gives a batch.
 
@@ -52,10 +53,13 @@ def rollout(
       horizon: T, static.
       feature_fn: f, maps an observation (ds,) to policy features (d,).
       scheme: the exploration process producing theta_t.
+      scale_tril: optional (d, d) lower Cholesky factor of ``cov``; pass it when
+        ``cov`` is a constant so the factorisation is done once, outside the program.
     """
     reset_key, theta_key, step_key = jax.random.split(key, 3)
     env_state = env.reset(reset_key)
-    chain = scheme.init(theta_key, beta, mean, cov)
+    scale_tril = jnp.linalg.cholesky(cov) if scale_tril is None else scale_tril
+    chain = scheme.init(theta_key, beta, mean, scale_tril)
 
     def body(carry, k):
         env_state, chain = carry
@@ -66,7 +70,7 @@ def rollout(
             action = action + noise
         next_state = env.step(env_state, action[None])
         step = Episode(env_state.obs, f, action, next_state.reward, chain.theta)
-        return (next_state, scheme.step(k, chain, beta, mean, cov)), step
+        return (next_state, scheme.step(k, chain, beta, mean, scale_tril)), step
 
     _, episode = jax.lax.scan(body, (env_state, chain), jax.random.split(step_key, horizon))
     return episode
