@@ -139,6 +139,10 @@ class Config:
                 raise
             except ValueError as err:
                 raise ConfigError(str(err)) from None
+        conditions = getattr(getattr(self, self.learner), "conditions", ())
+        if conditions and {"fig2a", "fig2b", "fig1a", "landscape"} & set(self.figures):
+            raise ConfigError("figures: fig1a, fig2a, fig2b and landscape need a beta grid; "
+                              f"with {self.learner}.conditions use fig1b")
         missing = [b for b in self.analysis.example_betas if b not in self.beta]
         if missing and "fig2a" in self.figures:
             raise ConfigError(f"analysis.example_betas {missing} are not in beta {list(self.beta)}")

@@ -570,9 +570,8 @@ def print_table(summary: dict, file=sys.stdout) -> None:
     print(f"{summary['experiment']}: {summary['env_steps']:,} env steps, compile {summary['compile_s']:.2f} s, "
           f"run {summary['run_s']:.2f} s, wall {summary['wall_s']:.2f} s", file=file)
     for c in best:
-        tag = " ".join(f"{k}={c[k]:g}" for k in c if k not in
-                       ("final_mean", "final_se", "mean_over_iterations", "best_alpha_for_beta")
-                       and isinstance(c[k], float))
+        axes = [k for k in summary["grid_shape"] if k != "trial"]
+        tag = " ".join(f"{k}={c[k]:g}" if isinstance(c[k], float) else str(c[k]) for k in axes if k in c)
         print(f"  {tag:<28} final {c['final_mean']:+.4f} ± {c['final_se']:.4f}   "
               f"mean over iterations {c['mean_over_iterations']:+.4f}", file=file)
     if summary["nonfinite"]:
