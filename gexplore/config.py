@@ -27,10 +27,13 @@ DEFAULT_CONFIG = CONFIG_DIR / "fig1a_linear_pg.toml"
 # task name -> (module, config class, env class)
 TASKS: dict[str, tuple[str, str, str]] = {
     "point_mass": ("envs.point_mass", "PointMassConfig", "PointMass"),
+    "pendulum_balance": ("envs.pendulum", "BalanceConfig", "PendulumBalance"),
+    "pendulum_swingup": ("envs.pendulum", "SwingUpConfig", "PendulumSwingUp"),
 }
 # learner name -> (module, config class); the module provides make_experiment(cfg)
 LEARNERS: dict[str, tuple[str, str]] = {
     "pg": ("gexplore.pg", "PGConfig"),
+    "reps": ("gexplore.reps", "REPSConfig"),
 }
 
 

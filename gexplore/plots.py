@@ -131,6 +131,27 @@ def fig1b(results: Results, path: Path) -> None:
     plt.close(fig)
 
 
+def fig3a(results: Results, path: Path) -> None:
+    """Fig. 3a: REPS on pendulum balancing, average reward per iteration, ± 2 SE."""
+    learning_curves(results, path, error_scale=2.0, title="Fig. 3a: REPS, pendulum balancing (± 2 SE)")
+
+
+def fig3b(results: Results, path: Path) -> None:
+    """Fig. 3b: balancing with a half-step control delay, ± 2 SE."""
+    learning_curves(results, path, error_scale=2.0, title="Fig. 3b: REPS, balancing with delay (± 2 SE)")
+
+
+def fig4a(results: Results, path: Path) -> None:
+    """Fig. 4a: REPS on the underpowered swing-up, ± 2 SE."""
+    learning_curves(results, path, error_scale=2.0, title="Fig. 4a: REPS, pendulum swing-up (± 2 SE)")
+
+
+def fig4b(results: Results, path: Path) -> None:
+    """Fig. 4b: RMS of a_{t+1} - a_t of each iteration's rollouts on the swing-up, ± 2 SE."""
+    learning_curves(results, path, metric="rms_action_diff", ylabel="RMS of a(t+1) - a(t)", error_scale=2.0,
+                    title="Fig. 4b: action differences, swing-up (± 2 SE)")
+
+
 def landscape(results: Results, path: Path) -> None:
     """Final and mean-over-iterations reward against beta (best alpha per beta, ± SE)."""
     curves = best_alpha_curves(results["reward"])
@@ -163,6 +184,10 @@ def landscape(results: Results, path: Path) -> None:
 
 FIGURES: dict[str, Callable[[Results, Path], None]] = {
     "landscape": landscape,
+    "fig3a": fig3a,
+    "fig3b": fig3b,
+    "fig4a": fig4a,
+    "fig4b": fig4b,
     "fig1a": fig1a,
     "fig1b": fig1b,
     "fig2a": fig2a,

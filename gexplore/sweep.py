@@ -602,14 +602,20 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 class _StopFlag:
-    """Set by SIGINT/SIGTERM; the sweep stops after the running chunk."""
+    """Set by SIGINT/SIGTERM; the sweep stops after the running chunk. A second signal
+    ends the process at once (chunks already on disk stay complete)."""
 
     def __init__(self):
         self.signal = None
 
     def __call__(self, signum, frame):
+        if self.signal is not None:  # a second signal: stop now, without waiting for the chunk
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+            return
         self.signal = signum
-        print(f"[gexplore] signal {signum}: stopping after the running chunk", file=sys.stderr, flush=True)
+        print(f"[gexplore] signal {signum}: stopping after the running chunk (send it again to stop at once)",
+              file=sys.stderr, flush=True)
 
     def __bool__(self):
         return self.signal is not None
