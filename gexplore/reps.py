@@ -101,7 +101,7 @@ import jaxopt
 
 from gexplore import features as feats
 from gexplore.experiment import Experiment
-from gexplore.exploration import correlation_matrix, sample_path
+from gexplore.exploration import chain_init, chain_step, correlation_matrix
 
 D_FORMS = ("diag", "spherical")
 POLICIES = ("linear", "rbf")
@@ -120,15 +120,33 @@ class SolverResult(NamedTuple):
 
 
 def minimize(fun: Callable, init, lower, upper, maxiter: int, tol: float) -> SolverResult:
-    """Minimises ``fun(params)`` within box bounds by L-BFGS-B; jit- and vmap-able.
+    """Minimises ``fun(params)`` within box bounds by L-BFGS; jit- and vmap-able.
 
-    ``init``, ``lower``, ``upper`` are pytrees of the same structure (use +-inf for
-    unbounded entries). The single place where the optimiser library is used.
+    ``init``, ``lower``, ``upper`` are pytrees of the same structure. Entries with two
+    finite bounds are optimised through x = lo + (hi - lo) sigmoid(y) (so the bounds
+    are approached, never crossed); entries with an infinite bound are free. The
+    start is moved 1e-6 of the range inside the box. The single place where the
+    optimiser library is used: jaxopt's L-BFGS, whose loops contain no LAPACK calls
+    (its L-BFGS-B solves small linear systems with them; see ``cholesky`` below for why
+    that matters on a CPU).
     """
-    solver = jaxopt.LBFGSB(fun=fun, maxiter=maxiter, tol=tol, implicit_diff=False)
-    init = jax.tree.map(lambda x, lo, hi: jnp.clip(x, lo, hi), init, lower, upper)
-    out = solver.run(init, bounds=(lower, upper))
-    return SolverResult(params=out.params, value=out.state.value, iterations=out.state.iter_num)
+    def split(lo, hi):
+        bounded = jnp.isfinite(lo) & jnp.isfinite(hi)
+        return bounded, jnp.where(bounded, lo, 0.0), jnp.where(bounded, hi - lo, 1.0)
+
+    def to_free(x, lo, hi):
+        bounded, base, width = split(lo, hi)
+        u = jnp.clip((x - base) / width, 1e-6, 1.0 - 1e-6)
+        return jnp.where(bounded, jnp.log(u) - jnp.log1p(-u), x)
+
+    def to_box(y, lo, hi):
+        bounded, base, width = split(lo, hi)
+        return jnp.where(bounded, base + width * jax.nn.sigmoid(y), y)
+
+    box = lambda y: jax.tree.map(to_box, y, lower, upper)
+    solver = jaxopt.LBFGS(fun=lambda y: fun(box(y)), maxiter=maxiter, tol=tol, implicit_diff=False, unroll=False)
+    out = solver.run(jax.tree.map(to_free, init, lower, upper))
+    return SolverResult(params=box(out.params), value=out.state.value, iterations=out.state.iter_num)
 
 
 # ================================================================== dual
@@ -191,8 +209,9 @@ def solve_dual(
     *,
     eta_bounds: tuple[float, float] = (1e-4, 1e4),
     dual_ridge: float = 1e-6,
-    maxiter: int = 300,
-    tol: float = 1e-7,
+    whiten_floor: float = 1e-6,
+    maxiter: int = 100,
+    tol: float = 1e-6,
 ) -> DualSolution:
     """Solves the REPS dual (Sec. 2.2, notes §4) and returns the sample reweighting.
 
@@ -223,6 +242,15 @@ def solve_dual(
     r_std = jnp.sqrt(jnp.sum(jnp.where(valid, (r - r_mean) ** 2, 0.0)) / count)
     scale = jnp.where(r_std > 0, r_std, 1.0)
     z = jnp.where(valid, (r - r_mean) / scale, 0.0)
+    # Whitening of the feature differences: with S the centred covariance of
+    # phi' - phi (the dual is invariant to a shift of delta) and L = chol(S + f I),
+    # f = ``whiten_floor`` x max diag S, the solver works with v' = L^T v / scale, so
+    # that its Hessian starts near the identity.
+    centred = jnp.where(valid[:, None], dphi - jnp.sum(dphi, axis=0) / count, 0.0)
+    cov = centred.T @ centred / count
+    floor = whiten_floor * jnp.maximum(jnp.max(jnp.diagonal(cov)), jnp.finfo(dtype).tiny)
+    chol = cholesky(cov + floor * jnp.eye(k, dtype=dtype))
+    dphi = solve_lower(chol, dphi.T).T            # rows: L^{-1} (phi'_i - phi_i)
     eps = jnp.asarray(epsilon, dtype)
 
     def exponents(params):
@@ -237,6 +265,7 @@ def solve_dual(
     lower = {"log_eta": jnp.asarray(math.log(eta_bounds[0]), dtype), "v": jnp.full((k,), -jnp.inf, dtype)}
     upper = {"log_eta": jnp.asarray(math.log(eta_bounds[1]), dtype), "v": jnp.full((k,), jnp.inf, dtype)}
     params = minimize(objective, init, lower, upper, maxiter, tol).params
+    params = {**params, "log_eta": _polish_log_eta(z + dphi @ params["v"], m, eps, lower["log_eta"], upper["log_eta"])}
 
     a = jnp.where(valid, exponents(params), -jnp.inf)
     log_w = a - (masked_log_mean_exp(a, m))          # log w_i, mean_i w_i = 1
@@ -244,7 +273,7 @@ def solve_dual(
     weights = jnp.where(valid, jnp.exp(log_w), 0.0)
     kl = jnp.sum(jnp.where(valid, weights * log_w, 0.0)) / count
     eta = scale * jnp.exp(params["log_eta"])
-    v = scale * params["v"]
+    v = scale * solve_lower(chol, params["v"], transpose=True)
     ok = jnp.isfinite(kl) & jnp.all(jnp.isfinite(weights)) & jnp.isfinite(eta) & jnp.all(jnp.isfinite(v))
     return DualSolution(
         eta=jnp.where(ok, eta, scale * eta_bounds[1]),
@@ -252,6 +281,31 @@ def solve_dual(
         weights=jnp.where(ok, weights, m),
         kl=jnp.where(ok, kl, 0.0),
     )
+
+
+def _reweighting_kl(delta, mask, log_eta):
+    """KL of w ∝ exp(delta / eta) from uniform over the valid samples; ()."""
+    a = jnp.where(mask > 0, delta / jnp.exp(log_eta), -jnp.inf)
+    log_w = jnp.where(mask > 0, a - masked_log_mean_exp(a, mask), 0.0)
+    return jnp.sum(jnp.where(mask > 0, jnp.exp(log_w) * log_w, 0.0)) / jnp.maximum(jnp.sum(mask), 1.0)
+
+
+def _polish_log_eta(delta, mask, epsilon, low, high, steps: int = 60):
+    """The exact minimiser over log eta of the dual for fixed v: KL(eta) = eps by bisection.
+
+    KL(eta) falls monotonically from its eta -> 0 value to 0, so bisection on
+    [low, high] finds the root, or the bound when eps lies outside the attainable
+    range. 60 halvings of an interval of width ~18 reach float64 resolution.
+    """
+
+    def body(_, bounds):
+        lo, hi = bounds
+        mid = 0.5 * (lo + hi)
+        too_peaked = _reweighting_kl(delta, mask, mid) > epsilon
+        return jnp.where(too_peaked, mid, lo), jnp.where(too_peaked, hi, mid)
+
+    lo, hi = jax.lax.fori_loop(0, steps, body, (low, high))
+    return 0.5 * (lo + hi)
 
 
 def reset_aware_next_features(next_phi: jax.Array, initial_phi_mean: jax.Array, termination_prob) -> jax.Array:
@@ -291,13 +345,107 @@ def action_covariance(features, d_diag, sigma, corr, mask) -> jax.Array:
     return jnp.where(both, fdf + noise * eye, eye)
 
 
+# ------------------------------------------------------------ small dense linear algebra
+#
+# Cholesky factorisations and triangular solves as lax.scan loops in plain jax.numpy
+# instead of LAPACK custom calls. With jaxlib 0.10 on a CPU, batched LAPACK kernels
+# split their batch over XLA's intra-op thread pool and wait for it; inside vmapped
+# solver loops on a 2-core machine they were seen to deadlock. The scans here are
+# free of that, batch under vmap like any jnp code, run unchanged on a GPU, and are
+# not slower for the 2..200-sized matrices of these tasks (XLA's CPU triangular solve
+# with many right-hand sides is an order of magnitude slower than a scan).
+
+
+def cholesky(a: jax.Array) -> jax.Array:
+    """Lower Cholesky factor L of a symmetric positive definite ``a`` (n, n); L L^T = a.
+
+    Column by column (n scan steps of O(n^2)); a pivot that rounding makes
+    non-positive is clamped to the smallest normal number instead of giving NaN.
+    """
+    n = a.shape[-1]
+    tiny = jnp.finfo(a.dtype).tiny
+    idx = jnp.arange(n)
+
+    def column(chol, j):
+        v = a[:, j] - chol @ chol[j, :]          # columns >= j of chol are still zero
+        pivot = jnp.sqrt(jnp.maximum(v[j], tiny))
+        col = jnp.where(idx > j, v / pivot, 0.0).at[j].set(pivot)
+        return chol.at[:, j].set(col), None
+
+    chol, _ = jax.lax.scan(column, jnp.zeros_like(a), idx)
+    return chol
+
+
+def solve_lower(chol: jax.Array, b: jax.Array, transpose: bool = False) -> jax.Array:
+    """L^{-1} b, or L^{-T} b with ``transpose``, for lower-triangular ``chol`` (n, n).
+
+    ``b`` is (n,) or (n, m); n scan steps of O(n m).
+    """
+    vector = b.ndim == 1
+    rhs = b[:, None] if vector else b
+    n = chol.shape[0]
+    order = jnp.arange(n)[::-1] if transpose else jnp.arange(n)
+
+    def row(x, j):
+        coeff = chol[:, j] if transpose else chol[j, :]   # entries on solved rows only
+        value = (rhs[j] - coeff @ x) / chol[j, j]
+        return x.at[j].set(value), None
+
+    x, _ = jax.lax.scan(row, jnp.zeros_like(rhs), order)
+    return x[:, 0] if vector else x
+
+
+def solve_spd(a: jax.Array, b: jax.Array) -> jax.Array:
+    """a^{-1} b for symmetric positive definite ``a`` (n, n); ``b`` (n,) or (n, m)."""
+    chol = cholesky(a)
+    return solve_lower(chol, solve_lower(chol, b), transpose=True)
+
+
 def _whitened(features, actions, weights, mask, d_diag, sigma, corr):
-    """L^{-1} W^{1/2} F (H, d), L^{-1} W^{1/2} a (H,), log diag L (H,) for one rollout."""
+    """L^{-1} W^{1/2} F (H, d) and L^{-1} W^{1/2} a (H,) for one rollout, L = chol C."""
     c = action_covariance(features, d_diag, sigma, corr, mask)
-    chol = jnp.linalg.cholesky(c)
+    chol = cholesky(c)
     sw = jnp.sqrt(jnp.where(mask > 0, jnp.maximum(weights, 0.0), 0.0))
-    solve = lambda b: jax.scipy.linalg.solve_triangular(chol, b, lower=True)
-    return solve(sw[:, None] * features), solve(sw * actions), jnp.log(jnp.diagonal(chol))
+    out = solve_lower(chol, jnp.concatenate([sw[:, None] * features, (sw * actions)[:, None]], axis=1))
+    return out[:, :-1], out[:, -1]
+
+
+@jax.custom_vjp
+def gaussian_terms(cov: jax.Array, u: jax.Array, logdet_weights: jax.Array):
+    """(sum_j c_j log [L]_jj^2, u^T C^{-1} u) with L = chol(C), and a cheap exact gradient.
+
+    Args:
+      cov: (H, H) symmetric positive definite C. u: (H,).
+      logdet_weights: (H,) c; all ones gives log det C (padded identity rows add 0).
+
+    Returns:
+      ((), ()) the weighted log-det and the quadratic form. The gradient with respect
+      to C is M^T diag(c) M (M = L^{-1}; C^{-1} for c = 1, because
+      sum_j c_j log L_jj^2 = sum_j (c_j - c_{j+1}) log det C_{1:j} and the leading
+      blocks of M invert those of L) minus q q^T (q = C^{-1} u); with respect to u it
+      is 2 q; c gets no gradient. Autodiff through the Cholesky factorisation gives
+      the same numbers but is two orders of magnitude slower on a CPU.
+    """
+    return _gaussian_terms_fwd(cov, u, logdet_weights)[0]
+
+
+def _gaussian_terms_fwd(cov, u, logdet_weights):
+    chol = cholesky(cov)
+    logdet = jnp.sum(logdet_weights * 2.0 * jnp.log(jnp.diagonal(chol)))
+    z = solve_lower(chol, u)
+    return (logdet, jnp.sum(z * z)), (chol, z, logdet_weights)
+
+
+def _gaussian_terms_bwd(res, cotangent):
+    chol, z, c = res
+    g_logdet, g_quad = cotangent
+    m = solve_lower(chol, jnp.eye(chol.shape[0], dtype=chol.dtype))     # L^{-1}
+    q = solve_lower(chol, z, transpose=True)                              # C^{-1} u
+    grad_cov = g_logdet * (m.T * c) @ m - g_quad * jnp.outer(q, q)
+    return grad_cov, 2.0 * g_quad * q, jnp.zeros_like(c)
+
+
+gaussian_terms.defvjp(_gaussian_terms_fwd, _gaussian_terms_bwd)
 
 
 def gls_mean(features, actions, weights, mask, d_diag, sigma, corr, prior_mean, ridge: float = 1e-6) -> jax.Array:
@@ -316,14 +464,14 @@ def gls_mean(features, actions, weights, mask, d_diag, sigma, corr, prior_mean, 
       (d,) mu* = (sum_i F_i^T W^{1/2} C_i^{-1} W^{1/2} F_i + rho I)^{-1}
                  (sum_i F_i^T W^{1/2} C_i^{-1} W^{1/2} a_i + rho mu_old).
     """
-    wf, wa, _ = jax.vmap(_whitened, in_axes=(0, 0, 0, 0, None, None, None))(
+    wf, wa = jax.vmap(_whitened, in_axes=(0, 0, 0, 0, None, None, None))(
         features, actions, weights, mask, d_diag, sigma, corr
     )
     normal = jnp.einsum("ihd,ihe->de", wf, wf)
     rhs = jnp.einsum("ihd,ih->d", wf, wa)
     d = normal.shape[0]
     rho = ridge * jnp.trace(normal) / d + jnp.finfo(normal.dtype).tiny
-    return jnp.linalg.solve(normal + rho * jnp.eye(d, dtype=normal.dtype), rhs + rho * prior_mean)
+    return solve_spd(normal + rho * jnp.eye(d, dtype=normal.dtype), rhs + rho * prior_mean)
 
 
 def ml_objective(
@@ -340,19 +488,16 @@ def ml_objective(
     Returns:
       () the objective; minimise it over D.
     """
-    resid = actions - features @ mean
-    _, wr, logdiag = jax.vmap(_whitened, in_axes=(0, 0, 0, 0, None, None, None))(
-        features, resid, weights, mask, d_diag, sigma, corr
-    )
-    valid = mask > 0
-    if likelihood == "paper":
-        logdet = 2.0 * jnp.sum(jnp.where(valid, logdiag, 0.0))
-    elif likelihood == "weighted":
-        logdet = 2.0 * jnp.sum(jnp.where(valid, weights * logdiag, 0.0))
-    else:
+    if likelihood not in LIKELIHOODS:
         raise ValueError(f"likelihood must be one of {LIKELIHOODS}, got {likelihood!r}")
-    count = jnp.maximum(jnp.sum(valid), 1)
-    return 0.5 * (logdet + jnp.sum(wr**2)) / count
+    valid = (mask > 0).astype(features.dtype)
+    sw = jnp.sqrt(valid * jnp.maximum(weights, 0.0))
+    u = sw * (actions - features @ mean)
+    c = valid if likelihood == "paper" else valid * weights
+    cov = jax.vmap(action_covariance, in_axes=(0, None, None, None, 0))(features, d_diag, sigma, corr, mask)
+    logdet, quad = jax.vmap(gaussian_terms)(cov, u, c)
+    count = jnp.maximum(jnp.sum(valid), 1.0)
+    return 0.5 * (jnp.sum(logdet) + jnp.sum(quad)) / count
 
 
 class MLSettings(NamedTuple):
@@ -465,6 +610,23 @@ class Rollouts(NamedTuple):
     mask: jax.Array
 
 
+def parameter_path(key, beta, mean, d_diag, horizon: int) -> jax.Array:
+    """theta_0 .. theta_{H-1} of the beta chain (Eq. 5) for diagonal D; (H, d).
+
+    The same chain as gexplore.exploration.sample_path (its chain_init / chain_step),
+    with the Cholesky factor of the diagonal D written down as diag(sqrt(D)).
+    """
+    scale_tril = jnp.diag(jnp.sqrt(d_diag))
+    init_key, step_key = jax.random.split(key)
+    state = chain_init(init_key, beta, mean, scale_tril)
+
+    def body(state, k):
+        return chain_step(k, state, beta, mean, scale_tril), state.theta
+
+    _, path = jax.lax.scan(body, state, jax.random.split(step_key, horizon))
+    return path
+
+
 def rollout(env, key, beta, mean, d_diag, horizon: int, policy_features: Callable) -> Rollouts:
     """One episode of at most ``horizon`` steps with a fresh beta-chain parameter path.
 
@@ -478,7 +640,7 @@ def rollout(env, key, beta, mean, d_diag, horizon: int, policy_features: Callabl
     """
     reset_key, path_key = jax.random.split(key)
     state = env.reset(reset_key)
-    thetas = sample_path(path_key, beta, mean, jnp.diag(d_diag), horizon)
+    thetas = parameter_path(path_key, beta, mean, d_diag, horizon)
     dtype = state.obs.dtype
 
     def body(carry, theta):
@@ -564,7 +726,7 @@ class REPSConfig:
     ml_rounds: int = 1
     iterations: int = 30
     reset_samples: int = 1000
-    dual_maxiter: int = 300
+    dual_maxiter: int = 100
     d_maxiter: int = 100
     eta_bounds: tuple[float, float] = (1e-4, 1e4)
     log_d_bounds: tuple[float, float] = (-15.0, 15.0)
