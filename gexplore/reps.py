@@ -144,7 +144,10 @@ def minimize(fun: Callable, init, lower, upper, maxiter: int, tol: float) -> Sol
         return jnp.where(bounded, base + width * jax.nn.sigmoid(y), y)
 
     box = lambda y: jax.tree.map(to_box, y, lower, upper)
-    solver = jaxopt.LBFGS(fun=lambda y: fun(box(y)), maxiter=maxiter, tol=tol, implicit_diff=False, unroll=False)
+    solver = jaxopt.LBFGS(
+        fun=lambda y: fun(box(y)), maxiter=maxiter, tol=tol, maxls=20, stop_if_linesearch_fails=True,
+        implicit_diff=False, unroll=False,
+    )
     out = solver.run(jax.tree.map(to_free, init, lower, upper))
     return SolverResult(params=box(out.params), value=out.state.value, iterations=out.state.iter_num)
 
@@ -211,7 +214,7 @@ def solve_dual(
     dual_ridge: float = 1e-6,
     whiten_floor: float = 1e-6,
     maxiter: int = 100,
-    tol: float = 1e-6,
+    tol: float = 1e-5,
 ) -> DualSolution:
     """Solves the REPS dual (Sec. 2.2, notes §4) and returns the sample reweighting.
 
@@ -509,8 +512,8 @@ class MLSettings(NamedTuple):
     likelihood: str = "paper"
     rounds: int = 1
     log_d_bounds: tuple[float, float] = (-15.0, 15.0)
-    maxiter: int = 100
-    tol: float = 1e-6
+    maxiter: int = 50
+    tol: float = 1e-4
     mean_ridge: float = 1e-6
 
 
@@ -727,7 +730,7 @@ class REPSConfig:
     iterations: int = 30
     reset_samples: int = 1000
     dual_maxiter: int = 100
-    d_maxiter: int = 100
+    d_maxiter: int = 50
     eta_bounds: tuple[float, float] = (1e-4, 1e4)
     log_d_bounds: tuple[float, float] = (-15.0, 15.0)
 
