@@ -10,10 +10,10 @@ One REPS iteration on a replay of the most recent rollouts:
        g(eta, v) = eta eps + eta log mean_i exp(delta_i / eta),
        delta_i   = r_i + v^T (phi'_i - phi_i),
 
-   minimised over (log eta, v) by L-BFGS-B (:func:`solve_dual`). The weights
-   w_i ∝ exp(delta_i / eta) are normalised to mean one over the valid samples, and at
-   the optimum the KL divergence of the reweighting from the sampling distribution,
-   mean_i w_i log w_i, equals eps whenever the bound is active.
+   minimised over (log eta, v) (:func:`solve_dual`). The weights w_i ∝ exp(delta_i / eta)
+   are normalised to mean one over the valid samples; the KL divergence of the
+   reweighting from the sampling distribution, mean_i w_i log w_i, equals eps at the
+   optimum whenever the bound is attainable.
 
 2. **Generalized weighted maximum likelihood** (Eq. 13-18, notes §4). For the policy
    a = f(s)^T theta with theta following the beta chain around N(mu, D), the actions of
@@ -27,7 +27,7 @@ One REPS iteration on a replay of the most recent rollouts:
      (:func:`gls_mean`). At beta = 1, C is diagonal (c_j = f_j^T D f_j + sigma^2) and
      mu* is weighted least squares with per-sample precision w_j / c_j.
    * D* maximises the same likelihood, sum_i log N(a_i; F_i mu, Sigma~_i), over log D
-     by L-BFGS-B (:func:`fit_covariance`): up to terms constant in D it is
+     numerically (:func:`fit_covariance`): up to terms constant in D it is
      -1/2 sum_i [log det C_i + r_i^T W_i^{1/2} C_i^{-1} W_i^{1/2} r_i], r_i = a_i - F_i mu,
      since log det Sigma~ = log det C - sum log w. This is the paper's form: the
      log-det term is *unweighted*. ``likelihood="weighted"`` replaces log det C by
@@ -37,24 +37,28 @@ One REPS iteration on a replay of the most recent rollouts:
      variance depends on the state.
    * Alternation: mu and D are fitted by coordinate ascent on that one objective,
      ``ml_rounds`` times (default 1): mu <- GLS(D_old); then per round
-     D <- argmax L(mu, .), mu <- GLS(D). Each step cannot decrease the likelihood (the
-     mean step is exact given D, the D step starts from the current D), so the final
-     mu is consistent with the D it is used with.
+     D <- argmax L(mu, .), mu <- GLS(D). No step decreases the likelihood (the mean
+     step is exact given D, the D step starts from the current D), and the final mu
+     is the GLS mean for the D it is used with.
    * D is diagonal (``d_form="diag"``, the balancing task: init diag(120^2, 9^2),
      sigma = 1) or spherical, D = lambda I (``"spherical"``, the swing-up: one
      parameter, sigma = 0.05 lambda via ``sigma_scale``).
+   * Two exact evaluations of the same likelihood: a Kalman filter over the chain
+     (the actions are a linear-Gaussian state-space model with hidden theta_t;
+     O(H d^2) per rollout, used for d <= 8 policy features, e.g. balancing) and the
+     Cholesky factor of the dense H x H matrix C (O(H^3), used for more features, e.g.
+     the swing-up's 63). Tests show they agree.
 
-3. **Rollouts and replay.** Each rollout is one episode: a fresh parameter path from
-   the beta chain (gexplore.exploration.sample_path) starting at its stationary
-   distribution, run until the env's termination (done) or the horizon cap H.
-   Rollouts are padded to H with a mask (1 up to and including the terminating step).
-   The cap is a documented choice: 50 steps for balancing (p = 0.1, so 0.9^50 = 0.5% of
-   rollouts are cut) and 200 for the swing-up (p = 0.02: 0.98^200 = 1.8% cut). A cut
-   is treated as a reset: the last step keeps its reset-aware next features and the
-   next rollout starts from the initial-state distribution. The replay is a
-   fixed-size stack of the most recent rollouts, oldest first (60 = 3 x 20 for
-   balancing, 75 = 50 + 25 for the swing-up); each iteration drops the oldest
-   ``new_rollouts`` and appends the new ones.
+3. **Rollouts and replay.** Each rollout is one episode: a fresh parameter path of the
+   beta chain (Eq. 5, started from its stationary distribution), run until the env's
+   termination (done) or the horizon cap H. Rollouts are padded to H with a mask (1 up
+   to and including the terminating step). The cap is a documented choice: 50 steps
+   for balancing (p = 0.1, so 0.9^50 = 0.5% of rollouts are cut) and 200 for the
+   swing-up (p = 0.02: 0.98^200 = 1.8% cut). A cut is treated as a reset: the last step
+   keeps its reset-aware next features and the next rollout starts from the
+   initial-state distribution. The replay is a fixed-size stack of the most recent
+   rollouts, oldest first (60 = 3 x 20 for balancing, 75 = 50 + 25 for the swing-up);
+   each iteration drops the oldest ``new_rollouts`` and appends the new ones.
 
 Actions. ``actions`` are the policy's a = f(s)^T theta before the env clips them (the
 likelihood of Eq. 15 models those); rewards and ``rms_action_diff`` (Fig. 4b) use the
@@ -63,35 +67,43 @@ clipped torque the env applied (``state.info["action"]``).
 Numerical safeguards (degenerate batches never give NaN):
 
 * The dual works in standardised units: rewards are centred and divided by their
-  (masked) standard deviation s (s = 1 if all rewards are equal), and
-  (eta, v) = s (eta', v'). The solution is the same (g shifts by the mean and scales
-  by s), but the solver sees O(1) numbers whatever the reward scale (1e6 included).
-  eta' starts at 1 (eta = s, a data-derived start) and is bounded to
-  [1e-4, 1e4] (``eta_bounds``); v' starts at 0 and carries a ridge 1e-6 |v'|^2 / 2
-  (``dual_ridge``) that keeps the dual bounded when the features do not span the
-  data (it does not move the eta-stationarity that makes KL = eps). The masked
-  log-mean-exp is written out with a finite shift, masked entries are zeroed
-  before use, so garbage in masked slots cannot leak. All rewards equal: v = 0,
-  eta at its lower bound, uniform weights, KL 0. KL bound unattainable
-  (eps > log n): eta at its lower bound, the weight on the best samples, KL = log n_best
-  at most. A non-finite solver result falls back to uniform weights.
-* C has the diagonal noise max(sigma^2, tau mean diag(F D F^T o E)), tau = 100 x
-  float eps (1.2e-5 in float32), so its Cholesky exists for every D; the floor is
-  inactive at the paper's settings (sigma = 1 against D of order 10^2..10^4 is far
-  above it). log D is bounded to ``log_d_bounds`` (default [-15, 15]).
+  (masked) standard deviation s (s = 1 if all rewards are equal), so
+  (eta, v) = s (eta', v') and the solver sees O(1) numbers whatever the reward scale
+  (1e6 included). The feature differences are whitened by the Cholesky factor of
+  their centred covariance plus ``whiten_floor`` (1e-6) x its largest diagonal entry,
+  so the problem in v' starts near the identity Hessian. eta' starts at 1 (eta = s, a
+  data-derived start) and is bounded to [1e-4, 1e4] (``eta_bounds``); v' starts at 0
+  and carries a ridge ``dual_ridge`` |v'|^2 / 2 (1e-3 in these whitened units): without
+  it, batches whose feature differences nearly separate (e.g. a pendulum resting
+  against its stop) make the dual unbounded below and drive v to infinity. The ridge
+  relaxes the feature constraint of Eq. 12 slightly and does not affect the KL.
+  After L-BFGS, eta is polished by bisection for fixed v: KL(eta) = eps is the exact
+  minimiser in eta, so the returned KL equals eps to float precision. The masked
+  log-mean-exp is written out with a finite shift, and masked entries are zeroed
+  before use, so garbage (NaN included) in masked slots cannot leak.
+  All rewards equal: uniform weights, KL 0, eta at its lower bound. A KL bound that
+  cannot be reached (eps > log n): eta at its lower bound, the weight on the best
+  samples. A non-finite result falls back to uniform weights.
+* C's noise is sigma_eff^2 = max(sigma^2, tau mean_j f_j^T D f_j), tau = 100 x float
+  eps (1.2e-5 in float32), so its Cholesky exists for every D; at the paper's
+  settings the floor is far below sigma^2 (balancing: about 7e-3 against 1). log D is
+  bounded to ``log_d_bounds`` (default [-15, 15]).
 * mu* solves (M + rho I) mu = c + rho mu_old, rho = ``mean_ridge`` x tr(M)/d with
   mean_ridge = 1e-6: negligible when M is well conditioned, and a pull towards the
   current mean in directions the weighted data do not determine (e.g. all weight
   on one short rollout with more policy features than steps). A non-finite fit keeps
   the previous mu and D.
 
-The solver (L-BFGS-B from jaxopt, which runs under jit and vmap) sits behind the one
-function :func:`minimize`, so that a move to ``optax.lbfgs`` touches one place.
+Both optimisations use L-BFGS from jaxopt (it runs under jit and vmap) behind the one
+function :func:`minimize`, so that a move to ``optax.lbfgs`` touches one place. The
+linear algebra is written as jax.numpy scans (:func:`cholesky`, :func:`solve_lower`),
+see the note above :func:`cholesky`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Callable, NamedTuple
 
@@ -122,33 +134,21 @@ class SolverResult(NamedTuple):
 def minimize(fun: Callable, init, lower, upper, maxiter: int, tol: float) -> SolverResult:
     """Minimises ``fun(params)`` within box bounds by L-BFGS; jit- and vmap-able.
 
-    ``init``, ``lower``, ``upper`` are pytrees of the same structure. Entries with two
-    finite bounds are optimised through x = lo + (hi - lo) sigmoid(y) (so the bounds
-    are approached, never crossed); entries with an infinite bound are free. The
-    start is moved 1e-6 of the range inside the box. The single place where the
-    optimiser library is used: jaxopt's L-BFGS, whose loops contain no LAPACK calls
-    (its L-BFGS-B solves small linear systems with them; see ``cholesky`` below for why
-    that matters on a CPU).
+    ``init``, ``lower``, ``upper`` are pytrees of the same structure (bounds may be
+    infinite). The objective sees the parameters clipped to the box, so the gradient
+    vanishes beyond a bound and the result is returned clipped: a parameter that the
+    objective drives outwards ends at its bound. (A sigmoid reparametrisation of the
+    box was tried and rejected: it flattens the objective near wide bounds and the line
+    search overshoots the minimum.) The single place where the optimiser library is
+    used: jaxopt's L-BFGS with the zoom line search, whose loops contain no LAPACK
+    calls (see ``cholesky`` below for why that matters on a CPU).
     """
-    def split(lo, hi):
-        bounded = jnp.isfinite(lo) & jnp.isfinite(hi)
-        return bounded, jnp.where(bounded, lo, 0.0), jnp.where(bounded, hi - lo, 1.0)
-
-    def to_free(x, lo, hi):
-        bounded, base, width = split(lo, hi)
-        u = jnp.clip((x - base) / width, 1e-6, 1.0 - 1e-6)
-        return jnp.where(bounded, jnp.log(u) - jnp.log1p(-u), x)
-
-    def to_box(y, lo, hi):
-        bounded, base, width = split(lo, hi)
-        return jnp.where(bounded, base + width * jax.nn.sigmoid(y), y)
-
-    box = lambda y: jax.tree.map(to_box, y, lower, upper)
+    box = lambda y: jax.tree.map(jnp.clip, y, lower, upper)
     solver = jaxopt.LBFGS(
-        fun=lambda y: fun(box(y)), maxiter=maxiter, tol=tol, maxls=20, stop_if_linesearch_fails=True,
+        fun=lambda y: fun(box(y)), maxiter=maxiter, tol=tol, maxls=30, stop_if_linesearch_fails=True,
         implicit_diff=False, unroll=False,
     )
-    out = solver.run(jax.tree.map(to_free, init, lower, upper))
+    out = solver.run(box(init))
     return SolverResult(params=box(out.params), value=out.state.value, iterations=out.state.iter_num)
 
 
@@ -211,10 +211,9 @@ def solve_dual(
     mask: jax.Array | None = None,
     *,
     eta_bounds: tuple[float, float] = (1e-4, 1e4),
-    dual_ridge: float = 1e-6,
+    dual_ridge: float = 1e-3,
     whiten_floor: float = 1e-6,
-    maxiter: int = 100,
-    tol: float = 1e-5,
+    maxiter: int = 30,
 ) -> DualSolution:
     """Solves the REPS dual (Sec. 2.2, notes §4) and returns the sample reweighting.
 
@@ -227,8 +226,9 @@ def solve_dual(
       mask: (n,) 1 for valid samples, 0 for padding (default: all valid). Masked
         entries may hold any values, NaN included.
       eta_bounds: bounds of eta in units of the rewards' standard deviation.
-      dual_ridge: ridge on v in standardised units (see module docstring).
-      maxiter, tol: L-BFGS-B settings (tol on the projected gradient, standardised).
+      dual_ridge: ridge on v in standardised, whitened units (see module docstring).
+      whiten_floor: relative floor of the whitening covariance.
+      maxiter: Newton steps (a fixed number: every cell of a grid costs the same).
 
     Returns:
       :class:`DualSolution` with eta (), v (k,), weights (n,), kl ().
@@ -255,28 +255,22 @@ def solve_dual(
     chol = cholesky(cov + floor * jnp.eye(k, dtype=dtype))
     dphi = solve_lower(chol, dphi.T).T            # rows: L^{-1} (phi'_i - phi_i)
     eps = jnp.asarray(epsilon, dtype)
+    lo, hi = (jnp.asarray(b, dtype) for b in eta_bounds)
+    v, eta = _newton_dual(z, dphi, m, eps, lo, hi, dual_ridge, maxiter)
+    log_eta = _polish_log_eta(z + dphi @ v, m, eps, jnp.log(lo), jnp.log(hi))
 
-    def exponents(params):
-        return (z + dphi @ params["v"]) / jnp.exp(params["log_eta"])
-
-    def objective(params):
-        eta = jnp.exp(params["log_eta"])
-        lme = masked_log_mean_exp(exponents(params), m)
-        return eta * eps + eta * lme + 0.5 * dual_ridge * jnp.sum(params["v"] ** 2)
-
-    init = {"log_eta": jnp.zeros((), dtype), "v": jnp.zeros((k,), dtype)}
-    lower = {"log_eta": jnp.asarray(math.log(eta_bounds[0]), dtype), "v": jnp.full((k,), -jnp.inf, dtype)}
-    upper = {"log_eta": jnp.asarray(math.log(eta_bounds[1]), dtype), "v": jnp.full((k,), jnp.inf, dtype)}
-    params = minimize(objective, init, lower, upper, maxiter, tol).params
-    params = {**params, "log_eta": _polish_log_eta(z + dphi @ params["v"], m, eps, lower["log_eta"], upper["log_eta"])}
-
-    a = jnp.where(valid, exponents(params), -jnp.inf)
+    delta = z + dphi @ v
+    # centre before dividing by eta: at eta ~ 1e-4 the exponents are ~1e4 and float32
+    # would lose the weights' relative precision in a - max(a)
+    top = jnp.max(jnp.where(valid, delta, -jnp.inf))
+    delta = delta - jnp.where(jnp.isfinite(top), top, 0.0)
+    a = jnp.where(valid, delta / jnp.exp(log_eta), -jnp.inf)
     log_w = a - (masked_log_mean_exp(a, m))          # log w_i, mean_i w_i = 1
     log_w = jnp.where(valid, log_w, 0.0)
     weights = jnp.where(valid, jnp.exp(log_w), 0.0)
     kl = jnp.sum(jnp.where(valid, weights * log_w, 0.0)) / count
-    eta = scale * jnp.exp(params["log_eta"])
-    v = scale * solve_lower(chol, params["v"], transpose=True)
+    eta = scale * jnp.exp(log_eta)
+    v = scale * solve_lower(chol, v, transpose=True)
     ok = jnp.isfinite(kl) & jnp.all(jnp.isfinite(weights)) & jnp.isfinite(eta) & jnp.all(jnp.isfinite(v))
     return DualSolution(
         eta=jnp.where(ok, eta, scale * eta_bounds[1]),
@@ -284,6 +278,69 @@ def solve_dual(
         weights=jnp.where(ok, weights, m),
         kl=jnp.where(ok, kl, 0.0),
     )
+
+
+def _dual_terms(z, x, mask, eta, v, eps, ridge):
+    """Value, gradient and Hessian of the standardised dual in (eta, v); (), (k+1,), (k+1, k+1).
+
+    g = eta eps + eta log mean_i exp(u_i) + ridge |v|^2 / 2, u_i = (z_i + x_i^T v) / eta.
+    With p the normalised weights: dg/dv = x^T p + ridge v, dg/deta = eps - KL(p);
+    d2g/dv2 = Cov_p(x) / eta + ridge I, d2g/dv deta = -Cov_p(x, u) / eta,
+    d2g/deta2 = Var_p(u) / eta (the dual is jointly convex, so this is PSD).
+    """
+    valid = mask > 0
+    u = jnp.where(valid, (z + x @ v) / eta, -jnp.inf)
+    lme = masked_log_mean_exp(u, mask)
+    p = jnp.where(valid, jnp.exp(u - lme), 0.0) / jnp.maximum(jnp.sum(mask), 1.0)
+    u = jnp.where(valid, u, 0.0)
+    xbar, ubar = x.T @ p, p @ u
+    xc, uc = x - xbar, u - ubar
+    pxc = p[:, None] * xc
+    value = eta * eps + eta * lme + 0.5 * ridge * jnp.sum(v**2)
+    grad = jnp.concatenate([(eps + lme - ubar)[None], xbar + ridge * v])
+    h_vv = xc.T @ pxc / eta + ridge * jnp.eye(x.shape[1], dtype=x.dtype)
+    h_ve = -(pxc.T @ uc) / eta
+    h_ee = p @ uc**2 / eta
+    hess = jnp.block([[h_ee[None, None], h_ve[None, :]], [h_ve[:, None], h_vv]])
+    return value, grad, hess
+
+
+def _dual_value(z, x, mask, eta, v, eps, ridge):
+    u = (z + x @ v) / eta
+    return eta * eps + eta * masked_log_mean_exp(u, mask) + 0.5 * ridge * jnp.sum(v**2)
+
+
+def _newton_dual(z, x, mask, eps, lo, hi, ridge, iterations: int, steps: int = 16):
+    """Minimises the standardised dual over eta in [lo, hi] and v by damped Newton steps.
+
+    Starts from v = 0 and the exact eta for it. Each step solves the (k+1)-dimensional
+    Newton system (with a relative jitter), then backtracks over the step lengths
+    1, 1/2, ..., 2^-(steps-1), eta projected onto its bounds, and takes the first that
+    does not increase g (none: stay). A fixed number of steps, so the cost is the same
+    for every cell of a vmapped grid. Returns (v (k,), eta ()).
+    """
+    dtype = x.dtype
+    k = x.shape[1]
+    v0 = jnp.zeros((k,), dtype)
+    eta0 = jnp.exp(_polish_log_eta(z, mask, eps, jnp.log(lo), jnp.log(hi)))
+    lengths = 0.5 ** jnp.arange(steps, dtype=dtype)
+
+    def body(_, carry):
+        eta, v = carry
+        value, grad, hess = _dual_terms(z, x, mask, eta, v, eps, ridge)
+        jitter = 1e-7 * jnp.maximum(jnp.max(jnp.diagonal(hess)), jnp.finfo(dtype).tiny)
+        step = solve_spd(hess + jitter * jnp.eye(k + 1, dtype=dtype), grad)
+        step = jnp.where(jnp.all(jnp.isfinite(step)), step, 0.0)
+        etas = jnp.clip(eta - lengths * step[0], lo, hi)
+        vs = v[None, :] - lengths[:, None] * step[None, 1:]
+        values = jax.vmap(_dual_value, in_axes=(None, None, None, 0, 0, None, None))(z, x, mask, etas, vs, eps, ridge)
+        ok = jnp.isfinite(values) & (values <= value)
+        first = jnp.argmax(ok)
+        take = ok[first]
+        return jnp.where(take, etas[first], eta), jnp.where(take, vs[first], v)
+
+    eta, v = jax.lax.fori_loop(0, iterations, body, (eta0, v0))
+    return v, eta
 
 
 def _reweighting_kl(delta, mask, log_eta):
@@ -319,8 +376,25 @@ def reset_aware_next_features(next_phi: jax.Array, initial_phi_mean: jax.Array, 
 # ================================================================== weighted ML
 
 
+METHODS = ("auto", "kalman", "dense")
+KALMAN_MAX_DIM = 8
+
+
 def _noise_floor_rel(dtype) -> float:
     return 100.0 * float(jnp.finfo(dtype).eps)
+
+
+def action_noise(features, d_diag, sigma, mask) -> jax.Array:
+    """sigma_eff^2 = max(sigma^2, tau mean_valid f_j^T D f_j), tau = 100 float eps; ().
+
+    The floor keeps C's Cholesky defined for every D; it is inactive at the paper's
+    settings. ``features`` (H, d), ``d_diag`` (d,), ``sigma`` (), ``mask`` (H,).
+    """
+    valid = mask > 0
+    diag = jnp.sum(features**2 * d_diag, axis=-1)
+    count = jnp.maximum(jnp.sum(valid), 1)
+    floor = _noise_floor_rel(diag.dtype) * jnp.sum(jnp.where(valid, diag, 0.0)) / count
+    return jnp.maximum(sigma**2, floor)
 
 
 def action_covariance(features, d_diag, sigma, corr, mask) -> jax.Array:
@@ -329,23 +403,18 @@ def action_covariance(features, d_diag, sigma, corr, mask) -> jax.Array:
     Args:
       features: (H, d) policy features f(s_j) of one rollout.
       d_diag: (d,) diagonal of D.
-      sigma: () action-noise std of Eq. 15.
+      sigma: () action-noise std of Eq. 15 (sigma_eff: :func:`action_noise`).
       corr: (H, H) E_jk = (1 - beta)^|j-k|.
       mask: (H,) 1 on valid steps.
 
     Returns:
-      (H, H) symmetric positive definite C. sigma_eff^2 = max(sigma^2, tau mean_valid
-      diag(F D F^T)), tau = 100 float eps, so the Cholesky exists for every D.
+      (H, H) symmetric positive definite C.
     """
     valid = mask > 0
     both = valid[:, None] & valid[None, :]
     fdf = (features * d_diag) @ features.T * corr
-    diag = jnp.diagonal(fdf)
-    count = jnp.maximum(jnp.sum(valid), 1)
-    floor = _noise_floor_rel(fdf.dtype) * jnp.sum(jnp.where(valid, diag, 0.0)) / count
-    noise = jnp.maximum(sigma**2, floor)
     eye = jnp.eye(features.shape[0], dtype=fdf.dtype)
-    return jnp.where(both, fdf + noise * eye, eye)
+    return jnp.where(both, fdf + action_noise(features, d_diag, sigma, mask) * eye, eye)
 
 
 # ------------------------------------------------------------ small dense linear algebra
@@ -404,13 +473,73 @@ def solve_spd(a: jax.Array, b: jax.Array) -> jax.Array:
     return solve_lower(chol, solve_lower(chol, b), transpose=True)
 
 
-def _whitened(features, actions, weights, mask, d_diag, sigma, corr):
-    """L^{-1} W^{1/2} F (H, d) and L^{-1} W^{1/2} a (H,) for one rollout, L = chol C."""
-    c = action_covariance(features, d_diag, sigma, corr, mask)
-    chol = cholesky(c)
-    sw = jnp.sqrt(jnp.where(mask > 0, jnp.maximum(weights, 0.0), 0.0))
-    out = solve_lower(chol, jnp.concatenate([sw[:, None] * features, (sw * actions)[:, None]], axis=1))
-    return out[:, :-1], out[:, -1]
+def _resolve_method(method: str, dim: int) -> str:
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if method == "auto":
+        return "kalman" if dim <= KALMAN_MAX_DIM else "dense"
+    return method
+
+
+def kalman_whiten(features, y, mask, d_diag, noise, beta):
+    """L^{-1} y and log diag(L)^2 for L = chol(C), by a Kalman filter over the beta chain.
+
+    The actions of a rollout are a linear-Gaussian state-space model: hidden
+    x_t = theta_t - mu with x_0 ~ N(0, D), x_{t+1} = (1-beta) x_t + N(0, (2 beta - beta^2) D)
+    (Eq. 5), observations f_t^T x_t + N(0, sigma_eff^2). Its covariance is C of Eq. 17, and
+    the filter's standardised innovations of any sequence y are L^{-1} y, its innovation
+    variances the squared Cholesky pivots [L]_jj^2. Padded steps are not observed (the
+    state still moves through them, so the correlation of valid steps keeps its lag)
+    and give z = 0, log pivot 0, as the identity rows of C do. O(H d^2 m) instead of
+    the O(H^3) of the Cholesky form; used for few policy features.
+
+    Args:
+      features: (H, d). y: (H,) or (H, m) sequences to whiten. mask: (H,).
+      d_diag: (d,). noise: () sigma_eff^2. beta: () coherence.
+
+    Returns:
+      (z like y, log_pivots (H,)).
+    """
+    vector = y.ndim == 1
+    obs = y[:, None] if vector else y
+    dtype = features.dtype
+    keep = 1.0 - jnp.asarray(beta, dtype)
+    fresh = (1.0 - keep**2) * jnp.diag(d_diag)
+
+    def step(carry, inputs):
+        mean, cov = carry                       # (d, m), (d, d): prior of x_t
+        f, target, valid = inputs
+        pf = cov @ f
+        var = f @ pf + noise
+        innov = target - f @ mean               # (m,)
+        gain = pf / var
+        post_mean = mean + gain[:, None] * innov[None, :]
+        post_cov = cov - jnp.outer(gain, pf)
+        post_cov = 0.5 * (post_cov + post_cov.T)
+        mean = jnp.where(valid, post_mean, mean)
+        cov = jnp.where(valid, post_cov, cov)
+        z = jnp.where(valid, innov / jnp.sqrt(var), 0.0)
+        log_pivot = jnp.where(valid, jnp.log(var), 0.0)
+        return (keep * mean, keep**2 * cov + fresh), (z, log_pivot)
+
+    init = (jnp.zeros((features.shape[1], obs.shape[1]), dtype), jnp.diag(d_diag).astype(dtype))
+    _, (z, log_pivots) = jax.lax.scan(step, init, (features, obs, mask > 0))
+    return (z[:, 0] if vector else z), log_pivots
+
+
+def dense_whiten(features, y, mask, d_diag, noise_sigma, corr):
+    """The same as :func:`kalman_whiten` by the Cholesky factor of the dense C (O(H^3)).
+
+    ``noise_sigma`` is sigma (C adds :func:`action_noise`); ``corr`` (H, H) is E.
+    """
+    chol = cholesky(action_covariance(features, d_diag, noise_sigma, corr, mask))
+    return solve_lower(chol, y), 2.0 * jnp.log(jnp.diagonal(chol))
+
+
+def _whiten(method, features, y, mask, d_diag, sigma, beta, corr):
+    if method == "kalman":
+        return kalman_whiten(features, y, mask, d_diag, action_noise(features, d_diag, sigma, mask), beta)
+    return dense_whiten(features, y, mask, d_diag, sigma, corr)
 
 
 @jax.custom_vjp
@@ -426,8 +555,7 @@ def gaussian_terms(cov: jax.Array, u: jax.Array, logdet_weights: jax.Array):
       to C is M^T diag(c) M (M = L^{-1}; C^{-1} for c = 1, because
       sum_j c_j log L_jj^2 = sum_j (c_j - c_{j+1}) log det C_{1:j} and the leading
       blocks of M invert those of L) minus q q^T (q = C^{-1} u); with respect to u it
-      is 2 q; c gets no gradient. Autodiff through the Cholesky factorisation gives
-      the same numbers but is two orders of magnitude slower on a CPU.
+      is 2 q; c gets no gradient. It saves differentiating through the factorisation.
     """
     return _gaussian_terms_fwd(cov, u, logdet_weights)[0]
 
@@ -451,7 +579,13 @@ def _gaussian_terms_bwd(res, cotangent):
 gaussian_terms.defvjp(_gaussian_terms_fwd, _gaussian_terms_bwd)
 
 
-def gls_mean(features, actions, weights, mask, d_diag, sigma, corr, prior_mean, ridge: float = 1e-6) -> jax.Array:
+def _sqrt_weights(weights, mask):
+    return jnp.sqrt(jnp.where(mask > 0, jnp.maximum(weights, 0.0), 0.0))
+
+
+def gls_mean(
+    features, actions, weights, mask, d_diag, sigma, beta, prior_mean, ridge: float = 1e-6, method: str = "auto"
+) -> jax.Array:
     """mu* of Eq. 18 (with the inverse): generalised least squares in precision form.
 
     Args:
@@ -459,26 +593,32 @@ def gls_mean(features, actions, weights, mask, d_diag, sigma, corr, prior_mean, 
       actions: (M, H) policy actions a = f^T theta.
       weights: (M, H) REPS weights w (mean one over valid samples; 0 allowed).
       mask: (M, H) valid steps.
-      d_diag: (d,) diagonal of D. sigma: () noise std. corr: (H, H) E.
+      d_diag: (d,) diagonal of D. sigma: () noise std. beta: () coherence.
       prior_mean: (d,) the current mean, the target of the tiny ridge.
       ridge: rho / (tr(M) / d).
+      method: ``"kalman"``, ``"dense"`` or ``"auto"`` (Kalman for d <= 8); same result.
 
     Returns:
       (d,) mu* = (sum_i F_i^T W^{1/2} C_i^{-1} W^{1/2} F_i + rho I)^{-1}
                  (sum_i F_i^T W^{1/2} C_i^{-1} W^{1/2} a_i + rho mu_old).
     """
-    wf, wa = jax.vmap(_whitened, in_axes=(0, 0, 0, 0, None, None, None))(
-        features, actions, weights, mask, d_diag, sigma, corr
+    dim = features.shape[-1]
+    method = _resolve_method(method, dim)
+    corr = correlation_matrix(beta, features.shape[1]).astype(features.dtype)
+    sw = _sqrt_weights(weights, mask)
+    y = jnp.concatenate([sw[..., None] * features, (sw * actions)[..., None]], axis=-1)
+    z, _ = jax.vmap(functools.partial(_whiten, method), in_axes=(0, 0, 0, None, None, None, None))(
+        features, y, mask, d_diag, sigma, beta, corr
     )
+    wf, wa = z[..., :-1], z[..., -1]
     normal = jnp.einsum("ihd,ihe->de", wf, wf)
     rhs = jnp.einsum("ihd,ih->d", wf, wa)
-    d = normal.shape[0]
-    rho = ridge * jnp.trace(normal) / d + jnp.finfo(normal.dtype).tiny
-    return solve_spd(normal + rho * jnp.eye(d, dtype=normal.dtype), rhs + rho * prior_mean)
+    rho = ridge * jnp.trace(normal) / dim + jnp.finfo(normal.dtype).tiny
+    return solve_spd(normal + rho * jnp.eye(dim, dtype=normal.dtype), rhs + rho * prior_mean)
 
 
 def ml_objective(
-    d_diag, sigma, features, actions, weights, mask, mean, corr, likelihood: str = "paper"
+    d_diag, sigma, features, actions, weights, mask, mean, beta, likelihood: str = "paper", method: str = "auto"
 ) -> jax.Array:
     """Negative log-likelihood of the actions per valid step, up to constants in D.
 
@@ -493,14 +633,23 @@ def ml_objective(
     """
     if likelihood not in LIKELIHOODS:
         raise ValueError(f"likelihood must be one of {LIKELIHOODS}, got {likelihood!r}")
+    method = _resolve_method(method, features.shape[-1])
     valid = (mask > 0).astype(features.dtype)
-    sw = jnp.sqrt(valid * jnp.maximum(weights, 0.0))
-    u = sw * (actions - features @ mean)
+    u = _sqrt_weights(weights, mask) * (actions - features @ mean)
     c = valid if likelihood == "paper" else valid * weights
-    cov = jax.vmap(action_covariance, in_axes=(0, None, None, None, 0))(features, d_diag, sigma, corr, mask)
-    logdet, quad = jax.vmap(gaussian_terms)(cov, u, c)
+    if method == "kalman":
+        noise = jax.vmap(action_noise, in_axes=(0, None, None, 0))(features, d_diag, sigma, mask)
+        z, log_pivots = jax.vmap(kalman_whiten, in_axes=(0, 0, 0, None, 0, None))(
+            features, u, mask, d_diag, noise, beta
+        )
+        logdet, quad = jnp.sum(c * log_pivots), jnp.sum(z**2)
+    else:
+        corr = correlation_matrix(beta, features.shape[1]).astype(features.dtype)
+        cov = jax.vmap(action_covariance, in_axes=(0, None, None, None, 0))(features, d_diag, sigma, corr, mask)
+        logdet, quad = jax.vmap(gaussian_terms)(cov, u, c)
+        logdet, quad = jnp.sum(logdet), jnp.sum(quad)
     count = jnp.maximum(jnp.sum(valid), 1.0)
-    return 0.5 * (jnp.sum(logdet) + jnp.sum(quad)) / count
+    return 0.5 * (logdet + quad) / count
 
 
 class MLSettings(NamedTuple):
@@ -515,6 +664,7 @@ class MLSettings(NamedTuple):
     maxiter: int = 50
     tol: float = 1e-4
     mean_ridge: float = 1e-6
+    method: str = "auto"
 
 
 def noise_std(d_diag, settings: MLSettings) -> jax.Array:
@@ -528,7 +678,7 @@ def _expand_d(log_d, dim):
     return jnp.broadcast_to(jnp.exp(log_d), (dim,))
 
 
-def fit_covariance(features, actions, weights, mask, mean, corr, d_init, settings: MLSettings) -> jax.Array:
+def fit_covariance(features, actions, weights, mask, mean, beta, d_init, settings: MLSettings) -> jax.Array:
     """D* = argmax of the likelihood over log D (diag: d numbers; spherical: one), mean fixed.
 
     Shapes as :func:`gls_mean`; ``d_init`` (d,) is the start. Returns D* (d,).
@@ -544,7 +694,9 @@ def fit_covariance(features, actions, weights, mask, mean, corr, d_init, setting
 
     def objective(log_d):
         d = _expand_d(log_d, dim)
-        return ml_objective(d, noise_std(d, settings), features, actions, weights, mask, mean, corr, settings.likelihood)
+        return ml_objective(
+            d, noise_std(d, settings), features, actions, weights, mask, mean, beta, settings.likelihood, settings.method
+        )
 
     out = minimize(objective, init, lo, hi, settings.maxiter, settings.tol)
     return _expand_d(out.params, dim)
@@ -571,17 +723,15 @@ def weighted_ml(features, actions, weights, mask, beta, mean, d_diag, settings: 
       :class:`MLFit`. Order: mu <- GLS(D_old); ``rounds`` times {D <- argmax; mu <- GLS(D)}.
       A non-finite result keeps (mean, d_diag).
     """
-    horizon = features.shape[1]
-    corr = correlation_matrix(beta, horizon).astype(features.dtype)
-    ridge = settings.mean_ridge
-    gls = lambda d, mu: gls_mean(features, actions, weights, mask, d, noise_std(d, settings), corr, mu, ridge)
+    s = settings
+    gls = lambda d, mu: gls_mean(features, actions, weights, mask, d, noise_std(d, s), beta, mu, s.mean_ridge, s.method)
     mu = gls(d_diag, mean)
     d = d_diag
-    for _ in range(settings.rounds):
-        d = fit_covariance(features, actions, weights, mask, mu, corr, d, settings)
+    for _ in range(s.rounds):
+        d = fit_covariance(features, actions, weights, mask, mu, beta, d, s)
         mu = gls(d, mu)
-    sigma = noise_std(d, settings)
-    obj = ml_objective(d, sigma, features, actions, weights, mask, mu, corr, settings.likelihood)
+    sigma = noise_std(d, s)
+    obj = ml_objective(d, sigma, features, actions, weights, mask, mu, beta, s.likelihood, s.method)
     ok = jnp.all(jnp.isfinite(mu)) & jnp.all(jnp.isfinite(d)) & jnp.isfinite(obj)
     return MLFit(
         mean=jnp.where(ok, mu, mean),
@@ -709,8 +859,9 @@ class REPSConfig:
     iterations: learning iterations (30 balancing, 15 swing-up: our choice, the paper
       does not print them; both leave room to see convergence).
     reset_samples: draws of the initial state for E_{s0}[phi(s0)].
-    dual_maxiter, d_maxiter: L-BFGS-B iteration caps of the dual and the D fit.
+    dual_maxiter: Newton steps of the dual; d_maxiter: L-BFGS iteration cap of the D fit.
     eta_bounds: bounds of eta in units of the rewards' std.
+    dual_ridge: ridge on the dual's v in standardised, whitened units (module docstring).
     log_d_bounds: bounds of log D (natural log).
     """
 
@@ -729,9 +880,10 @@ class REPSConfig:
     ml_rounds: int = 1
     iterations: int = 30
     reset_samples: int = 1000
-    dual_maxiter: int = 100
+    dual_maxiter: int = 30
     d_maxiter: int = 50
     eta_bounds: tuple[float, float] = (1e-4, 1e4)
+    dual_ridge: float = 1e-3
     log_d_bounds: tuple[float, float] = (-15.0, 15.0)
 
     @property
@@ -848,7 +1000,7 @@ def reps_update(
     k = value_features.shape[-1]
     dual = solve_dual(
         rewards.reshape(-1), value_features.reshape(-1, k), next_value_features.reshape(-1, k),
-        epsilon, mask.reshape(-1), eta_bounds=cfg.eta_bounds, maxiter=cfg.dual_maxiter,
+        epsilon, mask.reshape(-1), eta_bounds=cfg.eta_bounds, dual_ridge=cfg.dual_ridge, maxiter=cfg.dual_maxiter,
     )
     weights = dual.weights.reshape(shape)
     ml = weighted_ml(policy_features, actions, weights, mask, beta, mean, d_diag, cfg.ml_settings())
