@@ -1021,6 +1021,37 @@ class REPSState(NamedTuple):
     initial_reward: jax.Array
 
 
+# tasks whose REPS experiment is built elsewhere (their own features and rollouts):
+# task name -> module with make_experiment(full_config)
+TASK_EXPERIMENTS = {"tactile_hand": "gexplore.hand"}
+
+# per-iteration metrics that summary.json reports as curves (mean over trials per beta)
+SUMMARY_CURVES = ("kl", "eta", "episode_length", "kept_fraction", "unstable_rollouts")
+
+
+def env_steps_per_iteration(cfg) -> int:
+    """Env steps one trial simulates per iteration: new_rollouts x horizon (padded steps included)."""
+    return cfg.reps.new_rollouts * cfg.reps.horizon
+
+
+def summary_fields(cfg, results) -> dict:
+    """``per_iteration``: for each metric of :data:`SUMMARY_CURVES` that the run has,
+    its mean over trials per beta and iteration (``{metric: {beta: [..]}}``), so the KL
+    of every update can be read from summary.json."""
+    import numpy as np
+
+    curves = {}
+    for name in SUMMARY_CURVES:
+        if name not in results.arrays:
+            continue
+        arr = results[name]
+        values = np.moveaxis(arr.values, arr.dims.index("trial"), -2)  # (beta, trial, iteration)
+        curves[name] = {
+            f"{b:g}": [float(x) for x in np.mean(values[i], axis=0)] for i, b in enumerate(arr.coords["beta"])
+        }
+    return {"per_iteration": curves}
+
+
 def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experiment:
     """Generalized REPS on a pendulum task as an :class:`~gexplore.experiment.Experiment`.
 
@@ -1046,6 +1077,10 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
     """
     if hasattr(cfg, "reps") and not isinstance(cfg, REPSConfig):
         full = cfg
+        if full.task in TASK_EXPERIMENTS:
+            import importlib
+
+            return importlib.import_module(TASK_EXPERIMENTS[full.task]).make_experiment(full)
         cfg = full.reps
         if env is None:
             from gexplore.config import make_env
