@@ -7,7 +7,8 @@ mean reward): final reward, mean over iterations (learning speed: the area under
 curve divided by its length) and, per metric given with ``--metric``, its first and last
 iteration; each as mean ± standard error over trials. With Fig. 2 data in the folder,
 also the growth of the standard deviation of x under the initial policy (last step
-minus first step).
+minus first step). ``--compare OTHER_RUN`` adds, per beta, the differences to a second
+run of the same grid with their z-scores (e.g. the two physics backends).
 """
 
 from __future__ import annotations
@@ -68,16 +69,36 @@ def spread_rows(results) -> list[dict]:
     return rows
 
 
+def compare_rows(rows: list[dict], other: list[dict]) -> list[dict]:
+    """Per leading coordinate, this run's final and mean-over-iterations minus the other's,
+    with the z-score of each difference (difference / sqrt(se_a^2 + se_b^2))."""
+    out = []
+    for a, b in zip(rows, other):
+        lead = next(iter(a))
+        if a[lead] != b[lead]:
+            raise ValueError(f"the runs' {lead} grids differ: {a[lead]} vs {b[lead]}")
+        row = {lead: a[lead]}
+        for key in ("final", "mean_over_iterations"):
+            diff = a[key] - b[key]
+            se = float(np.hypot(a[key + "_se"], b[key + "_se"]))
+            row[key + "_diff"] = diff
+            row[key + "_z"] = diff / se if se > 0 else float("nan")
+        out.append(row)
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m gexplore.report", description=__doc__.splitlines()[0])
     p.add_argument("run", help="a run folder (or its results.npz)")
     p.add_argument("--metric", action="append", default=[], help="also report this metric's first/last iteration")
     p.add_argument("--json", action="store_true", help="print JSON lines instead of a table")
+    p.add_argument("--compare", metavar="RUN", help="also print the differences to another run of the same grid")
     args = p.parse_args(argv)
     results = load_results(args.run)
     rows, spread = best_rows(results, args.metric), spread_rows(results)
+    diffs = compare_rows(rows, best_rows(load_results(args.compare))) if args.compare else []
     if args.json:
-        for row in rows + spread:
+        for row in rows + spread + diffs:
             print(json.dumps(row))
         return 0
     for row in rows:
@@ -93,6 +114,10 @@ def main(argv=None) -> int:
         lead = next(iter(row))
         print(f"{lead}={row[lead]}: std of x under the initial policy {row['x_std_first']:.2f} -> "
               f"{row['x_std_last']:.2f} ± {row['x_std_last_se']:.2f} (growth {row['growth']:.2f} ± {row['growth_se']:.2f})")
+    for row in diffs:
+        lead = next(iter(row))
+        print(f"{lead}={row[lead]}: minus {args.compare}: final {row['final_diff']:+.3f} (z {row['final_z']:+.2f}), "
+              f"mean over iterations {row['mean_over_iterations_diff']:+.3f} (z {row['mean_over_iterations_z']:+.2f})")
     return 0
 
 

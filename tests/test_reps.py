@@ -13,6 +13,7 @@ import gexplore  # noqa: F401
 from envs.pendulum import PendulumBalance
 from gexplore import features as feats
 from gexplore import reps
+from gexplore.config import CONFIG_DIR, ConfigError, load_config
 from gexplore.experiment import run_trial
 from gexplore.exploration import correlation_matrix, sample_path
 
@@ -426,6 +427,28 @@ def test_swing_up_preset_follows_the_paper():
     cfg.validate()
     assert (cfg.initial_rollouts, cfg.new_rollouts, cfg.policy_dim) == (75, 25, 63)
     assert cfg.d_form == "spherical" and cfg.sigma_scale == 0.05
+
+
+@pytest.mark.parametrize(
+    "name, task, delay, rollouts",
+    [("fig3a_balance", "pendulum_balance", False, (60, 20, 50)),
+     ("fig3b_balance_delay", "pendulum_balance", True, (60, 20, 50)),
+     ("fig4_swingup", "pendulum_swingup", None, (75, 25, 200))],
+)
+def test_pendulum_configs_hold_the_papers_settings(name, task, delay, rollouts):
+    cfg = load_config(CONFIG_DIR / f"{name}.toml")
+    assert (cfg.task, cfg.learner, cfg.trials) == (task, "reps", 10)
+    assert {0.0, 0.1, 0.3, 0.5, 0.7, 1.0} <= set(cfg.beta)
+    assert (cfg.reps.initial_rollouts, cfg.reps.new_rollouts, cfg.reps.horizon) == rollouts
+    assert cfg.reps.epsilon == 0.5 and cfg.env.backend == "analytic"
+    if delay is not None:
+        assert cfg.env.delay is delay
+    assert load_config(CONFIG_DIR / f"{name}.toml", ["env.backend=mjx"]).env.backend == "mjx"
+
+
+def test_unknown_backend_is_refused_naming_the_field():
+    with pytest.raises(ConfigError, match="env.backend"):
+        load_config(CONFIG_DIR / "fig3a_balance.toml", ["env.backend=warp"])
 
 
 # ------------------------------------------------------------------ the learner

@@ -141,3 +141,18 @@ def test_set_accepts_lists_numbers_and_dotted_keys():
     cfg = load_config(None, ["beta=[0,0.5,1]", "trials=3", "pg.estimator=parameter", "env.friction=0.25"])
     assert cfg.beta == (0.0, 0.5, 1.0) and cfg.trials == 3
     assert cfg.pg.estimator == "parameter" and cfg.env.friction == 0.25
+
+
+def test_report_compare_gives_the_difference_of_two_runs_and_its_z_score():
+    from gexplore import report
+
+    res, _ = sweep.run(small(beta=[0.0, 1.0], alpha=[0.01]), progress=False)
+    rows = report.best_rows(res)
+    shifted = [dict(r, final=r["final"] - 1.0) for r in rows]
+    diffs = report.compare_rows(rows, shifted)
+    for row, d in zip(rows, diffs):
+        assert d["final_diff"] == pytest.approx(1.0)
+        assert d["final_z"] == pytest.approx(1.0 / np.hypot(row["final_se"], row["final_se"]))
+        assert d["mean_over_iterations_diff"] == 0.0
+    with pytest.raises(ValueError, match="beta"):
+        report.compare_rows(rows, rows[::-1])
