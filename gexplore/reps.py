@@ -71,17 +71,21 @@ Numerical safeguards (degenerate batches never give NaN):
   (eta, v) = s (eta', v') and the solver sees O(1) numbers whatever the reward scale
   (1e6 included). The feature differences are whitened by the Cholesky factor of
   their centred covariance plus ``whiten_floor`` (1e-6) x its largest diagonal entry,
-  so the problem in v' starts near the identity Hessian. eta' starts at 1 (eta = s, a
-  data-derived start) and is bounded to [1e-4, 1e4] (``eta_bounds``); v' starts at 0
-  and carries a ridge ``dual_ridge`` |v'|^2 / 2 (1e-3 in these whitened units): without
+  so the problem in v' is well scaled. eta' is bounded to [1e-4, 1e4]
+  (``eta_bounds``); v' starts at 0 (eta' at its exact value for v' = 0) and carries a ridge ``dual_ridge`` |v'|^2 / 2 (1e-3 in these whitened units): without
   it, batches whose feature differences nearly separate (e.g. a pendulum resting
   against its stop) make the dual unbounded below and drive v to infinity. The ridge
   relaxes the feature constraint of Eq. 12 slightly and does not affect the KL.
-  After L-BFGS, eta is polished by bisection for fixed v: KL(eta) = eps is the exact
-  minimiser in eta, so the returned KL equals eps to float precision. The masked
+  The dual is minimised jointly over (eta', v') by a fixed number (``dual_maxiter``,
+  30) of damped Newton steps with the exact Hessian (a weighted covariance,
+  :func:`_dual_terms`) and a backtracking search over 16 step lengths; then eta is
+  polished by bisection for fixed v: KL(eta) = eps is the exact minimiser in eta, so
+  the returned KL equals eps to float precision. Weights are computed from
+  delta - max(delta) so that their relative precision survives eta -> 0. The masked
   log-mean-exp is written out with a finite shift, and masked entries are zeroed
   before use, so garbage (NaN included) in masked slots cannot leak.
-  All rewards equal: uniform weights, KL 0, eta at its lower bound. A KL bound that
+  All rewards equal and no feature drift: uniform weights, KL 0, eta at its lower
+  bound (with drift, the weights move only to meet the feature constraint). A KL bound that
   cannot be reached (eps > log n): eta at its lower bound, the weight on the best
   samples. A non-finite result falls back to uniform weights.
 * C's noise is sigma_eff^2 = max(sigma^2, tau mean_j f_j^T D f_j), tau = 100 x float
@@ -92,10 +96,16 @@ Numerical safeguards (degenerate batches never give NaN):
   mean_ridge = 1e-6: negligible when M is well conditioned, and a pull towards the
   current mean in directions the weighted data do not determine (e.g. all weight
   on one short rollout with more policy features than steps). A non-finite fit keeps
-  the previous mu and D.
+  the previous mu and D. The system is solved for mu - mu_old (features the data
+  never touch keep mu_old exactly) and equilibrated to unit diagonal
+  (:func:`solve_spd`), so RBF features that the data barely reach do not break the
+  float32 factorisation.
 
-Both optimisations use L-BFGS from jaxopt (it runs under jit and vmap) behind the one
+The D fit uses L-BFGS from jaxopt (it runs under jit and vmap) behind the one
 function :func:`minimize`, so that a move to ``optax.lbfgs`` touches one place. The
+dual has its own Newton solver: its Hessian is cheap and exact, and a fixed step
+count gives every cell of a vmapped grid the same cost and a solution that does not
+depend on how the samples are padded or scaled. The
 linear algebra is written as jax.numpy scans (:func:`cholesky`, :func:`solve_lower`),
 see the note above :func:`cholesky`.
 """
@@ -468,9 +478,26 @@ def solve_lower(chol: jax.Array, b: jax.Array, transpose: bool = False) -> jax.A
 
 
 def solve_spd(a: jax.Array, b: jax.Array) -> jax.Array:
-    """a^{-1} b for symmetric positive definite ``a`` (n, n); ``b`` (n,) or (n, m)."""
-    chol = cholesky(a)
-    return solve_lower(chol, solve_lower(chol, b), transpose=True)
+    """a^{-1} b for symmetric positive semi-definite ``a`` (n, n); ``b`` (n,) or (n, m).
+
+    Equilibrated: with s = diag(a)^{-1/2} the factorised matrix is s a s (unit diagonal)
+    plus 10 float eps on its diagonal (1.2e-6 in float32), so that ill-conditioned
+    normal matrices (RBF features that the data barely touch) factorise without
+    pivots lost to rounding. A zero diagonal entry (a feature the data never touch)
+    gives 0 in the solution.
+    """
+    dtype = a.dtype
+    diag = jnp.diagonal(a)
+    floor = jnp.finfo(dtype).tiny + jnp.finfo(dtype).eps * jnp.max(jnp.abs(diag))
+    scale = jnp.where(diag > floor, jax.lax.rsqrt(jnp.maximum(diag, floor)), 0.0)
+    scaled = a * scale[:, None] * scale[None, :]
+    n = a.shape[-1]
+    jitter = 10.0 * jnp.finfo(dtype).eps
+    scaled = scaled + jnp.where(scale > 0, jitter, 1.0) * jnp.eye(n, dtype=dtype)
+    chol = cholesky(scaled)
+    rhs = b * (scale if b.ndim == 1 else scale[:, None])
+    y = solve_lower(chol, solve_lower(chol, rhs), transpose=True)
+    return y * (scale if b.ndim == 1 else scale[:, None])
 
 
 def _resolve_method(method: str, dim: int) -> str:
@@ -614,7 +641,10 @@ def gls_mean(
     normal = jnp.einsum("ihd,ihe->de", wf, wf)
     rhs = jnp.einsum("ihd,ih->d", wf, wa)
     rho = ridge * jnp.trace(normal) / dim + jnp.finfo(normal.dtype).tiny
-    return solve_spd(normal + rho * jnp.eye(dim, dtype=normal.dtype), rhs + rho * prior_mean)
+    # (M + rho I)^{-1} (c + rho mu_old) = mu_old + (M + rho I)^{-1} (c - M mu_old): solved
+    # in the second form, so that features the data never touch keep mu_old exactly
+    step = solve_spd(normal + rho * jnp.eye(dim, dtype=normal.dtype), rhs - normal @ prior_mean)
+    return prior_mean + step
 
 
 def ml_objective(
