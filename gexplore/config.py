@@ -29,11 +29,17 @@ TASKS: dict[str, tuple[str, str, str]] = {
     "point_mass": ("envs.point_mass", "PointMassConfig", "PointMass"),
     "pendulum_balance": ("envs.pendulum", "BalanceConfig", "PendulumBalance"),
     "pendulum_swingup": ("envs.pendulum", "SwingUpConfig", "PendulumSwingUp"),
+    "tactile_hand": ("envs.hand", "HandConfig", "ConfiguredTactileHand"),
 }
 # learner name -> (module, config class); the module provides make_experiment(cfg)
 LEARNERS: dict[str, tuple[str, str]] = {
     "pg": ("gexplore.pg", "PGConfig"),
     "reps": ("gexplore.reps", "REPSConfig"),
+}
+# (task, learner) -> (module, config class): a task whose learner section has its own
+# settings class (other features, rollouts); the learner module still builds the run
+TASK_LEARNER_CONFIGS: dict[tuple[str, str], tuple[str, str]] = {
+    ("tactile_hand", "reps"): ("gexplore.hand", "HandREPSConfig"),
 }
 
 
@@ -51,9 +57,12 @@ def task_config_class(task: str):
     return _load(*TASKS[task][:2])
 
 
-def learner_config_class(learner: str):
+def learner_config_class(learner: str, task: str | None = None):
+    """The class of the ``[learner]`` section; ``task`` may name its own (``TASK_LEARNER_CONFIGS``)."""
     if learner not in LEARNERS:
         raise ConfigError(f"learner must be one of {sorted(LEARNERS)}, got {learner!r}")
+    if (task, learner) in TASK_LEARNER_CONFIGS:
+        return _load(*TASK_LEARNER_CONFIGS[(task, learner)])
     return _load(*LEARNERS[learner])
 
 
@@ -250,7 +259,7 @@ def config_from_dict(data: Mapping[str, Any]) -> Config:
     if not isinstance(learner, str):
         raise ConfigError(f"learner must be a string, got {learner!r}")
     env_cls = task_config_class(task)
-    learner_cls = learner_config_class(learner)
+    learner_cls = learner_config_class(learner, task)
     sections = {"env": env_cls, learner: learner_cls}
     built = {}
     for name, cls in sections.items():

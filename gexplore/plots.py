@@ -203,3 +203,152 @@ def draw(results: Results, names, directory: Path) -> list[Path]:
         FIGURES[name](results, path)
         paths.append(path)
     return paths
+
+
+# ------------------------------------------------------------------ tactile hand (Sec. 3.7)
+
+
+def fig6(results: Results, path: Path) -> None:
+    """Fig. 6: REPS on the tactile hand, average reward per iteration per beta, ± 2 SE."""
+    learning_curves(results, path, error_scale=2.0, title="Fig. 6: REPS, tactile hand grip switching (± 2 SE)")
+
+
+_HAND_VIEW = {"lookat": (0.0, 0.0, 0.16), "distance": 0.32, "azimuth": 90.0, "elevation": -10.0}
+
+
+def _hand_grip_data():
+    """(mj model, [(grip name, MjData forwarded at the recorded settled qpos)])."""
+    import mujoco
+
+    from envs.hand import grips as grips_lib
+
+    model = mujoco.MjModel.from_xml_path(grips_lib.XML_PATH)
+    gs = grips_lib.load_grips()
+    out = []
+    for name, qpos in zip(gs.names, gs.qpos):
+        data = mujoco.MjData(model)
+        data.qpos[:] = qpos
+        mujoco.mj_forward(model, data)
+        out.append((name, data))
+    return model, out
+
+
+def _fig5_panels(images, names, path: Path, title: str) -> None:
+    fig, axes = plt.subplots(1, len(images), figsize=(3.2 * len(images), 3.4))
+    for ax, img, name in zip(np.atleast_1d(axes), images, names):
+        img(ax) if callable(img) else ax.imshow(img)
+        ax.set_title(name.replace("_", " "), fontsize=9)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def fig5_rendered(path: Path, width: int = 360, height: int = 360) -> None:
+    """Fig. 5 by ``mujoco.Renderer`` (needs a GL backend: MUJOCO_GL=egl or osmesa set
+    before mujoco is imported; :func:`fig5` runs this in a subprocess)."""
+    import mujoco
+
+    model, grips = _hand_grip_data()
+    camera = mujoco.MjvCamera()
+    camera.lookat[:] = _HAND_VIEW["lookat"]
+    camera.distance = _HAND_VIEW["distance"]
+    camera.azimuth = _HAND_VIEW["azimuth"]
+    camera.elevation = _HAND_VIEW["elevation"]
+    renderer = mujoco.Renderer(model, height, width)
+    images = []
+    for _, data in grips:
+        renderer.update_scene(data, camera)
+        images.append(renderer.render().copy())
+    renderer.close()
+    _fig5_panels(images, [n for n, _ in grips], path, "Fig. 5: the three grips (MuJoCo render)")
+
+
+def _hull(points: np.ndarray) -> np.ndarray:
+    """Convex hull (monotone chain) of (n, 2) points, counter-clockwise."""
+    pts = sorted(map(tuple, np.round(points, 12)))
+    if len(pts) <= 2:
+        return np.asarray(pts)
+    cross = lambda o, a, b: (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+    lower, upper = [], []
+    for p in pts:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
+            lower.pop()
+        lower.append(p)
+    for p in reversed(pts):
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
+            upper.pop()
+        upper.append(p)
+    return np.asarray(lower[:-1] + upper[:-1])
+
+
+def _draw_hand(ax, model, data) -> None:
+    """Side view (x right, z up, seen from -y) of the geoms: spheres, capsules, boxes."""
+    import mujoco
+    from matplotlib.patches import Circle, Polygon
+
+    order = np.argsort(-data.geom_xpos[:, 1])  # far (large y) first
+    for g in order:
+        kind, size = model.geom_type[g], model.geom_size[g]
+        pos, rot = data.geom_xpos[g], data.geom_xmat[g].reshape(3, 3)
+        rgba = tuple(model.geom_rgba[g])
+        if rgba[3] == 0:
+            continue
+        xz = lambda p: np.array([p[0], p[2]])
+        if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+            ax.add_patch(Circle(xz(pos), size[0], fc=rgba, ec="k", lw=0.4))
+        elif kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
+            r, half = size[0], size[1]
+            ends = [pos - half * rot[:, 2], pos + half * rot[:, 2]]
+            circles = [xz(e) + r * np.array([np.cos(t), np.sin(t)])
+                       for e in ends for t in np.linspace(0, 2 * np.pi, 24, endpoint=False)]
+            ax.add_patch(Polygon(_hull(np.asarray(circles)), fc=rgba, ec="k", lw=0.4))
+        elif kind == mujoco.mjtGeom.mjGEOM_BOX:
+            corners = [pos + rot @ (size * (2 * np.array(s) - 1)) for s in np.ndindex(2, 2, 2)]
+            ax.add_patch(Polygon(_hull(np.asarray([xz(c) for c in corners])), fc=rgba, ec="k", lw=0.4))
+    ax.set_aspect("equal")
+    ax.set_xlim(-0.12, 0.12)
+    ax.set_ylim(0.08, 0.23)
+
+
+def fig5_drawing(path: Path) -> None:
+    """Fig. 5 without GL: the geoms drawn from their poses with matplotlib (side view)."""
+    model, grips = _hand_grip_data()
+    panels = [lambda ax, d=data: _draw_hand(ax, model, d) for _, data in grips]
+    _fig5_panels(panels, [n for n, _ in grips], path, "Fig. 5: the three grips (side view, drawn)")
+
+
+def fig5(results: Results, path: Path) -> None:
+    """Fig. 5: the hand holding the block in each of the three grips (grips.json qpos).
+
+    Renders with ``mujoco.Renderer`` in a subprocess (MUJOCO_GL=egl, then osmesa; a
+    subprocess because the GL backend is fixed when mujoco is imported, and so that a
+    broken GL stack cannot take the sweep down); without a working backend it draws
+    the geoms with matplotlib instead. ``results`` is not used.
+    """
+    import os
+    import subprocess
+    import sys
+
+    del results
+    root = Path(__file__).resolve().parent.parent
+    code = "import sys; from gexplore.plots import fig5_rendered; fig5_rendered(sys.argv[1])"
+    for backend in ("egl", "osmesa"):
+        env = dict(os.environ, MUJOCO_GL=backend, PYTHONPATH=os.pathsep.join(
+            [str(root)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
+        if backend == "osmesa":
+            env["PYOPENGL_PLATFORM"] = "osmesa"
+        try:
+            proc = subprocess.run([sys.executable, "-c", code, str(path)], env=env, capture_output=True,
+                                  timeout=120)
+        except (OSError, subprocess.TimeoutExpired):
+            continue
+        if proc.returncode == 0 and Path(path).exists():
+            return
+    fig5_drawing(path)
+
+
+FIGURES["fig6"] = fig6
+FIGURES["fig5"] = fig5

@@ -1,11 +1,13 @@
 """Tactile hand environment (paper Sec. 3.7): MJCF model, tactile arrays, grips, env."""
 
-from envs.hand.env import HORIZON, HandPhysics, TactileHand
+from envs.hand.env import HORIZON, ConfiguredTactileHand, HandConfig, HandPhysics, TactileHand
 from envs.hand.grips import GRIP_NAMES, balanced_grip_pairs, load_grips
 from envs.hand.tactile import TactileSettings
 
 __all__ = [
     "HORIZON",
+    "ConfiguredTactileHand",
+    "HandConfig",
     "GRIP_NAMES",
     "HandPhysics",
     "TactileHand",

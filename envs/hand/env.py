@@ -520,3 +520,89 @@ def check_grips_match(
                     f"{value!r}; re-record them with `python -m envs.hand.make_grips` "
                     "or pass strict_grips=False"
                 )
+
+
+# ------------------------------------------------------------------ config for sweeps
+
+
+@dataclasses.dataclass(frozen=True)
+class HandConfig:
+    """The `[env]` table of a tactile-hand experiment (task "tactile_hand").
+
+    Attributes (defaults: paper Sec. 3.7 and `HandPhysics`):
+      w_joint: joint-distance weight w_j of the reward (>= 0; paper 3000).
+      w_contact: wrong-contact penalty w_c per tip (>= 0; paper 150).
+      kp_finger, kd_finger, kp_thumb, kd_thumb, thumb_target, torque_limit,
+      physics_steps_per_tick, ticks_per_step: the PD loop (see `HandPhysics`). Those
+        in `GRIP_SHAPING_PHYSICS` shape the recorded grips: with `strict_grips` they
+        must equal the values grips.json was recorded with (else re-record it with
+        `python -m envs.hand.make_grips`).
+      action_low, action_high: the allowed PD targets of index and middle (rad).
+      drop_depth, drop_radius: the `dropped` test (m).
+      max_block_speed, max_joint_speed: the `unstable` test (m/s, rad/s).
+      strict_grips: refuse grips recorded with other settings.
+
+    The tactile constants stay at `TactileSettings()` (the grips are recorded with them).
+    """
+
+    w_joint: float = 3000.0
+    w_contact: float = 150.0
+    kp_finger: float = 1.5
+    kd_finger: float = 0.1
+    kp_thumb: float = 3.0
+    kd_thumb: float = 0.15
+    thumb_target: float = 0.6
+    torque_limit: float = 1.0
+    physics_steps_per_tick: int = 5
+    ticks_per_step: int = 5
+    action_low: float = -0.3
+    action_high: float = 1.0
+    drop_depth: float = 0.03
+    drop_radius: float = 0.05
+    max_block_speed: float = 25.0
+    max_joint_speed: float = 500.0
+    strict_grips: bool = True
+
+    def physics(self) -> HandPhysics:
+        """The `HandPhysics` of these settings (raises ValueError naming the field)."""
+        names = {f.name for f in dataclasses.fields(HandPhysics)}
+        return HandPhysics(**{k: getattr(self, k) for k in names})
+
+    def validate(self, prefix: str = "env") -> None:
+        """Raises ValueError naming `<prefix>.<field>` and its allowed range."""
+        _check_range(f"{prefix}.w_joint", self.w_joint, 0.0, 1e9)
+        _check_range(f"{prefix}.w_contact", self.w_contact, 0.0, 1e9)
+        try:
+            physics = self.physics()
+        except ValueError as err:  # HandPhysics messages start with the field name
+            raise ValueError(f"{prefix}.{err}") from None
+        if self.strict_grips:
+            recorded = grips_lib.load_grips().settings.get("physics", {})
+            for name in GRIP_SHAPING_PHYSICS:
+                have = getattr(physics, name)
+                if name in recorded and recorded[name] != have:
+                    raise ValueError(
+                        f"{prefix}.{name} must equal the value grips.json was recorded with "
+                        f"({recorded[name]!r}) while {prefix}.strict_grips is true; got {have!r} "
+                        "(re-record the grips with `python -m envs.hand.make_grips`)"
+                    )
+
+
+class ConfiguredTactileHand(TactileHand):
+    """`TactileHand` built from a `HandConfig` (the env class of task "tactile_hand").
+
+    `ConfiguredTactileHand(HandConfig(...))`; the config is kept as `.config`.
+    """
+
+    def __init__(self, config: HandConfig | None = None):
+        config = HandConfig() if config is None else config
+        if not isinstance(config, HandConfig):
+            raise ValueError(f"config must be a HandConfig; got {type(config).__name__}")
+        config.validate("env")
+        super().__init__(
+            w_joint=config.w_joint,
+            w_contact=config.w_contact,
+            physics=config.physics(),
+            strict_grips=config.strict_grips,
+        )
+        self.config = config

@@ -1,0 +1,718 @@
+"""REPS with generalized exploration on the tactile hand (paper Sec. 3.7, Fig. 6).
+
+The task: switch between three grips of a held block (envs.hand). Each rollout gets a
+(start, target) grip pair such that every target is used equally often
+(:func:`envs.hand.balanced_grip_pairs`), starts settled in the start grip and is
+rewarded towards the target grip for ``horizon`` = 30 policy steps (1.5 s).
+
+**Features** (Sec. 3.7). State s = the two controlled joint angles (index, middle
+proximal; env obs (2,)). f(s, g) = rff(s) (x) onehot(g): K = 500 random Fourier
+features of s (Eq. 19, bandwidths ``bandwidths``) copied into the block of the target
+grip g, 3 K = 1500 features, entries [g K, (g+1) K) (the layout of
+:func:`gexplore.features.one_hot_product`). The same features serve the value function
+(the dual, Eq. 12) and the policy.
+
+**Policy.** a = f(s, g)^T theta with one column of theta per action output (the PD
+targets of index and middle): 2 x 1500 parameters. The paper's "1500-dimensional
+parameter vector" is read as per output. Each column follows the beta chain (Eq. 5)
+around N(mu_k, D_k), D_k = lambda_k I spherical per output, action noise
+sigma_k = 0.05 lambda_k of Eq. 15 (the swing-up's settings, Sec. 3.5: "other settings
+as for the swing-up"). Only the target grip's block of theta touches a rollout's
+actions, so a rollout samples the chain in that block only (500 numbers per output and
+step); the other blocks never enter its likelihood. mu starts at 0, lambda at
+``d_init`` = 0.25: with |rff(s)|^2 ~ 1 the initial actions are N(0, 0.5^2) rad, whose
++-2 std band [-1, 1] covers the whole target range [-0.3, 1.0] (about 27% of the draws
+fall below -0.3 and are clipped by the env, about 2% above 1.0). Our choice; the paper
+does not print it.
+
+**Block structure.** Every sample of a rollout lies in the block of its target, so
+with D = lambda I the normal matrix of the GLS mean (Eq. 18) is block diagonal: three
+independent 500-dimensional problems per output (:func:`block_gls_mean`, equal to
+``reps.gls_mean`` on the full 1500 features, a test checks it). The rollouts are kept
+grouped by target, arrays (G = 3, M_g, H, ...): the replay holds R / 3 rollouts per
+target, and each iteration replaces the oldest ``new_rollouts`` / 3 of each target.
+Since each batch is balanced, this is the paper's "30 new + the 60 most recent".
+The value function's v is likewise (3, 500); the dual couples the blocks only through
+its normaliser and is solved by L-BFGS (:func:`solve_block_dual`), since a Newton step
+on 1500 + 1 dimensions (``reps.solve_dual``) costs a 1501 x 1501 factorisation.
+
+**Dual** (Eq. 8-12). delta_i = r_i + v^T (phi(s'_i) - phi(s_i)). The rollout ends after
+``horizon`` steps with no termination probability (p = 0): the last step's next state
+s_H enters like every other successor, phi' = phi(s'), not a reset-aware mixture.
+Rewards are standardised, the feature differences whitened per target block (centred
+covariance + ``whiten_floor`` x its largest diagonal entry), v' carries the ridge
+``dual_ridge`` |v'|^2 / 2 in those units (as in ``reps.solve_dual``). L-BFGS minimises
+g(eta, v') jointly over (log eta, v') from v' = 0 and the exact eta for it (bisection on
+KL(eta) = epsilon); eta is then polished by bisection for the final v', so KL = epsilon.
+
+**Weighted ML** (Eq. 13-18, ``reps`` docstring). Per output, with the dual's weights:
+mu <- GLS(lambda_old); ``ml_rounds`` x {lambda <- argmax likelihood (L-BFGS over
+log lambda, :func:`spherical_objective`, the paper's unweighted log det by default);
+mu <- GLS(lambda)}. C_i = lambda (F_i F_i^T) o E + sigma_eff^2 I per rollout (30 x 30).
+
+**Unstable rollouts** (env flag ``unstable``: non-finite or exploding physics). All
+their samples get mask 0 and their numbers are replaced by zeros before any use, so
+NaN/inf never reach the weights or the fit. With no valid sample at all the dual gives
+zero weights and the update keeps mu and lambda.
+
+Metrics per iteration (all of the ``new_rollouts`` fresh rollouts): ``reward`` (average
+reward per step over the stable ones), ``kl``, ``eta``, ``kept_fraction`` (rollouts
+stable and not ``dropped`` at their end), ``unstable_rollouts`` (count), ``rms_action_diff``
+(RMS of a_{t+1} - a_t of the applied, clipped PD targets, both fingers),
+``ml_ok`` (1 if both outputs' fits were finite), ``policy_var`` (2,) lambda,
+``ml_objective`` (2,), ``initial_reward``.
+
+Linear algebra: blocked Cholesky / triangular solves built on the ``reps.cholesky`` /
+``reps.solve_lower`` scans (no LAPACK inside the iteration, see :mod:`gexplore.reps`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from gexplore import features as feats
+from gexplore import reps
+from gexplore.experiment import Experiment
+from gexplore.exploration import correlation_matrix
+
+NUM_GOALS = 3        # grips (envs.hand.grips.GRIP_NAMES)
+NUM_OUTPUTS = 2      # PD targets of index and middle
+
+
+# ================================================================== config
+
+
+@dataclasses.dataclass(frozen=True)
+class HandREPSConfig:
+    """The ``[reps]`` table of the tactile-hand task (Sec. 3.7; module docstring).
+
+    epsilon: KL bound (0.5).
+    initial_rollouts: rollouts before the first update = replay size R (90); a
+      multiple of 3 (equal counts per target).
+    new_rollouts: fresh rollouts per iteration replacing the oldest (30); a multiple of
+      3, <= initial_rollouts.
+    horizon: policy steps per rollout (30 = 1.5 s; no termination inside).
+    num_features: K random Fourier features of the two joint angles (500; x 3 goals).
+    bandwidths: RFF bandwidths of (index, middle) angle in rad (0.25, 0.25); our
+      choice (not printed in the paper): about a fifth of the joints' 1.3 rad range, so
+      the policy can act differently at the grips' settled angles (0.6 and -0.1 rad
+      targets).
+    d_init: lambda_0 of D = lambda I per output (0.25; module docstring).
+    sigma_scale: sigma = sigma_scale x lambda (0.05, as for the swing-up).
+    likelihood: ``"paper"`` (unweighted log det) or ``"weighted"`` (``reps`` docstring).
+    ml_rounds: mu / lambda alternation rounds (1).
+    dual_maxiter: L-BFGS iterations of the dual (100); d_maxiter: of the lambda fit (20).
+    eta_bounds: eta in units of the rewards' std; dual_ridge: ridge on v' (1e-3);
+    whiten_floor: relative floor of the dual's whitening (1e-4);
+    mean_ridge: rho / (tr(M) / d) of the GLS mean (1e-4); log_d_bounds: bounds of log lambda.
+      Both are 100x the pendulum's 1e-6: the 500 RFF of two joint angles that stay near
+      a few grip poses are nearly collinear, and a float32 Cholesky of a 500 x 500 block
+      needs a relative jitter well above n x float eps (3e-5); with 1e-6 the GLS pivots
+      underflowed and every fit fell back (ml_ok = 0) in a first grid run.
+    """
+
+    epsilon: float = 0.5
+    initial_rollouts: int = 90
+    new_rollouts: int = 30
+    horizon: int = 30
+    num_features: int = 500
+    bandwidths: tuple[float, float] = (0.25, 0.25)
+    d_init: float = 0.25
+    sigma_scale: float = 0.05
+    likelihood: str = "paper"
+    ml_rounds: int = 1
+    dual_maxiter: int = 100
+    d_maxiter: int = 20
+    eta_bounds: tuple[float, float] = (1e-4, 1e4)
+    dual_ridge: float = 1e-3
+    whiten_floor: float = 1e-4
+    mean_ridge: float = 1e-4
+    log_d_bounds: tuple[float, float] = (-15.0, 15.0)
+
+    @property
+    def policy_dim(self) -> int:
+        """Parameters per action output: 3 K (1500)."""
+        return NUM_GOALS * self.num_features
+
+    def validate(self, prefix: str = "reps") -> None:
+        """Raises ``ValueError`` naming ``<prefix>.<field>`` and what is allowed."""
+
+        def fail(name, allowed, value):
+            raise ValueError(f"{prefix}.{name} must be {allowed}, got {value!r}")
+
+        def integer(name, low):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                fail(name, f"an integer >= {low}", value)
+
+        def positive(name):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
+                fail(name, "a finite number > 0", value)
+
+        positive("epsilon")
+        for name, low in (("initial_rollouts", 3), ("new_rollouts", 3), ("horizon", 2), ("num_features", 1),
+                          ("ml_rounds", 1), ("dual_maxiter", 1), ("d_maxiter", 1)):
+            integer(name, low)
+        for name in ("initial_rollouts", "new_rollouts"):
+            if getattr(self, name) % NUM_GOALS:
+                fail(name, f"a multiple of {NUM_GOALS} (each target grip equally often)", getattr(self, name))
+        if self.new_rollouts > self.initial_rollouts:
+            fail("new_rollouts", f"<= initial_rollouts ({self.initial_rollouts})", self.new_rollouts)
+        if self.horizon > 1000:
+            fail("horizon", "an integer in [2, 1000]", self.horizon)
+        if len(self.bandwidths) != 2 or any(not (b > 0 and math.isfinite(b)) for b in self.bandwidths):
+            fail("bandwidths", "two finite numbers > 0 (index and middle angle, rad)", self.bandwidths)
+        positive("d_init")
+        positive("sigma_scale")
+        if self.likelihood not in reps.LIKELIHOODS:
+            fail("likelihood", f"one of {reps.LIKELIHOODS}", self.likelihood)
+        lo, hi = self.eta_bounds
+        if not (0 < lo < 1 < hi < math.inf):
+            fail("eta_bounds", "(low, high) with 0 < low < 1 < high < inf", self.eta_bounds)
+        for name in ("dual_ridge", "whiten_floor", "mean_ridge"):
+            value = getattr(self, name)
+            if not (value >= 0 and math.isfinite(value)):
+                fail(name, "a finite number >= 0", value)
+        lo, hi = self.log_d_bounds
+        if not (-math.inf < lo < hi < math.inf):
+            fail("log_d_bounds", "(low, high) finite with low < high", self.log_d_bounds)
+        if not lo <= math.log(self.d_init) <= hi:
+            fail("d_init", f"within exp(log_d_bounds) = [{math.exp(lo):.3g}, {math.exp(hi):.3g}]", self.d_init)
+
+
+# ================================================================== features and chain
+
+
+def hand_features(rff_params: feats.RFFParams, obs: jax.Array, goal: jax.Array) -> jax.Array:
+    """The full features f(s, g) = rff(s) (x) onehot(g); obs (..., 2), goal (...) -> (..., 3 K).
+
+    The learner works with the active block rff(s) (..., K) and the grouping by goal;
+    this is the 1500-dimensional vector that block stands for.
+    """
+    return feats.one_hot_product(feats.rff(rff_params, obs), goal, NUM_GOALS)
+
+
+def spherical_path(key: jax.Array, beta, mean: jax.Array, lam, horizon: int) -> jax.Array:
+    """theta_0 .. theta_{H-1} of the beta chain (Eq. 5) for D = lambda I; mean (K,) -> (H, K).
+
+    theta_0 ~ N(mu, lambda I); theta_{t+1} = (1-b) theta_t + b mu + sqrt(2b - b^2) sqrt(lambda) eps.
+    The same draws as ``reps.parameter_path(key, beta, mean, lambda 1, horizon)`` (a
+    test checks it) without its K x K diagonal factor.
+    """
+    dtype = mean.dtype
+    beta = jnp.asarray(beta, dtype)
+    std = jnp.sqrt(jnp.asarray(lam, dtype))
+    init_key, step_key = jax.random.split(key)
+    theta0 = mean + std * jax.random.normal(init_key, mean.shape, dtype)
+    scale = jnp.sqrt(jnp.maximum(2.0 * beta - beta**2, 0.0))
+
+    def body(theta, k):
+        eps = jax.random.normal(k, mean.shape, dtype)
+        return (1.0 - beta) * theta + beta * mean + scale * (std * eps), theta
+
+    _, path = jax.lax.scan(body, theta0, jax.random.split(step_key, horizon))
+    return path
+
+
+# ================================================================== blocked linear algebra
+#
+# reps.cholesky / reps.solve_lower are column scans that read the whole matrix (and all
+# right-hand sides) at every step: for the 500 x 500 blocks here, batched over a grid,
+# that is memory-bound (a solve with 900 right-hand sides moved ~70 GB per update).
+# The blocked forms below do the same arithmetic with matrix products between small
+# scans: Python loops over static blocks of ``BLOCK`` rows, the diagonal blocks
+# factorised / solved by the reps scans. Still no LAPACK call (see reps).
+
+BLOCK = 64
+
+
+def blocked_cholesky(a: jax.Array, block: int = BLOCK) -> jax.Array:
+    """Lower Cholesky factor of SPD ``a`` (n, n), right-looking by blocks; equals reps.cholesky."""
+    n = a.shape[-1]
+    chol = jnp.zeros_like(a)
+    rest = a
+    for j0 in range(0, n, block):
+        j1 = min(j0 + block, n)
+        ljj = reps.cholesky(rest[j0:j1, j0:j1])
+        chol = chol.at[j0:j1, j0:j1].set(ljj)
+        if j1 < n:
+            panel = reps.solve_lower(ljj, rest[j1:, j0:j1].T).T          # A_ij L_jj^{-T}
+            chol = chol.at[j1:, j0:j1].set(panel)
+            rest = rest.at[j1:, j1:].add(-panel @ panel.T)
+    return chol
+
+
+def blocked_solve_lower(chol: jax.Array, b: jax.Array, block: int = BLOCK) -> jax.Array:
+    """L^{-1} b for lower-triangular ``chol`` (n, n), ``b`` (n, m), by blocks; equals reps.solve_lower."""
+    n = chol.shape[0]
+    x = jnp.zeros_like(b)
+    for i0 in range(0, n, block):
+        i1 = min(i0 + block, n)
+        rhs = b[i0:i1] - chol[i0:i1, :i0] @ x[:i0]
+        x = x.at[i0:i1].set(reps.solve_lower(chol[i0:i1, i0:i1], rhs))
+    return x
+
+
+def blocked_solve_spd(a: jax.Array, b: jax.Array) -> jax.Array:
+    """a^{-1} b for SPD ``a`` (n, n) and a vector ``b`` (n,)."""
+    chol = blocked_cholesky(a)
+    return reps.solve_lower(chol, reps.solve_lower(chol, b), transpose=True)
+
+
+# ================================================================== rollouts
+
+
+class HandRollouts(NamedTuple):
+    """Rollouts grouped by target grip, leaves (..., H, ...) with ``...`` = (G, M_g) in a replay.
+
+    obs, next_obs: (..., H, 2) s_t and s_{t+1} (joint angles).
+    actions: (..., H, 2) the policy's a_t = f(s_t)^T theta_t before clipping (Eq. 15 models these).
+    applied: (..., H, 2) the clipped PD targets the env applied.
+    rewards: (..., H). mask: (..., H) 1 on the samples of stable rollouts, 0 on unstable ones.
+    start, target: (...) int32 grips. dropped, unstable: (...) float 0/1 at the rollout's end.
+    Unstable rollouts hold zeros in obs, next_obs, actions, applied and rewards.
+    """
+
+    obs: jax.Array
+    next_obs: jax.Array
+    actions: jax.Array
+    applied: jax.Array
+    rewards: jax.Array
+    mask: jax.Array
+    start: jax.Array
+    target: jax.Array
+    dropped: jax.Array
+    unstable: jax.Array
+
+
+def hand_rollout(env, key, start, target, beta, mean, lam, horizon: int, rff_params) -> HandRollouts:
+    """One rollout from ``start`` towards ``target`` with fresh chain paths per output.
+
+    Args:
+      env: a TactileHand (``reset_with``, ``step``, info ``pd_target``, ``dropped``, ``unstable``).
+      key: PRNG key. start, target: () int grips. beta: ().
+      mean: (2, 3, K) mu per output and goal block. lam: (2,) lambda per output.
+      horizon: H, static. rff_params: the K random Fourier features.
+
+    Returns:
+      :class:`HandRollouts` with leaves (H, ...) (start, target, dropped, unstable: ()).
+    """
+    k_reset, k_path = jax.random.split(key)
+    state = env.reset_with(k_reset, start, target)
+    dtype = state.obs.dtype
+    mu = mean[:, target].astype(dtype)                                     # (2, K)
+    paths = jax.vmap(lambda k, m, l: spherical_path(k, beta, m, l, horizon))(
+        jax.random.split(k_path, NUM_OUTPUTS), mu, lam.astype(dtype))       # (2, H, K)
+
+    def body(state, theta):                                                # theta (2, K)
+        a = theta @ feats.rff(rff_params, state.obs)
+        nxt = env.step(state, a)
+        return nxt, (state.obs, nxt.obs, a, nxt.info["pd_target"], nxt.reward)
+
+    final, (obs, next_obs, actions, applied, rewards) = jax.lax.scan(body, state, jnp.swapaxes(paths, 0, 1))
+    unstable = final.info["unstable"]
+    dropped = final.info["dropped"]
+    zero = lambda x: jnp.where(unstable, jnp.zeros_like(x), x)
+    return HandRollouts(
+        obs=zero(obs), next_obs=zero(next_obs), actions=zero(actions), applied=zero(applied),
+        rewards=zero(rewards), mask=jnp.broadcast_to(1.0 - unstable.astype(dtype), rewards.shape),
+        start=jnp.asarray(start, jnp.int32), target=jnp.asarray(target, jnp.int32),
+        dropped=dropped.astype(dtype), unstable=unstable.astype(dtype),
+    )
+
+
+def grouped_grip_pairs(key: jax.Array, num: int) -> tuple[jax.Array, jax.Array]:
+    """``balanced_grip_pairs(key, num)`` sorted by target and grouped: (3, num / 3) each.
+
+    Row g holds the num / 3 rollouts with target g (their starts alternate between the
+    two other grips).
+    """
+    from envs.hand.grips import balanced_grip_pairs
+
+    start, target = balanced_grip_pairs(key, num)
+    order = jnp.argsort(target, stable=True)
+    return start[order].reshape(NUM_GOALS, -1), target[order].reshape(NUM_GOALS, -1)
+
+
+def sample_hand_rollouts(env, key, num: int, beta, mean, lam, horizon: int, rff_params) -> HandRollouts:
+    """``num`` rollouts (a multiple of 3), grouped by target: leaves (3, num / 3, H, ...)."""
+    k_pairs, k_roll = jax.random.split(key)
+    start, target = grouped_grip_pairs(k_pairs, num)
+    keys = jax.random.split(k_roll, num).reshape(NUM_GOALS, num // NUM_GOALS, -1)
+    one = lambda k, s, g: hand_rollout(env, k, s, g, beta, mean, lam, horizon, rff_params)
+    return jax.vmap(jax.vmap(one))(keys, start, target)
+
+
+def replay_push(replay: HandRollouts, new: HandRollouts) -> HandRollouts:
+    """Per target, drops the oldest and appends ``new``: (3, R_g, ...) + (3, m_g, ...) -> (3, R_g, ...)."""
+    m = new.rewards.shape[1]
+    return jax.tree.map(lambda old, nw: jnp.concatenate([old[:, m:], nw], axis=1), replay, new)
+
+
+def _masked(x, mask):
+    """x with entries of masked samples replaced by 0 (mask (..., H), x (..., H) or (..., H, k))."""
+    valid = mask > 0
+    valid = valid.reshape(valid.shape + (1,) * (x.ndim - valid.ndim))
+    return jnp.where(valid, x, jnp.zeros_like(x))
+
+
+def average_reward(r: HandRollouts) -> jax.Array:
+    """Average reward per valid step; ()."""
+    return jnp.sum(_masked(r.rewards, r.mask)) / jnp.maximum(jnp.sum(r.mask), 1.0)
+
+
+def rms_action_diff(r: HandRollouts) -> jax.Array:
+    """RMS of a_{t+1} - a_t of the applied targets within rollouts, both fingers; ()."""
+    applied = _masked(r.applied, r.mask)
+    diff = jnp.diff(applied, axis=-2)                             # (..., H-1, 2)
+    both = (r.mask[..., 1:] * r.mask[..., :-1])[..., None]
+    count = jnp.maximum(jnp.sum(both) * diff.shape[-1], 1.0)
+    return jnp.sqrt(jnp.sum(both * diff**2) / count)
+
+
+# ================================================================== dual
+
+
+class BlockDual(NamedTuple):
+    """eta (); v (G, K) value weights per goal block; weights (G, N) mean one over valid
+    samples (0 at masked ones); kl () of the reweighting."""
+
+    eta: jax.Array
+    v: jax.Array
+    weights: jax.Array
+    kl: jax.Array
+
+
+def _kl(delta, mask, log_eta):
+    a = jnp.where(mask > 0, delta / jnp.exp(log_eta), -jnp.inf)
+    log_w = jnp.where(mask > 0, a - reps.masked_log_mean_exp(a, mask), 0.0)
+    return jnp.sum(jnp.where(mask > 0, jnp.exp(log_w) * log_w, 0.0)) / jnp.maximum(jnp.sum(mask), 1.0)
+
+
+def _exact_log_eta(delta, mask, epsilon, low, high, steps: int):
+    """log eta with KL(eta) = epsilon for fixed delta, by bisection on [low, high]."""
+
+    def body(_, bounds):
+        lo, hi = bounds
+        mid = 0.5 * (lo + hi)
+        peaked = _kl(delta, mask, mid) > epsilon
+        return jnp.where(peaked, mid, lo), jnp.where(peaked, hi, mid)
+
+    lo, hi = jax.lax.fori_loop(0, steps, body, (low, high))
+    return 0.5 * (lo + hi)
+
+
+def solve_block_dual(
+    rewards: jax.Array, dphi: jax.Array, epsilon, mask: jax.Array, *,
+    eta_bounds=(1e-4, 1e4), dual_ridge: float = 1e-3, whiten_floor: float = 1e-6, maxiter: int = 100,
+) -> BlockDual:
+    """The REPS dual (Eq. 8-12) for features in goal blocks (module docstring).
+
+    Args:
+      rewards: (G, N) r of the N samples whose target is goal g.
+      dphi: (G, N, K) phi(s') - phi(s) in the active block (the full 3 K-dimensional
+        difference is this row in block g, zeros elsewhere).
+      epsilon: () KL bound. mask: (G, N) valid samples; masked entries may hold anything.
+      eta_bounds: eta in units of the rewards' std. dual_ridge, whiten_floor: see
+        module docstring. maxiter: L-BFGS iterations.
+
+    Returns:
+      :class:`BlockDual`. Jittable and vmappable; a non-finite result gives uniform
+      weights on the valid samples.
+    """
+    G, N, K = dphi.shape
+    dtype = jnp.result_type(rewards.dtype, dphi.dtype, jnp.float32)
+    m = (mask > 0).astype(dtype)
+    valid = m > 0
+    count = jnp.maximum(jnp.sum(m), 1.0)
+    r = jnp.where(valid, rewards.astype(dtype), 0.0)
+    x = jnp.where(valid[..., None], dphi.astype(dtype), 0.0)
+    r_mean = jnp.sum(r) / count
+    r_std = jnp.sqrt(jnp.sum(jnp.where(valid, (r - r_mean) ** 2, 0.0)) / count)
+    scale = jnp.where(r_std > 0, r_std, 1.0)
+    z = jnp.where(valid, (r - r_mean) / scale, 0.0)
+
+    def whiten(xg, mg):                       # (N, K), (N,) -> L (K, K), L^{-1} x (N, K)
+        cnt = jnp.maximum(jnp.sum(mg), 1.0)
+        centred = jnp.where(mg[:, None] > 0, xg - jnp.sum(xg, axis=0) / cnt, 0.0)
+        cov = centred.T @ centred / cnt
+        floor = whiten_floor * jnp.maximum(jnp.max(jnp.diagonal(cov)), jnp.finfo(dtype).tiny)
+        chol = blocked_cholesky(cov + floor * jnp.eye(K, dtype=dtype))
+        return chol, blocked_solve_lower(chol, xg.T).T
+
+    chol, xw = jax.vmap(whiten)(x, m)
+    eps = jnp.asarray(epsilon, dtype)
+    log_lo, log_hi = (jnp.log(jnp.asarray(b, dtype)) for b in eta_bounds)
+    zf, mf = z.reshape(-1), m.reshape(-1)
+
+    def deltas(vw):
+        return (z + jnp.einsum("gnk,gk->gn", xw, vw)).reshape(-1)
+
+    def dual(params):
+        log_eta, vw = params
+        eta = jnp.exp(log_eta)
+        delta = deltas(vw)
+        return eta * eps + eta * reps.masked_log_mean_exp(delta / eta, mf) + 0.5 * dual_ridge * jnp.sum(vw**2)
+
+    inf = jnp.full((G, K), jnp.inf, dtype)
+    start = (_exact_log_eta(zf, mf, eps, log_lo, log_hi, 60), jnp.zeros((G, K), dtype))
+    _, vw = reps.minimize(dual, start, (log_lo, -inf), (log_hi, inf), maxiter, 1e-5).params
+    delta = deltas(vw)
+    log_eta = _exact_log_eta(delta, mf, eps, log_lo, log_hi, 60)
+    top = jnp.max(jnp.where(mf > 0, delta, -jnp.inf))
+    delta = delta - jnp.where(jnp.isfinite(top), top, 0.0)
+    a = jnp.where(mf > 0, delta / jnp.exp(log_eta), -jnp.inf)
+    log_w = jnp.where(mf > 0, a - reps.masked_log_mean_exp(a, mf), 0.0)
+    weights = jnp.where(mf > 0, jnp.exp(log_w), 0.0)
+    kl = jnp.sum(jnp.where(mf > 0, weights * log_w, 0.0)) / count
+    eta = scale * jnp.exp(log_eta)
+    v = scale * jax.vmap(lambda c, w: reps.solve_lower(c, w, transpose=True))(chol, vw)
+    ok = jnp.isfinite(kl) & jnp.all(jnp.isfinite(weights)) & jnp.isfinite(eta) & jnp.all(jnp.isfinite(v))
+    return BlockDual(
+        eta=jnp.where(ok, eta, scale * eta_bounds[1]),
+        v=jnp.where(ok, v, 0.0),
+        weights=jnp.where(ok, weights, mf).reshape(G, N),
+        kl=jnp.where(ok, kl, 0.0),
+    )
+
+
+# ================================================================== weighted ML
+
+
+def block_gls_mean(features, actions, weights, mask, lam, sigma, beta, prior_mean, ridge: float = 1e-6):
+    """mu* of Eq. 18 (with the inverse) for D = lambda I and goal-block features.
+
+    Args:
+      features: (G, M, H, K) active-block features rff(s) of the M rollouts of each goal.
+      actions: (G, M, H) one output's actions. weights, mask: (G, M, H).
+      lam: () lambda. sigma: () noise std. beta: (). prior_mean: (G, K) the current mu.
+      ridge: rho / (tr(normal) / (G K)), rho from the trace of the full 3 K x 3 K normal
+        matrix, so the result equals ``reps.gls_mean`` on the full features.
+
+    Returns:
+      (G, K): per block mu_g = (N_g + rho I)^{-1} (b_g + rho mu_old_g),
+      N_g = sum_{i in g} F_i^T W^{1/2} C_i^{-1} W^{1/2} F_i (the full normal matrix is
+      block diagonal: rollout i touches block g only).
+    """
+    G, M, H, K = features.shape
+    dtype = features.dtype
+    corr = correlation_matrix(beta, H).astype(dtype)
+    sw = jnp.sqrt(jnp.where(mask > 0, jnp.maximum(weights, 0.0), 0.0))
+    y = jnp.concatenate([sw[..., None] * features, (sw * actions)[..., None]], axis=-1)
+    d_diag = jnp.full((K,), lam, dtype)
+    whiten = lambda f, yy, mm: reps.dense_whiten(f, yy, mm, d_diag, sigma, corr)[0]
+    zz = jax.vmap(jax.vmap(whiten))(features, y, mask)                     # (G, M, H, K+1)
+    wf, wa = zz[..., :-1], zz[..., -1]
+    normal = jnp.einsum("gmhd,gmhe->gde", wf, wf)
+    rhs = jnp.einsum("gmhd,gmh->gd", wf, wa)
+    rho = ridge * jnp.sum(jnp.trace(normal, axis1=1, axis2=2)) / (G * K) + jnp.finfo(dtype).tiny
+    eye = jnp.eye(K, dtype=dtype)
+    return jax.vmap(lambda n, b, p: blocked_solve_spd(n + rho * eye, b + rho * p))(normal, rhs, prior_mean)
+
+
+def spherical_objective(lam, sigma, gram, residuals, weights, mask, beta, likelihood: str = "paper"):
+    """``reps.ml_objective`` for D = lambda I from the rollouts' Gram matrices.
+
+    Args:
+      lam: () lambda. sigma: () noise std (C adds the same floor as ``reps.action_noise``).
+      gram: (M, H, H) F_i F_i^T of each rollout (active block). residuals: (M, H)
+        a - F_i mu. weights, mask: (M, H). beta: (). likelihood: "paper" | "weighted".
+
+    Returns:
+      () 1/(2 N) sum_i [log det C_i + u_i^T C_i^{-1} u_i], u = W^{1/2} residuals,
+      C_i = lambda gram_i o E + sigma_eff^2 I (identity rows on masked steps).
+    """
+    M, H, _ = gram.shape
+    dtype = gram.dtype
+    valid = mask > 0
+    corr = correlation_matrix(beta, H).astype(dtype)
+    eye = jnp.eye(H, dtype=dtype)
+
+    def cov(g, v):
+        diag = lam * jnp.diagonal(g)
+        tau = 100.0 * float(jnp.finfo(dtype).eps)
+        floor = tau * jnp.sum(jnp.where(v, diag, 0.0)) / jnp.maximum(jnp.sum(v), 1)
+        noise = jnp.maximum(sigma**2, floor)
+        both = v[:, None] & v[None, :]
+        return jnp.where(both, lam * g * corr + noise * eye, eye)
+
+    c_mat = jax.vmap(cov)(gram, valid)
+    u = jnp.sqrt(jnp.where(valid, jnp.maximum(weights, 0.0), 0.0)) * jnp.where(valid, residuals, 0.0)
+    vf = valid.astype(dtype)
+    c = vf if likelihood == "paper" else vf * weights
+    logdet, quad = jax.vmap(reps.gaussian_terms)(c_mat, u, c)
+    return 0.5 * (jnp.sum(logdet) + jnp.sum(quad)) / jnp.maximum(jnp.sum(vf), 1.0)
+
+
+class HandFit(NamedTuple):
+    """One output's fit: mean (G, K), lam (), objective (), ok () 1 if finite."""
+
+    mean: jax.Array
+    lam: jax.Array
+    objective: jax.Array
+    ok: jax.Array
+
+
+def hand_ml(features, gram, actions, weights, mask, beta, mean, lam, cfg: HandREPSConfig) -> HandFit:
+    """Generalized weighted ML (Eq. 13-18) of one output: GLS mean, lambda by L-BFGS, alternated.
+
+    Args:
+      features: (G, M, H, K); gram: (G, M, H, H); actions: (G, M, H) of this output;
+      weights, mask: (G, M, H); beta: (); mean: (G, K); lam: () the current policy.
+
+    Returns:
+      :class:`HandFit`; the previous (mean, lam) if the fit is not finite or no sample is valid.
+    """
+    G, M, H, K = features.shape
+    s = cfg.sigma_scale
+    gls = lambda l, mu: block_gls_mean(features, actions, weights, mask, l, s * l, beta, mu, cfg.mean_ridge)
+    flat = lambda x: x.reshape((G * M,) + x.shape[2:])
+    resid = lambda mu: actions - jnp.einsum("gmhk,gk->gmh", features, mu)
+
+    def objective(l, mu):
+        return spherical_objective(l, s * l, flat(gram), flat(resid(mu)), flat(weights), flat(mask), beta,
+                                   cfg.likelihood)
+
+    lo, hi = (jnp.full((1,), b, features.dtype) for b in cfg.log_d_bounds)
+    mu = gls(lam, mean)
+    l = lam
+    for _ in range(cfg.ml_rounds):
+        fit = reps.minimize(lambda y, mu=mu: objective(jnp.exp(y[0]), mu), jnp.log(l)[None], lo, hi,
+                            cfg.d_maxiter, 1e-4)
+        l = jnp.exp(fit.params[0])
+        mu = gls(l, mu)
+    obj = objective(l, mu)
+    ok = (jnp.all(jnp.isfinite(mu)) & jnp.isfinite(l) & jnp.isfinite(obj) & (jnp.sum(mask) > 0))
+    return HandFit(mean=jnp.where(ok, mu, mean), lam=jnp.where(ok, l, lam), objective=obj,
+                   ok=ok.astype(features.dtype))
+
+
+class HandUpdate(NamedTuple):
+    """dual: :class:`BlockDual` (weights (G, M, H)); fit: :class:`HandFit` with a leading
+    output axis (mean (2, G, K), lam (2,), ...)."""
+
+    dual: BlockDual
+    fit: HandFit
+
+
+def hand_update(replay: HandRollouts, rff_params, beta, mean, lam, cfg: HandREPSConfig) -> HandUpdate:
+    """One REPS update on the grouped replay: dual, then the ML fit of both outputs.
+
+    Args:
+      replay: (G, M, H, ...) rollouts. rff_params: the K features. beta: ().
+      mean: (2, G, K) mu per output. lam: (2,) lambda per output.
+
+    Masked samples (unstable rollouts) are zeroed before use: NaN there cannot leak.
+    """
+    G, M, H = replay.rewards.shape
+    mask = (replay.mask > 0).astype(replay.rewards.dtype)
+    obs, next_obs = _masked(replay.obs, mask), _masked(replay.next_obs, mask)
+    phi = _masked(feats.rff(rff_params, obs), mask)                         # (G, M, H, K)
+    dphi = _masked(feats.rff(rff_params, next_obs), mask) - phi             # p = 0: phi' = phi(s')
+    K = phi.shape[-1]
+    dual = solve_block_dual(
+        _masked(replay.rewards, mask).reshape(G, M * H), dphi.reshape(G, M * H, K), cfg.epsilon,
+        mask.reshape(G, M * H), eta_bounds=cfg.eta_bounds, dual_ridge=cfg.dual_ridge,
+        whiten_floor=cfg.whiten_floor, maxiter=cfg.dual_maxiter,
+    )
+    weights = dual.weights.reshape(G, M, H)
+    gram = jnp.einsum("gmhk,gmjk->gmhj", phi, phi)
+    actions = jnp.moveaxis(_masked(replay.actions, mask), -1, 0)            # (2, G, M, H)
+    fit = jax.vmap(lambda a, mu, l: hand_ml(phi, gram, a, weights, mask, beta, mu, l, cfg))(actions, mean, lam)
+    return HandUpdate(dual=dual._replace(weights=weights), fit=fit)
+
+
+# ================================================================== experiment
+
+
+class HandState(NamedTuple):
+    """Carry of one trial: key; mean (2, 3, K); lam (2,); rff params; replay (3, R/3, H, ...);
+    initial_reward ()."""
+
+    key: jax.Array
+    mean: jax.Array
+    lam: jax.Array
+    rff: feats.RFFParams
+    replay: HandRollouts
+    initial_reward: jax.Array
+
+
+def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experiment:
+    """REPS with the beta chain on the tactile hand as an :class:`Experiment` (axes ("beta",)).
+
+    Args:
+      cfg: a :class:`HandREPSConfig`, or a full config (task "tactile_hand", its ``reps``
+        section a HandREPSConfig; then ``env`` defaults to ``config.make_env(cfg)`` and
+        ``num_iterations`` to ``cfg.iterations``).
+      env: a TactileHand (or anything with its ``reset_with`` / ``step`` / info flags).
+      num_iterations: learning iterations (required with a bare HandREPSConfig).
+
+    Returns:
+      ``Experiment``: ``init(key, hyper)`` draws the features and the initial R rollouts
+      (mu = 0, lambda = d_init); ``iteration(carry, hyper)`` updates on the replay, then
+      samples ``new_rollouts`` with the new policy and pushes them (metrics: module
+      docstring).
+    """
+    if not isinstance(cfg, HandREPSConfig):
+        full = cfg
+        cfg = getattr(full, "reps", None)
+        if not isinstance(cfg, HandREPSConfig):
+            raise TypeError(f"hand.make_experiment takes a HandREPSConfig, got {type(cfg).__name__}")
+        if env is None:
+            from gexplore.config import make_env
+
+            env = make_env(full)
+        if num_iterations is None:
+            num_iterations = full.iterations
+    cfg.validate()
+    if env is None:
+        from envs.hand import ConfiguredTactileHand
+
+        env = ConfiguredTactileHand()
+    if num_iterations is None or int(num_iterations) < 1:
+        raise ValueError(f"num_iterations must be an integer >= 1, got {num_iterations}")
+    num_iterations = int(num_iterations)
+    dtype = jnp.result_type(float)
+    K = cfg.num_features
+
+    def sample(key, beta, mean, lam, num, rff_params):
+        return sample_hand_rollouts(env, key, num, beta, mean, lam, cfg.horizon, rff_params)
+
+    def init(key, hyper):
+        beta = jnp.asarray(hyper["beta"], dtype)
+        k_rff, k_roll, key = jax.random.split(key, 3)
+        rff_params = feats.init_rff(k_rff, K, cfg.bandwidths, dtype)
+        mean = jnp.zeros((NUM_OUTPUTS, NUM_GOALS, K), dtype)
+        lam = jnp.full((NUM_OUTPUTS,), cfg.d_init, dtype)
+        replay = sample(k_roll, beta, mean, lam, cfg.initial_rollouts, rff_params)
+        return HandState(key, mean, lam, rff_params, replay, average_reward(replay))
+
+    def iteration(state: HandState, hyper):
+        beta = jnp.asarray(hyper["beta"], dtype)
+        upd = hand_update(state.replay, state.rff, beta, state.mean, state.lam, cfg)
+        key, k_new = jax.random.split(state.key)
+        new = sample(k_new, beta, upd.fit.mean, upd.fit.lam, cfg.new_rollouts, state.rff)
+        kept = (1.0 - new.unstable) * (1.0 - new.dropped)
+        metrics = {
+            "reward": average_reward(new),
+            "kl": upd.dual.kl,
+            "eta": upd.dual.eta,
+            "kept_fraction": jnp.mean(kept),
+            "unstable_rollouts": jnp.sum(new.unstable),
+            "rms_action_diff": rms_action_diff(new),
+            "ml_ok": jnp.min(upd.fit.ok),
+            "ml_objective": upd.fit.objective,
+            "policy_var": upd.fit.lam,
+            "initial_reward": state.initial_reward,
+        }
+        carry = state._replace(key=key, mean=upd.fit.mean, lam=upd.fit.lam,
+                               replay=replay_push(state.replay, new))
+        return carry, metrics
+
+    return Experiment(axes=("beta",), init=init, iteration=iteration, num_iterations=num_iterations)
