@@ -490,10 +490,15 @@ def test_balancing_improves_at_beta_one_half(balancing_runs):
 
 
 @pytest.mark.slow
-def test_swing_up_iteration_runs_and_stays_finite():
+def test_swing_up_iterations_stay_finite_and_fit_at_every_beta():
+    # the RBF features that the data barely reach make the GLS normal matrix
+    # ill-conditioned; the fit must stay finite (ml_ok) in float32, beta = 1 included
     from envs.pendulum import PendulumSwingUp
 
     exp = reps.make_experiment(reps.swing_up_config(), PendulumSwingUp(), 2)
-    metrics = jax.jit(partial(run_trial, exp))(jax.random.PRNGKey(17), {"beta": jnp.asarray(0.3)})
+    betas = jnp.asarray([0.3, 1.0])
+    keys = jax.random.split(jax.random.PRNGKey(17), 2)
+    metrics = jax.jit(jax.vmap(partial(run_trial, exp)))(keys, {"beta": betas})
     for value in metrics.values():
         assert np.all(np.isfinite(np.asarray(value)))
+    np.testing.assert_array_equal(np.asarray(metrics["ml_ok"]), 1.0)
