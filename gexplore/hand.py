@@ -142,13 +142,7 @@ class HandREPSConfig:
     def validate(self, prefix: str = "reps") -> None:
         """Raises ``ValueError`` naming ``<prefix>.<field>`` and what is allowed."""
 
-        def fail(name, allowed, value):
-            raise ValueError(f"{prefix}.{name} must be {allowed}, got {value!r}")
-
-        def integer(name, low):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                fail(name, f"an integer >= {low}", value)
+        fail, integer = reps.field_checks(self, prefix)
 
         def positive(name):
             value = getattr(self, name)

@@ -867,6 +867,22 @@ def rms_action_diff(rollouts: Rollouts) -> jax.Array:
 # ================================================================== config and update
 
 
+def field_checks(cfg, prefix: str):
+    """``(fail, integer)`` for a config's ``validate``: ``fail(name, allowed, value)``
+    raises ``ValueError("<prefix>.<name> must be <allowed>, got <value>")``;
+    ``integer(name, low)`` fails unless ``cfg.<name>`` is an integer >= low."""
+
+    def fail(name, allowed, value):
+        raise ValueError(f"{prefix}.{name} must be {allowed}, got {value!r}")
+
+    def integer(name, low):
+        value = getattr(cfg, name)
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            fail(name, f"an integer >= {low}", value)
+
+    return fail, integer
+
+
 @dataclasses.dataclass(frozen=True)
 class REPSConfig:
     """Settings of generalized REPS (Sec. 2.2, 3.3, 3.5). Defaults: balancing (Sec. 3.3).
@@ -923,14 +939,7 @@ class REPSConfig:
     def validate(self, prefix: str = "reps") -> None:
         """Raises ``ValueError`` naming the first field outside its allowed range."""
 
-        def fail(name, allowed, value):
-            raise ValueError(f"{prefix}.{name} must be {allowed}, got {value!r}")
-
-        def integer(name, low):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                fail(name, f"an integer >= {low}", value)
-
+        fail, integer = field_checks(self, prefix)
         if not (self.epsilon > 0 and math.isfinite(self.epsilon)):
             fail("epsilon", "a finite number > 0", self.epsilon)
         for name, low in (("initial_rollouts", 1), ("new_rollouts", 1), ("horizon", 2), ("num_features", 1),
