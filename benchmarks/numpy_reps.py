@@ -51,7 +51,7 @@ import math
 
 import numpy as np
 import scipy.optimize
-from scipy.linalg import cho_factor, cho_solve, solve_triangular
+from scipy.linalg import solve_triangular
 
 FLOAT32_EPS = float(np.finfo(np.float32).eps)
 

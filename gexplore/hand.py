@@ -373,39 +373,10 @@ def rms_action_diff(r: HandRollouts) -> jax.Array:
 # ================================================================== dual
 
 
-class BlockDual(NamedTuple):
-    """eta (); v (G, K) value weights per goal block; weights (G, N) mean one over valid
-    samples (0 at masked ones); kl () of the reweighting."""
-
-    eta: jax.Array
-    v: jax.Array
-    weights: jax.Array
-    kl: jax.Array
-
-
-def _kl(delta, mask, log_eta):
-    a = jnp.where(mask > 0, delta / jnp.exp(log_eta), -jnp.inf)
-    log_w = jnp.where(mask > 0, a - reps.masked_log_mean_exp(a, mask), 0.0)
-    return jnp.sum(jnp.where(mask > 0, jnp.exp(log_w) * log_w, 0.0)) / jnp.maximum(jnp.sum(mask), 1.0)
-
-
-def _exact_log_eta(delta, mask, epsilon, low, high, steps: int):
-    """log eta with KL(eta) = epsilon for fixed delta, by bisection on [low, high]."""
-
-    def body(_, bounds):
-        lo, hi = bounds
-        mid = 0.5 * (lo + hi)
-        peaked = _kl(delta, mask, mid) > epsilon
-        return jnp.where(peaked, mid, lo), jnp.where(peaked, hi, mid)
-
-    lo, hi = jax.lax.fori_loop(0, steps, body, (low, high))
-    return 0.5 * (lo + hi)
-
-
 def solve_block_dual(
     rewards: jax.Array, dphi: jax.Array, epsilon, mask: jax.Array, *,
     eta_bounds=(1e-4, 1e4), dual_ridge: float = 1e-3, whiten_floor: float = 1e-6, maxiter: int = 100,
-) -> BlockDual:
+) -> reps.DualSolution:
     """The REPS dual (Eq. 8-12) for features in goal blocks (module docstring).
 
     Args:
@@ -417,30 +388,18 @@ def solve_block_dual(
         module docstring. maxiter: L-BFGS iterations.
 
     Returns:
-      :class:`BlockDual`. Jittable and vmappable; a non-finite result gives uniform
-      weights on the valid samples.
+      :class:`reps.DualSolution` with eta (), v (G, K) per goal block, weights (G, N)
+      (mean one over valid samples, 0 at masked ones) and kl (). Jittable and
+      vmappable; a non-finite result gives uniform weights on the valid samples.
     """
     G, N, K = dphi.shape
     dtype = jnp.result_type(rewards.dtype, dphi.dtype, jnp.float32)
     m = (mask > 0).astype(dtype)
-    valid = m > 0
-    count = jnp.maximum(jnp.sum(m), 1.0)
-    r = jnp.where(valid, rewards.astype(dtype), 0.0)
-    x = jnp.where(valid[..., None], dphi.astype(dtype), 0.0)
-    r_mean = jnp.sum(r) / count
-    r_std = jnp.sqrt(jnp.sum(jnp.where(valid, (r - r_mean) ** 2, 0.0)) / count)
-    scale = jnp.where(r_std > 0, r_std, 1.0)
-    z = jnp.where(valid, (r - r_mean) / scale, 0.0)
+    x = jnp.where(m[..., None] > 0, dphi.astype(dtype), 0.0)
+    z, scale = reps.standardise_rewards(rewards.astype(dtype), m)
 
-    def whiten(xg, mg):                       # (N, K), (N,) -> L (K, K), L^{-1} x (N, K)
-        cnt = jnp.maximum(jnp.sum(mg), 1.0)
-        centred = jnp.where(mg[:, None] > 0, xg - jnp.sum(xg, axis=0) / cnt, 0.0)
-        cov = centred.T @ centred / cnt
-        floor = whiten_floor * jnp.maximum(jnp.max(jnp.diagonal(cov)), jnp.finfo(dtype).tiny)
-        chol = blocked_cholesky(cov + floor * jnp.eye(K, dtype=dtype))
-        return chol, blocked_solve_lower(chol, xg.T).T
-
-    chol, xw = jax.vmap(whiten)(x, m)
+    whiten = lambda xg, mg: reps.whiten_rows(xg, mg, whiten_floor, blocked_cholesky, blocked_solve_lower)
+    chol, xw = jax.vmap(whiten)(x, m)                                     # (G, K, K), (G, N, K)
     eps = jnp.asarray(epsilon, dtype)
     log_lo, log_hi = (jnp.log(jnp.asarray(b, dtype)) for b in eta_bounds)
     zf, mf = z.reshape(-1), m.reshape(-1)
@@ -455,25 +414,13 @@ def solve_block_dual(
         return eta * eps + eta * reps.masked_log_mean_exp(delta / eta, mf) + 0.5 * dual_ridge * jnp.sum(vw**2)
 
     inf = jnp.full((G, K), jnp.inf, dtype)
-    start = (_exact_log_eta(zf, mf, eps, log_lo, log_hi, 60), jnp.zeros((G, K), dtype))
+    start = (reps.log_eta_for_kl(zf, mf, eps, log_lo, log_hi), jnp.zeros((G, K), dtype))
     _, vw = reps.minimize(dual, start, (log_lo, -inf), (log_hi, inf), maxiter, 1e-5).params
     delta = deltas(vw)
-    log_eta = _exact_log_eta(delta, mf, eps, log_lo, log_hi, 60)
-    top = jnp.max(jnp.where(mf > 0, delta, -jnp.inf))
-    delta = delta - jnp.where(jnp.isfinite(top), top, 0.0)
-    a = jnp.where(mf > 0, delta / jnp.exp(log_eta), -jnp.inf)
-    log_w = jnp.where(mf > 0, a - reps.masked_log_mean_exp(a, mf), 0.0)
-    weights = jnp.where(mf > 0, jnp.exp(log_w), 0.0)
-    kl = jnp.sum(jnp.where(mf > 0, weights * log_w, 0.0)) / count
-    eta = scale * jnp.exp(log_eta)
+    log_eta = reps.log_eta_for_kl(delta, mf, eps, log_lo, log_hi)
     v = scale * jax.vmap(lambda c, w: reps.solve_lower(c, w, transpose=True))(chol, vw)
-    ok = jnp.isfinite(kl) & jnp.all(jnp.isfinite(weights)) & jnp.isfinite(eta) & jnp.all(jnp.isfinite(v))
-    return BlockDual(
-        eta=jnp.where(ok, eta, scale * eta_bounds[1]),
-        v=jnp.where(ok, v, 0.0),
-        weights=jnp.where(ok, weights, mf).reshape(G, N),
-        kl=jnp.where(ok, kl, 0.0),
-    )
+    sol = reps.finish_dual(delta, mf, log_eta, scale, v, eta_bounds[1])
+    return sol._replace(weights=sol.weights.reshape(G, N))
 
 
 # ================================================================== weighted ML
@@ -588,10 +535,10 @@ def hand_ml(features, gram, actions, weights, mask, beta, mean, lam, cfg: HandRE
 
 
 class HandUpdate(NamedTuple):
-    """dual: :class:`BlockDual` (weights (G, M, H)); fit: :class:`HandFit` with a leading
+    """dual: :class:`reps.DualSolution` (v (G, K), weights (G, M, H)); fit: :class:`HandFit` with a leading
     output axis (mean (2, G, K), lam (2,), ...)."""
 
-    dual: BlockDual
+    dual: reps.DualSolution
     fit: HandFit
 
 

@@ -244,48 +244,89 @@ def solve_dual(
       :class:`DualSolution` with eta (), v (k,), weights (n,), kl ().
       Jittable and vmappable (epsilon may be traced).
     """
-    n, k = features.shape
+    n = features.shape[0]
     dtype = jnp.result_type(rewards.dtype, features.dtype, jnp.float32)
     m = _as_mask(mask, n, dtype)
     valid = m > 0
-    count = jnp.maximum(jnp.sum(m), 1.0)
-    r = jnp.where(valid, rewards.astype(dtype), 0.0)
     dphi = jnp.where(valid[:, None], (next_features - features).astype(dtype), 0.0)
-    r_mean = jnp.sum(r) / count
-    r_std = jnp.sqrt(jnp.sum(jnp.where(valid, (r - r_mean) ** 2, 0.0)) / count)
-    scale = jnp.where(r_std > 0, r_std, 1.0)
-    z = jnp.where(valid, (r - r_mean) / scale, 0.0)
+    z, scale = standardise_rewards(rewards.astype(dtype), m)
     # Whitening of the feature differences: with S the centred covariance of
     # phi' - phi (the dual is invariant to a shift of delta) and L = chol(S + f I),
     # f = ``whiten_floor`` x max diag S, the solver works with v' = L^T v / scale, so
     # that its Hessian starts near the identity.
-    centred = jnp.where(valid[:, None], dphi - jnp.sum(dphi, axis=0) / count, 0.0)
-    cov = centred.T @ centred / count
-    floor = whiten_floor * jnp.maximum(jnp.max(jnp.diagonal(cov)), jnp.finfo(dtype).tiny)
-    chol = cholesky(cov + floor * jnp.eye(k, dtype=dtype))
-    dphi = solve_lower(chol, dphi.T).T            # rows: L^{-1} (phi'_i - phi_i)
+    chol, dphi = whiten_rows(dphi, m, whiten_floor)    # rows: L^{-1} (phi'_i - phi_i)
     eps = jnp.asarray(epsilon, dtype)
     lo, hi = (jnp.asarray(b, dtype) for b in eta_bounds)
     v, eta = _newton_dual(z, dphi, m, eps, lo, hi, dual_ridge, maxiter)
-    log_eta = _polish_log_eta(z + dphi @ v, m, eps, jnp.log(lo), jnp.log(hi))
-
     delta = z + dphi @ v
+    log_eta = log_eta_for_kl(delta, m, eps, jnp.log(lo), jnp.log(hi))
+    v = scale * solve_lower(chol, v, transpose=True)
+    return finish_dual(delta, m, log_eta, scale, v, eta_bounds[1])
+
+
+def whiten_rows(x, mask, whiten_floor, factor=None, solve=None):
+    """(L, rows of x times L^{-T}): L = chol(S + f I) of the centred covariance S of x.
+
+    x: (n, k) (0 at masked rows); mask: (n,); f = ``whiten_floor`` x max diag S.
+    ``factor`` / ``solve`` (defaults: :func:`cholesky`, :func:`solve_lower`) may be
+    blocked forms of the same factorisation (gexplore.hand). Returns L (k, k), (n, k).
+    """
+    factor = cholesky if factor is None else factor
+    solve = solve_lower if solve is None else solve
+    k = x.shape[-1]
+    count = jnp.maximum(jnp.sum(mask), 1.0)
+    centred = jnp.where(mask[:, None] > 0, x - jnp.sum(x, axis=0) / count, 0.0)
+    cov = centred.T @ centred / count
+    floor = whiten_floor * jnp.maximum(jnp.max(jnp.diagonal(cov)), jnp.finfo(x.dtype).tiny)
+    chol = factor(cov + floor * jnp.eye(k, dtype=x.dtype))
+    return chol, solve(chol, x.T).T
+
+
+def standardise_rewards(rewards: jax.Array, mask: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(z, scale): rewards (...) centred and divided by their std over the valid samples.
+
+    mask: same shape as rewards, 1 for valid. z is 0 at masked entries (NaN there
+    included); scale () is the std, or 1 when all valid rewards are equal.
+    """
+    valid = mask > 0
+    count = jnp.maximum(jnp.sum(mask), 1.0)
+    r = jnp.where(valid, rewards, 0.0)
+    r_mean = jnp.sum(r) / count
+    r_std = jnp.sqrt(jnp.sum(jnp.where(valid, (r - r_mean) ** 2, 0.0)) / count)
+    scale = jnp.where(r_std > 0, r_std, 1.0)
+    return jnp.where(valid, (r - r_mean) / scale, 0.0), scale
+
+
+def finish_dual(delta, mask, log_eta, scale, v, eta_high) -> DualSolution:
+    """The reweighting (Eq. 11) at a solved standardised dual, as a :class:`DualSolution`.
+
+    Args:
+      delta: (n,) z_i + x_i^T v' at the solution (standardised units). mask: (n,).
+      log_eta: () log eta in units of the rewards' std. scale: () that std.
+      v: (...) the value weights, already in reward units. eta_high: the upper eta bound
+        (units of the std).
+
+    Returns:
+      eta in reward units, v, weights (n,) with mean one over the valid samples (0 at
+      masked ones) and their KL. A non-finite result gives uniform weights on the valid
+      samples, v = 0, eta = scale x eta_high and kl = 0.
+    """
+    valid = mask > 0
+    count = jnp.maximum(jnp.sum(mask), 1.0)
     # centre before dividing by eta: at eta ~ 1e-4 the exponents are ~1e4 and float32
     # would lose the weights' relative precision in a - max(a)
     top = jnp.max(jnp.where(valid, delta, -jnp.inf))
     delta = delta - jnp.where(jnp.isfinite(top), top, 0.0)
     a = jnp.where(valid, delta / jnp.exp(log_eta), -jnp.inf)
-    log_w = a - (masked_log_mean_exp(a, m))          # log w_i, mean_i w_i = 1
-    log_w = jnp.where(valid, log_w, 0.0)
+    log_w = jnp.where(valid, a - masked_log_mean_exp(a, mask), 0.0)   # log w_i, mean_i w_i = 1
     weights = jnp.where(valid, jnp.exp(log_w), 0.0)
     kl = jnp.sum(jnp.where(valid, weights * log_w, 0.0)) / count
     eta = scale * jnp.exp(log_eta)
-    v = scale * solve_lower(chol, v, transpose=True)
     ok = jnp.isfinite(kl) & jnp.all(jnp.isfinite(weights)) & jnp.isfinite(eta) & jnp.all(jnp.isfinite(v))
     return DualSolution(
-        eta=jnp.where(ok, eta, scale * eta_bounds[1]),
+        eta=jnp.where(ok, eta, scale * eta_high),
         v=jnp.where(ok, v, 0.0),
-        weights=jnp.where(ok, weights, m),
+        weights=jnp.where(ok, weights, mask),
         kl=jnp.where(ok, kl, 0.0),
     )
 
@@ -332,7 +373,7 @@ def _newton_dual(z, x, mask, eps, lo, hi, ridge, iterations: int, steps: int = 1
     dtype = x.dtype
     k = x.shape[1]
     v0 = jnp.zeros((k,), dtype)
-    eta0 = jnp.exp(_polish_log_eta(z, mask, eps, jnp.log(lo), jnp.log(hi)))
+    eta0 = jnp.exp(log_eta_for_kl(z, mask, eps, jnp.log(lo), jnp.log(hi)))
     lengths = 0.5 ** jnp.arange(steps, dtype=dtype)
 
     def body(_, carry):
@@ -353,25 +394,31 @@ def _newton_dual(z, x, mask, eps, lo, hi, ridge, iterations: int, steps: int = 1
     return v, eta
 
 
-def _reweighting_kl(delta, mask, log_eta):
-    """KL of w ∝ exp(delta / eta) from uniform over the valid samples; ()."""
+def reweighting_kl(delta, mask, log_eta):
+    """KL of w ∝ exp(delta / eta) from uniform over the valid samples (Eq. 9).
+
+    delta, mask: (n,) (mask 1 for a valid sample); log_eta: () -> ().
+    """
     a = jnp.where(mask > 0, delta / jnp.exp(log_eta), -jnp.inf)
     log_w = jnp.where(mask > 0, a - masked_log_mean_exp(a, mask), 0.0)
     return jnp.sum(jnp.where(mask > 0, jnp.exp(log_w) * log_w, 0.0)) / jnp.maximum(jnp.sum(mask), 1.0)
 
 
-def _polish_log_eta(delta, mask, epsilon, low, high, steps: int = 60):
+def log_eta_for_kl(delta, mask, epsilon, low, high, steps: int = 60):
     """The exact minimiser over log eta of the dual for fixed v: KL(eta) = eps by bisection.
 
     KL(eta) falls monotonically from its eta -> 0 value to 0, so bisection on
     [low, high] finds the root, or the bound when eps lies outside the attainable
     range. 60 halvings of an interval of width ~18 reach float64 resolution.
+    Also the eta step of the hand's block dual (gexplore.hand).
+
+    delta, mask: (n,); epsilon, low, high: () (low, high bound log eta) -> ().
     """
 
     def body(_, bounds):
         lo, hi = bounds
         mid = 0.5 * (lo + hi)
-        too_peaked = _reweighting_kl(delta, mask, mid) > epsilon
+        too_peaked = reweighting_kl(delta, mask, mid) > epsilon
         return jnp.where(too_peaked, mid, lo), jnp.where(too_peaked, hi, mid)
 
     lo, hi = jax.lax.fori_loop(0, steps, body, (low, high))

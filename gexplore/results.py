@@ -69,8 +69,7 @@ class LabelledArray:
 
     def se(self, dim: str) -> "LabelledArray":
         """Standard error over ``dim``: std (ddof 1) / sqrt(n); 0 for n = 1."""
-        n = self.values.shape[self.axis(dim)]
-        return self.reduce(lambda v, axis: standard_error(v, axis), dim)
+        return self.reduce(standard_error, dim)
 
 
 def standard_error(values: np.ndarray, axis: int) -> np.ndarray:

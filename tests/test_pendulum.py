@@ -13,7 +13,6 @@ from envs.pendulum import (
     BalanceConfig,
     PendulumBalance,
     PendulumSwingUp,
-    SwingUpConfig,
     wrap_angle,
 )
 

@@ -1,6 +1,5 @@
 """The generalized policy gradient (Sec. 2.1): prefix forms, limits, unbiasedness."""
 
-import functools
 
 import jax
 import jax.numpy as jnp

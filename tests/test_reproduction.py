@@ -1,6 +1,5 @@
 """Full reproductions (slow; ``pytest -m slow``): the paper's grids at full size."""
 
-import numpy as np
 import pytest
 
 from gexplore.config import load_config

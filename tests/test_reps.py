@@ -15,7 +15,7 @@ from gexplore import features as feats
 from gexplore import reps
 from gexplore.config import CONFIG_DIR, ConfigError, load_config
 from gexplore.experiment import run_trial
-from gexplore.exploration import correlation_matrix, sample_path
+from gexplore.exploration import sample_path
 
 # ------------------------------------------------------------------ test data
 

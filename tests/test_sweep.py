@@ -1,7 +1,6 @@
 """The sweep: one compiled program per shape, determinism, outputs, and input errors."""
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -547,20 +547,20 @@ class HandConfig:
 
     w_joint: float = 3000.0
     w_contact: float = 150.0
-    kp_finger: float = 1.5
-    kd_finger: float = 0.1
-    kp_thumb: float = 3.0
-    kd_thumb: float = 0.15
-    thumb_target: float = 0.6
-    torque_limit: float = 1.0
-    physics_steps_per_tick: int = 5
-    ticks_per_step: int = 5
-    action_low: float = -0.3
-    action_high: float = 1.0
-    drop_depth: float = 0.03
-    drop_radius: float = 0.05
-    max_block_speed: float = 25.0
-    max_joint_speed: float = 500.0
+    kp_finger: float = HandPhysics.kp_finger
+    kd_finger: float = HandPhysics.kd_finger
+    kp_thumb: float = HandPhysics.kp_thumb
+    kd_thumb: float = HandPhysics.kd_thumb
+    thumb_target: float = HandPhysics.thumb_target
+    torque_limit: float = HandPhysics.torque_limit
+    physics_steps_per_tick: int = HandPhysics.physics_steps_per_tick
+    ticks_per_step: int = HandPhysics.ticks_per_step
+    action_low: float = HandPhysics.action_low
+    action_high: float = HandPhysics.action_high
+    drop_depth: float = HandPhysics.drop_depth
+    drop_radius: float = HandPhysics.drop_radius
+    max_block_speed: float = HandPhysics.max_block_speed
+    max_joint_speed: float = HandPhysics.max_joint_speed
     strict_grips: bool = True
 
     def physics(self) -> HandPhysics:
