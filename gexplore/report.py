@@ -8,7 +8,12 @@ curve divided by its length) and, per metric given with ``--metric``, its first 
 iteration; each as mean ± standard error over trials. With Fig. 2 data in the folder,
 also the growth of the standard deviation of x under the initial policy (last step
 minus first step). ``--compare OTHER_RUN`` adds, per beta, the differences to a second
-run of the same grid with their z-scores (e.g. the two physics backends).
+run of the same grid (e.g. the two physics backends), each at its run's best step size,
+with standard errors and z-scores. Two runs with the same seed and number of trials draw
+the same random numbers in trial k (keys, features, initial states), so the difference
+is taken trial by trial (``pairing: "paired"``: mean and standard error over trials of
+run minus other run); otherwise the two runs' standard errors are combined
+(``pairing: "unpaired"``, with ``pairing_reason``).
 """
 
 from __future__ import annotations
@@ -26,10 +31,13 @@ def _at(arr: LabelledArray, dim: str, i: int) -> LabelledArray:
                          {k: v for k, v in arr.coords.items() if k != dim})
 
 
-def best_rows(results, metrics=()) -> list[dict]:
+def best_cells(results, metrics=()) -> list[tuple]:
+    """Per coordinate of the leading grid axis: (coordinate, best alpha or None, reward
+    (trial, iteration), [metric (trial, iteration) per ``metrics``]) at the step size
+    with the highest final mean reward."""
     reward = results["reward"]
     lead = reward.dims[0]
-    rows = []
+    cells = []
     for i, label in enumerate(reward.coords[lead]):
         per = _at(reward, lead, i)
         extra = [_at(results[m], lead, i) for m in metrics]
@@ -40,15 +48,23 @@ def best_rows(results, metrics=()) -> list[dict]:
             extra = [_at(e, "alpha", j) for e in extra]
         else:
             alpha = None
-        v = per.values  # (trial, iteration)
+        cells.append((label.item() if hasattr(label, "item") else label, alpha, per.values,
+                      [e.values for e in extra]))
+    return cells
+
+
+def best_rows(results, metrics=()) -> list[dict]:
+    lead = results["reward"].dims[0]
+    rows = []
+    for label, alpha, v, extra in best_cells(results, metrics):  # v: (trial, iteration)
         auc = v.mean(axis=-1)
-        row = {lead: label.item() if hasattr(label, "item") else label, "alpha": alpha,
+        row = {lead: label, "alpha": alpha,
                "final": float(v[:, -1].mean()), "final_se": float(standard_error(v[:, -1], 0)),
                "mean_over_iterations": float(auc.mean()), "mean_over_iterations_se": float(standard_error(auc, 0))}
         for name, e in zip(metrics, extra):
             for tag, col in (("first", 0), ("last", -1)):
-                row[f"{name}_{tag}"] = float(e.values[:, col].mean())
-                row[f"{name}_{tag}_se"] = float(standard_error(e.values[:, col], 0))
+                row[f"{name}_{tag}"] = float(e[:, col].mean())
+                row[f"{name}_{tag}_se"] = float(standard_error(e[:, col], 0))
         rows.append(row)
     return rows
 
@@ -69,22 +85,101 @@ def spread_rows(results) -> list[dict]:
     return rows
 
 
-def compare_rows(rows: list[dict], other: list[dict]) -> list[dict]:
-    """Per leading coordinate, this run's final and mean-over-iterations minus the other's,
-    with the z-score of each difference (difference / sqrt(se_a^2 + se_b^2))."""
+def _z(diff: float, se: float) -> float:
+    return diff / se if se > 0 else float("nan")
+
+
+def check_same_grid(results, other) -> None:
+    """Raises ValueError unless both runs have the same leading grid axis and coordinates."""
+    a, b = results["reward"], other["reward"]
+    if a.dims[0] != b.dims[0]:
+        raise ValueError(f"the runs' grids differ: leading axis {a.dims[0]} vs {b.dims[0]}")
+    lead = a.dims[0]
+    ca, cb = np.asarray(a.coords[lead]).tolist(), np.asarray(b.coords[lead]).tolist()
+    if ca != cb:
+        raise ValueError(f"the runs' {lead} grids differ: {ca} vs {cb}")
+
+
+def _seed(results):
+    seed = results.config.get("seed")
+    return results.provenance.get("seeds", {}).get("seed") if seed is None else seed
+
+
+def unpaired_reason(results, other) -> str | None:
+    """Why trial k of one run cannot be paired with trial k of the other, or None.
+
+    Trial k's key is fold_in(split(PRNGKey(seed))[0], k) (``gexplore.sweep.trial_key``):
+    runs with the same seed (the resolved config's, else the provenance's), the same
+    trial key scheme and the same trials share keys, features and initial states per
+    trial.
+    """
+    sa, sb = _seed(results), _seed(other)
+    if sa is None or sb is None:
+        return "a run does not record its seed"
+    if sa != sb:
+        return f"seeds differ: {sa} vs {sb}"
+    ka = results.provenance.get("seeds", {}).get("trial_key")
+    kb = other.provenance.get("seeds", {}).get("trial_key")
+    if ka != kb:
+        return f"trial keys are drawn differently: {ka} vs {kb}"
+    na, nb = (r["reward"].values.shape[r["reward"].axis("trial")] for r in (results, other))
+    if na != nb:
+        return f"trial counts differ: {na} vs {nb}"
+    return None
+
+
+def compare_rows(rows: list[dict], other: list[dict], reason: str = "per-trial values not given") -> list[dict]:
+    """Unpaired: per leading coordinate, this run's final and mean-over-iterations minus the
+    other's, with the standard error sqrt(se_a^2 + se_b^2) of each difference and its z-score."""
+    if len(rows) != len(other):
+        raise ValueError(f"the runs' grids differ: {len(rows)} vs {len(other)} rows")
     out = []
     for a, b in zip(rows, other):
         lead = next(iter(a))
         if a[lead] != b[lead]:
             raise ValueError(f"the runs' {lead} grids differ: {a[lead]} vs {b[lead]}")
-        row = {lead: a[lead]}
+        row = {lead: a[lead], "alpha": a.get("alpha"), "other_alpha": b.get("alpha"),
+               "pairing": "unpaired", "pairing_reason": reason}
         for key in ("final", "mean_over_iterations"):
             diff = a[key] - b[key]
             se = float(np.hypot(a[key + "_se"], b[key + "_se"]))
             row[key + "_diff"] = diff
-            row[key + "_z"] = diff / se if se > 0 else float("nan")
+            row[key + "_diff_se"] = se
+            row[key + "_z"] = _z(diff, se)
         out.append(row)
     return out
+
+
+def paired_rows(results, other) -> list[dict]:
+    """Paired: per leading coordinate, at each run's best step size, the mean and standard
+    error over trials of (this run's trial k) minus (the other's trial k), for the final
+    reward and the mean over iterations, with the z-score of each."""
+    check_same_grid(results, other)
+    lead = results["reward"].dims[0]
+    out = []
+    for (label, alpha, va, _), (_, other_alpha, vb, _) in zip(best_cells(results), best_cells(other)):
+        if va.shape[0] != vb.shape[0]:
+            raise ValueError(f"paired comparison needs the same trials, got {va.shape[0]} vs {vb.shape[0]}")
+        row = {lead: label, "alpha": alpha, "other_alpha": other_alpha, "pairing": "paired",
+               "pairing_reason": None, "trials": int(va.shape[0])}
+        for key, da in (("final", va[:, -1] - vb[:, -1]), ("mean_over_iterations", va.mean(-1) - vb.mean(-1))):
+            diff, se = float(da.mean()), float(standard_error(da, 0))
+            row[key + "_diff"] = diff
+            row[key + "_diff_se"] = se
+            row[key + "_z"] = _z(diff, se)
+        out.append(row)
+    return out
+
+
+def compare_runs(results, other) -> list[dict]:
+    """Differences of ``results`` minus ``other`` per leading coordinate: paired trial by
+    trial where the runs share seed and trials (``unpaired_reason``), else unpaired.
+    Raises ValueError when the runs' grids differ."""
+    check_same_grid(results, other)
+    reason = unpaired_reason(results, other)
+    if reason is None:
+        return paired_rows(results, other)
+    return compare_rows(best_rows(results), best_rows(other), reason)
 
 
 def main(argv=None) -> int:
@@ -92,11 +187,15 @@ def main(argv=None) -> int:
     p.add_argument("run", help="a run folder (or its results.npz)")
     p.add_argument("--metric", action="append", default=[], help="also report this metric's first/last iteration")
     p.add_argument("--json", action="store_true", help="print JSON lines instead of a table")
-    p.add_argument("--compare", metavar="RUN", help="also print the differences to another run of the same grid")
+    p.add_argument("--compare", metavar="RUN", help="also print the differences to another run of the same grid "
+                   "(paired trial by trial when both runs share seed and trials)")
     args = p.parse_args(argv)
     results = load_results(args.run)
     rows, spread = best_rows(results, args.metric), spread_rows(results)
-    diffs = compare_rows(rows, best_rows(load_results(args.compare))) if args.compare else []
+    try:
+        diffs = compare_runs(results, load_results(args.compare)) if args.compare else []
+    except ValueError as err:
+        p.error(f"--compare {args.compare}: {err}")
     if args.json:
         for row in rows + spread + diffs:
             print(json.dumps(row))
@@ -116,8 +215,14 @@ def main(argv=None) -> int:
               f"{row['x_std_last']:.2f} ± {row['x_std_last_se']:.2f} (growth {row['growth']:.2f} ± {row['growth_se']:.2f})")
     for row in diffs:
         lead = next(iter(row))
-        print(f"{lead}={row[lead]}: minus {args.compare}: final {row['final_diff']:+.3f} (z {row['final_z']:+.2f}), "
-              f"mean over iterations {row['mean_over_iterations_diff']:+.3f} (z {row['mean_over_iterations_z']:+.2f})")
+        kind = (f"paired over {row['trials']} trials" if row["pairing"] == "paired"
+                else f"unpaired: {row['pairing_reason']}")
+        alphas = (f" alpha={row['alpha']:g} vs {row['other_alpha']:g}"
+                  if row["alpha"] is not None and row["other_alpha"] is not None else "")
+        print(f"{lead}={row[lead]}{alphas}: minus {args.compare} ({kind}): "
+              f"final {row['final_diff']:+.3f} ± {row['final_diff_se']:.3f} (z {row['final_z']:+.2f}), "
+              f"mean over iterations {row['mean_over_iterations_diff']:+.3f} ± {row['mean_over_iterations_diff_se']:.3f} "
+              f"(z {row['mean_over_iterations_z']:+.2f})")
     return 0
 
 

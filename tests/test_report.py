@@ -1,0 +1,99 @@
+"""report --compare: paired trial-by-trial differences where two runs share seed and trials."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from gexplore import report, sweep
+from gexplore.config import make_config
+from gexplore.results import load_results
+
+SMALL = dict(trials=5, iterations=3, episodes=3, horizon=10, beta=[0.0, 1.0], figures=[])
+
+
+def _write_run(folder, **kw):
+    cfg = make_config(**{**SMALL, **kw})
+    res, summary = sweep.run(cfg, progress=False)
+    sweep.write_outputs(cfg, res, summary, folder)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """Run folders written by the sweep: the grids differ only in traced values (one compile)."""
+    root = tmp_path_factory.mktemp("runs")
+    return {
+        "a": _write_run(root / "a", alpha=[0.1, 0.03]),
+        "b": _write_run(root / "b", alpha=[0.01, 0.003]),
+        "other_seed": _write_run(root / "other_seed", alpha=[0.01, 0.003], seed=1),
+        "other_beta": _write_run(root / "other_beta", alpha=[0.01, 0.003], beta=[0.0, 0.5]),
+    }
+
+
+def _compare(capsys, a, b) -> list[dict]:
+    assert report.main([str(a), "--compare", str(b), "--json"]) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    return [r for r in rows if "pairing" in r]
+
+
+def _at_best_alpha(folder) -> np.ndarray:
+    """reward (beta, trial, iteration) at each beta's step size of highest final mean."""
+    v = load_results(folder)["reward"].values  # (beta, alpha, trial, iteration)
+    best = v[..., -1].mean(axis=-1).argmax(axis=1)
+    return np.stack([v[i, j] for i, j in enumerate(best)])
+
+
+def test_runs_of_one_seed_are_compared_trial_by_trial_with_the_paired_standard_error(runs, capsys):
+    rows = _compare(capsys, runs["a"], runs["b"])
+    va, vb = _at_best_alpha(runs["a"]), _at_best_alpha(runs["b"])
+    n = va.shape[1]
+    assert [r["beta"] for r in rows] == [0.0, 1.0]
+    for i, row in enumerate(rows):
+        assert row["pairing"] == "paired" and row["trials"] == n
+        for key, fa, fb in (("final", va[i, :, -1], vb[i, :, -1]),
+                            ("mean_over_iterations", va[i].mean(-1), vb[i].mean(-1))):
+            d = fa - fb
+            assert row[key + "_diff"] == pytest.approx(d.mean(), rel=1e-5, abs=1e-6)
+            assert row[key + "_diff_se"] == pytest.approx(np.std(d, ddof=1) / math.sqrt(n), rel=1e-5)
+            unpaired = math.hypot(np.std(fa, ddof=1) / math.sqrt(n), np.std(fb, ddof=1) / math.sqrt(n))
+            # trial k of both runs shares keys and initial states: the pairing removes that shared spread
+            assert row[key + "_diff_se"] < unpaired, (key, row)
+
+
+def test_runs_of_different_seeds_are_compared_unpaired(runs, capsys):
+    rows = _compare(capsys, runs["b"], runs["other_seed"])
+    va, vb = _at_best_alpha(runs["b"]), _at_best_alpha(runs["other_seed"])
+    n = va.shape[1]
+    for i, row in enumerate(rows):
+        assert row["pairing"] == "unpaired"
+        assert row["pairing_reason"] == "seeds differ: 0 vs 1"
+        fa, fb = va[i, :, -1], vb[i, :, -1]
+        se = math.hypot(np.std(fa, ddof=1) / math.sqrt(n), np.std(fb, ddof=1) / math.sqrt(n))
+        assert row["final_diff_se"] == pytest.approx(se, rel=1e-5)
+        assert row["final_z"] == pytest.approx((fa.mean() - fb.mean()) / se, rel=1e-4)
+
+
+def test_runs_of_different_trial_counts_are_compared_unpaired(runs, tmp_path, capsys):
+    fewer = _write_run(tmp_path / "fewer", alpha=[0.01, 0.003], trials=4)
+    rows = _compare(capsys, runs["b"], fewer)
+    assert {(r["pairing"], r["pairing_reason"]) for r in rows} == {("unpaired", "trial counts differ: 5 vs 4")}
+
+
+def test_the_printed_comparison_says_which_pairing_it_used(runs, capsys):
+    report.main([str(runs["a"]), "--compare", str(runs["b"])])
+    paired = [line for line in capsys.readouterr().out.splitlines() if "minus" in line]
+    assert len(paired) == 2 and all("(paired over 5 trials)" in line for line in paired)
+    report.main([str(runs["b"]), "--compare", str(runs["other_seed"])])
+    unpaired = [line for line in capsys.readouterr().out.splitlines() if "minus" in line]
+    assert len(unpaired) == 2 and all("(unpaired: seeds differ: 0 vs 1)" in line for line in unpaired)
+
+
+def test_runs_of_different_grids_are_an_error_naming_the_axis(runs, capsys):
+    with pytest.raises(ValueError, match=r"the runs' beta grids differ: \[0.0, 1.0\] vs \[0.0, 0.5\]"):
+        report.compare_runs(load_results(runs["b"]), load_results(runs["other_beta"]))
+    with pytest.raises(SystemExit) as stop:
+        report.main([str(runs["b"]), "--compare", str(runs["other_beta"])])
+    assert stop.value.code == 2
+    assert "beta grids differ" in capsys.readouterr().err
