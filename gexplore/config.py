@@ -39,7 +39,7 @@ LEARNERS: dict[str, tuple[str, str]] = {
 # (task, learner) -> (module, config class): a task whose learner section has its own
 # settings class (other features, rollouts); the learner module still builds the run
 TASK_LEARNER_CONFIGS: dict[tuple[str, str], tuple[str, str]] = {
-    ("tactile_hand", "reps"): ("gexplore.hand", "HandREPSConfig"),
+    ("tactile_hand", "reps"): ("gexplore.reps.hand", "HandREPSConfig"),
 }
 
 

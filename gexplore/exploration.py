@@ -98,21 +98,32 @@ def check_beta(beta, name: str = "beta") -> None:
         raise ValueError(f"{name} must lie in [0, 1] (coherence of Eq. 5), got {values.tolist()}")
 
 
+def _scaled(scale_tril: jax.Array, eps: jax.Array) -> jax.Array:
+    """L eps for a (d, d) factor, or diag(L) * eps for its (d,) diagonal."""
+    return scale_tril * eps if scale_tril.ndim == 1 else scale_tril @ eps
+
+
 def chain_init(key: jax.Array, beta: jax.Array, mean: jax.Array, scale_tril: jax.Array) -> ChainState:
-    """theta_0 ~ N(mean, L L^T). ``beta`` is unused but kept for a uniform signature."""
+    """theta_0 ~ N(mean, L L^T). ``beta`` is unused but kept for a uniform signature.
+
+    ``scale_tril``: (d, d) the lower factor L, or (d,) its diagonal when L is diagonal.
+    """
     del beta
     eps = jax.random.normal(key, mean.shape, mean.dtype)
-    return ChainState(theta=mean + scale_tril @ eps)
+    return ChainState(theta=mean + _scaled(scale_tril, eps))
 
 
 def chain_step(
     key: jax.Array, state: ChainState, beta: jax.Array, mean: jax.Array, scale_tril: jax.Array
 ) -> ChainState:
-    """One transition of Eq. 5: theta' = (1-b) theta + b mu + sqrt(2b - b^2) L eps."""
+    """One transition of Eq. 5: theta' = (1-b) theta + b mu + sqrt(2b - b^2) L eps.
+
+    ``scale_tril`` as in :func:`chain_init`.
+    """
     beta = jnp.asarray(beta, mean.dtype)
     eps = jax.random.normal(key, mean.shape, mean.dtype)
     scale = jnp.sqrt(jnp.maximum(2.0 * beta - beta**2, 0.0))
-    theta = (1.0 - beta) * state.theta + beta * mean + scale * (scale_tril @ eps)
+    theta = (1.0 - beta) * state.theta + beta * mean + scale * _scaled(scale_tril, eps)
     return ChainState(theta=theta)
 
 

@@ -1,4 +1,4 @@
-"""REPS on the tactile hand (gexplore.hand, paper Sec. 3.7): features, grouping, the
+"""REPS on the tactile hand (gexplore.reps.hand, paper Sec. 3.7): features, grouping, the
 block-structured dual and ML fit against gexplore.reps, unstable-rollout masking, the
 experiment under jit and vmap, config validation.
 
@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from gexplore import features as feats
-from gexplore import hand, reps
+from gexplore import linalg, reps
+from gexplore.reps import hand
 from gexplore.config import ConfigError, load_config, make_config
 from gexplore.experiment import run_trial
 
@@ -89,21 +90,13 @@ def test_grouped_pairs_use_each_target_equally_often():
         assert sorted(np.bincount(np.asarray(start[g]), minlength=3)[[i for i in range(3) if i != g]]) == [5, 5]
 
 
-def test_spherical_path_is_the_beta_chain_of_reps():
-    mean = jnp.linspace(-1, 1, 6)
-    for beta in (0.0, 0.3, 1.0):
-        ours = hand.spherical_path(jax.random.PRNGKey(2), beta, mean, 0.4, 9)
-        ref = reps.parameter_path(jax.random.PRNGKey(2), beta, mean, jnp.full((6,), 0.4), 9)
-        np.testing.assert_allclose(ours, ref, rtol=1e-5, atol=1e-6)
-
-
 def test_blocked_cholesky_and_solve_equal_the_reps_scans():
     x = jax.random.normal(jax.random.PRNGKey(0), (70, 150))
     a = x @ x.T / 150 + 0.1 * jnp.eye(70)
     chol = hand.blocked_cholesky(a, block=16)
-    np.testing.assert_allclose(chol, reps.cholesky(a), atol=1e-5)
+    np.testing.assert_allclose(chol, linalg.cholesky(a), atol=1e-5)
     b = jax.random.normal(jax.random.PRNGKey(1), (70, 5))
-    np.testing.assert_allclose(hand.blocked_solve_lower(chol, b, block=16), reps.solve_lower(chol, b), atol=1e-4)
+    np.testing.assert_allclose(hand.blocked_solve_lower(chol, b, block=16), linalg.solve_lower(chol, b), atol=1e-4)
 
 
 def _small_problem(G=3, M=4, H=5, K=3, seed=0):

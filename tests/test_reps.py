@@ -12,7 +12,7 @@ import scipy.optimize
 import gexplore  # noqa: F401
 from envs.pendulum import PendulumBalance
 from gexplore import features as feats
-from gexplore import reps
+from gexplore import linalg, reps
 from gexplore.config import CONFIG_DIR, ConfigError, load_config
 from gexplore.experiment import run_trial
 from gexplore.exploration import sample_path
@@ -59,13 +59,13 @@ def test_cholesky_and_triangular_solves_match_numpy():
     a = jax.random.normal(jax.random.PRNGKey(0), (30, 30))
     spd = a @ a.T + 30.0 * jnp.eye(30)
     b = jax.random.normal(jax.random.PRNGKey(1), (30, 5))
-    chol = reps.cholesky(spd)
+    chol = linalg.cholesky(spd)
     np.testing.assert_allclose(np.asarray(chol), np.linalg.cholesky(np.asarray(spd)), rtol=1e-4, atol=1e-4)
-    np.testing.assert_allclose(np.asarray(reps.solve_lower(chol, b)), np.linalg.solve(np.asarray(chol), np.asarray(b)), atol=1e-4)
+    np.testing.assert_allclose(np.asarray(linalg.solve_lower(chol, b)), np.linalg.solve(np.asarray(chol), np.asarray(b)), atol=1e-4)
     np.testing.assert_allclose(
-        np.asarray(reps.solve_lower(chol, b[:, 0], transpose=True)), np.linalg.solve(np.asarray(chol).T, np.asarray(b[:, 0])), atol=1e-4
+        np.asarray(linalg.solve_lower(chol, b[:, 0], transpose=True)), np.linalg.solve(np.asarray(chol).T, np.asarray(b[:, 0])), atol=1e-4
     )
-    np.testing.assert_allclose(np.asarray(reps.solve_spd(spd, b)), np.linalg.solve(np.asarray(spd), np.asarray(b)), atol=1e-4)
+    np.testing.assert_allclose(np.asarray(linalg.solve_spd(spd, b)), np.linalg.solve(np.asarray(spd), np.asarray(b)), atol=1e-4)
 
 
 def test_gaussian_terms_gradient_matches_autodiff_of_the_dense_formula():

@@ -62,8 +62,8 @@ stable and not ``dropped`` at their end), ``unstable_rollouts`` (count), ``rms_a
 ``ml_ok`` (1 if both outputs' fits were finite), ``policy_var`` (2,) lambda,
 ``ml_objective`` (2,), ``initial_reward``.
 
-Linear algebra: blocked Cholesky / triangular solves built on the ``reps.cholesky`` /
-``reps.solve_lower`` scans (no LAPACK inside the iteration, see :mod:`gexplore.reps`).
+Linear algebra: blocked Cholesky / triangular solves built on the
+:func:`gexplore.linalg.cholesky` / :func:`gexplore.linalg.solve_lower` scans.
 """
 
 from __future__ import annotations
@@ -76,9 +76,15 @@ import jax
 import jax.numpy as jnp
 
 from gexplore import features as feats
-from gexplore import reps
 from gexplore.experiment import Experiment
 from gexplore.exploration import correlation_matrix
+from gexplore.linalg import cholesky, solve_lower
+from gexplore.solvers import minimize
+from gexplore.reps.dual import DualSolution, finish_dual, log_eta_for_kl, masked_log_mean_exp, standardise_rewards, whiten_rows
+from gexplore.reps.learner import (
+    average_reward, field_checks, parameter_path, replay_push, rms_action_diff, zero_masked,
+)
+from gexplore.reps.mlfit import LIKELIHOODS, dense_whiten, gaussian_terms
 
 NUM_GOALS = 3        # grips (envs.hand.grips.GRIP_NAMES)
 NUM_OUTPUTS = 2      # PD targets of index and middle
@@ -142,7 +148,7 @@ class HandREPSConfig:
     def validate(self, prefix: str = "reps") -> None:
         """Raises ``ValueError`` naming ``<prefix>.<field>`` and what is allowed."""
 
-        fail, integer = reps.field_checks(self, prefix)
+        fail, integer = field_checks(self, prefix)
 
         def positive(name):
             value = getattr(self, name)
@@ -164,8 +170,8 @@ class HandREPSConfig:
             fail("bandwidths", "two finite numbers > 0 (index and middle angle, rad)", self.bandwidths)
         positive("d_init")
         positive("sigma_scale")
-        if self.likelihood not in reps.LIKELIHOODS:
-            fail("likelihood", f"one of {reps.LIKELIHOODS}", self.likelihood)
+        if self.likelihood not in LIKELIHOODS:
+            fail("likelihood", f"one of {LIKELIHOODS}", self.likelihood)
         lo, hi = self.eta_bounds
         if not (0 < lo < 1 < hi < math.inf):
             fail("eta_bounds", "(low, high) with 0 < low < 1 < high < inf", self.eta_bounds)
@@ -192,31 +198,9 @@ def hand_features(rff_params: feats.RFFParams, obs: jax.Array, goal: jax.Array) 
     return feats.one_hot_product(feats.rff(rff_params, obs), goal, NUM_GOALS)
 
 
-def spherical_path(key: jax.Array, beta, mean: jax.Array, lam, horizon: int) -> jax.Array:
-    """theta_0 .. theta_{H-1} of the beta chain (Eq. 5) for D = lambda I; mean (K,) -> (H, K).
-
-    theta_0 ~ N(mu, lambda I); theta_{t+1} = (1-b) theta_t + b mu + sqrt(2b - b^2) sqrt(lambda) eps.
-    The same draws as ``reps.parameter_path(key, beta, mean, lambda 1, horizon)`` (a
-    test checks it) without its K x K diagonal factor.
-    """
-    dtype = mean.dtype
-    beta = jnp.asarray(beta, dtype)
-    std = jnp.sqrt(jnp.asarray(lam, dtype))
-    init_key, step_key = jax.random.split(key)
-    theta0 = mean + std * jax.random.normal(init_key, mean.shape, dtype)
-    scale = jnp.sqrt(jnp.maximum(2.0 * beta - beta**2, 0.0))
-
-    def body(theta, k):
-        eps = jax.random.normal(k, mean.shape, dtype)
-        return (1.0 - beta) * theta + beta * mean + scale * (std * eps), theta
-
-    _, path = jax.lax.scan(body, theta0, jax.random.split(step_key, horizon))
-    return path
-
-
 # ================================================================== blocked linear algebra
 #
-# reps.cholesky / reps.solve_lower are column scans that read the whole matrix (and all
+# cholesky / solve_lower are column scans that read the whole matrix (and all
 # right-hand sides) at every step: for the 500 x 500 blocks here, batched over a grid,
 # that is memory-bound (a solve with 900 right-hand sides moved ~70 GB per update).
 # The blocked forms below do the same arithmetic with matrix products between small
@@ -227,36 +211,36 @@ BLOCK = 64
 
 
 def blocked_cholesky(a: jax.Array, block: int = BLOCK) -> jax.Array:
-    """Lower Cholesky factor of SPD ``a`` (n, n), right-looking by blocks; equals reps.cholesky."""
+    """Lower Cholesky factor of SPD ``a`` (n, n), right-looking by blocks; equals cholesky."""
     n = a.shape[-1]
     chol = jnp.zeros_like(a)
     rest = a
     for j0 in range(0, n, block):
         j1 = min(j0 + block, n)
-        ljj = reps.cholesky(rest[j0:j1, j0:j1])
+        ljj = cholesky(rest[j0:j1, j0:j1])
         chol = chol.at[j0:j1, j0:j1].set(ljj)
         if j1 < n:
-            panel = reps.solve_lower(ljj, rest[j1:, j0:j1].T).T          # A_ij L_jj^{-T}
+            panel = solve_lower(ljj, rest[j1:, j0:j1].T).T          # A_ij L_jj^{-T}
             chol = chol.at[j1:, j0:j1].set(panel)
             rest = rest.at[j1:, j1:].add(-panel @ panel.T)
     return chol
 
 
 def blocked_solve_lower(chol: jax.Array, b: jax.Array, block: int = BLOCK) -> jax.Array:
-    """L^{-1} b for lower-triangular ``chol`` (n, n), ``b`` (n, m), by blocks; equals reps.solve_lower."""
+    """L^{-1} b for lower-triangular ``chol`` (n, n), ``b`` (n, m), by blocks; equals solve_lower."""
     n = chol.shape[0]
     x = jnp.zeros_like(b)
     for i0 in range(0, n, block):
         i1 = min(i0 + block, n)
         rhs = b[i0:i1] - chol[i0:i1, :i0] @ x[:i0]
-        x = x.at[i0:i1].set(reps.solve_lower(chol[i0:i1, i0:i1], rhs))
+        x = x.at[i0:i1].set(solve_lower(chol[i0:i1, i0:i1], rhs))
     return x
 
 
 def blocked_solve_spd(a: jax.Array, b: jax.Array) -> jax.Array:
     """a^{-1} b for SPD ``a`` (n, n) and a vector ``b`` (n,)."""
     chol = blocked_cholesky(a)
-    return reps.solve_lower(chol, reps.solve_lower(chol, b), transpose=True)
+    return solve_lower(chol, solve_lower(chol, b), transpose=True)
 
 
 # ================================================================== rollouts
@@ -301,7 +285,7 @@ def hand_rollout(env, key, start, target, beta, mean, lam, horizon: int, rff_par
     state = env.reset_with(k_reset, start, target)
     dtype = state.obs.dtype
     mu = mean[:, target].astype(dtype)                                     # (2, K)
-    paths = jax.vmap(lambda k, m, l: spherical_path(k, beta, m, l, horizon))(
+    paths = jax.vmap(lambda k, m, l: parameter_path(k, beta, m, jnp.broadcast_to(l, m.shape), horizon))(
         jax.random.split(k_path, NUM_OUTPUTS), mu, lam.astype(dtype))       # (2, H, K)
 
     def body(state, theta):                                                # theta (2, K)
@@ -343,40 +327,13 @@ def sample_hand_rollouts(env, key, num: int, beta, mean, lam, horizon: int, rff_
     return jax.vmap(jax.vmap(one))(keys, start, target)
 
 
-def replay_push(replay: HandRollouts, new: HandRollouts) -> HandRollouts:
-    """Per target, drops the oldest and appends ``new``: (3, R_g, ...) + (3, m_g, ...) -> (3, R_g, ...)."""
-    m = new.rewards.shape[1]
-    return jax.tree.map(lambda old, nw: jnp.concatenate([old[:, m:], nw], axis=1), replay, new)
-
-
-def _masked(x, mask):
-    """x with entries of masked samples replaced by 0 (mask (..., H), x (..., H) or (..., H, k))."""
-    valid = mask > 0
-    valid = valid.reshape(valid.shape + (1,) * (x.ndim - valid.ndim))
-    return jnp.where(valid, x, jnp.zeros_like(x))
-
-
-def average_reward(r: HandRollouts) -> jax.Array:
-    """Average reward per valid step; ()."""
-    return jnp.sum(_masked(r.rewards, r.mask)) / jnp.maximum(jnp.sum(r.mask), 1.0)
-
-
-def rms_action_diff(r: HandRollouts) -> jax.Array:
-    """RMS of a_{t+1} - a_t of the applied targets within rollouts, both fingers; ()."""
-    applied = _masked(r.applied, r.mask)
-    diff = jnp.diff(applied, axis=-2)                             # (..., H-1, 2)
-    both = (r.mask[..., 1:] * r.mask[..., :-1])[..., None]
-    count = jnp.maximum(jnp.sum(both) * diff.shape[-1], 1.0)
-    return jnp.sqrt(jnp.sum(both * diff**2) / count)
-
-
 # ================================================================== dual
 
 
 def solve_block_dual(
     rewards: jax.Array, dphi: jax.Array, epsilon, mask: jax.Array, *,
     eta_bounds=(1e-4, 1e4), dual_ridge: float = 1e-3, whiten_floor: float = 1e-6, maxiter: int = 100,
-) -> reps.DualSolution:
+) -> DualSolution:
     """The REPS dual (Eq. 8-12) for features in goal blocks (module docstring).
 
     Args:
@@ -388,7 +345,7 @@ def solve_block_dual(
         module docstring. maxiter: L-BFGS iterations.
 
     Returns:
-      :class:`reps.DualSolution` with eta (), v (G, K) per goal block, weights (G, N)
+      :class:`DualSolution` with eta (), v (G, K) per goal block, weights (G, N)
       (mean one over valid samples, 0 at masked ones) and kl (). Jittable and
       vmappable; a non-finite result gives uniform weights on the valid samples.
     """
@@ -396,9 +353,9 @@ def solve_block_dual(
     dtype = jnp.result_type(rewards.dtype, dphi.dtype, jnp.float32)
     m = (mask > 0).astype(dtype)
     x = jnp.where(m[..., None] > 0, dphi.astype(dtype), 0.0)
-    z, scale = reps.standardise_rewards(rewards.astype(dtype), m)
+    z, scale = standardise_rewards(rewards.astype(dtype), m)
 
-    whiten = lambda xg, mg: reps.whiten_rows(xg, mg, whiten_floor, blocked_cholesky, blocked_solve_lower)
+    whiten = lambda xg, mg: whiten_rows(xg, mg, whiten_floor, blocked_cholesky, blocked_solve_lower)
     chol, xw = jax.vmap(whiten)(x, m)                                     # (G, K, K), (G, N, K)
     eps = jnp.asarray(epsilon, dtype)
     log_lo, log_hi = (jnp.log(jnp.asarray(b, dtype)) for b in eta_bounds)
@@ -411,15 +368,15 @@ def solve_block_dual(
         log_eta, vw = params
         eta = jnp.exp(log_eta)
         delta = deltas(vw)
-        return eta * eps + eta * reps.masked_log_mean_exp(delta / eta, mf) + 0.5 * dual_ridge * jnp.sum(vw**2)
+        return eta * eps + eta * masked_log_mean_exp(delta / eta, mf) + 0.5 * dual_ridge * jnp.sum(vw**2)
 
     inf = jnp.full((G, K), jnp.inf, dtype)
-    start = (reps.log_eta_for_kl(zf, mf, eps, log_lo, log_hi), jnp.zeros((G, K), dtype))
-    _, vw = reps.minimize(dual, start, (log_lo, -inf), (log_hi, inf), maxiter, 1e-5).params
+    start = (log_eta_for_kl(zf, mf, eps, log_lo, log_hi), jnp.zeros((G, K), dtype))
+    _, vw = minimize(dual, start, (log_lo, -inf), (log_hi, inf), maxiter, 1e-5).params
     delta = deltas(vw)
-    log_eta = reps.log_eta_for_kl(delta, mf, eps, log_lo, log_hi)
-    v = scale * jax.vmap(lambda c, w: reps.solve_lower(c, w, transpose=True))(chol, vw)
-    sol = reps.finish_dual(delta, mf, log_eta, scale, v, eta_bounds[1])
+    log_eta = log_eta_for_kl(delta, mf, eps, log_lo, log_hi)
+    v = scale * jax.vmap(lambda c, w: solve_lower(c, w, transpose=True))(chol, vw)
+    sol = finish_dual(delta, mf, log_eta, scale, v, eta_bounds[1])
     return sol._replace(weights=sol.weights.reshape(G, N))
 
 
@@ -434,7 +391,7 @@ def block_gls_mean(features, actions, weights, mask, lam, sigma, beta, prior_mea
       actions: (G, M, H) one output's actions. weights, mask: (G, M, H).
       lam: () lambda. sigma: () noise std. beta: (). prior_mean: (G, K) the current mu.
       ridge: rho / (tr(normal) / (G K)), rho from the trace of the full 3 K x 3 K normal
-        matrix, so the result equals ``reps.gls_mean`` on the full features.
+        matrix, so the result equals ``gls_mean`` on the full features.
 
     Returns:
       (G, K): per block mu_g = (N_g + rho I)^{-1} (b_g + rho mu_old_g),
@@ -447,7 +404,7 @@ def block_gls_mean(features, actions, weights, mask, lam, sigma, beta, prior_mea
     sw = jnp.sqrt(jnp.where(mask > 0, jnp.maximum(weights, 0.0), 0.0))
     y = jnp.concatenate([sw[..., None] * features, (sw * actions)[..., None]], axis=-1)
     d_diag = jnp.full((K,), lam, dtype)
-    whiten = lambda f, yy, mm: reps.dense_whiten(f, yy, mm, d_diag, sigma, corr)[0]
+    whiten = lambda f, yy, mm: dense_whiten(f, yy, mm, d_diag, sigma, corr)[0]
     zz = jax.vmap(jax.vmap(whiten))(features, y, mask)                     # (G, M, H, K+1)
     wf, wa = zz[..., :-1], zz[..., -1]
     normal = jnp.einsum("gmhd,gmhe->gde", wf, wf)
@@ -458,10 +415,10 @@ def block_gls_mean(features, actions, weights, mask, lam, sigma, beta, prior_mea
 
 
 def spherical_objective(lam, sigma, gram, residuals, weights, mask, beta, likelihood: str = "paper"):
-    """``reps.ml_objective`` for D = lambda I from the rollouts' Gram matrices.
+    """``ml_objective`` for D = lambda I from the rollouts' Gram matrices.
 
     Args:
-      lam: () lambda. sigma: () noise std (C adds the same floor as ``reps.action_noise``).
+      lam: () lambda. sigma: () noise std (C adds the same floor as ``action_noise``).
       gram: (M, H, H) F_i F_i^T of each rollout (active block). residuals: (M, H)
         a - F_i mu. weights, mask: (M, H). beta: (). likelihood: "paper" | "weighted".
 
@@ -487,7 +444,7 @@ def spherical_objective(lam, sigma, gram, residuals, weights, mask, beta, likeli
     u = jnp.sqrt(jnp.where(valid, jnp.maximum(weights, 0.0), 0.0)) * jnp.where(valid, residuals, 0.0)
     vf = valid.astype(dtype)
     c = vf if likelihood == "paper" else vf * weights
-    logdet, quad = jax.vmap(reps.gaussian_terms)(c_mat, u, c)
+    logdet, quad = jax.vmap(gaussian_terms)(c_mat, u, c)
     return 0.5 * (jnp.sum(logdet) + jnp.sum(quad)) / jnp.maximum(jnp.sum(vf), 1.0)
 
 
@@ -524,7 +481,7 @@ def hand_ml(features, gram, actions, weights, mask, beta, mean, lam, cfg: HandRE
     mu = gls(lam, mean)
     l = lam
     for _ in range(cfg.ml_rounds):
-        fit = reps.minimize(lambda y, mu=mu: objective(jnp.exp(y[0]), mu), jnp.log(l)[None], lo, hi,
+        fit = minimize(lambda y, mu=mu: objective(jnp.exp(y[0]), mu), jnp.log(l)[None], lo, hi,
                             cfg.d_maxiter, 1e-4)
         l = jnp.exp(fit.params[0])
         mu = gls(l, mu)
@@ -535,10 +492,10 @@ def hand_ml(features, gram, actions, weights, mask, beta, mean, lam, cfg: HandRE
 
 
 class HandUpdate(NamedTuple):
-    """dual: :class:`reps.DualSolution` (v (G, K), weights (G, M, H)); fit: :class:`HandFit` with a leading
+    """dual: :class:`DualSolution` (v (G, K), weights (G, M, H)); fit: :class:`HandFit` with a leading
     output axis (mean (2, G, K), lam (2,), ...)."""
 
-    dual: reps.DualSolution
+    dual: DualSolution
     fit: HandFit
 
 
@@ -553,18 +510,18 @@ def hand_update(replay: HandRollouts, rff_params, beta, mean, lam, cfg: HandREPS
     """
     G, M, H = replay.rewards.shape
     mask = (replay.mask > 0).astype(replay.rewards.dtype)
-    obs, next_obs = _masked(replay.obs, mask), _masked(replay.next_obs, mask)
-    phi = _masked(feats.rff(rff_params, obs), mask)                         # (G, M, H, K)
-    dphi = _masked(feats.rff(rff_params, next_obs), mask) - phi             # p = 0: phi' = phi(s')
+    obs, next_obs = zero_masked(replay.obs, mask), zero_masked(replay.next_obs, mask)
+    phi = zero_masked(feats.rff(rff_params, obs), mask)                         # (G, M, H, K)
+    dphi = zero_masked(feats.rff(rff_params, next_obs), mask) - phi             # p = 0: phi' = phi(s')
     K = phi.shape[-1]
     dual = solve_block_dual(
-        _masked(replay.rewards, mask).reshape(G, M * H), dphi.reshape(G, M * H, K), cfg.epsilon,
+        zero_masked(replay.rewards, mask).reshape(G, M * H), dphi.reshape(G, M * H, K), cfg.epsilon,
         mask.reshape(G, M * H), eta_bounds=cfg.eta_bounds, dual_ridge=cfg.dual_ridge,
         whiten_floor=cfg.whiten_floor, maxiter=cfg.dual_maxiter,
     )
     weights = dual.weights.reshape(G, M, H)
     gram = jnp.einsum("gmhk,gmjk->gmhj", phi, phi)
-    actions = jnp.moveaxis(_masked(replay.actions, mask), -1, 0)            # (2, G, M, H)
+    actions = jnp.moveaxis(zero_masked(replay.actions, mask), -1, 0)            # (2, G, M, H)
     fit = jax.vmap(lambda a, mu, l: hand_ml(phi, gram, a, weights, mask, beta, mu, l, cfg))(actions, mean, lam)
     return HandUpdate(dual=dual._replace(weights=weights), fit=fit)
 
@@ -632,7 +589,7 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
         mean = jnp.zeros((NUM_OUTPUTS, NUM_GOALS, K), dtype)
         lam = jnp.full((NUM_OUTPUTS,), cfg.d_init, dtype)
         replay = sample(k_roll, beta, mean, lam, cfg.initial_rollouts, rff_params)
-        return HandState(key, mean, lam, rff_params, replay, average_reward(replay))
+        return HandState(key, mean, lam, rff_params, replay, average_reward(replay.rewards, replay.mask))
 
     def iteration(state: HandState, hyper):
         beta = jnp.asarray(hyper["beta"], dtype)
@@ -641,19 +598,19 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
         new = sample(k_new, beta, upd.fit.mean, upd.fit.lam, cfg.new_rollouts, state.rff)
         kept = (1.0 - new.unstable) * (1.0 - new.dropped)
         metrics = {
-            "reward": average_reward(new),
+            "reward": average_reward(new.rewards, new.mask),
             "kl": upd.dual.kl,
             "eta": upd.dual.eta,
             "kept_fraction": jnp.mean(kept),
             "unstable_rollouts": jnp.sum(new.unstable),
-            "rms_action_diff": rms_action_diff(new),
+            "rms_action_diff": rms_action_diff(new.applied, new.mask),
             "ml_ok": jnp.min(upd.fit.ok),
             "ml_objective": upd.fit.objective,
             "policy_var": upd.fit.lam,
             "initial_reward": state.initial_reward,
         }
         carry = state._replace(key=key, mean=upd.fit.mean, lam=upd.fit.lam,
-                               replay=replay_push(state.replay, new))
+                               replay=replay_push(state.replay, new, axis=1))
         return carry, metrics
 
     return Experiment(axes=("beta",), init=init, iteration=iteration, num_iterations=num_iterations)

@@ -1,0 +1,84 @@
+"""Small dense linear algebra for the REPS solvers: Cholesky, triangular and SPD solves.
+
+Matrices here are small (2..200 rows; the hand's 500 x 500 blocks are factorised in
+blocks on top of these, :mod:`gexplore.reps.hand`) and batched by vmap over a grid.
+All functions take one matrix; vmap them for batches.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+# Why scans:
+#
+# Cholesky factorisations and triangular solves as lax.scan loops in plain jax.numpy
+# instead of LAPACK custom calls. With jaxlib 0.10 on a CPU, batched LAPACK kernels
+# split their batch over XLA's intra-op thread pool and wait for it; inside vmapped
+# solver loops on a 2-core machine they were seen to deadlock. The scans here are
+# free of that, batch under vmap like any jnp code, run unchanged on a GPU, and are
+# not slower for the 2..200-sized matrices of these tasks (XLA's CPU triangular solve
+# with many right-hand sides is an order of magnitude slower than a scan).
+
+
+def cholesky(a: jax.Array) -> jax.Array:
+    """Lower Cholesky factor L of a symmetric positive definite ``a`` (n, n); L L^T = a.
+
+    Column by column (n scan steps of O(n^2)); a pivot that rounding makes
+    non-positive is clamped to the smallest normal number instead of giving NaN.
+    """
+    n = a.shape[-1]
+    tiny = jnp.finfo(a.dtype).tiny
+    idx = jnp.arange(n)
+
+    def column(chol, j):
+        v = a[:, j] - chol @ chol[j, :]          # columns >= j of chol are still zero
+        pivot = jnp.sqrt(jnp.maximum(v[j], tiny))
+        col = jnp.where(idx > j, v / pivot, 0.0).at[j].set(pivot)
+        return chol.at[:, j].set(col), None
+
+    chol, _ = jax.lax.scan(column, jnp.zeros_like(a), idx)
+    return chol
+
+
+def solve_lower(chol: jax.Array, b: jax.Array, transpose: bool = False) -> jax.Array:
+    """L^{-1} b, or L^{-T} b with ``transpose``, for lower-triangular ``chol`` (n, n).
+
+    ``b`` is (n,) or (n, m); n scan steps of O(n m).
+    """
+    vector = b.ndim == 1
+    rhs = b[:, None] if vector else b
+    n = chol.shape[0]
+    order = jnp.arange(n)[::-1] if transpose else jnp.arange(n)
+
+    def row(x, j):
+        coeff = chol[:, j] if transpose else chol[j, :]   # entries on solved rows only
+        value = (rhs[j] - coeff @ x) / chol[j, j]
+        return x.at[j].set(value), None
+
+    x, _ = jax.lax.scan(row, jnp.zeros_like(rhs), order)
+    return x[:, 0] if vector else x
+
+
+def solve_spd(a: jax.Array, b: jax.Array) -> jax.Array:
+    """a^{-1} b for symmetric positive semi-definite ``a`` (n, n); ``b`` (n,) or (n, m).
+
+    Equilibrated: with s = diag(a)^{-1/2} the factorised matrix is s a s (unit diagonal)
+    plus 10 float eps on its diagonal (1.2e-6 in float32), so that ill-conditioned
+    normal matrices (RBF features that the data barely touch) factorise without
+    pivots lost to rounding. A zero diagonal entry (a feature the data never touch)
+    gives 0 in the solution.
+    """
+    dtype = a.dtype
+    diag = jnp.diagonal(a)
+    floor = jnp.finfo(dtype).tiny + jnp.finfo(dtype).eps * jnp.max(jnp.abs(diag))
+    scale = jnp.where(diag > floor, jax.lax.rsqrt(jnp.maximum(diag, floor)), 0.0)
+    scaled = a * scale[:, None] * scale[None, :]
+    n = a.shape[-1]
+    jitter = 10.0 * jnp.finfo(dtype).eps
+    scaled = scaled + jnp.where(scale > 0, jitter, 1.0) * jnp.eye(n, dtype=dtype)
+    chol = cholesky(scaled)
+    rhs = b * (scale if b.ndim == 1 else scale[:, None])
+    y = solve_lower(chol, solve_lower(chol, rhs), transpose=True)
+    return y * (scale if b.ndim == 1 else scale[:, None])
+

@@ -1,0 +1,30 @@
+"""Relative entropy policy search with generalized exploration (Sec. 2.2, Eq. 8-18).
+
+One module per concept:
+
+* :mod:`gexplore.reps.dual`: the dual (Eq. 8-12) and the reweighting it gives,
+  :func:`solve_dual`.
+* :mod:`gexplore.reps.mlfit`: the generalized weighted ML fit (Eq. 13-18),
+  :func:`weighted_ml`.
+* :mod:`gexplore.reps.learner`: :class:`REPSConfig`, rollouts with the replay, one
+  update (:func:`reps_update`) and :func:`make_experiment` for the pendulum tasks.
+* :mod:`gexplore.reps.hand`: the tactile hand's learner (block-structured dual and fit).
+
+The public names of the first three are re-exported here.
+"""
+
+from gexplore.reps.dual import (  # noqa: F401 (re-exported)
+    DualSolution, dual_objective, finish_dual, log_eta_for_kl, masked_log_mean_exp, reset_aware_next_features,
+    reweighting_kl, solve_dual, standardise_rewards, whiten_rows,
+)
+from gexplore.reps.learner import (  # noqa: F401 (re-exported)
+    POLICIES, REPSConfig, REPSState, Rollouts, SUMMARY_CURVES, TASK_EXPERIMENTS, UpdateResult, average_reward,
+    balancing_config, env_steps_per_iteration, field_checks, make_experiment, parameter_path, policy_feature_fn,
+    replay_push, reps_update, rms_action_diff, rollout, sample_rollouts, summary_fields, swing_up_config,
+    zero_masked,
+)
+from gexplore.reps.mlfit import (  # noqa: F401 (re-exported)
+    D_FORMS, KALMAN_MAX_DIM, LIKELIHOODS, METHODS, MLFit, MLSettings, action_covariance, action_noise,
+    dense_whiten, fit_covariance, gaussian_terms, gls_mean, kalman_whiten, ml_objective, noise_std, weighted_ml,
+)
+

@@ -1,0 +1,299 @@
+"""The REPS dual (Sec. 2.2, Eq. 8-12, notes §4) and the sample reweighting it gives.
+
+With value features phi and reset-aware expected next features
+phi'_i = (1 - p) phi(s'_i) + p E_{s0}[phi(s0)] (an episode ends with probability p per
+step, read as a reset to the initial-state distribution), the sample-based dual is::
+
+    g(eta, v) = eta eps + eta log mean_i exp(delta_i / eta),
+    delta_i   = r_i + v^T (phi'_i - phi_i),
+
+minimised over (eta, v) by :func:`solve_dual`. The weights w_i ∝ exp(delta_i / eta) are
+normalised to mean one over the valid samples; the KL of the reweighting from the
+sampling distribution, mean_i w_i log w_i, equals eps at the optimum whenever the bound
+is attainable.
+
+The solver works in standardised units (rewards centred and divided by their std s,
+feature differences whitened by the Cholesky factor of their covariance plus
+``whiten_floor`` x its largest diagonal entry), runs a fixed number of damped Newton
+steps on (eta', v') with a ridge ``dual_ridge`` |v'|^2 / 2, then sets eta by bisection
+so that KL = eps for the v found. The safeguards and their defaults are listed in
+``docs/REPRODUCTION.md`` (deviations from the paper); the derivation of the Newton
+system is in :func:`_dual_terms`.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from gexplore.linalg import cholesky, solve_lower, solve_spd
+
+# ================================================================== dual
+
+
+class DualSolution(NamedTuple):
+    """Solution of the REPS dual for n samples.
+
+    eta: () temperature. v: (k,) value-function weights (V(s) = v^T phi(s)).
+    weights: (n,) w_i ∝ exp(delta_i / eta), mean one over the valid samples, 0 at
+      masked ones. kl: () mean_i w_i log w_i, the KL of the reweighting.
+    """
+
+    eta: jax.Array
+    v: jax.Array
+    weights: jax.Array
+    kl: jax.Array
+
+
+def _as_mask(mask, n, dtype):
+    if mask is None:
+        return jnp.ones((n,), dtype)
+    return (jnp.asarray(mask) > 0).astype(dtype)
+
+
+def masked_log_mean_exp(a: jax.Array, mask: jax.Array) -> jax.Array:
+    """log( sum_i m_i exp(a_i) / sum_i m_i ) with a finite shift; (n,), (n,) -> ().
+
+    Masked entries contribute nothing, also to the gradient; -inf if no entry is valid.
+    """
+    valid = mask > 0
+    a = jnp.where(valid, a, -jnp.inf)
+    shift = jax.lax.stop_gradient(jnp.max(a))
+    shift = jnp.where(jnp.isfinite(shift), shift, 0.0)
+    total = jnp.sum(jnp.where(valid, jnp.exp(a - shift), 0.0))
+    return shift + jnp.log(total) - jnp.log(jnp.sum(mask))
+
+
+def dual_objective(eta, v, rewards, features, next_features, epsilon, mask=None) -> jax.Array:
+    """The sample-based REPS dual g(eta, v) in the data's own units (no ridge).
+
+    Args:
+      eta: () > 0. v: (k,). rewards: (n,). features, next_features: (n, k), the latter
+        reset-aware. epsilon: () KL bound. mask: (n,) or None (all valid).
+
+    Returns:
+      () g = eta eps + eta log mean_i exp((r_i + v^T (phi'_i - phi_i)) / eta).
+    """
+    mask = _as_mask(mask, rewards.shape[0], rewards.dtype)
+    delta = rewards + (next_features - features) @ v
+    return eta * epsilon + eta * masked_log_mean_exp(delta / eta, mask)
+
+
+def solve_dual(
+    rewards: jax.Array,
+    features: jax.Array,
+    next_features: jax.Array,
+    epsilon,
+    mask: jax.Array | None = None,
+    *,
+    eta_bounds: tuple[float, float] = (1e-4, 1e4),
+    dual_ridge: float = 1e-3,
+    whiten_floor: float = 1e-6,
+    maxiter: int = 30,
+) -> DualSolution:
+    """Solves the REPS dual (Sec. 2.2, notes §4) and returns the sample reweighting.
+
+    Args:
+      rewards: (n,) r_i.
+      features: (n, k) phi(s_i).
+      next_features: (n, k) expected next features, already reset-aware:
+        (1 - p) phi(s'_i) + p E_{s0}[phi(s0)].
+      epsilon: () KL bound (the paper: 0.5).
+      mask: (n,) 1 for valid samples, 0 for padding (default: all valid). Masked
+        entries may hold any values, NaN included.
+      eta_bounds: bounds of eta in units of the rewards' standard deviation.
+      dual_ridge: ridge on v in standardised, whitened units (see module docstring).
+      whiten_floor: relative floor of the whitening covariance.
+      maxiter: Newton steps (a fixed number: every cell of a grid costs the same).
+
+    Returns:
+      :class:`DualSolution` with eta (), v (k,), weights (n,), kl ().
+      Jittable and vmappable (epsilon may be traced).
+    """
+    n = features.shape[0]
+    dtype = jnp.result_type(rewards.dtype, features.dtype, jnp.float32)
+    m = _as_mask(mask, n, dtype)
+    valid = m > 0
+    dphi = jnp.where(valid[:, None], (next_features - features).astype(dtype), 0.0)
+    z, scale = standardise_rewards(rewards.astype(dtype), m)
+    # Whitening of the feature differences: with S the centred covariance of
+    # phi' - phi (the dual is invariant to a shift of delta) and L = chol(S + f I),
+    # f = ``whiten_floor`` x max diag S, the solver works with v' = L^T v / scale, so
+    # that its Hessian starts near the identity.
+    chol, dphi = whiten_rows(dphi, m, whiten_floor)    # rows: L^{-1} (phi'_i - phi_i)
+    eps = jnp.asarray(epsilon, dtype)
+    lo, hi = (jnp.asarray(b, dtype) for b in eta_bounds)
+    v, eta = _newton_dual(z, dphi, m, eps, lo, hi, dual_ridge, maxiter)
+    delta = z + dphi @ v
+    log_eta = log_eta_for_kl(delta, m, eps, jnp.log(lo), jnp.log(hi))
+    v = scale * solve_lower(chol, v, transpose=True)
+    return finish_dual(delta, m, log_eta, scale, v, eta_bounds[1])
+
+
+def whiten_rows(x, mask, whiten_floor, factor=None, solve=None):
+    """(L, rows of x times L^{-T}): L = chol(S + f I) of the centred covariance S of x.
+
+    x: (n, k) (0 at masked rows); mask: (n,); f = ``whiten_floor`` x max diag S.
+    ``factor`` / ``solve`` (defaults: :func:`cholesky`, :func:`solve_lower`) may be
+    blocked forms of the same factorisation (gexplore.reps.hand). Returns L (k, k), (n, k).
+    """
+    factor = cholesky if factor is None else factor
+    solve = solve_lower if solve is None else solve
+    k = x.shape[-1]
+    count = jnp.maximum(jnp.sum(mask), 1.0)
+    centred = jnp.where(mask[:, None] > 0, x - jnp.sum(x, axis=0) / count, 0.0)
+    cov = centred.T @ centred / count
+    floor = whiten_floor * jnp.maximum(jnp.max(jnp.diagonal(cov)), jnp.finfo(x.dtype).tiny)
+    chol = factor(cov + floor * jnp.eye(k, dtype=x.dtype))
+    return chol, solve(chol, x.T).T
+
+
+def standardise_rewards(rewards: jax.Array, mask: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(z, scale): rewards (...) centred and divided by their std over the valid samples.
+
+    mask: same shape as rewards, 1 for valid. z is 0 at masked entries (NaN there
+    included); scale () is the std, or 1 when all valid rewards are equal.
+    """
+    valid = mask > 0
+    count = jnp.maximum(jnp.sum(mask), 1.0)
+    r = jnp.where(valid, rewards, 0.0)
+    r_mean = jnp.sum(r) / count
+    r_std = jnp.sqrt(jnp.sum(jnp.where(valid, (r - r_mean) ** 2, 0.0)) / count)
+    scale = jnp.where(r_std > 0, r_std, 1.0)
+    return jnp.where(valid, (r - r_mean) / scale, 0.0), scale
+
+
+def finish_dual(delta, mask, log_eta, scale, v, eta_high) -> DualSolution:
+    """The reweighting (Eq. 11) at a solved standardised dual, as a :class:`DualSolution`.
+
+    Args:
+      delta: (n,) z_i + x_i^T v' at the solution (standardised units). mask: (n,).
+      log_eta: () log eta in units of the rewards' std. scale: () that std.
+      v: (...) the value weights, already in reward units. eta_high: the upper eta bound
+        (units of the std).
+
+    Returns:
+      eta in reward units, v, weights (n,) with mean one over the valid samples (0 at
+      masked ones) and their KL. A non-finite result gives uniform weights on the valid
+      samples, v = 0, eta = scale x eta_high and kl = 0.
+    """
+    valid = mask > 0
+    count = jnp.maximum(jnp.sum(mask), 1.0)
+    # centre before dividing by eta: at eta ~ 1e-4 the exponents are ~1e4 and float32
+    # would lose the weights' relative precision in a - max(a)
+    top = jnp.max(jnp.where(valid, delta, -jnp.inf))
+    delta = delta - jnp.where(jnp.isfinite(top), top, 0.0)
+    a = jnp.where(valid, delta / jnp.exp(log_eta), -jnp.inf)
+    log_w = jnp.where(valid, a - masked_log_mean_exp(a, mask), 0.0)   # log w_i, mean_i w_i = 1
+    weights = jnp.where(valid, jnp.exp(log_w), 0.0)
+    kl = jnp.sum(jnp.where(valid, weights * log_w, 0.0)) / count
+    eta = scale * jnp.exp(log_eta)
+    ok = jnp.isfinite(kl) & jnp.all(jnp.isfinite(weights)) & jnp.isfinite(eta) & jnp.all(jnp.isfinite(v))
+    return DualSolution(
+        eta=jnp.where(ok, eta, scale * eta_high),
+        v=jnp.where(ok, v, 0.0),
+        weights=jnp.where(ok, weights, mask),
+        kl=jnp.where(ok, kl, 0.0),
+    )
+
+
+def _dual_terms(z, x, mask, eta, v, eps, ridge):
+    """Value, gradient and Hessian of the standardised dual in (eta, v); (), (k+1,), (k+1, k+1).
+
+    g = eta eps + eta log mean_i exp(u_i) + ridge |v|^2 / 2, u_i = (z_i + x_i^T v) / eta.
+    With p the normalised weights: dg/dv = x^T p + ridge v, dg/deta = eps - KL(p);
+    d2g/dv2 = Cov_p(x) / eta + ridge I, d2g/dv deta = -Cov_p(x, u) / eta,
+    d2g/deta2 = Var_p(u) / eta (the dual is jointly convex, so this is PSD).
+    """
+    valid = mask > 0
+    u = jnp.where(valid, (z + x @ v) / eta, -jnp.inf)
+    lme = masked_log_mean_exp(u, mask)
+    p = jnp.where(valid, jnp.exp(u - lme), 0.0) / jnp.maximum(jnp.sum(mask), 1.0)
+    u = jnp.where(valid, u, 0.0)
+    xbar, ubar = x.T @ p, p @ u
+    xc, uc = x - xbar, u - ubar
+    pxc = p[:, None] * xc
+    value = eta * eps + eta * lme + 0.5 * ridge * jnp.sum(v**2)
+    grad = jnp.concatenate([(eps + lme - ubar)[None], xbar + ridge * v])
+    h_vv = xc.T @ pxc / eta + ridge * jnp.eye(x.shape[1], dtype=x.dtype)
+    h_ve = -(pxc.T @ uc) / eta
+    h_ee = p @ uc**2 / eta
+    hess = jnp.block([[h_ee[None, None], h_ve[None, :]], [h_ve[:, None], h_vv]])
+    return value, grad, hess
+
+
+def _dual_value(z, x, mask, eta, v, eps, ridge):
+    u = (z + x @ v) / eta
+    return eta * eps + eta * masked_log_mean_exp(u, mask) + 0.5 * ridge * jnp.sum(v**2)
+
+
+def _newton_dual(z, x, mask, eps, lo, hi, ridge, iterations: int, steps: int = 16):
+    """Minimises the standardised dual over eta in [lo, hi] and v by damped Newton steps.
+
+    Starts from v = 0 and the exact eta for it. Each step solves the (k+1)-dimensional
+    Newton system (with a relative jitter), then backtracks over the step lengths
+    1, 1/2, ..., 2^-(steps-1), eta projected onto its bounds, and takes the first that
+    does not increase g (none: stay). A fixed number of steps, so the cost is the same
+    for every cell of a vmapped grid. Returns (v (k,), eta ()).
+    """
+    dtype = x.dtype
+    k = x.shape[1]
+    v0 = jnp.zeros((k,), dtype)
+    eta0 = jnp.exp(log_eta_for_kl(z, mask, eps, jnp.log(lo), jnp.log(hi)))
+    lengths = 0.5 ** jnp.arange(steps, dtype=dtype)
+
+    def body(_, carry):
+        eta, v = carry
+        value, grad, hess = _dual_terms(z, x, mask, eta, v, eps, ridge)
+        jitter = 1e-7 * jnp.maximum(jnp.max(jnp.diagonal(hess)), jnp.finfo(dtype).tiny)
+        step = solve_spd(hess + jitter * jnp.eye(k + 1, dtype=dtype), grad)
+        step = jnp.where(jnp.all(jnp.isfinite(step)), step, 0.0)
+        etas = jnp.clip(eta - lengths * step[0], lo, hi)
+        vs = v[None, :] - lengths[:, None] * step[None, 1:]
+        values = jax.vmap(_dual_value, in_axes=(None, None, None, 0, 0, None, None))(z, x, mask, etas, vs, eps, ridge)
+        ok = jnp.isfinite(values) & (values <= value)
+        first = jnp.argmax(ok)
+        take = ok[first]
+        return jnp.where(take, etas[first], eta), jnp.where(take, vs[first], v)
+
+    eta, v = jax.lax.fori_loop(0, iterations, body, (eta0, v0))
+    return v, eta
+
+
+def reweighting_kl(delta, mask, log_eta):
+    """KL of w ∝ exp(delta / eta) from uniform over the valid samples (Eq. 9).
+
+    delta, mask: (n,) (mask 1 for a valid sample); log_eta: () -> ().
+    """
+    a = jnp.where(mask > 0, delta / jnp.exp(log_eta), -jnp.inf)
+    log_w = jnp.where(mask > 0, a - masked_log_mean_exp(a, mask), 0.0)
+    return jnp.sum(jnp.where(mask > 0, jnp.exp(log_w) * log_w, 0.0)) / jnp.maximum(jnp.sum(mask), 1.0)
+
+
+def log_eta_for_kl(delta, mask, epsilon, low, high, steps: int = 60):
+    """The exact minimiser over log eta of the dual for fixed v: KL(eta) = eps by bisection.
+
+    KL(eta) falls monotonically from its eta -> 0 value to 0, so bisection on
+    [low, high] finds the root, or the bound when eps lies outside the attainable
+    range. 60 halvings of an interval of width ~18 reach float64 resolution.
+    Also the eta step of the hand's block dual (gexplore.reps.hand).
+
+    delta, mask: (n,); epsilon, low, high: () (low, high bound log eta) -> ().
+    """
+
+    def body(_, bounds):
+        lo, hi = bounds
+        mid = 0.5 * (lo + hi)
+        too_peaked = reweighting_kl(delta, mask, mid) > epsilon
+        return jnp.where(too_peaked, mid, lo), jnp.where(too_peaked, hi, mid)
+
+    lo, hi = jax.lax.fori_loop(0, steps, body, (low, high))
+    return 0.5 * (lo + hi)
+
+
+def reset_aware_next_features(next_phi: jax.Array, initial_phi_mean: jax.Array, termination_prob) -> jax.Array:
+    """(1 - p) phi(s') + p E_{s0}[phi(s0)]; next_phi (..., k), initial_phi_mean (k,) -> (..., k)."""
+    return (1.0 - termination_prob) * next_phi + termination_prob * initial_phi_mean
+

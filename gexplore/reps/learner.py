@@ -1,0 +1,467 @@
+"""Generalized REPS on the pendulum tasks: config, rollouts with the replay, the update
+and the :class:`~gexplore.experiment.Experiment` the sweep runs (Sec. 2.2, 3.3, 3.5).
+
+One iteration on a replay of the most recent rollouts: the dual
+(:func:`gexplore.reps.dual.solve_dual`) reweights the replay's samples, the generalized
+weighted ML fit (:func:`gexplore.reps.mlfit.weighted_ml`) gives the new policy, and
+``new_rollouts`` fresh rollouts of it replace the oldest in the replay.
+
+Rollouts. Each rollout is one episode: a fresh parameter path of the beta chain (Eq. 5,
+started from its stationary distribution), run until the env's termination (done) or
+the horizon cap H. Rollouts are padded to H with a mask (1 up to and including the
+terminating step). The cap is a documented choice: 50 steps for balancing (p = 0.1, so
+0.9^50 = 0.5% of rollouts are cut) and 200 for the swing-up (p = 0.02: 0.98^200 = 1.8%
+cut). A cut is treated as a reset: the last step keeps its reset-aware next features
+and the next rollout starts from the initial-state distribution. The replay is a
+fixed-size stack of the most recent rollouts, oldest first (60 = 3 x 20 for balancing,
+75 = 50 + 25 for the swing-up).
+
+Actions. ``actions`` are the policy's a = f(s)^T theta before the env clips them (the
+likelihood of Eq. 15 models those); rewards and ``rms_action_diff`` (Fig. 4b) use the
+clipped torque the env applied (``state.info["action"]``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from gexplore import features as feats
+from gexplore.experiment import Experiment
+from gexplore.exploration import chain_init, chain_step
+from gexplore.reps.dual import DualSolution, reset_aware_next_features, solve_dual
+from gexplore.reps.mlfit import D_FORMS, LIKELIHOODS, MLFit, MLSettings, weighted_ml
+
+POLICIES = ("linear", "rbf")
+
+
+class Rollouts(NamedTuple):
+    """A stack of M rollouts padded to H steps (any leading batch shape ``...``).
+
+    obs: (..., H, ds) s_t. next_obs: (..., H, ds) the physical successor s_{t+1}.
+    actions: (..., H) policy actions f(s_t)^T theta_t (unclipped).
+    torques: (..., H) the clipped torque the env applied for a_t.
+    rewards: (..., H) r(s_t, a_t). mask: (..., H) 1 up to and including the step
+    that terminated the episode, 0 after it.
+    """
+
+    obs: jax.Array
+    next_obs: jax.Array
+    actions: jax.Array
+    torques: jax.Array
+    rewards: jax.Array
+    mask: jax.Array
+
+
+def parameter_path(key, beta, mean, d_diag, horizon: int) -> jax.Array:
+    """theta_0 .. theta_{H-1} of the beta chain (Eq. 5) for diagonal D; (H, d).
+
+    The chain of gexplore.exploration (its chain_init / chain_step) with the diagonal
+    factor diag(sqrt(D)) given as the vector sqrt(D).
+    """
+    scale = jnp.sqrt(d_diag)
+    init_key, step_key = jax.random.split(key)
+    state = chain_init(init_key, beta, mean, scale)
+
+    def body(state, k):
+        return chain_step(k, state, beta, mean, scale), state.theta
+
+    _, path = jax.lax.scan(body, state, jax.random.split(step_key, horizon))
+    return path
+
+
+def rollout(env, key, beta, mean, d_diag, horizon: int, policy_features: Callable) -> Rollouts:
+    """One episode of at most ``horizon`` steps with a fresh beta-chain parameter path.
+
+    Args:
+      env: a brax Env with scalar action whose ``done`` marks a reset (envs.pendulum).
+      key: PRNG key. beta: () coherence. mean: (d,), d_diag: (d,) the policy N(mu, D).
+      horizon: H, static. policy_features: f, (ds,) -> (d,).
+
+    Returns:
+      :class:`Rollouts` of one episode (leaves (H, ...)).
+    """
+    reset_key, path_key = jax.random.split(key)
+    state = env.reset(reset_key)
+    thetas = parameter_path(path_key, beta, mean, d_diag, horizon)
+    dtype = state.obs.dtype
+
+    def body(carry, theta):
+        state, alive = carry
+        action = policy_features(state.obs) @ theta
+        nxt = env.step(state, action[None])
+        torque = nxt.info.get("action", action) if isinstance(nxt.info, dict) else action
+        out = (state.obs, nxt.obs, action, torque, nxt.reward, alive)
+        return (nxt, alive * (1.0 - nxt.done)), out
+
+    _, (obs, next_obs, actions, torques, rewards, mask) = jax.lax.scan(
+        body, (state, jnp.ones((), dtype)), thetas.astype(dtype)
+    )
+    return Rollouts(obs, next_obs, actions, torques, rewards, mask)
+
+
+def sample_rollouts(env, key, num, beta, mean, d_diag, horizon: int, policy_features: Callable) -> Rollouts:
+    """``num`` independent rollouts (leaves (num, H, ...))."""
+    keys = jax.random.split(key, num)
+    return jax.vmap(lambda k: rollout(env, k, beta, mean, d_diag, horizon, policy_features))(keys)
+
+
+def replay_push(replay, new, axis: int = 0):
+    """Drops the oldest rollouts of ``replay`` along ``axis`` and appends ``new``.
+
+    Any pytree of rollouts (:class:`Rollouts`, the hand's grouped rollouts with
+    ``axis=1``); (..., R, ...) + (..., m, ...) -> (..., R, ...), oldest first.
+    """
+    m = jax.tree.leaves(new)[0].shape[axis]
+    return jax.tree.map(
+        lambda old, nw: jnp.concatenate([jax.lax.slice_in_dim(old, m, old.shape[axis], axis=axis), nw], axis=axis),
+        replay, new,
+    )
+
+
+def zero_masked(x, mask):
+    """x with entries of masked samples replaced by 0 (mask (..., H), x (..., H) or (..., H, k))."""
+    valid = mask > 0
+    valid = valid.reshape(valid.shape + (1,) * (x.ndim - valid.ndim))
+    return jnp.where(valid, x, jnp.zeros_like(x))
+
+
+def average_reward(rewards: jax.Array, mask: jax.Array) -> jax.Array:
+    """Average reward per valid step; rewards, mask (..., H) -> ()."""
+    return jnp.sum(zero_masked(rewards, mask)) / jnp.maximum(jnp.sum(mask), 1.0)
+
+
+def rms_action_diff(applied: jax.Array, mask: jax.Array) -> jax.Array:
+    """Root-mean-square of a_{t+1} - a_t within rollouts (Fig. 4b); ().
+
+    applied: (..., H) or (..., H, A) the actions the env applied; mask: (..., H). With
+    A outputs the mean runs over outputs too.
+    """
+    applied = zero_masked(applied, mask)
+    if applied.ndim == mask.ndim:
+        applied = applied[..., None]
+    diff = jnp.diff(applied, axis=-2)                             # (..., H-1, A)
+    both = (mask[..., 1:] * mask[..., :-1])[..., None]
+    count = jnp.maximum(jnp.sum(both) * diff.shape[-1], 1.0)
+    return jnp.sqrt(jnp.sum(both * diff**2) / count)
+
+
+# ================================================================== config and update
+
+
+def field_checks(cfg, prefix: str):
+    """``(fail, integer)`` for a config's ``validate``: ``fail(name, allowed, value)``
+    raises ``ValueError("<prefix>.<name> must be <allowed>, got <value>")``;
+    ``integer(name, low)`` fails unless ``cfg.<name>`` is an integer >= low."""
+
+    def fail(name, allowed, value):
+        raise ValueError(f"{prefix}.{name} must be {allowed}, got {value!r}")
+
+    def integer(name, low):
+        value = getattr(cfg, name)
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            fail(name, f"an integer >= {low}", value)
+
+    return fail, integer
+
+
+@dataclasses.dataclass(frozen=True)
+class REPSConfig:
+    """Settings of generalized REPS (Sec. 2.2, 3.3, 3.5). Defaults: balancing (Sec. 3.3).
+
+    epsilon: KL bound (> 0; the paper: 0.5).
+    initial_rollouts: rollouts before the first update = replay size R (60; 75 swing-up).
+    new_rollouts: rollouts per iteration replacing the oldest (20; 25), <= R.
+    horizon: cap H on the rollout length (50; 200), see module docstring.
+    num_features: random Fourier features of the value function (100).
+    bandwidths: their bandwidths for [cos x, sin x, xdot] ((0.35, 0.35, 6.5)).
+    policy: ``"linear"`` (a = s^T theta) or ``"rbf"`` (the 9 x 7 grid of Sec. 3.5).
+    d_form: ``"diag"`` or ``"spherical"`` (D = lambda I).
+    d_init: initial diagonal of D: one entry per policy feature, or one entry for all
+      (diag(120^2, 9^2) balancing; lambda = 400 swing-up, our choice: the paper does not
+      print it; it gives torques of about +-30 N m, the limit, under the initial policy).
+    sigma: action-noise std of Eq. 15 (1), used when sigma_scale is None.
+    sigma_scale: if set, sigma = sigma_scale x mean(D) (0.05 on the swing-up).
+    likelihood: ``"paper"`` (unweighted log det) or ``"weighted"`` (ordinary weighted ML).
+    ml_rounds: mu/D alternation rounds (>= 1).
+    reset_samples: draws of the initial state for E_{s0}[phi(s0)].
+    dual_maxiter: Newton steps of the dual; d_maxiter: L-BFGS iteration cap of the D fit.
+    eta_bounds: bounds of eta in units of the rewards' std.
+    dual_ridge: ridge on the dual's v in standardised, whitened units (module docstring).
+    log_d_bounds: bounds of log D (natural log).
+    """
+
+    epsilon: float = 0.5
+    initial_rollouts: int = 60
+    new_rollouts: int = 20
+    horizon: int = 50
+    num_features: int = 100
+    bandwidths: tuple[float, ...] = feats.PENDULUM_RFF_BANDWIDTHS
+    policy: str = "linear"
+    d_form: str = "diag"
+    d_init: tuple[float, ...] = (120.0**2, 9.0**2)
+    sigma: float = 1.0
+    sigma_scale: float | None = None
+    likelihood: str = "paper"
+    ml_rounds: int = 1
+    reset_samples: int = 1000
+    dual_maxiter: int = 30
+    d_maxiter: int = 50
+    eta_bounds: tuple[float, float] = (1e-4, 1e4)
+    dual_ridge: float = 1e-3
+    log_d_bounds: tuple[float, float] = (-15.0, 15.0)
+
+    @property
+    def policy_dim(self) -> int:
+        return 2 if self.policy == "linear" else math.prod(feats.SWING_UP_GRID)
+
+    def validate(self, prefix: str = "reps") -> None:
+        """Raises ``ValueError`` naming the first field outside its allowed range."""
+
+        fail, integer = field_checks(self, prefix)
+        if not (self.epsilon > 0 and math.isfinite(self.epsilon)):
+            fail("epsilon", "a finite number > 0", self.epsilon)
+        for name, low in (("initial_rollouts", 1), ("new_rollouts", 1), ("horizon", 2), ("num_features", 1),
+                          ("ml_rounds", 1), ("reset_samples", 1), ("dual_maxiter", 1),
+                          ("d_maxiter", 1)):
+            integer(name, low)
+        if self.new_rollouts > self.initial_rollouts:
+            fail("new_rollouts", f"<= initial_rollouts ({self.initial_rollouts})", self.new_rollouts)
+        if len(self.bandwidths) != 3 or any(not (b > 0) for b in self.bandwidths):
+            fail("bandwidths", "three numbers > 0 (for cos x, sin x, xdot)", self.bandwidths)
+        if self.policy not in POLICIES:
+            fail("policy", f"one of {POLICIES}", self.policy)
+        if self.d_form not in D_FORMS:
+            fail("d_form", f"one of {D_FORMS}", self.d_form)
+        if self.likelihood not in LIKELIHOODS:
+            fail("likelihood", f"one of {LIKELIHOODS}", self.likelihood)
+        allowed_len = (1,) if self.d_form == "spherical" else (1, self.policy_dim)
+        if len(self.d_init) not in allowed_len or any(not (d > 0 and math.isfinite(d)) for d in self.d_init):
+            fail("d_init", f"{' or '.join(map(str, allowed_len))} finite numbers > 0", self.d_init)
+        if not (self.sigma > 0 and math.isfinite(self.sigma)):
+            fail("sigma", "a finite number > 0", self.sigma)
+        if self.sigma_scale is not None and not (self.sigma_scale > 0 and math.isfinite(self.sigma_scale)):
+            fail("sigma_scale", "None or a finite number > 0", self.sigma_scale)
+        lo, hi = self.eta_bounds
+        if not (0 < lo < 1 < hi < math.inf):
+            fail("eta_bounds", "(low, high) with 0 < low < 1 < high < inf", self.eta_bounds)
+        lo, hi = self.log_d_bounds
+        if not (-math.inf < lo < hi < math.inf):
+            fail("log_d_bounds", "(low, high) finite with low < high", self.log_d_bounds)
+        for d in self.d_init:
+            if not lo <= math.log(d) <= hi:
+                fail("d_init", f"within exp(log_d_bounds) = [{math.exp(lo):.3g}, {math.exp(hi):.3g}]", self.d_init)
+
+    def ml_settings(self) -> MLSettings:
+        return MLSettings(
+            d_form=self.d_form,
+            sigma=self.sigma,
+            sigma_scale=self.sigma_scale,
+            likelihood=self.likelihood,
+            rounds=self.ml_rounds,
+            log_d_bounds=self.log_d_bounds,
+            maxiter=self.d_maxiter,
+        )
+
+
+def balancing_config(**overrides) -> REPSConfig:
+    """The balancing task's settings (Sec. 3.3); the defaults of :class:`REPSConfig`."""
+    return dataclasses.replace(REPSConfig(), **overrides)
+
+
+def swing_up_config(**overrides) -> REPSConfig:
+    """The swing-up's settings (Sec. 3.5): 75 = 50 + 25 rollouts, RBF policy, D = lambda I."""
+    base = REPSConfig(
+        initial_rollouts=75,
+        new_rollouts=25,
+        horizon=200,
+        policy="rbf",
+        d_form="spherical",
+        d_init=(400.0,),
+        sigma_scale=0.05,
+    )
+    return dataclasses.replace(base, **overrides)
+
+
+def policy_feature_fn(cfg: REPSConfig, dtype=None) -> Callable:
+    """f(s) of the policy: identity (linear policy) or the swing-up RBF grid; (2,) -> (d,)."""
+    if cfg.policy == "linear":
+        return lambda s: s
+    grid = feats.rbf_grid(dtype=dtype)
+    return lambda s: feats.rbf(grid, s)
+
+
+class UpdateResult(NamedTuple):
+    """dual: :class:`DualSolution` over the R x H samples (weights (R, H)); ml: :class:`MLFit`."""
+
+    dual: DualSolution
+    ml: MLFit
+
+
+def reps_update(
+    value_features, next_value_features, rewards, policy_features, actions, mask,
+    beta, mean, d_diag, epsilon, cfg: REPSConfig,
+) -> UpdateResult:
+    """One REPS policy update (dual, then generalized weighted ML) on a replay.
+
+    Args:
+      value_features: (R, H, k) phi(s_t). next_value_features: (R, H, k) reset-aware.
+      rewards: (R, H). policy_features: (R, H, d) f(s_t). actions: (R, H). mask: (R, H).
+      beta: (). mean, d_diag: (d,) the current policy. epsilon: () KL bound.
+      cfg: static settings.
+
+    Returns:
+      :class:`UpdateResult`; ``dual.weights`` has shape (R, H).
+    """
+    shape = rewards.shape
+    k = value_features.shape[-1]
+    dual = solve_dual(
+        rewards.reshape(-1), value_features.reshape(-1, k), next_value_features.reshape(-1, k),
+        epsilon, mask.reshape(-1), eta_bounds=cfg.eta_bounds, dual_ridge=cfg.dual_ridge, maxiter=cfg.dual_maxiter,
+    )
+    weights = dual.weights.reshape(shape)
+    ml = weighted_ml(policy_features, actions, weights, mask, beta, mean, d_diag, cfg.ml_settings())
+    return UpdateResult(dual=dual._replace(weights=weights), ml=ml)
+
+
+class REPSState(NamedTuple):
+    """Carry of one trial: ``key``; policy ``mean`` (d,), ``d`` (d,); value-feature
+    ``rff`` params; ``phi0`` (k,) = E_{s0}[phi(s0)]; ``replay`` (:class:`Rollouts`, R
+    rollouts); ``initial_reward`` () of the initial rollouts."""
+
+    key: jax.Array
+    mean: jax.Array
+    d: jax.Array
+    rff: feats.RFFParams
+    phi0: jax.Array
+    replay: Rollouts
+    initial_reward: jax.Array
+
+
+# tasks whose REPS experiment is built elsewhere (their own features and rollouts):
+# task name -> module with make_experiment(full_config)
+TASK_EXPERIMENTS = {"tactile_hand": "gexplore.reps.hand"}
+
+# per-iteration metrics that summary.json reports as curves (mean over trials per beta)
+SUMMARY_CURVES = ("kl", "eta", "episode_length", "kept_fraction", "unstable_rollouts")
+
+
+def env_steps_per_iteration(cfg) -> int:
+    """Env steps one trial simulates per iteration: new_rollouts x horizon (padded steps included)."""
+    return cfg.reps.new_rollouts * cfg.reps.horizon
+
+
+def summary_fields(cfg, results) -> dict:
+    """``per_iteration``: for each metric of :data:`SUMMARY_CURVES` that the run has,
+    its mean over trials per beta and iteration (``{metric: {beta: [..]}}``), so the KL
+    of every update can be read from summary.json."""
+    import numpy as np
+
+    curves = {}
+    for name in SUMMARY_CURVES:
+        if name not in results.arrays:
+            continue
+        arr = results[name]
+        values = np.moveaxis(arr.values, arr.dims.index("trial"), -2)  # (beta, trial, iteration)
+        curves[name] = {
+            f"{b:g}": [float(x) for x in np.mean(values[i], axis=0)] for i, b in enumerate(arr.coords["beta"])
+        }
+    return {"per_iteration": curves}
+
+
+def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experiment:
+    """Generalized REPS on a pendulum task as an :class:`~gexplore.experiment.Experiment`.
+
+    Args:
+      cfg: a :class:`REPSConfig`, or a full experiment config with a ``reps`` section
+        (then ``env`` defaults to ``gexplore.config.make_env(cfg)`` and
+        ``num_iterations`` to its top-level ``iterations``).
+      env: the brax Env (envs.pendulum); its ``termination_prob`` enters the
+        reset-aware next features.
+      num_iterations: learning iterations; required with a bare :class:`REPSConfig`.
+
+    Returns:
+      ``Experiment(axes=("beta",), init, iteration, num_iterations)``. ``init(key,
+      hyper)`` draws the value features, E_{s0}[phi(s0)] and the initial R rollouts
+      from the initial policy (mean 0, D = d_init). ``iteration(carry, hyper)``
+      updates the policy on the replay, then samples ``new_rollouts`` with the new
+      policy and pushes them into the replay. Metrics (all per iteration):
+      ``reward`` (average reward per step of the new rollouts), ``kl``, ``eta``,
+      ``rms_action_diff`` (of the new rollouts), ``episode_length`` (mean valid steps of
+      the new rollouts), ``policy_mean`` (d,), ``policy_var`` (d,) the new D,
+      ``ml_objective``, ``ml_ok`` (1 if the fit was finite) and ``initial_reward``
+      (the same value every iteration: the initial rollouts' average reward).
+    """
+    if hasattr(cfg, "reps") and not isinstance(cfg, REPSConfig):
+        full = cfg
+        if full.task in TASK_EXPERIMENTS:
+            import importlib
+
+            return importlib.import_module(TASK_EXPERIMENTS[full.task]).make_experiment(full)
+        cfg = full.reps
+        if env is None:
+            from gexplore.config import make_env
+
+            env = make_env(full)
+        if num_iterations is None:
+            num_iterations = full.iterations
+    if not isinstance(cfg, REPSConfig):
+        raise TypeError(f"make_experiment takes a REPSConfig, got {type(cfg).__name__}")
+    cfg.validate()
+    if env is None:
+        raise ValueError("make_experiment: env is required with a bare REPSConfig")
+    if num_iterations is None:
+        raise ValueError("make_experiment: num_iterations is required with a bare REPSConfig")
+    num_iterations = int(num_iterations)
+    if num_iterations < 1:
+        raise ValueError(f"num_iterations must be an integer >= 1, got {num_iterations}")
+    p = float(getattr(env, "termination_prob", 0.0))
+    dtype = jnp.result_type(float)
+    f_policy = policy_feature_fn(cfg, dtype)
+    dim = cfg.policy_dim
+
+    def sample(key, beta, mean, d, num):
+        return sample_rollouts(env, key, num, beta, mean, d, cfg.horizon, f_policy)
+
+    def init(key, hyper):
+        beta = jnp.asarray(hyper["beta"], dtype)
+        k_rff, k_s0, k_roll, key = jax.random.split(key, 4)
+        rff_params = feats.init_rff(k_rff, cfg.num_features, cfg.bandwidths, dtype)
+        s0 = jax.vmap(env.reset)(jax.random.split(k_s0, cfg.reset_samples)).obs
+        phi0 = jnp.mean(feats.pendulum_rff(rff_params, s0), axis=0)
+        mean = jnp.zeros((dim,), dtype)
+        d = jnp.broadcast_to(jnp.asarray(cfg.d_init, dtype), (dim,))
+        replay = sample(k_roll, beta, mean, d, cfg.initial_rollouts)
+        return REPSState(key, mean, d, rff_params, phi0, replay, average_reward(replay.rewards, replay.mask))
+
+    def iteration(state: REPSState, hyper):
+        beta = jnp.asarray(hyper["beta"], dtype)
+        rp = state.replay
+        phi = feats.pendulum_rff(state.rff, rp.obs)
+        phi_next = reset_aware_next_features(feats.pendulum_rff(state.rff, rp.next_obs), state.phi0, p)
+        upd = reps_update(
+            phi, phi_next, rp.rewards, f_policy(rp.obs),
+            rp.actions, rp.mask, beta, state.mean, state.d, cfg.epsilon, cfg,
+        )
+        key, k_new = jax.random.split(state.key)
+        new = sample(k_new, beta, upd.ml.mean, upd.ml.d, cfg.new_rollouts)
+        metrics = {
+            "reward": average_reward(new.rewards, new.mask),
+            "kl": upd.dual.kl,
+            "eta": upd.dual.eta,
+            "rms_action_diff": rms_action_diff(new.torques, new.mask),
+            "episode_length": jnp.mean(jnp.sum(new.mask, axis=-1)),
+            "policy_mean": upd.ml.mean,
+            "policy_var": upd.ml.d,
+            "ml_objective": upd.ml.objective,
+            "ml_ok": upd.ml.ok,
+            "initial_reward": state.initial_reward,
+        }
+        carry = state._replace(key=key, mean=upd.ml.mean, d=upd.ml.d, replay=replay_push(rp, new))
+        return carry, metrics
+
+    return Experiment(axes=("beta",), init=init, iteration=iteration, num_iterations=num_iterations)

@@ -1,0 +1,353 @@
+"""Generalized weighted maximum likelihood (Sec. 2.2, Eq. 13-18, notes §4).
+
+For the policy a = f(s)^T theta with theta following the beta chain around N(mu, D),
+the actions of one rollout are N(F mu, Sigma + sigma^2 I) with
+Sigma_jk = f_j^T D f_k (1-beta)^|j-k| (Eq. 17). Importance weights rescale the
+covariance to Sigma~ = W^{-1/2} C W^{-1/2}, C = (F D F^T) o E + sigma^2 I, worked with in
+precision form Sigma~^{-1} = W^{1/2} C^{-1} W^{1/2} so that a weight of 0 is harmless.
+
+* mu* is generalised least squares (Eq. 18 with the inverse the print lacks),
+  :func:`gls_mean`. At beta = 1 it is weighted least squares.
+* D* maximises the same likelihood over log D numerically (:func:`fit_covariance`):
+  up to terms constant in D, -1/2 sum_i [log det C_i + r_i^T W_i^{1/2} C_i^{-1} W_i^{1/2} r_i].
+  This is the paper's form (the log-det term is *unweighted*); ``likelihood="weighted"``
+  is ordinary weighted ML at beta = 1.
+* mu and D are alternated by coordinate ascent on that objective, ``rounds`` times
+  (:func:`weighted_ml`).
+* Two exact evaluations of the same likelihood: a Kalman filter over the chain
+  (O(H d^2), for d <= 8 policy features) and the Cholesky factor of the dense H x H C
+  (O(H^3)). Tests show they agree.
+
+The safeguards (the noise floor, the mean ridge, the log D bounds) are listed with
+their defaults in ``docs/REPRODUCTION.md``.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from gexplore.exploration import correlation_matrix
+from gexplore.linalg import cholesky, solve_lower, solve_spd
+from gexplore.solvers import minimize
+
+D_FORMS = ("diag", "spherical")
+LIKELIHOODS = ("paper", "weighted")
+
+
+METHODS = ("auto", "kalman", "dense")
+KALMAN_MAX_DIM = 8
+
+
+def _noise_floor_rel(dtype) -> float:
+    return 100.0 * float(jnp.finfo(dtype).eps)
+
+
+def action_noise(features, d_diag, sigma, mask) -> jax.Array:
+    """sigma_eff^2 = max(sigma^2, tau mean_valid f_j^T D f_j), tau = 100 float eps; ().
+
+    The floor keeps C's Cholesky defined for every D; it is inactive at the paper's
+    settings. ``features`` (H, d), ``d_diag`` (d,), ``sigma`` (), ``mask`` (H,).
+    """
+    valid = mask > 0
+    diag = jnp.sum(features**2 * d_diag, axis=-1)
+    count = jnp.maximum(jnp.sum(valid), 1)
+    floor = _noise_floor_rel(diag.dtype) * jnp.sum(jnp.where(valid, diag, 0.0)) / count
+    return jnp.maximum(sigma**2, floor)
+
+
+def action_covariance(features, d_diag, sigma, corr, mask) -> jax.Array:
+    """C = (F D F^T) o E + sigma_eff^2 I on valid steps, identity on padded ones (Eq. 17).
+
+    Args:
+      features: (H, d) policy features f(s_j) of one rollout.
+      d_diag: (d,) diagonal of D.
+      sigma: () action-noise std of Eq. 15 (sigma_eff: :func:`action_noise`).
+      corr: (H, H) E_jk = (1 - beta)^|j-k|.
+      mask: (H,) 1 on valid steps.
+
+    Returns:
+      (H, H) symmetric positive definite C.
+    """
+    valid = mask > 0
+    both = valid[:, None] & valid[None, :]
+    fdf = (features * d_diag) @ features.T * corr
+    eye = jnp.eye(features.shape[0], dtype=fdf.dtype)
+    return jnp.where(both, fdf + action_noise(features, d_diag, sigma, mask) * eye, eye)
+
+
+
+def _resolve_method(method: str, dim: int) -> str:
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if method == "auto":
+        return "kalman" if dim <= KALMAN_MAX_DIM else "dense"
+    return method
+
+
+def kalman_whiten(features, y, mask, d_diag, noise, beta):
+    """L^{-1} y and log diag(L)^2 for L = chol(C), by a Kalman filter over the beta chain.
+
+    The actions of a rollout are a linear-Gaussian state-space model: hidden
+    x_t = theta_t - mu with x_0 ~ N(0, D), x_{t+1} = (1-beta) x_t + N(0, (2 beta - beta^2) D)
+    (Eq. 5), observations f_t^T x_t + N(0, sigma_eff^2). Its covariance is C of Eq. 17, and
+    the filter's standardised innovations of any sequence y are L^{-1} y, its innovation
+    variances the squared Cholesky pivots [L]_jj^2. Padded steps are not observed (the
+    state still moves through them, so the correlation of valid steps keeps its lag)
+    and give z = 0, log pivot 0, as the identity rows of C do. O(H d^2 m) instead of
+    the O(H^3) of the Cholesky form; used for few policy features.
+
+    Args:
+      features: (H, d). y: (H,) or (H, m) sequences to whiten. mask: (H,).
+      d_diag: (d,). noise: () sigma_eff^2. beta: () coherence.
+
+    Returns:
+      (z like y, log_pivots (H,)).
+    """
+    vector = y.ndim == 1
+    obs = y[:, None] if vector else y
+    dtype = features.dtype
+    keep = 1.0 - jnp.asarray(beta, dtype)
+    fresh = (1.0 - keep**2) * jnp.diag(d_diag)
+
+    def step(carry, inputs):
+        mean, cov = carry                       # (d, m), (d, d): prior of x_t
+        f, target, valid = inputs
+        pf = cov @ f
+        var = f @ pf + noise
+        innov = target - f @ mean               # (m,)
+        gain = pf / var
+        post_mean = mean + gain[:, None] * innov[None, :]
+        post_cov = cov - jnp.outer(gain, pf)
+        post_cov = 0.5 * (post_cov + post_cov.T)
+        mean = jnp.where(valid, post_mean, mean)
+        cov = jnp.where(valid, post_cov, cov)
+        z = jnp.where(valid, innov / jnp.sqrt(var), 0.0)
+        log_pivot = jnp.where(valid, jnp.log(var), 0.0)
+        return (keep * mean, keep**2 * cov + fresh), (z, log_pivot)
+
+    init = (jnp.zeros((features.shape[1], obs.shape[1]), dtype), jnp.diag(d_diag).astype(dtype))
+    _, (z, log_pivots) = jax.lax.scan(step, init, (features, obs, mask > 0))
+    return (z[:, 0] if vector else z), log_pivots
+
+
+def dense_whiten(features, y, mask, d_diag, noise_sigma, corr):
+    """The same as :func:`kalman_whiten` by the Cholesky factor of the dense C (O(H^3)).
+
+    ``noise_sigma`` is sigma (C adds :func:`action_noise`); ``corr`` (H, H) is E.
+    """
+    chol = cholesky(action_covariance(features, d_diag, noise_sigma, corr, mask))
+    return solve_lower(chol, y), 2.0 * jnp.log(jnp.diagonal(chol))
+
+
+def _whiten(method, features, y, mask, d_diag, sigma, beta, corr):
+    if method == "kalman":
+        return kalman_whiten(features, y, mask, d_diag, action_noise(features, d_diag, sigma, mask), beta)
+    return dense_whiten(features, y, mask, d_diag, sigma, corr)
+
+
+@jax.custom_vjp
+def gaussian_terms(cov: jax.Array, u: jax.Array, logdet_weights: jax.Array):
+    """(sum_j c_j log [L]_jj^2, u^T C^{-1} u) with L = chol(C), and a cheap exact gradient.
+
+    Args:
+      cov: (H, H) symmetric positive definite C. u: (H,).
+      logdet_weights: (H,) c; all ones gives log det C (padded identity rows add 0).
+
+    Returns:
+      ((), ()) the weighted log-det and the quadratic form. The gradient with respect
+      to C is M^T diag(c) M (M = L^{-1}; C^{-1} for c = 1, because
+      sum_j c_j log L_jj^2 = sum_j (c_j - c_{j+1}) log det C_{1:j} and the leading
+      blocks of M invert those of L) minus q q^T (q = C^{-1} u); with respect to u it
+      is 2 q; c gets no gradient. It saves differentiating through the factorisation.
+    """
+    return _gaussian_terms_fwd(cov, u, logdet_weights)[0]
+
+
+def _gaussian_terms_fwd(cov, u, logdet_weights):
+    chol = cholesky(cov)
+    logdet = jnp.sum(logdet_weights * 2.0 * jnp.log(jnp.diagonal(chol)))
+    z = solve_lower(chol, u)
+    return (logdet, jnp.sum(z * z)), (chol, z, logdet_weights)
+
+
+def _gaussian_terms_bwd(res, cotangent):
+    chol, z, c = res
+    g_logdet, g_quad = cotangent
+    m = solve_lower(chol, jnp.eye(chol.shape[0], dtype=chol.dtype))     # L^{-1}
+    q = solve_lower(chol, z, transpose=True)                              # C^{-1} u
+    grad_cov = g_logdet * (m.T * c) @ m - g_quad * jnp.outer(q, q)
+    return grad_cov, 2.0 * g_quad * q, jnp.zeros_like(c)
+
+
+gaussian_terms.defvjp(_gaussian_terms_fwd, _gaussian_terms_bwd)
+
+
+def _sqrt_weights(weights, mask):
+    return jnp.sqrt(jnp.where(mask > 0, jnp.maximum(weights, 0.0), 0.0))
+
+
+def gls_mean(
+    features, actions, weights, mask, d_diag, sigma, beta, prior_mean, ridge: float = 1e-6, method: str = "auto"
+) -> jax.Array:
+    """mu* of Eq. 18 (with the inverse): generalised least squares in precision form.
+
+    Args:
+      features: (M, H, d) policy features per rollout and step.
+      actions: (M, H) policy actions a = f^T theta.
+      weights: (M, H) REPS weights w (mean one over valid samples; 0 allowed).
+      mask: (M, H) valid steps.
+      d_diag: (d,) diagonal of D. sigma: () noise std. beta: () coherence.
+      prior_mean: (d,) the current mean, the target of the tiny ridge.
+      ridge: rho / (tr(M) / d).
+      method: ``"kalman"``, ``"dense"`` or ``"auto"`` (Kalman for d <= 8); same result.
+
+    Returns:
+      (d,) mu* = (sum_i F_i^T W^{1/2} C_i^{-1} W^{1/2} F_i + rho I)^{-1}
+                 (sum_i F_i^T W^{1/2} C_i^{-1} W^{1/2} a_i + rho mu_old).
+    """
+    dim = features.shape[-1]
+    method = _resolve_method(method, dim)
+    corr = correlation_matrix(beta, features.shape[1]).astype(features.dtype)
+    sw = _sqrt_weights(weights, mask)
+    y = jnp.concatenate([sw[..., None] * features, (sw * actions)[..., None]], axis=-1)
+    z, _ = jax.vmap(functools.partial(_whiten, method), in_axes=(0, 0, 0, None, None, None, None))(
+        features, y, mask, d_diag, sigma, beta, corr
+    )
+    wf, wa = z[..., :-1], z[..., -1]
+    normal = jnp.einsum("ihd,ihe->de", wf, wf)
+    rhs = jnp.einsum("ihd,ih->d", wf, wa)
+    rho = ridge * jnp.trace(normal) / dim + jnp.finfo(normal.dtype).tiny
+    # (M + rho I)^{-1} (c + rho mu_old) = mu_old + (M + rho I)^{-1} (c - M mu_old): solved
+    # in the second form, so that features the data never touch keep mu_old exactly
+    step = solve_spd(normal + rho * jnp.eye(dim, dtype=normal.dtype), rhs - normal @ prior_mean)
+    return prior_mean + step
+
+
+def ml_objective(
+    d_diag, sigma, features, actions, weights, mask, mean, beta, likelihood: str = "paper", method: str = "auto"
+) -> jax.Array:
+    """Negative log-likelihood of the actions per valid step, up to constants in D.
+
+    Args as :func:`gls_mean`, with ``mean`` (d,) fixed. ``likelihood``:
+      ``"paper"``: 1/(2N) sum_i [log det C_i + r_i^T W^{1/2} C_i^{-1} W^{1/2} r_i] (log det
+      unweighted, notes §4); ``"weighted"``: log det C_i replaced by
+      sum_j w_ij log [L_i]_jj^2 (ordinary weighted ML at beta = 1).
+      N = number of valid steps.
+
+    Returns:
+      () the objective; minimise it over D.
+    """
+    if likelihood not in LIKELIHOODS:
+        raise ValueError(f"likelihood must be one of {LIKELIHOODS}, got {likelihood!r}")
+    method = _resolve_method(method, features.shape[-1])
+    valid = (mask > 0).astype(features.dtype)
+    u = _sqrt_weights(weights, mask) * (actions - features @ mean)
+    c = valid if likelihood == "paper" else valid * weights
+    if method == "kalman":
+        noise = jax.vmap(action_noise, in_axes=(0, None, None, 0))(features, d_diag, sigma, mask)
+        z, log_pivots = jax.vmap(kalman_whiten, in_axes=(0, 0, 0, None, 0, None))(
+            features, u, mask, d_diag, noise, beta
+        )
+        logdet, quad = jnp.sum(c * log_pivots), jnp.sum(z**2)
+    else:
+        corr = correlation_matrix(beta, features.shape[1]).astype(features.dtype)
+        cov = jax.vmap(action_covariance, in_axes=(0, None, None, None, 0))(features, d_diag, sigma, corr, mask)
+        logdet, quad = jax.vmap(gaussian_terms)(cov, u, c)
+        logdet, quad = jnp.sum(logdet), jnp.sum(quad)
+    count = jnp.maximum(jnp.sum(valid), 1.0)
+    return 0.5 * (logdet + quad) / count
+
+
+class MLSettings(NamedTuple):
+    """Static settings of the ML fit (see :class:`REPSConfig` for their meaning)."""
+
+    d_form: str = "diag"
+    sigma: float = 1.0
+    sigma_scale: float | None = None
+    likelihood: str = "paper"
+    rounds: int = 1
+    log_d_bounds: tuple[float, float] = (-15.0, 15.0)
+    maxiter: int = 50
+    tol: float = 1e-4
+    mean_ridge: float = 1e-6
+    method: str = "auto"
+
+
+def noise_std(d_diag, settings: MLSettings) -> jax.Array:
+    """sigma of Eq. 15: fixed, or ``sigma_scale`` x mean(D) (= 0.05 lambda on the swing-up)."""
+    if settings.sigma_scale is None:
+        return jnp.asarray(settings.sigma, d_diag.dtype)
+    return settings.sigma_scale * jnp.mean(d_diag)
+
+
+def _expand_d(log_d, dim):
+    return jnp.broadcast_to(jnp.exp(log_d), (dim,))
+
+
+def fit_covariance(features, actions, weights, mask, mean, beta, d_init, settings: MLSettings) -> jax.Array:
+    """D* = argmax of the likelihood over log D (diag: d numbers; spherical: one), mean fixed.
+
+    Shapes as :func:`gls_mean`; ``d_init`` (d,) is the start. Returns D* (d,).
+    """
+    dim = features.shape[-1]
+    dtype = features.dtype
+    if settings.d_form == "diag":
+        init = jnp.log(d_init)
+    else:
+        init = jnp.log(jnp.mean(d_init))[None]
+    lo = jnp.full(init.shape, settings.log_d_bounds[0], dtype)
+    hi = jnp.full(init.shape, settings.log_d_bounds[1], dtype)
+
+    def objective(log_d):
+        d = _expand_d(log_d, dim)
+        return ml_objective(
+            d, noise_std(d, settings), features, actions, weights, mask, mean, beta, settings.likelihood, settings.method
+        )
+
+    out = minimize(objective, init, lo, hi, settings.maxiter, settings.tol)
+    return _expand_d(out.params, dim)
+
+
+class MLFit(NamedTuple):
+    """mean (d,), d (d,) diagonal of D, sigma (), objective () at (mean, d), ok () 1 if finite."""
+
+    mean: jax.Array
+    d: jax.Array
+    sigma: jax.Array
+    objective: jax.Array
+    ok: jax.Array
+
+
+def weighted_ml(features, actions, weights, mask, beta, mean, d_diag, settings: MLSettings) -> MLFit:
+    """Generalized weighted ML (Eq. 13-18): mu by GLS, D numerically, alternated.
+
+    Args:
+      features: (M, H, d) policy features; actions: (M, H); weights: (M, H);
+      mask: (M, H); beta: () coherence; mean: (d,) and d_diag: (d,) the current policy.
+
+    Returns:
+      :class:`MLFit`. Order: mu <- GLS(D_old); ``rounds`` times {D <- argmax; mu <- GLS(D)}.
+      A non-finite result keeps (mean, d_diag).
+    """
+    s = settings
+    gls = lambda d, mu: gls_mean(features, actions, weights, mask, d, noise_std(d, s), beta, mu, s.mean_ridge, s.method)
+    mu = gls(d_diag, mean)
+    d = d_diag
+    for _ in range(s.rounds):
+        d = fit_covariance(features, actions, weights, mask, mu, beta, d, s)
+        mu = gls(d, mu)
+    sigma = noise_std(d, s)
+    obj = ml_objective(d, sigma, features, actions, weights, mask, mu, beta, s.likelihood, s.method)
+    ok = jnp.all(jnp.isfinite(mu)) & jnp.all(jnp.isfinite(d)) & jnp.isfinite(obj)
+    return MLFit(
+        mean=jnp.where(ok, mu, mean),
+        d=jnp.where(ok, d, d_diag),
+        sigma=jnp.where(ok, sigma, noise_std(d_diag, settings)),
+        objective=obj,
+        ok=ok.astype(features.dtype),
+    )
+
