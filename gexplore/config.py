@@ -4,7 +4,10 @@ A config file holds top-level fields of :class:`Config` and one table per sectio
 ``[env]`` (settings of the task named by ``task``) and one table named after the
 learner (``[pg]``, ``[reps]``). Unknown keys, wrong types and out-of-range values
 raise :class:`ConfigError` naming the field (``env.mass``, ``beta[2]``) and what is
-allowed. Nothing is clipped.
+allowed. Nothing is clipped. A config holds only what its learner uses: a top-level
+field another learner reads (``LEARNER_UNUSED_FIELDS``: e.g. ``horizon`` or ``alpha`` with
+learner ``"reps"``, which reads ``reps.horizon`` and has no step size) is an error, and
+:meth:`Config.to_dict` (the ``config.toml`` / ``config.json`` of a run) leaves it out.
 
 Static fields (counts, shapes, names) are closed over when a grid is compiled; the
 grid axes (``beta``, ``alpha``) and ``seed`` are traced, so grids that differ only in
@@ -15,6 +18,8 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import json
+import math
 import tomllib
 import types
 import typing
@@ -40,6 +45,20 @@ LEARNERS: dict[str, tuple[str, str]] = {
 # settings class (other features, rollouts); the learner module still builds the run
 TASK_LEARNER_CONFIGS: dict[tuple[str, str], tuple[str, str]] = {
     ("tactile_hand", "reps"): ("gexplore.reps.hand", "HandREPSConfig"),
+}
+
+# learner name -> {top-level field (or section) of Config it does not read: where its
+# setting lives instead}. Giving one is an error; Config.to_dict leaves them out.
+# REPS (make_experiment of gexplore.reps.learner and gexplore.reps.hand) reads iterations, trials, seed,
+# beta, x64, figures and its own section; PG alone reads episodes, horizon, alpha and
+# the initial-policy analysis (gexplore.pg analysis).
+LEARNER_UNUSED_FIELDS: dict[str, dict[str, str]] = {
+    "reps": {
+        "episodes": "rollouts per iteration are reps.new_rollouts, reps.initial_rollouts at the start",
+        "horizon": "the rollout length is reps.horizon",
+        "alpha": "REPS has no step size; reps.epsilon bounds each update",
+        "analysis": "the initial-policy analysis of Fig. 2 is run by the pg learner only",
+    },
 }
 
 
@@ -158,9 +177,32 @@ class Config:
         missing = [b for b in self.analysis.example_betas if b not in self.beta]
         if missing and "fig2a" in self.figures:
             raise ConfigError(f"analysis.example_betas {missing} are not in beta {list(self.beta)}")
+        defaults = Config()
+        for name in LEARNER_UNUSED_FIELDS.get(self.learner, {}):
+            if getattr(self, name) != getattr(defaults, name):
+                raise unused_field_error(self.learner, name, _to_plain(getattr(self, name)))
 
     def to_dict(self) -> dict:
-        return _to_plain(self)
+        """The config as plain data (lists for tuples), holding only the fields its
+        learner uses: no ``LEARNER_UNUSED_FIELDS`` and no other learner's section.
+        ``config_from_dict`` of it gives back an equal config."""
+        data = _to_plain(self)
+        for name in LEARNER_UNUSED_FIELDS.get(self.learner, {}):
+            data.pop(name, None)
+        for other in set(LEARNERS) - {self.learner}:
+            if data.get(other) is None:
+                data.pop(other, None)
+        return data
+
+    def to_toml(self) -> str:
+        """The TOML text of :meth:`to_dict` (a run's ``config.toml``); ``load_config`` of it
+        gives back an equal config."""
+        return to_toml(self.to_dict())
+
+
+def unused_field_error(learner: str, name: str, value) -> ConfigError:
+    hint = LEARNER_UNUSED_FIELDS[learner][name]
+    return ConfigError(f"{name} must be left out: it is unused by the {learner} learner ({hint}), got {value!r}")
 
 
 def _positive_int(name: str, value) -> None:
@@ -183,6 +225,40 @@ def _to_plain(obj):
 
 
 # ------------------------------------------------------------------- conversion
+
+
+def _toml_value(name: str, v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(f"{name}[{i}]", x) for i, x in enumerate(v)) + "]"
+    if isinstance(v, Mapping):
+        return "{" + ", ".join(f"{k} = {_toml_value(f'{name}.{k}', x)}" for k, x in v.items() if x is not None) + "}"
+    raise ConfigError(f"{name} must be a TOML value (bool, number, string, list, table), got {type(v).__name__} {v!r}")
+
+
+def to_toml(data: Mapping[str, Any]) -> str:
+    """A TOML text of a config mapping: top-level keys, then one table per section;
+    lists of tables (``pg.conditions``) as inline tables. ``None`` (an unset optional
+    field, whose default is ``None``) is left out."""
+    lines, tables = [], []
+    for key, value in data.items():
+        if value is None:
+            continue
+        if isinstance(value, Mapping):
+            tables.append((key, value))
+        else:
+            lines.append(f"{key} = {_toml_value(key, value)}")
+    for key, table in tables:
+        lines.append(f"\n[{key}]")
+        lines.extend(f"{k} = {_toml_value(f'{key}.{k}', v)}" for k, v in table.items() if v is not None)
+    return "\n".join(lines) + "\n"
 
 
 def _coerce(name: str, value, annotation):
@@ -241,7 +317,10 @@ def from_dict(cls, data: Mapping[str, Any], prefix: str = ""):
     unknown = sorted(set(data) - fields)
     if unknown:
         where = f"[{prefix}]" if prefix else "the top level"
-        raise ConfigError(f"unknown key {unknown[0]!r} in {where}; allowed: {sorted(fields)}")
+        hint = ""
+        if prefix and "." not in prefix and unknown[0] in {f.name for f in dataclasses.fields(Config)}:
+            hint = f" ({unknown[0]} is a top-level field: set it above the first table)"
+        raise ConfigError(f"unknown key {unknown[0]!r} in {where}; allowed: {sorted(fields)}{hint}")
     kwargs = {}
     for key, value in data.items():
         name = f"{prefix}.{key}" if prefix else key
@@ -260,6 +339,9 @@ def config_from_dict(data: Mapping[str, Any]) -> Config:
         raise ConfigError(f"learner must be a string, got {learner!r}")
     env_cls = task_config_class(task)
     learner_cls = learner_config_class(learner, task)
+    for name in LEARNER_UNUSED_FIELDS.get(learner, {}):
+        if name in data:
+            raise unused_field_error(learner, name, data[name])
     sections = {"env": env_cls, learner: learner_cls}
     built = {}
     for name, cls in sections.items():
