@@ -21,24 +21,37 @@ import jax.numpy as jnp
 # with many right-hand sides is an order of magnitude slower than a scan).
 
 
-def cholesky(a: jax.Array) -> jax.Array:
-    """Lower Cholesky factor L of a symmetric positive definite ``a`` (n, n); L L^T = a.
+def cholesky_clamped(a: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(L, clamped): the lower Cholesky factor of a symmetric positive definite ``a``
+    (n, n) and the number () of pivots that were clamped.
 
-    Column by column (n scan steps of O(n^2)); a pivot that rounding makes
-    non-positive is clamped to the smallest normal number instead of giving NaN.
+    Column by column (n scan steps of O(n^2)). A pivot that rounding (or a matrix that
+    is not positive definite) makes <= the smallest normal number is clamped to that
+    number instead of giving NaN; ``clamped`` counts them, so that a caller can report
+    the factorisation as unreliable (the solves that use L then reach ~1e19).
     """
     n = a.shape[-1]
     tiny = jnp.finfo(a.dtype).tiny
     idx = jnp.arange(n)
 
-    def column(chol, j):
+    def column(carry, j):
+        chol, clamped = carry
         v = a[:, j] - chol @ chol[j, :]          # columns >= j of chol are still zero
+        clamped = clamped + (~(v[j] > tiny)).astype(jnp.int32)
         pivot = jnp.sqrt(jnp.maximum(v[j], tiny))
         col = jnp.where(idx > j, v / pivot, 0.0).at[j].set(pivot)
-        return chol.at[:, j].set(col), None
+        return (chol.at[:, j].set(col), clamped), None
 
-    chol, _ = jax.lax.scan(column, jnp.zeros_like(a), idx)
-    return chol
+    (chol, clamped), _ = jax.lax.scan(column, (jnp.zeros_like(a), jnp.zeros((), jnp.int32)), idx)
+    return chol, clamped
+
+
+def cholesky(a: jax.Array) -> jax.Array:
+    """Lower Cholesky factor L of a symmetric positive definite ``a`` (n, n); L L^T = a.
+
+    :func:`cholesky_clamped` without the count of clamped pivots.
+    """
+    return cholesky_clamped(a)[0]
 
 
 def solve_lower(chol: jax.Array, b: jax.Array, transpose: bool = False) -> jax.Array:
@@ -60,8 +73,9 @@ def solve_lower(chol: jax.Array, b: jax.Array, transpose: bool = False) -> jax.A
     return x[:, 0] if vector else x
 
 
-def solve_spd(a: jax.Array, b: jax.Array) -> jax.Array:
-    """a^{-1} b for symmetric positive semi-definite ``a`` (n, n); ``b`` (n,) or (n, m).
+def solve_spd_clamped(a: jax.Array, b: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(a^{-1} b, clamped pivots ()) for symmetric positive semi-definite ``a`` (n, n);
+    ``b`` (n,) or (n, m).
 
     Equilibrated: with s = diag(a)^{-1/2} the factorised matrix is s a s (unit diagonal)
     plus 10 float eps on its diagonal (1.2e-6 in float32), so that ill-conditioned
@@ -77,8 +91,13 @@ def solve_spd(a: jax.Array, b: jax.Array) -> jax.Array:
     n = a.shape[-1]
     jitter = 10.0 * jnp.finfo(dtype).eps
     scaled = scaled + jnp.where(scale > 0, jitter, 1.0) * jnp.eye(n, dtype=dtype)
-    chol = cholesky(scaled)
+    chol, clamped = cholesky_clamped(scaled)
     rhs = b * (scale if b.ndim == 1 else scale[:, None])
     y = solve_lower(chol, solve_lower(chol, rhs), transpose=True)
-    return y * (scale if b.ndim == 1 else scale[:, None])
+    return y * (scale if b.ndim == 1 else scale[:, None]), clamped
 
+
+def solve_spd(a: jax.Array, b: jax.Array) -> jax.Array:
+    """a^{-1} b for symmetric positive semi-definite ``a``: :func:`solve_spd_clamped`
+    without the count."""
+    return solve_spd_clamped(a, b)[0]

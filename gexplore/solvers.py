@@ -15,11 +15,16 @@ import jaxopt
 
 
 class SolverResult(NamedTuple):
-    """``params`` (pytree like the init), ``value`` () at them, ``iterations`` ()."""
+    """``params`` (pytree like the init), ``value`` () at them, ``iterations`` () used,
+    ``grad_norm`` () the solver's final gradient norm (of the objective on the box: 0 in
+    a coordinate held at a bound by an outward gradient) and ``converged`` () True when
+    it is <= ``tol``."""
 
     params: object
     value: jax.Array
     iterations: jax.Array
+    grad_norm: jax.Array
+    converged: jax.Array
 
 
 def minimize(fun: Callable, init, lower, upper, maxiter: int, tol: float) -> SolverResult:
@@ -40,4 +45,8 @@ def minimize(fun: Callable, init, lower, upper, maxiter: int, tol: float) -> Sol
         implicit_diff=False, unroll=False,
     )
     out = solver.run(box(init))
-    return SolverResult(params=box(out.params), value=out.state.value, iterations=out.state.iter_num)
+    error = out.state.error
+    return SolverResult(
+        params=box(out.params), value=out.state.value, iterations=out.state.iter_num, grad_norm=error,
+        converged=error <= tol,
+    )

@@ -23,14 +23,40 @@ system is in :func:`_dual_terms`.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from gexplore.linalg import cholesky, solve_lower, solve_spd
+from gexplore.linalg import cholesky_clamped, solve_lower, solve_spd_clamped
 
 # ================================================================== dual
+
+
+class DualHealth(NamedTuple):
+    """How well one dual was solved; every field ().
+
+    residual: the feature constraint of Eq. 12 after solving, |mean_w x| / |mean x| with
+      x the whitened feature differences L^{-1}(phi'_i - phi_i), mean_w the weighted and
+      mean the unweighted mean over valid samples (0: the constraint holds exactly; 1:
+      the reweighting did not reduce the feature drift; the ridge keeps it above 0).
+    grad_norm: norm of the gradient of the standardised, whitened dual (ridge
+      included) at the returned (eta, v), the eta entry projected onto its bounds.
+    iterations: solver iterations taken while the gradient norm was above ``tol``.
+    converged: grad_norm <= ``tol`` (1.0 or 0.0).
+    eta_at_bound: 1.0 when eta sits at an ``eta_bounds`` edge (within 1e-3 in log).
+    fallback: 1.0 when the result was not finite and uniform weights were returned.
+    clamped_pivots: pivots clamped in the whitening and the Newton factorisations.
+    """
+
+    residual: jax.Array
+    grad_norm: jax.Array
+    iterations: jax.Array
+    converged: jax.Array
+    eta_at_bound: jax.Array
+    fallback: jax.Array
+    clamped_pivots: jax.Array
 
 
 class DualSolution(NamedTuple):
@@ -39,12 +65,14 @@ class DualSolution(NamedTuple):
     eta: () temperature. v: (k,) value-function weights (V(s) = v^T phi(s)).
     weights: (n,) w_i ∝ exp(delta_i / eta), mean one over the valid samples, 0 at
       masked ones. kl: () mean_i w_i log w_i, the KL of the reweighting.
+    health: :class:`DualHealth` (None where a caller built the solution by hand).
     """
 
     eta: jax.Array
     v: jax.Array
     weights: jax.Array
     kl: jax.Array
+    health: DualHealth | None = None
 
 
 def _as_mask(mask, n, dtype):
@@ -92,6 +120,8 @@ def solve_dual(
     dual_ridge: float = 1e-3,
     whiten_floor: float = 1e-6,
     maxiter: int = 30,
+    standardise: bool = True,
+    tol: float = 1e-3,
 ) -> DualSolution:
     """Solves the REPS dual (Sec. 2.2, notes §4) and returns the sample reweighting.
 
@@ -107,9 +137,13 @@ def solve_dual(
       dual_ridge: ridge on v in standardised, whitened units (see module docstring).
       whiten_floor: relative floor of the whitening covariance.
       maxiter: Newton steps (a fixed number: every cell of a grid costs the same).
+      standardise: centre the rewards and divide them by their std (eta_bounds and the
+        ridge are then in those units); False works in the rewards' own units.
+      tol: gradient norm below which the dual counts as converged (health only).
 
     Returns:
-      :class:`DualSolution` with eta (), v (k,), weights (n,), kl ().
+      :class:`DualSolution` with eta (), v (k,), weights (n,), kl () and its
+      :class:`DualHealth`.
       Jittable and vmappable (epsilon may be traced).
     """
     n = features.shape[0]
@@ -118,36 +152,79 @@ def solve_dual(
     valid = m > 0
     dphi = jnp.where(valid[:, None], (next_features - features).astype(dtype), 0.0)
     z, scale = standardise_rewards(rewards.astype(dtype), m)
+    if not standardise:
+        z, scale = jnp.where(valid, rewards.astype(dtype), 0.0), jnp.ones((), dtype)
     # Whitening of the feature differences: with S the centred covariance of
     # phi' - phi (the dual is invariant to a shift of delta) and L = chol(S + f I),
     # f = ``whiten_floor`` x max diag S, the solver works with v' = L^T v / scale, so
     # that its Hessian starts near the identity.
-    chol, dphi = whiten_rows(dphi, m, whiten_floor)    # rows: L^{-1} (phi'_i - phi_i)
+    chol, dphi, white_clamped = whiten_rows(dphi, m, whiten_floor, clamped=True)   # rows: L^{-1} (phi'_i - phi_i)
     eps = jnp.asarray(epsilon, dtype)
     lo, hi = (jnp.asarray(b, dtype) for b in eta_bounds)
-    v, eta = _newton_dual(z, dphi, m, eps, lo, hi, dual_ridge, maxiter)
+    v, eta, used, newton_clamped = _newton_dual(z, dphi, m, eps, lo, hi, dual_ridge, maxiter, tol)
     delta = z + dphi @ v
     log_eta = log_eta_for_kl(delta, m, eps, jnp.log(lo), jnp.log(hi))
+    grad_norm = _projected_grad_norm(z, dphi, m, jnp.exp(log_eta), v, eps, dual_ridge, lo, hi)
     v = scale * solve_lower(chol, v, transpose=True)
-    return finish_dual(delta, m, log_eta, scale, v, eta_bounds[1])
+    sol = finish_dual(delta, m, log_eta, scale, v, eta_bounds[1])
+    health = dual_health(sol, dphi, m, log_eta, eta_bounds, grad_norm, used, tol, white_clamped + newton_clamped)
+    return sol._replace(health=health)
 
 
-def whiten_rows(x, mask, whiten_floor, factor=None, solve=None):
+def dual_health(sol: DualSolution, x, mask, log_eta, eta_bounds, grad_norm, iterations, tol, clamped) -> DualHealth:
+    """The :class:`DualHealth` of a finished dual.
+
+    sol: from :func:`finish_dual` (its ``health`` holds the fallback flag). x: (n, k)
+    whitened feature differences (0 at masked rows). mask: (n,). log_eta: () before
+    the fallback. Others (); ``eta_bounds`` a (low, high) pair of floats.
+    """
+    dtype = x.dtype
+    count = jnp.maximum(jnp.sum(mask), 1.0)
+    w = jnp.where(mask > 0, sol.weights, 0.0)
+    drift = jnp.linalg.norm(jnp.sum(x * mask[:, None], axis=0) / count)
+    left = jnp.linalg.norm(w @ x / count)
+    residual = left / (drift + jnp.finfo(dtype).tiny)
+    lo, hi = math.log(eta_bounds[0]), math.log(eta_bounds[1])
+    at_bound = (log_eta <= lo + 1e-3) | (log_eta >= hi - 1e-3)
+    return DualHealth(
+        residual=residual.astype(dtype),
+        grad_norm=jnp.asarray(grad_norm, dtype),
+        iterations=jnp.asarray(iterations, dtype),
+        converged=(grad_norm <= tol).astype(dtype),
+        eta_at_bound=at_bound.astype(dtype),
+        fallback=sol.health.fallback,
+        clamped_pivots=jnp.asarray(clamped, dtype),
+    )
+
+
+def _projected_grad_norm(z, x, mask, eta, v, eps, ridge, lo, hi):
+    """|grad g| at (eta, v), the eta entry set to 0 where a bound holds eta against it."""
+    _, grad, _ = _dual_terms(z, x, mask, eta, v, eps, ridge)
+    g_eta = grad[0]
+    held = ((eta <= lo * (1 + 1e-3)) & (g_eta > 0)) | ((eta >= hi * (1 - 1e-3)) & (g_eta < 0))
+    grad = grad.at[0].set(jnp.where(held, 0.0, g_eta))
+    return jnp.linalg.norm(grad)
+
+
+def whiten_rows(x, mask, whiten_floor, factor=None, solve=None, clamped: bool = False):
     """(L, rows of x times L^{-T}): L = chol(S + f I) of the centred covariance S of x.
 
     x: (n, k) (0 at masked rows); mask: (n,); f = ``whiten_floor`` x max diag S.
-    ``factor`` / ``solve`` (defaults: :func:`cholesky`, :func:`solve_lower`) may be
-    blocked forms of the same factorisation (gexplore.reps.hand). Returns L (k, k), (n, k).
+    ``factor`` / ``solve`` (defaults: :func:`gexplore.linalg.cholesky_clamped`,
+    :func:`gexplore.linalg.solve_lower`) may be blocked forms of the same factorisation
+    (gexplore.reps.hand); ``factor`` returns (L, clamped pivots). Returns L (k, k),
+    (n, k), and with ``clamped`` also the number () of clamped pivots.
     """
-    factor = cholesky if factor is None else factor
+    factor = cholesky_clamped if factor is None else factor
     solve = solve_lower if solve is None else solve
     k = x.shape[-1]
     count = jnp.maximum(jnp.sum(mask), 1.0)
     centred = jnp.where(mask[:, None] > 0, x - jnp.sum(x, axis=0) / count, 0.0)
     cov = centred.T @ centred / count
     floor = whiten_floor * jnp.maximum(jnp.max(jnp.diagonal(cov)), jnp.finfo(x.dtype).tiny)
-    chol = factor(cov + floor * jnp.eye(k, dtype=x.dtype))
-    return chol, solve(chol, x.T).T
+    chol, n_clamped = factor(cov + floor * jnp.eye(k, dtype=x.dtype))
+    rows = solve(chol, x.T).T
+    return (chol, rows, n_clamped) if clamped else (chol, rows)
 
 
 def standardise_rewards(rewards: jax.Array, mask: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -177,7 +254,8 @@ def finish_dual(delta, mask, log_eta, scale, v, eta_high) -> DualSolution:
     Returns:
       eta in reward units, v, weights (n,) with mean one over the valid samples (0 at
       masked ones) and their KL. A non-finite result gives uniform weights on the valid
-      samples, v = 0, eta = scale x eta_high and kl = 0.
+      samples, v = 0, eta = scale x eta_high and kl = 0, and ``health.fallback`` = 1
+      (the other health fields are NaN here: :func:`dual_health` fills them).
     """
     valid = mask > 0
     count = jnp.maximum(jnp.sum(mask), 1.0)
@@ -191,11 +269,14 @@ def finish_dual(delta, mask, log_eta, scale, v, eta_high) -> DualSolution:
     kl = jnp.sum(jnp.where(valid, weights * log_w, 0.0)) / count
     eta = scale * jnp.exp(log_eta)
     ok = jnp.isfinite(kl) & jnp.all(jnp.isfinite(weights)) & jnp.isfinite(eta) & jnp.all(jnp.isfinite(v))
+    nan = jnp.full((), jnp.nan, eta.dtype)
+    health = DualHealth(nan, nan, nan, nan, nan, (~ok).astype(eta.dtype), nan)
     return DualSolution(
         eta=jnp.where(ok, eta, scale * eta_high),
         v=jnp.where(ok, v, 0.0),
         weights=jnp.where(ok, weights, mask),
         kl=jnp.where(ok, kl, 0.0),
+        health=health,
     )
 
 
@@ -229,14 +310,15 @@ def _dual_value(z, x, mask, eta, v, eps, ridge):
     return eta * eps + eta * masked_log_mean_exp(u, mask) + 0.5 * ridge * jnp.sum(v**2)
 
 
-def _newton_dual(z, x, mask, eps, lo, hi, ridge, iterations: int, steps: int = 16):
+def _newton_dual(z, x, mask, eps, lo, hi, ridge, iterations: int, tol: float, steps: int = 16):
     """Minimises the standardised dual over eta in [lo, hi] and v by damped Newton steps.
 
     Starts from v = 0 and the exact eta for it. Each step solves the (k+1)-dimensional
     Newton system (with a relative jitter), then backtracks over the step lengths
     1, 1/2, ..., 2^-(steps-1), eta projected onto its bounds, and takes the first that
     does not increase g (none: stay). A fixed number of steps, so the cost is the same
-    for every cell of a vmapped grid. Returns (v (k,), eta ()).
+    for every cell of a vmapped grid. Returns (v (k,), eta (), steps taken while the
+    gradient norm was above ``tol`` (), clamped pivots of the Newton systems ()).
     """
     dtype = x.dtype
     k = x.shape[1]
@@ -245,10 +327,10 @@ def _newton_dual(z, x, mask, eps, lo, hi, ridge, iterations: int, steps: int = 1
     lengths = 0.5 ** jnp.arange(steps, dtype=dtype)
 
     def body(_, carry):
-        eta, v = carry
+        eta, v, used, clamped = carry
         value, grad, hess = _dual_terms(z, x, mask, eta, v, eps, ridge)
         jitter = 1e-7 * jnp.maximum(jnp.max(jnp.diagonal(hess)), jnp.finfo(dtype).tiny)
-        step = solve_spd(hess + jitter * jnp.eye(k + 1, dtype=dtype), grad)
+        step, n_clamped = solve_spd_clamped(hess + jitter * jnp.eye(k + 1, dtype=dtype), grad)
         step = jnp.where(jnp.all(jnp.isfinite(step)), step, 0.0)
         etas = jnp.clip(eta - lengths * step[0], lo, hi)
         vs = v[None, :] - lengths[:, None] * step[None, 1:]
@@ -256,10 +338,12 @@ def _newton_dual(z, x, mask, eps, lo, hi, ridge, iterations: int, steps: int = 1
         ok = jnp.isfinite(values) & (values <= value)
         first = jnp.argmax(ok)
         take = ok[first]
-        return jnp.where(take, etas[first], eta), jnp.where(take, vs[first], v)
+        used = used + (jnp.linalg.norm(grad) > tol).astype(jnp.int32)
+        return jnp.where(take, etas[first], eta), jnp.where(take, vs[first], v), used, clamped + n_clamped
 
-    eta, v = jax.lax.fori_loop(0, iterations, body, (eta0, v0))
-    return v, eta
+    zero = jnp.zeros((), jnp.int32)
+    eta, v, used, clamped = jax.lax.fori_loop(0, iterations, body, (eta0, v0, zero, zero))
+    return v, eta, used, clamped
 
 
 def reweighting_kl(delta, mask, log_eta):

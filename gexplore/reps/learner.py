@@ -189,10 +189,33 @@ class REPSConfig:
     likelihood: ``"paper"`` (unweighted log det) or ``"weighted"`` (ordinary weighted ML).
     ml_rounds: mu/D alternation rounds (>= 1).
     reset_samples: draws of the initial state for E_{s0}[phi(s0)].
-    dual_maxiter: Newton steps of the dual; d_maxiter: L-BFGS iteration cap of the D fit.
-    eta_bounds: bounds of eta in units of the rewards' std.
-    dual_ridge: ridge on the dual's v in standardised, whitened units (module docstring).
-    log_d_bounds: bounds of log D (natural log).
+    Safeguards (each changes results; ``docs/REPRODUCTION.md`` lists them beside the
+    paper's Eq. 12-18, and the per-update health metrics count when they act):
+
+    dual_ridge: ridge |v'|^2 / 2 on the dual's v in standardised, whitened units (1e-3):
+      without it, replays whose feature differences nearly separate make the dual
+      unbounded and drive v to infinity.
+    standardise_rewards: solve the dual in units of the rewards' std (True), so that
+      eta_bounds and dual_ridge mean the same at every reward scale.
+    whiten_floor: the whitening covariance of the feature differences gets
+      ``whiten_floor`` x its largest diagonal entry added (1e-6), so that features that
+      never change still factorise.
+    eta_bounds: bounds of eta in units of the rewards' std ((1e-4, 1e4)): wide enough
+      that only an unattainable KL bound (eps > log n) or a vanishing drift reaches them.
+    dual_maxiter: fixed number of Newton steps of the dual (30): every cell of a grid
+      costs the same; ``health_dual_unconverged`` says when 30 were not enough.
+    dual_tol: gradient norm of the standardised dual below which it counts as
+      converged (1e-3; reported only, changes nothing).
+    mean_ridge: relative ridge of the GLS mean towards the current mean (1e-6):
+      negligible for a well-posed fit, it fixes directions the weighted data do not
+      determine.
+    noise_floor: the action-noise variance of C is at least noise_floor x float eps x
+      the mean of f^T D f (100): keeps C factorisable for every D, inactive at the
+      paper's settings.
+    log_d_bounds: bounds of log D (natural log, (-15, 15)): a D fit that runs to one is
+      counted in ``health_d_at_bound``.
+    d_maxiter, d_tol: L-BFGS iteration cap (50) and gradient tolerance (1e-4) of each D
+      fit; ``health_ml_unconverged`` counts fits that stopped above the tolerance.
     """
 
     epsilon: float = 0.5
@@ -213,7 +236,13 @@ class REPSConfig:
     d_maxiter: int = 50
     eta_bounds: tuple[float, float] = (1e-4, 1e4)
     dual_ridge: float = 1e-3
+    standardise_rewards: bool = True
+    whiten_floor: float = 1e-6
+    dual_tol: float = 1e-3
+    mean_ridge: float = 1e-6
+    noise_floor: float = 100.0
     log_d_bounds: tuple[float, float] = (-15.0, 15.0)
+    d_tol: float = 1e-4
 
     @property
     def policy_dim(self) -> int:
@@ -246,6 +275,16 @@ class REPSConfig:
             fail("sigma", "a finite number > 0", self.sigma)
         if self.sigma_scale is not None and not (self.sigma_scale > 0 and math.isfinite(self.sigma_scale)):
             fail("sigma_scale", "None or a finite number > 0", self.sigma_scale)
+        for name in ("dual_ridge", "whiten_floor", "mean_ridge", "noise_floor"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not (value >= 0 and math.isfinite(value)):
+                fail(name, "a finite number >= 0", value)
+        for name in ("dual_tol", "d_tol"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not (value > 0 and math.isfinite(value)):
+                fail(name, "a finite number > 0", value)
+        if not isinstance(self.standardise_rewards, bool):
+            fail("standardise_rewards", "true or false", self.standardise_rewards)
         lo, hi = self.eta_bounds
         if not (0 < lo < 1 < hi < math.inf):
             fail("eta_bounds", "(low, high) with 0 < low < 1 < high < inf", self.eta_bounds)
@@ -265,6 +304,9 @@ class REPSConfig:
             rounds=self.ml_rounds,
             log_d_bounds=self.log_d_bounds,
             maxiter=self.d_maxiter,
+            tol=self.d_tol,
+            mean_ridge=self.mean_ridge,
+            noise_floor=self.noise_floor,
         )
 
 
@@ -321,11 +363,45 @@ def reps_update(
     k = value_features.shape[-1]
     dual = solve_dual(
         rewards.reshape(-1), value_features.reshape(-1, k), next_value_features.reshape(-1, k),
-        epsilon, mask.reshape(-1), eta_bounds=cfg.eta_bounds, dual_ridge=cfg.dual_ridge, maxiter=cfg.dual_maxiter,
+        epsilon, mask.reshape(-1), eta_bounds=cfg.eta_bounds, dual_ridge=cfg.dual_ridge,
+        whiten_floor=cfg.whiten_floor, maxiter=cfg.dual_maxiter, standardise=cfg.standardise_rewards,
+        tol=cfg.dual_tol,
     )
     weights = dual.weights.reshape(shape)
     ml = weighted_ml(policy_features, actions, weights, mask, beta, mean, d_diag, cfg.ml_settings())
     return UpdateResult(dual=dual._replace(weights=weights), ml=ml)
+
+
+def health_metrics(dual: DualSolution, ml: MLFit) -> dict:
+    """Per-update solver health (scalars) from a dual and an ML fit.
+
+    ``health_*`` entries are event measures in [0, 1] that the sweep's summary counts
+    (gexplore.results): ``health_dual_fallback`` (non-finite dual, uniform weights
+    used), ``health_dual_unconverged`` (gradient norm above ``dual_tol`` after the
+    fixed Newton steps), ``health_eta_at_bound``, ``health_ml_fallback`` (non-finite fit,
+    previous policy kept), ``health_ml_unconverged`` (a D fit stopped above ``d_tol``),
+    ``health_d_at_bound`` (fraction of log D entries at a ``log_d_bounds`` edge) and
+    ``health_clamped_pivots`` (1 if any Cholesky pivot was clamped). The continuous
+    diagnostics ``dual_residual`` (the feature constraint, :class:`DualHealth`),
+    ``dual_grad_norm``, ``dual_iterations``, ``ml_iterations`` and ``clamped_pivots``
+    (their count) go beside them.
+    """
+    h = dual.health
+    clamped = h.clamped_pivots + ml.clamped_pivots
+    return {
+        "health_dual_fallback": h.fallback,
+        "health_dual_unconverged": 1.0 - h.converged,
+        "health_eta_at_bound": h.eta_at_bound,
+        "health_ml_fallback": 1.0 - ml.ok,
+        "health_ml_unconverged": 1.0 - ml.converged,
+        "health_d_at_bound": ml.d_at_bound,
+        "health_clamped_pivots": (clamped > 0).astype(clamped.dtype),
+        "dual_residual": h.residual,
+        "dual_grad_norm": h.grad_norm,
+        "dual_iterations": h.iterations,
+        "ml_iterations": ml.iterations,
+        "clamped_pivots": clamped,
+    }
 
 
 class REPSState(NamedTuple):
@@ -460,6 +536,7 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
             "ml_objective": upd.ml.objective,
             "ml_ok": upd.ml.ok,
             "initial_reward": state.initial_reward,
+            **health_metrics(upd.dual, upd.ml),
         }
         carry = state._replace(key=key, mean=upd.ml.mean, d=upd.ml.d, replay=replay_push(rp, new))
         return carry, metrics

@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 
 from gexplore.exploration import correlation_matrix
-from gexplore.linalg import cholesky, solve_lower, solve_spd
+from gexplore.linalg import cholesky, cholesky_clamped, solve_lower, solve_spd_clamped
 from gexplore.solvers import minimize
 
 D_FORMS = ("diag", "spherical")
@@ -42,12 +42,16 @@ METHODS = ("auto", "kalman", "dense")
 KALMAN_MAX_DIM = 8
 
 
-def _noise_floor_rel(dtype) -> float:
-    return 100.0 * float(jnp.finfo(dtype).eps)
+NOISE_FLOOR = 100.0   # default relative noise floor, in units of the float eps
 
 
-def action_noise(features, d_diag, sigma, mask) -> jax.Array:
-    """sigma_eff^2 = max(sigma^2, tau mean_valid f_j^T D f_j), tau = 100 float eps; ().
+def noise_floor_rel(dtype, noise_floor: float = NOISE_FLOOR) -> float:
+    """tau = ``noise_floor`` x float eps (1.2e-5 in float32 at the default 100)."""
+    return noise_floor * float(jnp.finfo(dtype).eps)
+
+
+def action_noise(features, d_diag, sigma, mask, noise_floor: float = NOISE_FLOOR) -> jax.Array:
+    """sigma_eff^2 = max(sigma^2, tau mean_valid f_j^T D f_j), tau = ``noise_floor`` float eps; ().
 
     The floor keeps C's Cholesky defined for every D; it is inactive at the paper's
     settings. ``features`` (H, d), ``d_diag`` (d,), ``sigma`` (), ``mask`` (H,).
@@ -55,11 +59,11 @@ def action_noise(features, d_diag, sigma, mask) -> jax.Array:
     valid = mask > 0
     diag = jnp.sum(features**2 * d_diag, axis=-1)
     count = jnp.maximum(jnp.sum(valid), 1)
-    floor = _noise_floor_rel(diag.dtype) * jnp.sum(jnp.where(valid, diag, 0.0)) / count
+    floor = noise_floor_rel(diag.dtype, noise_floor) * jnp.sum(jnp.where(valid, diag, 0.0)) / count
     return jnp.maximum(sigma**2, floor)
 
 
-def action_covariance(features, d_diag, sigma, corr, mask) -> jax.Array:
+def action_covariance(features, d_diag, sigma, corr, mask, noise_floor: float = NOISE_FLOOR) -> jax.Array:
     """C = (F D F^T) o E + sigma_eff^2 I on valid steps, identity on padded ones (Eq. 17).
 
     Args:
@@ -76,7 +80,7 @@ def action_covariance(features, d_diag, sigma, corr, mask) -> jax.Array:
     both = valid[:, None] & valid[None, :]
     fdf = (features * d_diag) @ features.T * corr
     eye = jnp.eye(features.shape[0], dtype=fdf.dtype)
-    return jnp.where(both, fdf + action_noise(features, d_diag, sigma, mask) * eye, eye)
+    return jnp.where(both, fdf + action_noise(features, d_diag, sigma, mask, noise_floor) * eye, eye)
 
 
 
@@ -134,19 +138,19 @@ def kalman_whiten(features, y, mask, d_diag, noise, beta):
     return (z[:, 0] if vector else z), log_pivots
 
 
-def dense_whiten(features, y, mask, d_diag, noise_sigma, corr):
+def dense_whiten(features, y, mask, d_diag, noise_sigma, corr, noise_floor: float = NOISE_FLOOR):
     """The same as :func:`kalman_whiten` by the Cholesky factor of the dense C (O(H^3)).
 
     ``noise_sigma`` is sigma (C adds :func:`action_noise`); ``corr`` (H, H) is E.
     """
-    chol = cholesky(action_covariance(features, d_diag, noise_sigma, corr, mask))
+    chol = cholesky(action_covariance(features, d_diag, noise_sigma, corr, mask, noise_floor))
     return solve_lower(chol, y), 2.0 * jnp.log(jnp.diagonal(chol))
 
 
-def _whiten(method, features, y, mask, d_diag, sigma, beta, corr):
+def _whiten(method, noise_floor, features, y, mask, d_diag, sigma, beta, corr):
     if method == "kalman":
-        return kalman_whiten(features, y, mask, d_diag, action_noise(features, d_diag, sigma, mask), beta)
-    return dense_whiten(features, y, mask, d_diag, sigma, corr)
+        return kalman_whiten(features, y, mask, d_diag, action_noise(features, d_diag, sigma, mask, noise_floor), beta)
+    return dense_whiten(features, y, mask, d_diag, sigma, corr, noise_floor)
 
 
 @jax.custom_vjp
@@ -191,7 +195,8 @@ def _sqrt_weights(weights, mask):
 
 
 def gls_mean(
-    features, actions, weights, mask, d_diag, sigma, beta, prior_mean, ridge: float = 1e-6, method: str = "auto"
+    features, actions, weights, mask, d_diag, sigma, beta, prior_mean, ridge: float = 1e-6, method: str = "auto",
+    noise_floor: float = NOISE_FLOOR, _with_clamped: bool = False,
 ) -> jax.Array:
     """mu* of Eq. 18 (with the inverse): generalised least squares in precision form.
 
@@ -204,6 +209,7 @@ def gls_mean(
       prior_mean: (d,) the current mean, the target of the tiny ridge.
       ridge: rho / (tr(M) / d).
       method: ``"kalman"``, ``"dense"`` or ``"auto"`` (Kalman for d <= 8); same result.
+      noise_floor: tau of :func:`action_noise` in float eps.
 
     Returns:
       (d,) mu* = (sum_i F_i^T W^{1/2} C_i^{-1} W^{1/2} F_i + rho I)^{-1}
@@ -214,7 +220,7 @@ def gls_mean(
     corr = correlation_matrix(beta, features.shape[1]).astype(features.dtype)
     sw = _sqrt_weights(weights, mask)
     y = jnp.concatenate([sw[..., None] * features, (sw * actions)[..., None]], axis=-1)
-    z, _ = jax.vmap(functools.partial(_whiten, method), in_axes=(0, 0, 0, None, None, None, None))(
+    z, _ = jax.vmap(functools.partial(_whiten, method, noise_floor), in_axes=(0, 0, 0, None, None, None, None))(
         features, y, mask, d_diag, sigma, beta, corr
     )
     wf, wa = z[..., :-1], z[..., -1]
@@ -223,12 +229,18 @@ def gls_mean(
     rho = ridge * jnp.trace(normal) / dim + jnp.finfo(normal.dtype).tiny
     # (M + rho I)^{-1} (c + rho mu_old) = mu_old + (M + rho I)^{-1} (c - M mu_old): solved
     # in the second form, so that features the data never touch keep mu_old exactly
-    step = solve_spd(normal + rho * jnp.eye(dim, dtype=normal.dtype), rhs - normal @ prior_mean)
-    return prior_mean + step
+    step, clamped = solve_spd_clamped(normal + rho * jnp.eye(dim, dtype=normal.dtype), rhs - normal @ prior_mean)
+    return (prior_mean + step, clamped) if _with_clamped else prior_mean + step
+
+
+def gls_mean_clamped(*args, **kwargs) -> tuple[jax.Array, jax.Array]:
+    """(:func:`gls_mean`, the number () of pivots clamped in its normal-matrix solve)."""
+    return gls_mean(*args, **kwargs, _with_clamped=True)
 
 
 def ml_objective(
-    d_diag, sigma, features, actions, weights, mask, mean, beta, likelihood: str = "paper", method: str = "auto"
+    d_diag, sigma, features, actions, weights, mask, mean, beta, likelihood: str = "paper", method: str = "auto",
+    noise_floor: float = NOISE_FLOOR,
 ) -> jax.Array:
     """Negative log-likelihood of the actions per valid step, up to constants in D.
 
@@ -236,7 +248,7 @@ def ml_objective(
       ``"paper"``: 1/(2N) sum_i [log det C_i + r_i^T W^{1/2} C_i^{-1} W^{1/2} r_i] (log det
       unweighted, notes §4); ``"weighted"``: log det C_i replaced by
       sum_j w_ij log [L_i]_jj^2 (ordinary weighted ML at beta = 1).
-      N = number of valid steps.
+      N = number of valid steps. ``noise_floor`` as in :func:`action_noise`.
 
     Returns:
       () the objective; minimise it over D.
@@ -248,14 +260,16 @@ def ml_objective(
     u = _sqrt_weights(weights, mask) * (actions - features @ mean)
     c = valid if likelihood == "paper" else valid * weights
     if method == "kalman":
-        noise = jax.vmap(action_noise, in_axes=(0, None, None, 0))(features, d_diag, sigma, mask)
+        noise = jax.vmap(action_noise, in_axes=(0, None, None, 0, None))(features, d_diag, sigma, mask, noise_floor)
         z, log_pivots = jax.vmap(kalman_whiten, in_axes=(0, 0, 0, None, 0, None))(
             features, u, mask, d_diag, noise, beta
         )
         logdet, quad = jnp.sum(c * log_pivots), jnp.sum(z**2)
     else:
         corr = correlation_matrix(beta, features.shape[1]).astype(features.dtype)
-        cov = jax.vmap(action_covariance, in_axes=(0, None, None, None, 0))(features, d_diag, sigma, corr, mask)
+        cov = jax.vmap(action_covariance, in_axes=(0, None, None, None, 0, None))(
+            features, d_diag, sigma, corr, mask, noise_floor
+        )
         logdet, quad = jax.vmap(gaussian_terms)(cov, u, c)
         logdet, quad = jnp.sum(logdet), jnp.sum(quad)
     count = jnp.maximum(jnp.sum(valid), 1.0)
@@ -263,7 +277,7 @@ def ml_objective(
 
 
 class MLSettings(NamedTuple):
-    """Static settings of the ML fit (see :class:`REPSConfig` for their meaning)."""
+    """Static settings of the ML fit (see :class:`gexplore.reps.REPSConfig` for their meaning)."""
 
     d_form: str = "diag"
     sigma: float = 1.0
@@ -275,6 +289,7 @@ class MLSettings(NamedTuple):
     tol: float = 1e-4
     mean_ridge: float = 1e-6
     method: str = "auto"
+    noise_floor: float = NOISE_FLOOR
 
 
 def noise_std(d_diag, settings: MLSettings) -> jax.Array:
@@ -288,11 +303,7 @@ def _expand_d(log_d, dim):
     return jnp.broadcast_to(jnp.exp(log_d), (dim,))
 
 
-def fit_covariance(features, actions, weights, mask, mean, beta, d_init, settings: MLSettings) -> jax.Array:
-    """D* = argmax of the likelihood over log D (diag: d numbers; spherical: one), mean fixed.
-
-    Shapes as :func:`gls_mean`; ``d_init`` (d,) is the start. Returns D* (d,).
-    """
+def _fit_covariance(features, actions, weights, mask, mean, beta, d_init, settings: MLSettings):
     dim = features.shape[-1]
     dtype = features.dtype
     if settings.d_form == "diag":
@@ -305,21 +316,57 @@ def fit_covariance(features, actions, weights, mask, mean, beta, d_init, setting
     def objective(log_d):
         d = _expand_d(log_d, dim)
         return ml_objective(
-            d, noise_std(d, settings), features, actions, weights, mask, mean, beta, settings.likelihood, settings.method
+            d, noise_std(d, settings), features, actions, weights, mask, mean, beta, settings.likelihood,
+            settings.method, settings.noise_floor,
         )
 
     out = minimize(objective, init, lo, hi, settings.maxiter, settings.tol)
-    return _expand_d(out.params, dim)
+    return _expand_d(out.params, dim), out
+
+
+def fit_covariance(features, actions, weights, mask, mean, beta, d_init, settings: MLSettings) -> jax.Array:
+    """D* = argmax of the likelihood over log D (diag: d numbers; spherical: one), mean fixed.
+
+    Shapes as :func:`gls_mean`; ``d_init`` (d,) is the start. Returns D* (d,).
+    """
+    return _fit_covariance(features, actions, weights, mask, mean, beta, d_init, settings)[0]
+
+
+def fraction_at_bounds(log_values: jax.Array, bounds: tuple[float, float], slack: float = 1e-3) -> jax.Array:
+    """Fraction () of the entries of ``log_values`` within ``slack`` of a bound's edge."""
+    lo, hi = bounds
+    at = (log_values <= lo + slack) | (log_values >= hi - slack)
+    return jnp.mean(at.astype(log_values.dtype))
 
 
 class MLFit(NamedTuple):
-    """mean (d,), d (d,) diagonal of D, sigma (), objective () at (mean, d), ok () 1 if finite."""
+    """One generalized weighted ML fit and its health.
+
+    mean (d,), d (d,) diagonal of D, sigma (), objective () at (mean, d), ok () 1 if
+    finite (else the previous policy was kept: ``fallback`` = 1 - ok). converged () 1
+    when every L-BFGS fit of D met its tolerance; iterations () their total;
+    d_at_bound () fraction of log D entries at a ``log_d_bounds`` edge; clamped_pivots
+    () pivots clamped in the GLS solves and in the final C factorisations.
+    """
 
     mean: jax.Array
     d: jax.Array
     sigma: jax.Array
     objective: jax.Array
     ok: jax.Array
+    converged: jax.Array | None = None
+    iterations: jax.Array | None = None
+    d_at_bound: jax.Array | None = None
+    clamped_pivots: jax.Array | None = None
+
+
+def covariance_clamped_pivots(features, mask, d_diag, sigma, beta, noise_floor: float = NOISE_FLOOR) -> jax.Array:
+    """Pivots () clamped when factorising each rollout's C (Eq. 17); features (M, H, d), mask (M, H)."""
+    corr = correlation_matrix(beta, features.shape[1]).astype(features.dtype)
+    cov = jax.vmap(action_covariance, in_axes=(0, None, None, None, 0, None))(
+        features, d_diag, sigma, corr, mask, noise_floor
+    )
+    return jnp.sum(jax.vmap(lambda c: cholesky_clamped(c)[1])(cov))
 
 
 def weighted_ml(features, actions, weights, mask, beta, mean, d_diag, settings: MLSettings) -> MLFit:
@@ -334,20 +381,36 @@ def weighted_ml(features, actions, weights, mask, beta, mean, d_diag, settings: 
       A non-finite result keeps (mean, d_diag).
     """
     s = settings
-    gls = lambda d, mu: gls_mean(features, actions, weights, mask, d, noise_std(d, s), beta, mu, s.mean_ridge, s.method)
-    mu = gls(d_diag, mean)
+    dtype = features.dtype
+
+    def gls(d, mu):
+        return gls_mean_clamped(
+            features, actions, weights, mask, d, noise_std(d, s), beta, mu, s.mean_ridge, s.method, s.noise_floor
+        )
+
+    mu, clamped = gls(d_diag, mean)
     d = d_diag
+    converged = jnp.ones((), bool)
+    iterations = jnp.zeros((), dtype)
     for _ in range(s.rounds):
-        d = fit_covariance(features, actions, weights, mask, mu, beta, d, s)
-        mu = gls(d, mu)
+        d, out = _fit_covariance(features, actions, weights, mask, mu, beta, d, s)
+        converged = converged & out.converged
+        iterations = iterations + out.iterations
+        mu, more = gls(d, mu)
+        clamped = clamped + more
     sigma = noise_std(d, s)
-    obj = ml_objective(d, sigma, features, actions, weights, mask, mu, beta, s.likelihood, s.method)
+    obj = ml_objective(d, sigma, features, actions, weights, mask, mu, beta, s.likelihood, s.method, s.noise_floor)
+    if _resolve_method(s.method, features.shape[-1]) == "dense":
+        clamped = clamped + covariance_clamped_pivots(features, mask, d, sigma, beta, s.noise_floor)
     ok = jnp.all(jnp.isfinite(mu)) & jnp.all(jnp.isfinite(d)) & jnp.isfinite(obj)
     return MLFit(
         mean=jnp.where(ok, mu, mean),
         d=jnp.where(ok, d, d_diag),
         sigma=jnp.where(ok, sigma, noise_std(d_diag, settings)),
         objective=obj,
-        ok=ok.astype(features.dtype),
+        ok=ok.astype(dtype),
+        converged=converged.astype(dtype),
+        iterations=iterations.astype(dtype),
+        d_at_bound=fraction_at_bounds(jnp.log(d), s.log_d_bounds),
+        clamped_pivots=clamped.astype(dtype),
     )
-
