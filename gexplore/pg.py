@@ -34,10 +34,27 @@ are within 2e-4 (relative) of float64 at beta = 1e-6 and within 1.5e-2 at 1e-9
 (``python benchmarks/tiny_beta.py``). For beta < ``beta_switch`` (default 1e-6) the
 ``"action"`` estimator uses the parameter-path scores instead, which at beta = 0 are
 exactly PEPG with the correct Sigma_theta^{-1} (the paper's Lambda^{-1}(theta_0 - mu)
-is the same only for unit covariance). The threshold is a config field;
-per iteration, ``metrics["used_parameter_scores"]`` says which form was used and
-``metrics["nonfinite_grad"]`` flags a non-finite gradient, in which case mu is left
-unchanged for that iteration rather than poisoned with NaN.
+is the same only for unit covariance). The threshold is a config field; per
+iteration, ``metrics["used_parameter_scores"]`` says which form was used (a designed,
+configured choice that is the same in every iteration of a grid cell, so it is an
+ordinary metric and not a health measure).
+
+Health (the ``health_*`` metrics, values in [0, 1] per update, summarised per condition
+in ``summary.json``; see :func:`gexplore.results.health_summary`). Two fallbacks can
+change an update, and each is counted in every iteration:
+
+* ``health_nonfinite_grad``: 1.0 when the gradient had a NaN or inf entry, else 0.0.
+  Such a step is skipped (mu is left unchanged rather than poisoned with NaN), and
+  ``grad_norm`` of that iteration is the norm of the gradient's finite entries only
+  (0 when no entry is finite), so ``grad_norm`` is never NaN and the flag, not a
+  zero norm, says the step was skipped.
+* ``health_innovation_floor``: the fraction of the iteration's (episode, step)
+  Kalman innovations whose variance s_t^T P_t s_t fell below the smallest normal
+  float and was raised to it (:func:`kalman_filter`). That happens when the action
+  covariance is singular in floating point, e.g. beta below about 1e-6 with
+  ``beta_switch = 0``, and the scores of those steps are then meaningless. It is 0
+  whenever the parameter-path scores are used (the Kalman form is not), and for the
+  schemes that do not use the Kalman form.
 
 Baselines (Sec. 3.1-3.2; ``pg.conditions``). Every exploration scheme of
 :mod:`gexplore.exploration` makes an episode's actions Gaussian given its states,
@@ -290,8 +307,9 @@ class _KalmanCarry(NamedTuple):
 
 
 def kalman_filter(
-    features: jax.Array, actions: jax.Array, mean: jax.Array, cov: jax.Array, beta: jax.Array
-) -> tuple[jax.Array, jax.Array]:
+    features: jax.Array, actions: jax.Array, mean: jax.Array, cov: jax.Array, beta: jax.Array,
+    *, with_floor: bool = False,
+) -> tuple[jax.Array, ...]:
     """Kalman filter over the chain, returning (g (T, d), log-density increments (T,)).
 
     State-space form: theta_{t+1} = (1-beta) theta_t + beta mu + w_t,
@@ -300,6 +318,10 @@ def kalman_filter(
     log p(a_0..a_t) = sum_{j<=t} log N(e_j; 0, S_j); since S_t does not depend on mu,
     g_t = e_t / S_t * s_t^T (d m_t / d mu). The covariance update uses the Joseph form,
     which keeps P symmetric positive semi-definite in floating point.
+
+    S_t is floored at the smallest normal float of the dtype (it reaches 0 or below
+    only when the action covariance is singular in floating point). With
+    ``with_floor=True`` a third output, (T,) bool, says at which steps the floor acted.
     """
     beta = jnp.asarray(beta, features.dtype)
     d = mean.shape[0]
@@ -311,7 +333,8 @@ def kalman_filter(
     def body(c: _KalmanCarry, inputs):
         s, a = inputs
         Ps = c.P @ s
-        S = jnp.maximum(s @ Ps, tiny)
+        S_raw = s @ Ps
+        S = jnp.maximum(S_raw, tiny)
         e = a - s @ c.m
         sM = s @ c.M
         g = (e / S) * sM
@@ -327,11 +350,11 @@ def kalman_filter(
             P=keep**2 * P_post + fresh * cov,
             M=keep * M_post + beta * eye,
         )
-        return nxt, (g, logp)
+        return nxt, (g, logp, S_raw < tiny)
 
     init = _KalmanCarry(m=mean, P=cov, M=eye)
-    _, (g, logp) = jax.lax.scan(body, init, (features, actions))
-    return g, logp
+    _, (g, logp, floored) = jax.lax.scan(body, init, (features, actions))
+    return (g, logp, floored) if with_floor else (g, logp)
 
 
 def prefix_scores_kalman(features, actions, mean, cov, beta) -> jax.Array:
@@ -461,11 +484,30 @@ def scheme_scores(
     that run concurrently can wait on each other's thread-pool work forever (seen
     with jax 0.10.2 on 2 cores), and a switch over schemes has such branches.
     """
+    return scheme_scores_and_floor(scheme, episodes, mean, cov, params, estimator, beta_switch,
+                                   precision=precision, whitener=whitener)[0]
+
+
+def scheme_scores_and_floor(
+    scheme: str, episodes: Episode, mean: jax.Array, cov: jax.Array, params,
+    estimator: str = "action", beta_switch: float = 1e-6, *,
+    precision: jax.Array | None = None, whitener: jax.Array | None = None,
+) -> tuple[jax.Array, jax.Array]:
+    """(:func:`scheme_scores` (E, T, d), the fraction () of (episode, step) Kalman
+    innovations whose variance was floored: the chain's action form only, 0 for
+    every other form)."""
+    if scheme == "chain":
+        scores, floor = jax.vmap(lambda ep: episode_scores_and_floor(ep, mean, cov, params, estimator,
+                                                                     beta_switch, precision=precision))(episodes)
+        return scores, jnp.mean(floor)
+    scores = _other_scheme_scores(scheme, episodes, mean, cov, params, estimator, precision, whitener)
+    return scores, jnp.zeros((), scores.dtype)
+
+
+def _other_scheme_scores(scheme, episodes, mean, cov, params, estimator, precision, whitener):
+    """:func:`scheme_scores` of every scheme but the chain."""
     per_episode = lambda fn: jax.vmap(fn)(episodes)
     dtype = episodes.features.dtype
-    if scheme == "chain":
-        return per_episode(lambda ep: episode_scores(ep, mean, cov, params, estimator, beta_switch,
-                                                     precision=precision))
     if scheme == "piecewise":
         block = per_episode(lambda ep: prefix_scores_piecewise(ep.thetas, mean, cov, params.n, precision))
         if estimator == "parameter":
@@ -512,11 +554,24 @@ def episode_scores(
 ) -> jax.Array:
     """Prefix-score increments (T, d) of one episode under the chosen estimator
     (``precision``: optional Sigma_theta^{-1}, see :func:`prefix_scores_parameter`)."""
+    return episode_scores_and_floor(episode, mean, cov, beta, estimator, beta_switch, precision)[0]
+
+
+def episode_scores_and_floor(
+    episode: Episode, mean: jax.Array, cov: jax.Array, beta: jax.Array, estimator: str, beta_switch: float,
+    precision: jax.Array | None = None,
+) -> tuple[jax.Array, jax.Array]:
+    """(:func:`episode_scores` (T, d), the fraction () of the episode's steps at which
+    the Kalman innovation variance was floored): 0 when the parameter-path scores are
+    used, as the Kalman form is then not."""
     param = prefix_scores_parameter(episode.thetas, mean, cov, beta, precision)
+    zero = jnp.zeros((), param.dtype)
     if estimator == "parameter":
-        return param
-    action = prefix_scores_kalman(episode.features, episode.actions, mean, cov, beta)
-    return jnp.where(beta < beta_switch, param, action)
+        return param, zero
+    action, _, floored = kalman_filter(episode.features, episode.actions, mean, cov, beta, with_floor=True)
+    use_param = beta < beta_switch
+    return (jnp.where(use_param, param, action),
+            jnp.where(use_param, zero, jnp.mean(floored.astype(param.dtype))))
 
 
 def gradient(
@@ -529,8 +584,18 @@ def gradient(
     episodes of r_t. Returns (d,): mean over episodes of sum_j g_j R_j. ``precision``
     (d, d), if given, is Sigma_theta^{-1} (saves a solve per episode).
     """
-    scores = jax.vmap(lambda ep: episode_scores(ep, mean, cov, beta, estimator, beta_switch, precision))(episodes)
-    return gradient_from_scores(scores, episodes.rewards)
+    return gradient_and_floor(episodes, mean, cov, beta, estimator, beta_switch, precision)[0]
+
+
+def gradient_and_floor(
+    episodes: Episode, mean: jax.Array, cov: jax.Array, beta: jax.Array,
+    estimator: str = "action", beta_switch: float = 1e-6, precision: jax.Array | None = None,
+) -> tuple[jax.Array, jax.Array]:
+    """(:func:`gradient` (d,), the fraction () of the batch's (episode, step) Kalman
+    innovations whose variance was floored; the ``health_innovation_floor`` metric)."""
+    scores, floor = jax.vmap(
+        lambda ep: episode_scores_and_floor(ep, mean, cov, beta, estimator, beta_switch, precision))(episodes)
+    return gradient_from_scores(scores, episodes.rewards), jnp.mean(floor)
 
 
 def gradient_from_scores(scores: jax.Array, rewards: jax.Array) -> jax.Array:
@@ -617,7 +682,9 @@ class ConditionSet(NamedTuple):
     :class:`~gexplore.exploration.SwitchParams` of condition index c (a traced int32),
     selected from constant per-condition tables. scores(episodes, mean, c): (E, T, d)
     prefix scores of condition c's scheme (:func:`scheme_scores`) with the covariance
-    Sigma_theta given to :func:`condition_set`. used_parameter(c): () bool, as
+    Sigma_theta given to :func:`condition_set`; scores_and_floor(episodes, mean, c):
+    those scores and the floored-innovation fraction of
+    :func:`scheme_scores_and_floor`. used_parameter(c): () bool, as
     :func:`uses_parameter_scores`. The constant linear algebra (Sigma_theta^{-1}, the
     colored noise's whitening factors) is done on the host when the set is built.
     """
@@ -628,6 +695,7 @@ class ConditionSet(NamedTuple):
     params: Callable
     scores: Callable
     used_parameter: Callable
+    scores_and_floor: Callable
 
 
 def condition_set(cfg, cov: jax.Array, dtype=jnp.float32) -> ConditionSet:
@@ -655,15 +723,18 @@ def condition_set(cfg, cov: jax.Array, dtype=jnp.float32) -> ConditionSet:
     def params(c) -> ex.SwitchParams:
         return ex.SwitchParams(index=index[c], params=tuple(jax.tree.map(lambda a: a[c], t) for t in tables))
 
-    def scores(episodes, mean, c):
+    def scores_and_floor(episodes, mean, c):
         sp = params(c)
         whitener = None if whiteners is None else whiteners[c]
         branches = [
-            (lambda i: lambda: scheme_scores(kinds[i], episodes, mean, cov, sp.params[i], pg.estimator,
-                                             pg.beta_switch, precision=precision, whitener=whitener))(i)
+            (lambda i: lambda: scheme_scores_and_floor(kinds[i], episodes, mean, cov, sp.params[i], pg.estimator,
+                                                       pg.beta_switch, precision=precision, whitener=whitener))(i)
             for i in range(len(kinds))
         ]
         return jax.lax.switch(sp.index, branches)
+
+    def scores(episodes, mean, c):
+        return scores_and_floor(episodes, mean, c)[0]
 
     def used_parameter(c):
         sp = params(c)
@@ -672,23 +743,42 @@ def condition_set(cfg, cov: jax.Array, dtype=jnp.float32) -> ConditionSet:
 
     union = ex.switch_scheme(tuple(scheme_sampler(k, cfg.horizon) for k in kinds))
     return ConditionSet(labels=tuple(c.name() for c in conditions), kinds=kinds, scheme=union, params=params,
-                        scores=scores, used_parameter=used_parameter)
+                        scores=scores, used_parameter=used_parameter, scores_and_floor=scores_and_floor)
 
 
-def _update(state: "PGState", key, episodes: Episode, grad, used_parameter, hyper, dtype):
-    """One optax step from ``grad`` and the iteration's metrics (shared by both grids)."""
-    finite = jnp.all(jnp.isfinite(grad))
-    safe_grad = jnp.where(finite, grad, 0.0)
-    updates, opt_state = _optimizer(hyper["alpha"]).update(-safe_grad, state.opt_state, state.mean)
+def init_state(key: jax.Array, mean: jax.Array, alpha) -> PGState:
+    """The carry of a trial that starts at ``mean`` (d,) with step size ``alpha``."""
+    return PGState(mean=mean, opt_state=_optimizer(jnp.asarray(alpha, mean.dtype)).init(mean), key=key)
+
+
+def update(state: PGState, key: jax.Array, episodes: Episode, grad: jax.Array, alpha, *,
+           used_parameter=False, innovation_floor=0.0) -> tuple[PGState, dict]:
+    """One gradient-ascent step mu <- mu + alpha ``grad`` and the iteration's metrics.
+
+    ``episodes`` (leading (E,) axis) are the iteration's episodes, ``grad`` (d,) their
+    gradient (:func:`gradient_and_floor`), ``key`` the carry's next PRNG key;
+    ``used_parameter`` and ``innovation_floor`` are passed through to the metrics.
+    A ``grad`` with any NaN or inf entry is not applied: mu stays as it is, the
+    iteration's ``health_nonfinite_grad`` is 1.0 and its ``grad_norm`` is the norm of
+    the finite entries. Metrics (each a scalar): ``reward``, ``return``,
+    ``grad_norm``, ``rms_action_diff``, ``used_parameter_scores``,
+    ``health_nonfinite_grad``, ``health_innovation_floor`` (module docstring).
+    """
+    dtype = state.mean.dtype
+    finite_entries = jnp.isfinite(grad)
+    finite = jnp.all(finite_entries)
+    step = jnp.where(finite, grad, 0.0)
+    updates, opt_state = _optimizer(alpha).update(-step, state.opt_state, state.mean)
     mean = optax.apply_updates(state.mean, updates)
     diffs = jnp.diff(episodes.actions, axis=-1)
     metrics = {
         "reward": jnp.mean(episodes.rewards),
         "return": jnp.mean(jnp.sum(episodes.rewards, axis=-1)),
-        "grad_norm": jnp.linalg.norm(safe_grad),
+        "grad_norm": jnp.linalg.norm(jnp.where(finite_entries, grad, 0.0)),
         "rms_action_diff": jnp.sqrt(jnp.mean(diffs**2)),
         "used_parameter_scores": jnp.asarray(used_parameter, dtype),
-        "nonfinite_grad": 1.0 - finite.astype(dtype),
+        "health_nonfinite_grad": 1.0 - finite.astype(dtype),
+        "health_innovation_floor": jnp.asarray(innovation_floor, dtype),
     }
     return PGState(mean=mean, opt_state=opt_state, key=key), metrics
 
@@ -722,7 +812,10 @@ def make_experiment(cfg) -> Experiment:
     estimates the gradient and takes one optax step. Metrics per iteration:
     ``reward`` (average reward per step of the iteration's episodes), ``return``
     (average episode return), ``grad_norm``, ``rms_action_diff`` (root-mean-square of
-    a_{t+1} - a_t), ``used_parameter_scores`` and ``nonfinite_grad`` (0/1 flags).
+    a_{t+1} - a_t), ``used_parameter_scores`` (0/1), and the health measures
+    ``health_nonfinite_grad`` (0/1: the step was skipped) and
+    ``health_innovation_floor`` (fraction of floored Kalman innovations); see
+    :func:`update` and the module docstring.
     """
     from gexplore.config import make_env
 
@@ -733,9 +826,7 @@ def make_experiment(cfg) -> Experiment:
     cov, scale_tril, precision = _parameter_covariance(pg, d, dtype)
 
     def init(key, hyper):
-        mean = jnp.full((d,), pg.mean_init, dtype)
-        opt_state = _optimizer(jnp.asarray(hyper["alpha"], dtype)).init(mean)
-        return PGState(mean=mean, opt_state=opt_state, key=key)
+        return init_state(key, jnp.full((d,), pg.mean_init, dtype), hyper["alpha"])
 
     if pg.conditions:
         return _condition_experiment(cfg, env, init, cov, dtype)
@@ -746,9 +837,9 @@ def make_experiment(cfg) -> Experiment:
         keys = jax.random.split(sample_key, cfg.episodes)
         episodes = jax.vmap(lambda k: rollout(env, k, beta, state.mean, cov, cfg.horizon,
                                               scale_tril=scale_tril))(keys)
-        grad = gradient(episodes, state.mean, cov, beta, pg.estimator, pg.beta_switch, precision)
+        grad, floor = gradient_and_floor(episodes, state.mean, cov, beta, pg.estimator, pg.beta_switch, precision)
         used = (pg.estimator == "parameter") | (beta < pg.beta_switch)
-        return _update(state, key, episodes, grad, used, hyper, dtype)
+        return update(state, key, episodes, grad, hyper["alpha"], used_parameter=used, innovation_floor=floor)
 
     return Experiment(axes=("beta", "alpha"), init=init, iteration=iteration, num_iterations=cfg.iterations)
 
@@ -766,8 +857,10 @@ def _condition_experiment(cfg, env, init, cov, dtype) -> Experiment:
         episodes = jax.vmap(
             lambda k: rollout(env, k, params, state.mean, cov, cfg.horizon, scheme=conds.scheme,
                               scale_tril=scale_tril))(keys)
-        grad = gradient_from_scores(conds.scores(episodes, state.mean, c), episodes.rewards)
-        return _update(state, key, episodes, grad, conds.used_parameter(c), hyper, dtype)
+        scores, floor = conds.scores_and_floor(episodes, state.mean, c)
+        grad = gradient_from_scores(scores, episodes.rewards)
+        return update(state, key, episodes, grad, hyper["alpha"], used_parameter=conds.used_parameter(c),
+                      innovation_floor=floor)
 
     def condition_fields(index: dict) -> dict:
         cond = pg.conditions[index["condition"]]

@@ -186,3 +186,116 @@ def best_alpha_curves(reward: LabelledArray, dim: str = "beta") -> dict:
             alpha, curve = None, per_beta
         out[_coord(beta)] = (alpha, curve.mean("trial").values, curve.se("trial").values)
     return out
+
+
+# ------------------------------------------------------------------------- health
+
+HEALTH_PREFIX = "health_"
+# continuous solver diagnostics summarised by their max and mean where a learner emits them
+HEALTH_DIAGNOSTICS = ("dual_residual", "dual_grad_norm")
+
+
+def _per_update(arr: LabelledArray, axis: str | None) -> tuple[list, list[np.ndarray]]:
+    """(condition coordinates, per condition the flat values of its updates).
+
+    An update is one (other grid axes..., trial, iteration) cell; axes after the
+    iteration (a metric with more than one value per update) are reduced by their
+    max, in which NaN wins, so that each update has one value.
+    """
+    values = np.asarray(arr.values, float)
+    extra = tuple(range(arr.dims.index("iteration") + 1, values.ndim))
+    if extra:
+        values = np.max(values, axis=extra)
+    if axis is None or axis not in arr.dims:
+        return [None], [values.ravel()]
+    a = arr.dims.index(axis)
+    coords = arr.coords.get(axis, np.arange(values.shape[a]))
+    return [_coord(c) for c in coords], [np.take(values, i, axis=a).ravel() for i in range(values.shape[a])]
+
+
+def health_summary(results: Results, axis: str | None) -> dict:
+    """The ``health`` block of ``summary.json``: solver health per condition.
+
+    ``axis`` is the condition axis (the leading grid axis, e.g. ``"beta"`` or
+    ``"condition"``); each entry pools every other grid axis (e.g. all step sizes
+    alpha of a beta), the trials and the iterations. ``None`` (or an axis the
+    metrics lack) gives one entry for the whole grid. Returns::
+
+        {"axis": axis,
+         "metrics": [names of the health_* metrics found],
+         "conditions": [{<axis>: value, "updates": int,
+                         "metrics": {name: {"updates", "events", "fraction", "mean", "nonfinite"}},
+                         "diagnostics": {name: {"max", "mean", "nonfinite"}},
+                         "nonfinite_reward": int}, ...]}
+
+    For every metric named ``health_*`` (an event measure in [0, 1] per update):
+    ``updates`` = number of updates, ``events`` = updates whose value is > 0 or not
+    finite (NaN counts as an event, it is never dropped), ``fraction`` = events /
+    updates, ``mean`` = mean of the finite values (None if there are none),
+    ``nonfinite`` = updates whose value is NaN or inf. For each of
+    ``HEALTH_DIAGNOSTICS`` present: ``max`` and ``mean`` of the finite values and the
+    ``nonfinite`` count. ``updates`` of a condition: its number of updates (those of
+    ``reward``); ``nonfinite_reward``: how many of them have a NaN or inf ``reward``
+    (present when the results hold ``reward``).
+    """
+    names = sorted(n for n, a in results.arrays.items() if n.startswith(HEALTH_PREFIX) and "iteration" in a.dims)
+    diagnostics = [n for n in HEALTH_DIAGNOSTICS if n in results.arrays and "iteration" in results[n].dims]
+    reference = next((results[n] for n in ["reward", *names, *diagnostics] if n in results.arrays), None)
+    if reference is None or axis not in reference.dims:
+        axis = None
+    coords, per = _per_update(reference, axis) if reference is not None else ([], [])
+    conditions = [{**({axis: c} if axis is not None else {}), "updates": int(v.size), "metrics": {},
+                   "diagnostics": {}} for c, v in zip(coords, per)]
+
+    def finite_stat(fn, v):
+        v = v[np.isfinite(v)]
+        return float(fn(v)) if v.size else None
+
+    for name in names:
+        for cond, v in zip(conditions, _per_update(results[name], axis)[1]):
+            bad = ~np.isfinite(v)
+            events = int(np.count_nonzero(bad | (np.where(bad, 0.0, v) > 0)))
+            cond["metrics"][name] = {"updates": int(v.size), "events": events,
+                                     "fraction": events / v.size if v.size else 0.0,
+                                     "mean": finite_stat(np.mean, v), "nonfinite": int(np.count_nonzero(bad))}
+    for name in diagnostics:
+        for cond, v in zip(conditions, _per_update(results[name], axis)[1]):
+            cond["diagnostics"][name] = {"max": finite_stat(np.max, v), "mean": finite_stat(np.mean, v),
+                                         "nonfinite": int(np.count_nonzero(~np.isfinite(v)))}
+    if "reward" in results.arrays:
+        for cond, v in zip(conditions, _per_update(results["reward"], axis)[1]):
+            cond["nonfinite_reward"] = int(np.count_nonzero(~np.isfinite(v)))
+    return {"axis": axis, "metrics": names, "conditions": conditions}
+
+
+def _percent(events: int, total: int) -> str:
+    pct = 100.0 * events / total if total else 0.0
+    return f"{pct:.0f}%" if pct >= 1 or pct == 0 else f"{pct:.2g}%"
+
+
+def _condition_tag(axis, value) -> str:
+    if axis is None:
+        return "all conditions"
+    return f"{axis}={value:g}" if isinstance(value, float) else f"{axis}={value}"
+
+
+def health_warnings(health: dict) -> list[str]:
+    """One line per condition of a :func:`health_summary` that has any event (a
+    ``health_*`` metric > 0 or not finite in some update, or a non-finite reward), e.g.
+    ``warning: beta=0: health_d_at_bound in 45 of 300 updates (15%)``; [] when clean."""
+    lines = []
+    axis = health.get("axis")
+    for cond in health.get("conditions", []):
+        parts = []
+        for name, m in cond.get("metrics", {}).items():
+            if m["events"]:
+                nan = f", {m['nonfinite']} not finite" if m["nonfinite"] else ""
+                parts.append(f"{name} in {m['events']} of {m['updates']} updates "
+                             f"({_percent(m['events'], m['updates'])}{nan})")
+        bad_reward = cond.get("nonfinite_reward", 0)
+        if bad_reward:
+            total = cond.get("updates", 0)
+            parts.append(f"reward not finite in {bad_reward} of {total} updates ({_percent(bad_reward, total)})")
+        if parts:
+            lines.append(f"warning: {_condition_tag(axis, cond.get(axis))}: " + ", ".join(parts))
+    return lines

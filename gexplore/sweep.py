@@ -6,7 +6,11 @@ writes to the output folder:
 
 * ``results.npz``: labelled arrays (dims beta, alpha, trial, iteration for learning
   metrics; see :mod:`gexplore.results`), loaded with :func:`load_results`;
-* ``summary.json``: timings, env steps and per-condition statistics;
+* ``summary.json``: timings, env steps, per-condition statistics and the ``health``
+  block (:func:`gexplore.results.health_summary`: per value of the leading grid axis,
+  pooled over the other axes, trials and iterations, how many updates had an event in
+  each ``health_*`` metric, plus non-finite rewards); after a run the CLI prints one
+  ``warning: ...`` line per condition with any event to stderr, nothing when clean;
 * ``config.toml`` / ``config.json``: the resolved config; ``provenance.json``;
 * the figures the config names (``fig1a.png``, ``fig2a.png``, ``fig2b.png``).
 
@@ -44,7 +48,7 @@ import numpy as np
 
 from gexplore.config import Config, ConfigError, learner_module, load_config
 from gexplore.experiment import Experiment
-from gexplore.results import LabelledArray, Results, summarize_conditions
+from gexplore.results import LabelledArray, Results, health_summary, health_warnings, summarize_conditions
 
 PACKAGES = ("gexplore", "jax", "jaxlib", "optax", "chex", "jaxopt", "brax", "mujoco", "mujoco-mjx", "numpy")
 
@@ -458,6 +462,7 @@ def make_summary(cfg, results, grid, experiment, wall_s, compile_s, run_s, analy
         "device": results.provenance["device"],
         "conditions": summarize_conditions(results["reward"], experiment.condition_fields),
         "nonfinite": nonfinite_report(results),
+        "health": health_summary(results, experiment.axes[0] if experiment.axes else None),
     }
     extra = getattr(learner_module(cfg.learner), "summary_fields", None)
     if extra:
@@ -579,6 +584,16 @@ def print_table(summary: dict, file=sys.stdout) -> None:
               f"see 'nonfinite' in summary.json", file=file)
 
 
+def print_health_warnings(summary: dict, file=None) -> list[str]:
+    """Prints :func:`gexplore.results.health_warnings` of the summary's ``health``
+    block, one line per condition with an event, to ``file`` (default stderr);
+    prints nothing when every update was clean. Returns the lines."""
+    lines = health_warnings(summary.get("health", {}))
+    for line in lines:
+        print(line, file=sys.stderr if file is None else file, flush=True)
+    return lines
+
+
 MANIFEST = "manifest.json"
 
 
@@ -668,6 +683,7 @@ def main(argv=None) -> int:
     if writer:
         write_outputs(cfg, results, summary, out)
         print_table(summary)
+        print_health_warnings(summary)
         print(f"wrote {out}")
     return 0
 

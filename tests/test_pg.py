@@ -156,3 +156,55 @@ def test_estimator_is_unbiased_for_the_true_gradient_on_a_short_horizon(beta, es
     se = np.sqrt(score.var(0, ddof=1) / len(score) + path.var(0, ddof=1) / len(path))
     # the per-batch baseline costs a bias of order 1/PER_BATCH, far below 1 SE here
     assert np.all(np.abs(diff) < 4 * se), (diff, se)
+
+
+# ------------------------------------------------------------------ health
+
+
+def _batch(beta=0.5, n=6, T=20, seed=3):
+    keys = jax.random.split(jax.random.PRNGKey(seed), n)
+    return jax.vmap(lambda k: rollout(PointMass(), k, jnp.float32(beta), MEAN, COV, T))(keys)
+
+
+def test_a_nan_reward_skips_the_step_and_flags_it_with_a_finite_grad_norm():
+    eps = _batch()
+    eps = eps._replace(rewards=eps.rewards.at[2, 5].set(jnp.nan))
+    grad = pg.gradient(eps, MEAN, COV, jnp.float32(0.5))
+    assert not np.all(np.isfinite(grad))
+    state = pg.init_state(jax.random.PRNGKey(0), MEAN, 0.1)
+    new, metrics = pg.update(state, jax.random.PRNGKey(1), eps, grad, 0.1)
+    assert float(metrics["health_nonfinite_grad"]) == 1.0
+    np.testing.assert_array_equal(new.mean, MEAN)
+    assert np.isfinite(metrics["grad_norm"])
+
+
+def test_the_grad_norm_of_a_skipped_step_is_the_norm_of_its_finite_entries():
+    state = pg.init_state(jax.random.PRNGKey(0), MEAN, 0.1)
+    _, metrics = pg.update(state, jax.random.PRNGKey(1), _batch(), jnp.array([jnp.inf, -3.0]), 0.1)
+    assert float(metrics["health_nonfinite_grad"]) == 1.0
+    assert float(metrics["grad_norm"]) == pytest.approx(3.0)
+
+
+def test_a_finite_gradient_is_applied_and_not_flagged():
+    eps = _batch()
+    grad = pg.gradient(eps, MEAN, COV, jnp.float32(0.5))
+    state = pg.init_state(jax.random.PRNGKey(0), MEAN, 0.1)
+    new, metrics = pg.update(state, jax.random.PRNGKey(1), eps, grad, 0.1)
+    assert float(metrics["health_nonfinite_grad"]) == 0.0
+    np.testing.assert_allclose(new.mean, MEAN + 0.1 * grad, rtol=1e-6)
+    assert float(metrics["grad_norm"]) == pytest.approx(float(jnp.linalg.norm(grad)), rel=1e-6)
+
+
+def test_floored_kalman_innovations_are_counted_when_the_action_form_runs_at_beta_zero():
+    _, floor = pg.gradient_and_floor(_batch(beta=0.0, T=50), MEAN, COV, jnp.float32(0.0), "action", 0.0)
+    assert 0.0 < float(floor) <= 1.0
+
+
+def test_no_kalman_innovation_is_floored_for_a_well_conditioned_chain():
+    _, floor = pg.gradient_and_floor(_batch(beta=0.5, T=50), MEAN, COV, jnp.float32(0.5), "action", 1e-6)
+    assert float(floor) == 0.0
+
+
+def test_below_beta_switch_the_unused_kalman_form_counts_no_floored_innovation():
+    _, floor = pg.gradient_and_floor(_batch(beta=0.0, T=50), MEAN, COV, jnp.float32(0.0), "action", 1e-6)
+    assert float(floor) == 0.0
