@@ -115,7 +115,7 @@ def test_block_gls_equals_reps_gls_mean_on_the_full_features(beta):
     f, a, w, mask, prior, full = _small_problem()
     G, M, H, K = f.shape
     lam, sigma = 0.7, 0.035
-    ours = hand.block_gls_mean(f, a, w, mask, lam, sigma, beta, prior, ridge=1e-3)
+    ours, _ = hand.block_gls_mean(f, a, w, mask, lam, sigma, beta, prior, ridge=1e-3)
     ref = reps.gls_mean(full, a.reshape(G * M, H), w.reshape(G * M, H), mask.reshape(G * M, H),
                         jnp.full((G * K,), lam), sigma, beta, prior.reshape(-1), ridge=1e-3, method="dense")
     np.testing.assert_allclose(ours.reshape(-1), ref, rtol=2e-4, atol=2e-5)
@@ -150,6 +150,29 @@ def test_block_dual_reaches_the_kl_bound_and_matches_reps_solve_dual():
     g_ref = reps.dual_objective(ref.eta, ref.v, r.reshape(-1), jnp.zeros_like(full), full, 0.5, mask.reshape(-1))
     assert float(g_ours) <= float(g_ref) + 1e-3 * abs(float(g_ref))
     np.testing.assert_allclose(ours.weights.reshape(-1), ref.weights, rtol=0.05, atol=0.02)
+
+
+def test_block_dual_with_resets_matches_reps_solve_dual_on_the_full_features():
+    # a reset sample's full feature difference is E[phi(s0, g0)] - phi(s_i): the start
+    # distribution's blocks in every block, minus its own features in its own block
+    G, N, K = 3, 40, 4
+    k = jax.random.split(jax.random.PRNGKey(6), 4)
+    phi = jax.random.normal(k[0], (G, N, K))
+    nxt = jax.random.normal(k[1], (G, N, K))
+    reset = (jnp.arange(N) % 8 == 7).astype(jnp.float32)[None].repeat(G, 0)
+    start = jax.random.normal(k[2], (G, K)) / G
+    r = 3.0 * jax.random.normal(k[3], (G, N)) + phi[..., 0]
+    mask = jnp.ones((G, N))
+    block_dphi = nxt * (1.0 - reset)[..., None] - phi
+    ours = hand.solve_block_dual(r, block_dphi, 0.5, mask, maxiter=300, reset=reset, start_features=start)
+    onehot = lambda y: jax.vmap(lambda yg, g: feats.one_hot_product(yg, jnp.full((N,), g), G))(y, jnp.arange(G))
+    full_phi = onehot(phi).reshape(-1, G * K)
+    full_next = onehot(nxt * (1.0 - reset)[..., None]).reshape(-1, G * K) + reset.reshape(-1, 1) * start.reshape(1, -1)
+    ref = reps.solve_dual(r.reshape(-1), full_phi, full_next, 0.5, mask.reshape(-1), maxiter=50)
+    np.testing.assert_allclose(ours.kl, 0.5, atol=1e-3)
+    np.testing.assert_allclose(ours.weights.reshape(-1), ref.weights, rtol=0.05, atol=0.02)
+    assert float(ours.health.converged) == 1.0
+    assert float(ours.health.residual) < 0.2
 
 
 def test_unstable_rollout_is_masked_and_planted_nan_does_not_reach_the_update():

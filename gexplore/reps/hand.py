@@ -78,13 +78,15 @@ import jax.numpy as jnp
 from gexplore import features as feats
 from gexplore.experiment import Experiment
 from gexplore.exploration import correlation_matrix
-from gexplore.linalg import cholesky, solve_lower
+from gexplore.linalg import cholesky_clamped, solve_lower
 from gexplore.solvers import minimize
-from gexplore.reps.dual import DualSolution, finish_dual, log_eta_for_kl, masked_log_mean_exp, standardise_rewards, whiten_rows
-from gexplore.reps.learner import (
-    average_reward, field_checks, parameter_path, replay_push, rms_action_diff, zero_masked,
+from gexplore.reps.dual import (
+    DualHealth, DualSolution, finish_dual, log_eta_for_kl, masked_log_mean_exp, standardise_rewards, whiten_rows,
 )
-from gexplore.reps.mlfit import LIKELIHOODS, dense_whiten, gaussian_terms
+from gexplore.reps.learner import (
+    average_reward, field_checks, health_metrics, parameter_path, replay_push, rms_action_diff, zero_masked,
+)
+from gexplore.reps.mlfit import LIKELIHOODS, NOISE_FLOOR, MLFit, dense_whiten, fraction_at_bounds, gaussian_terms, noise_floor_rel
 
 NUM_GOALS = 3        # grips (envs.hand.grips.GRIP_NAMES)
 NUM_OUTPUTS = 2      # PD targets of index and middle
@@ -120,6 +122,15 @@ class HandREPSConfig:
       a few grip poses are nearly collinear, and a float32 Cholesky of a 500 x 500 block
       needs a relative jitter well above n x float eps (3e-5); with 1e-6 the GLS pivots
       underflowed and every fit fell back (ml_ok = 0) in a first grid run.
+    standardise_rewards: solve the dual in units of the rewards' std (True).
+    noise_floor: relative floor of C's noise variance in float eps (100, as the pendulums).
+    dual_tol: L-BFGS gradient tolerance of the dual (1e-5); d_tol: of the lambda fit (1e-4).
+      A fit that stops above its tolerance is counted (``health_*_unconverged``).
+    reset_at_horizon: treat the end of a rollout (the horizon) as a reset (True): the
+      expected next features of the last step are those of the start distribution,
+      E[phi(s0, g0)] over the replay's start states and goals, as the pendulums treat
+      their horizon cut (notes §4). False: the last step's successor s_H enters like
+      every other, phi' = phi(s_H, g) (the behaviour before this option).
     """
 
     epsilon: float = 0.5
@@ -139,6 +150,11 @@ class HandREPSConfig:
     whiten_floor: float = 1e-4
     mean_ridge: float = 1e-4
     log_d_bounds: tuple[float, float] = (-15.0, 15.0)
+    standardise_rewards: bool = True
+    noise_floor: float = 100.0
+    dual_tol: float = 1e-5
+    d_tol: float = 1e-4
+    reset_at_horizon: bool = True
 
     @property
     def policy_dim(self) -> int:
@@ -175,10 +191,15 @@ class HandREPSConfig:
         lo, hi = self.eta_bounds
         if not (0 < lo < 1 < hi < math.inf):
             fail("eta_bounds", "(low, high) with 0 < low < 1 < high < inf", self.eta_bounds)
-        for name in ("dual_ridge", "whiten_floor", "mean_ridge"):
+        for name in ("dual_ridge", "whiten_floor", "mean_ridge", "noise_floor"):
             value = getattr(self, name)
-            if not (value >= 0 and math.isfinite(value)):
+            if isinstance(value, bool) or not (value >= 0 and math.isfinite(value)):
                 fail(name, "a finite number >= 0", value)
+        positive("dual_tol")
+        positive("d_tol")
+        for name in ("standardise_rewards", "reset_at_horizon"):
+            if not isinstance(getattr(self, name), bool):
+                fail(name, "true or false", getattr(self, name))
         lo, hi = self.log_d_bounds
         if not (-math.inf < lo < hi < math.inf):
             fail("log_d_bounds", "(low, high) finite with low < high", self.log_d_bounds)
@@ -210,20 +231,28 @@ def hand_features(rff_params: feats.RFFParams, obs: jax.Array, goal: jax.Array) 
 BLOCK = 64
 
 
-def blocked_cholesky(a: jax.Array, block: int = BLOCK) -> jax.Array:
-    """Lower Cholesky factor of SPD ``a`` (n, n), right-looking by blocks; equals cholesky."""
+def blocked_cholesky_clamped(a: jax.Array, block: int = BLOCK) -> tuple[jax.Array, jax.Array]:
+    """(L, clamped pivots ()) of SPD ``a`` (n, n), right-looking by blocks; L equals
+    :func:`gexplore.linalg.cholesky`."""
     n = a.shape[-1]
     chol = jnp.zeros_like(a)
+    clamped = jnp.zeros((), jnp.int32)
     rest = a
     for j0 in range(0, n, block):
         j1 = min(j0 + block, n)
-        ljj = cholesky(rest[j0:j1, j0:j1])
+        ljj, more = cholesky_clamped(rest[j0:j1, j0:j1])
+        clamped = clamped + more
         chol = chol.at[j0:j1, j0:j1].set(ljj)
         if j1 < n:
             panel = solve_lower(ljj, rest[j1:, j0:j1].T).T          # A_ij L_jj^{-T}
             chol = chol.at[j1:, j0:j1].set(panel)
             rest = rest.at[j1:, j1:].add(-panel @ panel.T)
-    return chol
+    return chol, clamped
+
+
+def blocked_cholesky(a: jax.Array, block: int = BLOCK) -> jax.Array:
+    """Lower Cholesky factor of SPD ``a`` (n, n) by blocks: :func:`blocked_cholesky_clamped` without the count."""
+    return blocked_cholesky_clamped(a, block)[0]
 
 
 def blocked_solve_lower(chol: jax.Array, b: jax.Array, block: int = BLOCK) -> jax.Array:
@@ -237,10 +266,10 @@ def blocked_solve_lower(chol: jax.Array, b: jax.Array, block: int = BLOCK) -> ja
     return x
 
 
-def blocked_solve_spd(a: jax.Array, b: jax.Array) -> jax.Array:
-    """a^{-1} b for SPD ``a`` (n, n) and a vector ``b`` (n,)."""
-    chol = blocked_cholesky(a)
-    return solve_lower(chol, solve_lower(chol, b), transpose=True)
+def blocked_solve_spd(a: jax.Array, b: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(a^{-1} b, clamped pivots ()) for SPD ``a`` (n, n) and a vector ``b`` (n,)."""
+    chol, clamped = blocked_cholesky_clamped(a)
+    return solve_lower(chol, solve_lower(chol, b), transpose=True), clamped
 
 
 # ================================================================== rollouts
@@ -333,36 +362,53 @@ def sample_hand_rollouts(env, key, num: int, beta, mean, lam, horizon: int, rff_
 def solve_block_dual(
     rewards: jax.Array, dphi: jax.Array, epsilon, mask: jax.Array, *,
     eta_bounds=(1e-4, 1e4), dual_ridge: float = 1e-3, whiten_floor: float = 1e-6, maxiter: int = 100,
+    reset: jax.Array | None = None, start_features: jax.Array | None = None, standardise: bool = True,
+    tol: float = 1e-5,
 ) -> DualSolution:
     """The REPS dual (Eq. 8-12) for features in goal blocks (module docstring).
 
     Args:
       rewards: (G, N) r of the N samples whose target is goal g.
-      dphi: (G, N, K) phi(s') - phi(s) in the active block (the full 3 K-dimensional
-        difference is this row in block g, zeros elsewhere).
+      dphi: (G, N, K) the feature difference in the sample's own block g (the full
+        3 K-dimensional difference is this row in block g, zeros elsewhere, plus the
+        reset term below).
       epsilon: () KL bound. mask: (G, N) valid samples; masked entries may hold anything.
       eta_bounds: eta in units of the rewards' std. dual_ridge, whiten_floor: see
-        module docstring. maxiter: L-BFGS iterations.
+        module docstring. maxiter: L-BFGS iterations; tol: its gradient tolerance.
+      reset: (G, N) 1 at samples whose successor is a reset (the last step of a
+        rollout); None: none is. start_features: (G, K) with reset, the blocks of
+        E[phi(s0, g0)] over the start distribution (block h: P(g0 = h) E[rff(s0) | h]);
+        a reset sample's full difference gets this vector added in every block.
+      standardise: solve in units of the rewards' std (True) or in their own.
 
     Returns:
       :class:`DualSolution` with eta (), v (G, K) per goal block, weights (G, N)
-      (mean one over valid samples, 0 at masked ones) and kl (). Jittable and
-      vmappable; a non-finite result gives uniform weights on the valid samples.
+      (mean one over valid samples, 0 at masked ones), kl () and its
+      :class:`~gexplore.reps.dual.DualHealth`, whose residual and gradient are those of
+      the full (1 + G K)-dimensional dual. Jittable and vmappable; a non-finite result
+      gives uniform weights on the valid samples.
     """
     G, N, K = dphi.shape
     dtype = jnp.result_type(rewards.dtype, dphi.dtype, jnp.float32)
     m = (mask > 0).astype(dtype)
     x = jnp.where(m[..., None] > 0, dphi.astype(dtype), 0.0)
     z, scale = standardise_rewards(rewards.astype(dtype), m)
+    if not standardise:
+        z, scale = jnp.where(m > 0, rewards.astype(dtype), 0.0), jnp.ones((), dtype)
 
-    whiten = lambda xg, mg: whiten_rows(xg, mg, whiten_floor, blocked_cholesky, blocked_solve_lower)
-    chol, xw = jax.vmap(whiten)(x, m)                                     # (G, K, K), (G, N, K)
+    whiten = lambda xg, mg: whiten_rows(xg, mg, whiten_floor, blocked_cholesky_clamped, blocked_solve_lower, True)
+    chol, xw, clamped = jax.vmap(whiten)(x, m)                            # (G, K, K), (G, N, K), (G,)
+    if reset is None:
+        rs, cw = jnp.zeros((G, N), dtype), jnp.zeros((G, K), dtype)
+    else:
+        rs = jnp.where(m > 0, reset.astype(dtype), 0.0)
+        cw = jax.vmap(solve_lower)(chol, start_features.astype(dtype))    # (G, K) whitened start blocks
     eps = jnp.asarray(epsilon, dtype)
     log_lo, log_hi = (jnp.log(jnp.asarray(b, dtype)) for b in eta_bounds)
     zf, mf = z.reshape(-1), m.reshape(-1)
 
     def deltas(vw):
-        return (z + jnp.einsum("gnk,gk->gn", xw, vw)).reshape(-1)
+        return (z + jnp.einsum("gnk,gk->gn", xw, vw) + rs * jnp.sum(cw * vw)).reshape(-1)
 
     def dual(params):
         log_eta, vw = params
@@ -372,18 +418,39 @@ def solve_block_dual(
 
     inf = jnp.full((G, K), jnp.inf, dtype)
     start = (log_eta_for_kl(zf, mf, eps, log_lo, log_hi), jnp.zeros((G, K), dtype))
-    _, vw = minimize(dual, start, (log_lo, -inf), (log_hi, inf), maxiter, 1e-5).params
+    out = minimize(dual, start, (log_lo, -inf), (log_hi, inf), maxiter, tol)
+    _, vw = out.params
     delta = deltas(vw)
     log_eta = log_eta_for_kl(delta, mf, eps, log_lo, log_hi)
     v = scale * jax.vmap(lambda c, w: solve_lower(c, w, transpose=True))(chol, vw)
     sol = finish_dual(delta, mf, log_eta, scale, v, eta_bounds[1])
-    return sol._replace(weights=sol.weights.reshape(G, N))
+    weights = sol.weights.reshape(G, N)
+    # health at full size: the full gradient (eta entry projected onto its bounds) and
+    # the constraint residual over all G K whitened feature differences
+    g_eta, g_v = jax.grad(dual)((log_eta, vw))
+    lo_b, hi_b = math.log(eta_bounds[0]), math.log(eta_bounds[1])
+    at_bound = (log_eta <= lo_b + 1e-3) | (log_eta >= hi_b - 1e-3)
+    held = ((log_eta <= lo_b + 1e-3) & (g_eta > 0)) | ((log_eta >= hi_b - 1e-3) & (g_eta < 0))
+    grad_norm = jnp.sqrt(jnp.where(held, 0.0, g_eta) ** 2 + jnp.sum(g_v**2))
+    count = jnp.maximum(jnp.sum(m), 1.0)
+
+    def drift(w):
+        return (jnp.einsum("gn,gnk->gk", w * m, xw) + jnp.sum(w * m * rs) * cw) / count
+
+    residual = jnp.linalg.norm(drift(weights)) / (jnp.linalg.norm(drift(jnp.ones_like(m))) + jnp.finfo(dtype).tiny)
+    health = DualHealth(
+        residual=residual, grad_norm=grad_norm, iterations=out.iterations.astype(dtype),
+        converged=out.converged.astype(dtype), eta_at_bound=at_bound.astype(dtype),
+        fallback=sol.health.fallback, clamped_pivots=jnp.sum(clamped).astype(dtype),
+    )
+    return sol._replace(weights=weights, health=health)
 
 
 # ================================================================== weighted ML
 
 
-def block_gls_mean(features, actions, weights, mask, lam, sigma, beta, prior_mean, ridge: float = 1e-6):
+def block_gls_mean(features, actions, weights, mask, lam, sigma, beta, prior_mean, ridge: float = 1e-6,
+                   noise_floor: float = NOISE_FLOOR):
     """mu* of Eq. 18 (with the inverse) for D = lambda I and goal-block features.
 
     Args:
@@ -394,7 +461,8 @@ def block_gls_mean(features, actions, weights, mask, lam, sigma, beta, prior_mea
         matrix, so the result equals ``gls_mean`` on the full features.
 
     Returns:
-      (G, K): per block mu_g = (N_g + rho I)^{-1} (b_g + rho mu_old_g),
+      ((G, K), ()): per block mu_g = (N_g + rho I)^{-1} (b_g + rho mu_old_g), and the
+      number of Cholesky pivots clamped in the block solves;
       N_g = sum_{i in g} F_i^T W^{1/2} C_i^{-1} W^{1/2} F_i (the full normal matrix is
       block diagonal: rollout i touches block g only).
     """
@@ -404,23 +472,26 @@ def block_gls_mean(features, actions, weights, mask, lam, sigma, beta, prior_mea
     sw = jnp.sqrt(jnp.where(mask > 0, jnp.maximum(weights, 0.0), 0.0))
     y = jnp.concatenate([sw[..., None] * features, (sw * actions)[..., None]], axis=-1)
     d_diag = jnp.full((K,), lam, dtype)
-    whiten = lambda f, yy, mm: dense_whiten(f, yy, mm, d_diag, sigma, corr)[0]
+    whiten = lambda f, yy, mm: dense_whiten(f, yy, mm, d_diag, sigma, corr, noise_floor)[0]
     zz = jax.vmap(jax.vmap(whiten))(features, y, mask)                     # (G, M, H, K+1)
     wf, wa = zz[..., :-1], zz[..., -1]
     normal = jnp.einsum("gmhd,gmhe->gde", wf, wf)
     rhs = jnp.einsum("gmhd,gmh->gd", wf, wa)
     rho = ridge * jnp.sum(jnp.trace(normal, axis1=1, axis2=2)) / (G * K) + jnp.finfo(dtype).tiny
     eye = jnp.eye(K, dtype=dtype)
-    return jax.vmap(lambda n, b, p: blocked_solve_spd(n + rho * eye, b + rho * p))(normal, rhs, prior_mean)
+    mu, clamped = jax.vmap(lambda n, b, p: blocked_solve_spd(n + rho * eye, b + rho * p))(normal, rhs, prior_mean)
+    return mu, jnp.sum(clamped)
 
 
-def spherical_objective(lam, sigma, gram, residuals, weights, mask, beta, likelihood: str = "paper"):
+def spherical_objective(lam, sigma, gram, residuals, weights, mask, beta, likelihood: str = "paper",
+                        noise_floor: float = NOISE_FLOOR):
     """``ml_objective`` for D = lambda I from the rollouts' Gram matrices.
 
     Args:
       lam: () lambda. sigma: () noise std (C adds the same floor as ``action_noise``).
       gram: (M, H, H) F_i F_i^T of each rollout (active block). residuals: (M, H)
         a - F_i mu. weights, mask: (M, H). beta: (). likelihood: "paper" | "weighted".
+        noise_floor: as in :func:`gexplore.reps.mlfit.action_noise`.
 
     Returns:
       () 1/(2 N) sum_i [log det C_i + u_i^T C_i^{-1} u_i], u = W^{1/2} residuals,
@@ -434,7 +505,7 @@ def spherical_objective(lam, sigma, gram, residuals, weights, mask, beta, likeli
 
     def cov(g, v):
         diag = lam * jnp.diagonal(g)
-        tau = 100.0 * float(jnp.finfo(dtype).eps)
+        tau = noise_floor_rel(dtype, noise_floor)
         floor = tau * jnp.sum(jnp.where(v, diag, 0.0)) / jnp.maximum(jnp.sum(v), 1)
         noise = jnp.maximum(sigma**2, floor)
         both = v[:, None] & v[None, :]
@@ -449,12 +520,19 @@ def spherical_objective(lam, sigma, gram, residuals, weights, mask, beta, likeli
 
 
 class HandFit(NamedTuple):
-    """One output's fit: mean (G, K), lam (), objective (), ok () 1 if finite."""
+    """One output's fit: mean (G, K), lam (), objective (), ok () 1 if finite; its health:
+    converged () 1 when every lambda fit met ``d_tol``, iterations () their total,
+    lam_at_bound () 1 when log lambda sits at a ``log_d_bounds`` edge, clamped_pivots ()
+    in the GLS block solves."""
 
     mean: jax.Array
     lam: jax.Array
     objective: jax.Array
     ok: jax.Array
+    converged: jax.Array
+    iterations: jax.Array
+    lam_at_bound: jax.Array
+    clamped_pivots: jax.Array
 
 
 def hand_ml(features, gram, actions, weights, mask, beta, mean, lam, cfg: HandREPSConfig) -> HandFit:
@@ -468,27 +546,45 @@ def hand_ml(features, gram, actions, weights, mask, beta, mean, lam, cfg: HandRE
       :class:`HandFit`; the previous (mean, lam) if the fit is not finite or no sample is valid.
     """
     G, M, H, K = features.shape
+    dtype = features.dtype
     s = cfg.sigma_scale
-    gls = lambda l, mu: block_gls_mean(features, actions, weights, mask, l, s * l, beta, mu, cfg.mean_ridge)
+    gls = lambda l, mu: block_gls_mean(features, actions, weights, mask, l, s * l, beta, mu, cfg.mean_ridge,
+                                       cfg.noise_floor)
     flat = lambda x: x.reshape((G * M,) + x.shape[2:])
     resid = lambda mu: actions - jnp.einsum("gmhk,gk->gmh", features, mu)
 
     def objective(l, mu):
         return spherical_objective(l, s * l, flat(gram), flat(resid(mu)), flat(weights), flat(mask), beta,
-                                   cfg.likelihood)
+                                   cfg.likelihood, cfg.noise_floor)
 
-    lo, hi = (jnp.full((1,), b, features.dtype) for b in cfg.log_d_bounds)
-    mu = gls(lam, mean)
+    lo, hi = (jnp.full((1,), b, dtype) for b in cfg.log_d_bounds)
+    mu, clamped = gls(lam, mean)
     l = lam
+    converged, iterations = jnp.ones((), bool), jnp.zeros((), dtype)
     for _ in range(cfg.ml_rounds):
         fit = minimize(lambda y, mu=mu: objective(jnp.exp(y[0]), mu), jnp.log(l)[None], lo, hi,
-                            cfg.d_maxiter, 1e-4)
+                       cfg.d_maxiter, cfg.d_tol)
+        converged, iterations = converged & fit.converged, iterations + fit.iterations
         l = jnp.exp(fit.params[0])
-        mu = gls(l, mu)
+        mu, more = gls(l, mu)
+        clamped = clamped + more
     obj = objective(l, mu)
     ok = (jnp.all(jnp.isfinite(mu)) & jnp.isfinite(l) & jnp.isfinite(obj) & (jnp.sum(mask) > 0))
     return HandFit(mean=jnp.where(ok, mu, mean), lam=jnp.where(ok, l, lam), objective=obj,
-                   ok=ok.astype(features.dtype))
+                   ok=ok.astype(dtype), converged=converged.astype(dtype), iterations=iterations.astype(dtype),
+                   lam_at_bound=fraction_at_bounds(jnp.log(l)[None], cfg.log_d_bounds),
+                   clamped_pivots=clamped.astype(dtype))
+
+
+def fit_health(fit: HandFit) -> MLFit:
+    """Both outputs' fit health (leading axis 2) as one :class:`~gexplore.reps.mlfit.MLFit`
+    for :func:`~gexplore.reps.learner.health_metrics`: ok and converged only if both
+    are, iterations and clamped pivots summed, the fraction of lambdas at a bound."""
+    return MLFit(
+        mean=fit.mean, d=fit.lam, sigma=None, objective=fit.objective, ok=jnp.min(fit.ok),
+        converged=jnp.min(fit.converged), iterations=jnp.sum(fit.iterations), d_at_bound=jnp.mean(fit.lam_at_bound),
+        clamped_pivots=jnp.sum(fit.clamped_pivots),
+    )
 
 
 class HandUpdate(NamedTuple):
@@ -512,12 +608,25 @@ def hand_update(replay: HandRollouts, rff_params, beta, mean, lam, cfg: HandREPS
     mask = (replay.mask > 0).astype(replay.rewards.dtype)
     obs, next_obs = zero_masked(replay.obs, mask), zero_masked(replay.next_obs, mask)
     phi = zero_masked(feats.rff(rff_params, obs), mask)                         # (G, M, H, K)
-    dphi = zero_masked(feats.rff(rff_params, next_obs), mask) - phi             # p = 0: phi' = phi(s')
     K = phi.shape[-1]
+    if cfg.reset_at_horizon:
+        # the last step's successor is a reset: its own block loses phi(s), and the
+        # start distribution's features (block h: E[rff(s0) | goal h] / G) come in
+        reset = jnp.zeros((G, M, H), mask.dtype).at[..., -1].set(1.0) * mask
+        first = mask[..., 0]                                                     # (G, M) valid rollouts
+        start = jnp.einsum("gm,gmk->gk", first, phi[:, :, 0]) / jnp.maximum(jnp.sum(first, axis=1), 1.0)[:, None]
+        start_features = start / G
+        nxt = zero_masked(feats.rff(rff_params, next_obs), mask) * (1.0 - reset)[..., None]
+        reset_flat = reset.reshape(G, M * H)
+    else:
+        nxt = zero_masked(feats.rff(rff_params, next_obs), mask)                # phi' = phi(s')
+        reset_flat, start_features = None, None
+    dphi = nxt - phi
     dual = solve_block_dual(
         zero_masked(replay.rewards, mask).reshape(G, M * H), dphi.reshape(G, M * H, K), cfg.epsilon,
         mask.reshape(G, M * H), eta_bounds=cfg.eta_bounds, dual_ridge=cfg.dual_ridge,
-        whiten_floor=cfg.whiten_floor, maxiter=cfg.dual_maxiter,
+        whiten_floor=cfg.whiten_floor, maxiter=cfg.dual_maxiter, reset=reset_flat, start_features=start_features,
+        standardise=cfg.standardise_rewards, tol=cfg.dual_tol,
     )
     weights = dual.weights.reshape(G, M, H)
     gram = jnp.einsum("gmhk,gmjk->gmhj", phi, phi)
@@ -608,6 +717,7 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
             "ml_objective": upd.fit.objective,
             "policy_var": upd.fit.lam,
             "initial_reward": state.initial_reward,
+            **health_metrics(upd.dual, fit_health(upd.fit)),
         }
         carry = state._replace(key=key, mean=upd.fit.mean, lam=upd.fit.lam,
                                replay=replay_push(state.replay, new, axis=1))
