@@ -511,34 +511,6 @@ def provenance(cfg: Config) -> dict:
 # --------------------------------------------------------------------- outputs
 
 
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, float):
-        return repr(v)
-    return str(v)
-
-
-def config_to_toml(data: dict) -> str:
-    """A TOML text of a config dict (tables after the top-level keys)."""
-    lines, tables = [], []
-    for key, value in data.items():
-        if value is None:
-            continue
-        if isinstance(value, dict):
-            tables.append((key, value))
-        else:
-            lines.append(f"{key} = {_toml_value(value)}")
-    for key, table in tables:
-        lines.append(f"\n[{key}]")
-        lines.extend(f"{k} = {_toml_value(v)}" for k, v in table.items() if v is not None)
-    return "\n".join(lines) + "\n"
-
-
 def _write_json(path: Path, obj) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(json.dumps(obj, indent=2, allow_nan=True) + "\n")
@@ -552,7 +524,7 @@ def write_outputs(cfg: Config, results: Results, summary: dict, out: Path) -> li
     out.mkdir(parents=True, exist_ok=True)
     paths = [results.save(out)]
     _write_json(out / "summary.json", summary)
-    (out / "config.toml").write_text(config_to_toml(cfg.to_dict()))
+    (out / "config.toml").write_text(cfg.to_toml())
     _write_json(out / "config.json", cfg.to_dict())
     _write_json(out / "provenance.json", results.provenance)
     paths += [out / "summary.json", out / "config.toml", out / "config.json", out / "provenance.json"]
@@ -666,7 +638,7 @@ def main(argv=None) -> int:
     writer = jax.process_index() == 0
     if writer and args.resume is None:
         out.mkdir(parents=True, exist_ok=True)
-        (out / "config.toml").write_text(config_to_toml(cfg.to_dict()))
+        (out / "config.toml").write_text(cfg.to_toml())
     stop = _StopFlag()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, stop)
