@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The REPS safeguard study of docs/REPRODUCTION.md: Fig. 3a, 3b and 4 at four values of
-# the dual ridge, Fig. 3a with 5 mu/D alternation rounds and in float64, and Fig. 6
+# the dual ridge, Fig. 3a with 5 mu/D alternation rounds, in float64 and with MJX
+# physics (for the paired backend comparison), and Fig. 6
 # (the hand) at two ridges with the horizon read as a reset and once without it.
 # Every run writes summary.json (with its health block) under OUT; JOBS runs share the
 # device at once (the REPS grids are latency-bound on one GPU, so several overlap).
@@ -22,6 +23,7 @@ if [[ $part == pendulum || $part == all ]]; then
     done
     echo "fig3a_balance fig3a_rounds5 --set reps.ml_rounds=5"
     echo "fig3a_balance fig3a_x64 --set x64=true"
+    echo "fig3a_balance fig3a_mjx --set env.backend=mjx"
 fi
 if [[ $part == hand || $part == all ]]; then
     echo "fig6_hand fig6_ridge1e-3"
