@@ -54,6 +54,31 @@ def cholesky(a: jax.Array) -> jax.Array:
     return cholesky_clamped(a)[0]
 
 
+def householder_lower(m: jax.Array) -> jax.Array:
+    """L = R^T with a positive diagonal, from the Householder QR of ``m`` (N, k), N >= k.
+
+    L L^T = m^T m, without forming m^T m: the factor is as accurate as m's singular
+    values (float eps x |m|), where a Cholesky of m^T m is only as accurate as their
+    squares. k scan steps of O(N k). Returns (k, k).
+    """
+    n_rows, k = m.shape
+    rows = jnp.arange(n_rows)
+
+    def step(a, j):
+        col = jnp.where(rows >= j, a[:, j], 0.0)
+        norm = jnp.sqrt(jnp.sum(col * col))
+        alpha = -jnp.where(a[j, j] >= 0, 1.0, -1.0) * norm
+        v = col.at[j].add(-alpha)
+        vv = jnp.sum(v * v)
+        scale = jnp.where(vv > 0, 2.0 / vv, 0.0)
+        return a - scale * jnp.outer(v, v @ a), None
+
+    a, _ = jax.lax.scan(step, m, jnp.arange(k))
+    r = jnp.triu(a[:k])
+    sign = jnp.where(jnp.diagonal(r) < 0, -1.0, 1.0)
+    return (r * sign[:, None]).T
+
+
 def solve_lower(chol: jax.Array, b: jax.Array, transpose: bool = False) -> jax.Array:
     """L^{-1} b, or L^{-T} b with ``transpose``, for lower-triangular ``chol`` (n, n).
 

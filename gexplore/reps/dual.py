@@ -29,7 +29,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gexplore.linalg import cholesky_clamped, solve_lower, solve_spd_clamped
+from gexplore.linalg import householder_lower, solve_lower, solve_spd_clamped
 
 # ================================================================== dual
 
@@ -207,22 +207,33 @@ def _projected_grad_norm(z, x, mask, eta, v, eps, ridge, lo, hi):
 
 
 def whiten_rows(x, mask, whiten_floor, factor=None, solve=None, clamped: bool = False):
-    """(L, rows of x times L^{-T}): L = chol(S + f I) of the centred covariance S of x.
+    """(L, rows of x times L^{-T}): L L^T = S + f I, S the centred covariance of x.
 
     x: (n, k) (0 at masked rows); mask: (n,); f = ``whiten_floor`` x max diag S.
-    ``factor`` / ``solve`` (defaults: :func:`gexplore.linalg.cholesky_clamped`,
-    :func:`gexplore.linalg.solve_lower`) may be blocked forms of the same factorisation
-    (gexplore.reps.hand); ``factor`` returns (L, clamped pivots). Returns L (k, k),
-    (n, k), and with ``clamped`` also the number () of clamped pivots.
+    By default L comes from the QR factorisation of [C / sqrt(n); sqrt(f) I] (C the
+    centred rows, :func:`gexplore.linalg.householder_lower`), which never forms S:
+    the feature differences of a replay are nearly rank-deficient (S's condition
+    number ~1e7), and a float32 Cholesky of S + f I loses pivots of size f to rounding
+    (on a GPU it did, in 26 of 70 Fig. 3a cells; ``benchmarks/gpu_dual_failure.py``).
+    ``factor`` / ``solve`` (e.g. blocked forms, gexplore.reps.hand) instead factorise
+    S + f I directly; ``factor`` returns (L, clamped pivots). Returns L (k, k), (n, k),
+    and with ``clamped`` also the number () of clamped pivots.
     """
-    factor = cholesky_clamped if factor is None else factor
     solve = solve_lower if solve is None else solve
     k = x.shape[-1]
     count = jnp.maximum(jnp.sum(mask), 1.0)
     centred = jnp.where(mask[:, None] > 0, x - jnp.sum(x, axis=0) / count, 0.0)
-    cov = centred.T @ centred / count
-    floor = whiten_floor * jnp.maximum(jnp.max(jnp.diagonal(cov)), jnp.finfo(x.dtype).tiny)
-    chol, n_clamped = factor(cov + floor * jnp.eye(k, dtype=x.dtype))
+    top = jnp.max(jnp.sum(centred * centred, axis=0) / count)
+    floor = whiten_floor * jnp.maximum(top, jnp.finfo(x.dtype).tiny)
+    eye = jnp.eye(k, dtype=x.dtype)
+    if factor is None:
+        # in units of the largest column's rms d, so no square in the reflections underflows
+        d = jnp.sqrt(jnp.maximum(top, jnp.finfo(x.dtype).tiny))
+        stacked = jnp.concatenate([centred / (d * jnp.sqrt(count)), math.sqrt(whiten_floor) * eye], axis=0)
+        chol = d * householder_lower(stacked)
+        n_clamped = jnp.sum(~(jnp.diagonal(chol) > 0)).astype(jnp.int32)
+    else:
+        chol, n_clamped = factor(centred.T @ centred / count + floor * eye)
     rows = solve(chol, x.T).T
     return (chol, rows, n_clamped) if clamped else (chol, rows)
 
