@@ -70,6 +70,7 @@ import jax.numpy as jnp  # noqa: E402
 from gexplore import features as feats  # noqa: E402
 from gexplore import reps  # noqa: E402
 from gexplore.config import load_config, make_env  # noqa: E402
+from gexplore.linalg import householder_lower  # noqa: E402
 
 STAGES = ("standardise", "whiten_chol", "whiten_rows", "newton", "bisection", "backsub", "finish")
 
@@ -250,30 +251,6 @@ FIXES = {
     "mulsum": (None, False, "mulsum"),
     "qr": None,   # L = R^T from a Householder QR of [centred / sqrt(n); sqrt(f) I]: S never formed
 }
-
-
-def householder_lower(m):
-    """L = R^T (positive diagonal) of the Householder QR of m (N, k), N >= k; L L^T = m^T m.
-
-    k scan steps of O(N k). Never forms m^T m, so the factor's relative accuracy is that
-    of m's singular values (float eps x |m|), not of their squares (eps x |m|^2).
-    """
-    n_rows, k = m.shape
-    rows = jnp.arange(n_rows)
-
-    def step(a, j):
-        col = jnp.where(rows >= j, a[:, j], 0.0)
-        norm = jnp.sqrt(jnp.sum(col * col))
-        alpha = -jnp.where(a[j, j] >= 0, 1.0, -1.0) * norm
-        v = col.at[j].add(-alpha)
-        vv = jnp.sum(v * v)
-        beta = jnp.where(vv > 0, 2.0 / vv, 0.0)
-        return a - beta * jnp.outer(v, v @ a), None
-
-    a, _ = jax.lax.scan(step, m, jnp.arange(k))
-    r = jnp.triu(a[:k])
-    sign = jnp.where(jnp.diagonal(r) < 0, -1.0, 1.0)
-    return (r * sign[:, None]).T
 
 
 def qr_whitening(x, mask, whiten_floor):
