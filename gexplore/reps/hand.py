@@ -1,69 +1,22 @@
 """REPS with generalized exploration on the tactile hand (paper Sec. 3.7, Fig. 6).
 
-The task: switch between three grips of a held block (envs.hand). Each rollout gets a
-(start, target) grip pair such that every target is used equally often
-(:func:`envs.hand.balanced_grip_pairs`), starts settled in the start grip and is
-rewarded towards the target grip for ``horizon`` = 30 policy steps (1.5 s).
+The task: switch between three grips of a held block (envs.hand), 30 policy steps per
+rollout. Features f(s, g) = rff(s) (x) onehot(g): 500 random Fourier features of the
+two controlled joint angles in the block of the target grip (1500 features), for the
+value function and for the policy a = f(s, g)^T theta (one column per PD target, each
+on the beta chain around N(mu_k, lambda_k I), sigma_k = 0.05 lambda_k).
 
-**Features** (Sec. 3.7). State s = the two controlled joint angles (index, middle
-proximal; env obs (2,)). f(s, g) = rff(s) (x) onehot(g): K = 500 random Fourier
-features of s (Eq. 19, bandwidths ``bandwidths``) copied into the block of the target
-grip g, 3 K = 1500 features, entries [g K, (g+1) K) (the layout of
-:func:`gexplore.features.one_hot_product`). The same features serve the value function
-(the dual, Eq. 12) and the policy.
+Every sample lies in its target's block, so the GLS mean is three 500-dimensional
+problems per output (:func:`block_gls_mean`) and the dual's v is (3, 500), solved by
+L-BFGS (:func:`solve_block_dual`); rollouts are kept grouped by target, arrays
+(G = 3, M_g, H, ...). The end of a rollout is read as a reset by default
+(``reset_at_horizon``). Unstable rollouts get mask 0 and zeros in every number.
 
-**Policy.** a = f(s, g)^T theta with one column of theta per action output (the PD
-targets of index and middle): 2 x 1500 parameters. The paper's "1500-dimensional
-parameter vector" is read as per output. Each column follows the beta chain (Eq. 5)
-around N(mu_k, D_k), D_k = lambda_k I spherical per output, action noise
-sigma_k = 0.05 lambda_k of Eq. 15 (the swing-up's settings, Sec. 3.5: "other settings
-as for the swing-up"). Only the target grip's block of theta touches a rollout's
-actions, so a rollout samples the chain in that block only (500 numbers per output and
-step); the other blocks never enter its likelihood. mu starts at 0, lambda at
-``d_init`` = 0.25: with |rff(s)|^2 ~ 1 the initial actions are N(0, 0.5^2) rad, whose
-+-2 std band [-1, 1] covers the whole target range [-0.3, 1.0] (about 27% of the draws
-fall below -0.3 and are clipped by the env, about 2% above 1.0). Our choice; the paper
-does not print it.
-
-**Block structure.** Every sample of a rollout lies in the block of its target, so
-with D = lambda I the normal matrix of the GLS mean (Eq. 18) is block diagonal: three
-independent 500-dimensional problems per output (:func:`block_gls_mean`, equal to
-``reps.gls_mean`` on the full 1500 features, a test checks it). The rollouts are kept
-grouped by target, arrays (G = 3, M_g, H, ...): the replay holds R / 3 rollouts per
-target, and each iteration replaces the oldest ``new_rollouts`` / 3 of each target.
-Since each batch is balanced, this is the paper's "30 new + the 60 most recent".
-The value function's v is likewise (3, 500); the dual couples the blocks only through
-its normaliser and is solved by L-BFGS (:func:`solve_block_dual`), since a Newton step
-on 1500 + 1 dimensions (``reps.solve_dual``) costs a 1501 x 1501 factorisation.
-
-**Dual** (Eq. 8-12). delta_i = r_i + v^T (phi(s'_i) - phi(s_i)). The rollout ends after
-``horizon`` steps with no termination probability (p = 0): the last step's next state
-s_H enters like every other successor, phi' = phi(s'), not a reset-aware mixture.
-Rewards are standardised, the feature differences whitened per target block (centred
-covariance + ``whiten_floor`` x its largest diagonal entry), v' carries the ridge
-``dual_ridge`` |v'|^2 / 2 in those units (as in ``reps.solve_dual``). L-BFGS minimises
-g(eta, v') jointly over (log eta, v') from v' = 0 and the exact eta for it (bisection on
-KL(eta) = epsilon); eta is then polished by bisection for the final v', so KL = epsilon.
-
-**Weighted ML** (Eq. 13-18, ``reps`` docstring). Per output, with the dual's weights:
-mu <- GLS(lambda_old); ``ml_rounds`` x {lambda <- argmax likelihood (L-BFGS over
-log lambda, :func:`spherical_objective`, the paper's unweighted log det by default);
-mu <- GLS(lambda)}. C_i = lambda (F_i F_i^T) o E + sigma_eff^2 I per rollout (30 x 30).
-
-**Unstable rollouts** (env flag ``unstable``: non-finite or exploding physics). All
-their samples get mask 0 and their numbers are replaced by zeros before any use, so
-NaN/inf never reach the weights or the fit. With no valid sample at all the dual gives
-zero weights and the update keeps mu and lambda.
-
-Metrics per iteration (all of the ``new_rollouts`` fresh rollouts): ``reward`` (average
-reward per step over the stable ones), ``kl``, ``eta``, ``kept_fraction`` (rollouts
-stable and not ``dropped`` at their end), ``unstable_rollouts`` (count), ``rms_action_diff``
-(RMS of a_{t+1} - a_t of the applied, clipped PD targets, both fingers),
-``ml_ok`` (1 if both outputs' fits were finite), ``policy_var`` (2,) lambda,
-``ml_objective`` (2,), ``initial_reward``.
-
-Linear algebra: blocked Cholesky / triangular solves built on the
-:func:`gexplore.linalg.cholesky` / :func:`gexplore.linalg.solve_lower` scans.
+Metrics per iteration: ``reward``, ``kl``, ``eta``, ``kept_fraction``,
+``unstable_rollouts``, ``rms_action_diff``, ``ml_ok``, ``policy_var`` (2,) lambda,
+``ml_objective`` (2,), ``initial_reward`` and the solver health of
+:func:`gexplore.reps.learner.health_metrics`. The design in full (block structure,
+dual, fit, the reset, the choices of defaults): ``docs/HAND_REPS.md``.
 """
 
 from __future__ import annotations
@@ -97,7 +50,7 @@ NUM_OUTPUTS = 2      # PD targets of index and middle
 
 @dataclasses.dataclass(frozen=True)
 class HandREPSConfig:
-    """The ``[reps]`` table of the tactile-hand task (Sec. 3.7; module docstring).
+    """The ``[reps]`` table of the tactile-hand task (Sec. 3.7; docs/HAND_REPS.md).
 
     epsilon: KL bound (0.5).
     initial_rollouts: rollouts before the first update = replay size R (90); a
@@ -110,7 +63,7 @@ class HandREPSConfig:
       choice (not printed in the paper): about a fifth of the joints' 1.3 rad range, so
       the policy can act differently at the grips' settled angles (0.6 and -0.1 rad
       targets).
-    d_init: lambda_0 of D = lambda I per output (0.25; module docstring).
+    d_init: lambda_0 of D = lambda I per output (0.25; docs/HAND_REPS.md).
     sigma_scale: sigma = sigma_scale x lambda (0.05, as for the swing-up).
     likelihood: ``"paper"`` (unweighted log det) or ``"weighted"`` (``reps`` docstring).
     ml_rounds: mu / lambda alternation rounds (1).
@@ -365,7 +318,7 @@ def solve_block_dual(
     reset: jax.Array | None = None, start_features: jax.Array | None = None, standardise: bool = True,
     tol: float = 1e-5,
 ) -> DualSolution:
-    """The REPS dual (Eq. 8-12) for features in goal blocks (module docstring).
+    """The REPS dual (Eq. 8-12) for features in goal blocks (docs/HAND_REPS.md).
 
     Args:
       rewards: (G, N) r of the N samples whose target is goal g.
@@ -374,7 +327,7 @@ def solve_block_dual(
         reset term below).
       epsilon: () KL bound. mask: (G, N) valid samples; masked entries may hold anything.
       eta_bounds: eta in units of the rewards' std. dual_ridge, whiten_floor: see
-        module docstring. maxiter: L-BFGS iterations; tol: its gradient tolerance.
+        docs/HAND_REPS.md. maxiter: L-BFGS iterations; tol: its gradient tolerance.
       reset: (G, N) 1 at samples whose successor is a reset (the last step of a
         rollout); None: none is. start_features: (G, K) with reset, the blocks of
         E[phi(s0, g0)] over the start distribution (block h: P(g0 = h) E[rff(s0) | h]);
