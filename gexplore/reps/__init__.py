@@ -14,17 +14,18 @@ The public names of the first three are re-exported here.
 """
 
 from gexplore.reps.dual import (  # noqa: F401 (re-exported)
-    DualSolution, dual_objective, finish_dual, log_eta_for_kl, masked_log_mean_exp, reset_aware_next_features,
+    DualHealth, DualSolution, dual_health, dual_objective, finish_dual, log_eta_for_kl, masked_log_mean_exp, reset_aware_next_features,
     reweighting_kl, solve_dual, standardise_rewards, whiten_rows,
 )
 from gexplore.reps.learner import (  # noqa: F401 (re-exported)
     POLICIES, REPSConfig, REPSState, Rollouts, SUMMARY_CURVES, TASK_EXPERIMENTS, UpdateResult, average_reward,
-    balancing_config, env_steps_per_iteration, field_checks, make_experiment, parameter_path, policy_feature_fn,
+    balancing_config, env_steps_per_iteration, field_checks, health_metrics, make_experiment, parameter_path, policy_feature_fn,
     replay_push, reps_update, rms_action_diff, rollout, sample_rollouts, summary_fields, swing_up_config,
     zero_masked,
 )
 from gexplore.reps.mlfit import (  # noqa: F401 (re-exported)
     D_FORMS, KALMAN_MAX_DIM, LIKELIHOODS, METHODS, MLFit, MLSettings, action_covariance, action_noise,
-    dense_whiten, fit_covariance, gaussian_terms, gls_mean, kalman_whiten, ml_objective, noise_std, weighted_ml,
+    covariance_clamped_pivots, dense_whiten, fit_covariance, fraction_at_bounds, gaussian_terms, gls_mean,
+    gls_mean_clamped, kalman_whiten, ml_objective, noise_std, weighted_ml,
 )
 

@@ -609,7 +609,7 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
     Args:
       cfg: a :class:`HandREPSConfig`, or a full config (task "tactile_hand", its ``reps``
         section a HandREPSConfig; then ``env`` defaults to ``config.make_env(cfg)`` and
-        ``num_iterations`` to ``cfg.iterations``).
+        ``num_iterations`` to its top-level ``iterations``).
       env: a TactileHand (or anything with its ``reset_with`` / ``step`` / info flags).
       num_iterations: learning iterations (required with a bare HandREPSConfig).
 
