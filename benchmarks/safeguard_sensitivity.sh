@@ -8,18 +8,24 @@
 #
 #   bash benchmarks/safeguard_sensitivity.sh [OUT] [PART] [JOBS]
 #
-# PART: pendulum, hand or all (default). JOBS: parallel sweeps (default 1).
+# PART: fig3 (Fig. 3a and 3b with the extra Fig. 3a controls), fig4, pendulum (both),
+# hand, or all (default). JOBS: parallel sweeps (default 1).
 set -euo pipefail
 out=${1:-runs/sensitivity}
 part=${2:-all}
 jobs=${3:-1}
 mkdir -p "$out"
 {
-if [[ $part == pendulum || $part == all ]]; then
+case $part in fig3|fig4|pendulum|hand|all) ;; *) echo "PART must be fig3, fig4, pendulum, hand or all, got $part" >&2; exit 2;; esac
+if [[ $part == fig4 || $part == pendulum || $part == all ]]; then
+    for ridge in 1e-5 1e-4 1e-3 1e-2; do
+        echo "fig4_swingup fig4_ridge$ridge --set reps.dual_ridge=$ridge"
+    done
+fi
+if [[ $part == fig3 || $part == pendulum || $part == all ]]; then
     for ridge in 1e-5 1e-4 1e-3 1e-2; do
         echo "fig3a_balance fig3a_ridge$ridge --set reps.dual_ridge=$ridge"
         echo "fig3b_balance_delay fig3b_ridge$ridge --set reps.dual_ridge=$ridge"
-        echo "fig4_swingup fig4_ridge$ridge --set reps.dual_ridge=$ridge"
     done
     echo "fig3a_balance fig3a_rounds5 --set reps.ml_rounds=5"
     echo "fig3a_balance fig3a_x64 --set x64=true"
