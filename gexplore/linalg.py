@@ -54,29 +54,77 @@ def cholesky(a: jax.Array) -> jax.Array:
     return cholesky_clamped(a)[0]
 
 
-def householder_lower(m: jax.Array) -> jax.Array:
+HOUSEHOLDER_BLOCK = 8
+
+
+def householder_lower(m: jax.Array, block: int = HOUSEHOLDER_BLOCK) -> jax.Array:
     """L = R^T with a positive diagonal, from the Householder QR of ``m`` (N, k), N >= k.
 
     L L^T = m^T m, without forming m^T m: the factor is as accurate as m's singular
     values (float eps x |m|), where a Cholesky of m^T m is only as accurate as their
-    squares. k scan steps of O(N k). Returns (k, k).
+    squares. Blocked (compact WY form, Q_b = I - V T V^T per panel of ``block``
+    columns): each panel's reflectors are built on the panel alone and applied to the
+    trailing columns as two matrix products, so that the O(N k^2) work runs as GEMMs
+    instead of k rank-one updates of the whole matrix (memory-bound once a vmapped
+    batch of them leaves the cache). ``block`` = 1 is the unblocked algorithm. Returns
+    (k, k).
     """
     n_rows, k = m.shape
+    block = max(1, min(int(block), k))
+    blocks = -(-k // block)
+    width = blocks * block
+    a = jnp.pad(m, ((0, 0), (0, width - k)))          # zero columns give identity reflectors
     rows = jnp.arange(n_rows)
+    cols = jnp.arange(width)
 
-    def step(a, j):
-        col = jnp.where(rows >= j, a[:, j], 0.0)
+    def reflector(col, j):
+        """(v, tau): H = I - tau v v^T maps col (zero above row j) onto -sign(col_j) |col| e_j."""
+        col = jnp.where(rows >= j, col, 0.0)
         norm = jnp.sqrt(jnp.sum(col * col))
-        alpha = -jnp.where(a[j, j] >= 0, 1.0, -1.0) * norm
+        alpha = -jnp.where(col[j] >= 0, 1.0, -1.0) * norm
         v = col.at[j].add(-alpha)
         vv = jnp.sum(v * v)
-        scale = jnp.where(vv > 0, 2.0 / vv, 0.0)
-        return a - scale * jnp.outer(v, v @ a), None
+        return v, jnp.where(vv > 0, 2.0 / vv, 0.0)
 
-    a, _ = jax.lax.scan(step, m, jnp.arange(k))
-    r = jnp.triu(a[:k])
+    def panel_step(carry, i):
+        panel, vs, taus, j0 = carry
+        v, tau = reflector(panel[:, i], j0 + i)
+        panel = panel - tau * jnp.outer(v, v @ panel)
+        return (panel, vs.at[:, i].set(v), taus.at[i].set(tau), j0), None
+
+    def block_step(a, b):
+        j0 = b * block
+        panel = jax.lax.dynamic_slice_in_dim(a, j0, block, axis=1)
+        init = (panel, jnp.zeros((n_rows, block), a.dtype), jnp.zeros((block,), a.dtype), j0)
+        (panel, vs, taus, _), _ = jax.lax.scan(panel_step, init, jnp.arange(block))
+        # T upper triangular with H_1 ... H_b = I - V T V^T: T_ii = tau_i,
+        # T[:i, i] = -tau_i T[:i, :i] V[:, :i]^T v_i (built column by column)
+        gram = vs.T @ vs
+
+        def t_column(t, i):
+            above = jnp.arange(block) < i
+            col = -taus[i] * (t @ jnp.where(above, gram[:, i], 0.0))
+            return t.at[:, i].set(jnp.where(above, col, 0.0).at[i].set(taus[i])), None
+
+        t, _ = jax.lax.scan(t_column, jnp.zeros((block, block), a.dtype), jnp.arange(block))
+        trailing = cols >= j0 + block
+        update = vs @ (t.T @ (vs.T @ a))                 # Q_b^T a = a - V T^T V^T a
+        a = jnp.where(trailing[None, :], a - update, a)
+        return jax.lax.dynamic_update_slice_in_dim(a, panel, j0, axis=1), None
+
+    a, _ = jax.lax.scan(block_step, a, jnp.arange(blocks))
+    r = jnp.triu(a[:k, :k])
     sign = jnp.where(jnp.diagonal(r) < 0, -1.0, 1.0)
     return (r * sign[:, None]).T
+
+
+def inverse_lower(chol: jax.Array) -> jax.Array:
+    """L^{-1} (n, n) of a lower-triangular ``chol`` (n, n), by :func:`solve_lower`.
+
+    For many right-hand sides b (n, m), ``inverse_lower(L) @ b`` is one matrix product
+    after n scan steps of O(n^2), where ``solve_lower(L, b)`` takes n steps of O(n m).
+    """
+    return solve_lower(chol, jnp.eye(chol.shape[0], dtype=chol.dtype))
 
 
 def solve_lower(chol: jax.Array, b: jax.Array, transpose: bool = False) -> jax.Array:

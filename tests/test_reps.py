@@ -68,6 +68,17 @@ def test_cholesky_and_triangular_solves_match_numpy():
     np.testing.assert_allclose(np.asarray(linalg.solve_spd(spd, b)), np.linalg.solve(np.asarray(spd), np.asarray(b)), atol=1e-4)
 
 
+@pytest.mark.parametrize("block", [1, 3, 8, 64])
+def test_blocked_householder_factor_matches_numpy_qr_of_a_nearly_rank_deficient_matrix(block):
+    rng = np.random.default_rng(0)
+    m = rng.normal(size=(300, 20))
+    m[:, -1] = m[:, 0] + 1e-4 * m[:, 1]         # condition ~1e5: a Cholesky of m^T m in float32 would lose it
+    r = np.linalg.qr(m, mode="r")
+    expected = (r * np.sign(np.diag(r))[:, None]).T
+    got = np.asarray(linalg.householder_lower(jnp.asarray(m, jnp.float32), block=block))
+    np.testing.assert_allclose(got, expected, atol=2e-5 * np.abs(expected).max())
+
+
 def test_gaussian_terms_gradient_matches_autodiff_of_the_dense_formula():
     with jax.enable_x64(True):
         a = jax.random.normal(jax.random.PRNGKey(2), (7, 7), jnp.float64)
@@ -112,6 +123,18 @@ def test_dual_weights_have_mean_one_over_valid_samples_and_zero_on_masked():
     assert np.all(w[np.asarray(mask) == 0] == 0.0)
     assert w[np.asarray(mask) > 0].mean() == pytest.approx(1.0, rel=1e-5)
     assert w.max() > 2.0  # a real reweighting, not the uniform one
+
+
+def test_dual_converges_in_every_update_of_a_fig3a_trial():
+    # late updates of Fig. 3a (small eta, weights on few samples) are where joint Newton
+    # steps in (eta, v) stalled far from the optimum; 12 updates at two betas
+    cfg = load_config(CONFIG_DIR / "fig3a_balance.toml", ["trials=1", "iterations=12", "beta=[0.5, 1.0]"])
+    experiment = reps.make_experiment(cfg)
+    keys = jax.random.split(jax.random.PRNGKey(3), 2)
+    hyper = {"beta": jnp.asarray([0.5, 1.0], jnp.float32)}
+    metrics = jax.jit(jax.vmap(partial(run_trial, experiment)))(keys, hyper)
+    assert np.all(np.asarray(metrics["dual_grad_norm"]) <= cfg.reps.dual_tol)
+    assert np.all(np.asarray(metrics["health_dual_fallback"]) == 0)
 
 
 def test_dual_solution_minimises_the_dual():

@@ -14,9 +14,10 @@ is attainable.
 
 The solver works in standardised units (rewards centred and divided by their std s,
 feature differences whitened by the Cholesky factor of their covariance plus
-``whiten_floor`` x its largest diagonal entry), runs a fixed number of damped Newton
-steps on (eta', v') with a ridge ``dual_ridge`` |v'|^2 / 2, then sets eta by bisection
-so that KL = eps for the v found. The safeguards and their defaults are listed in
+``whiten_floor`` x its largest diagonal entry), runs damped Newton steps on (eta', v')
+with a ridge ``dual_ridge`` |v'|^2 / 2: Newton steps on v with eta eliminated
+(eta(v) makes KL = eps, found by bisection), at most ``maxiter`` of them, stopping once
+the gradient is ten times below ``tol``. The safeguards and their defaults are listed in
 ``docs/REPRODUCTION.md`` (deviations from the paper); the derivation of the Newton
 system is in :func:`_dual_terms`.
 """
@@ -29,7 +30,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gexplore.linalg import householder_lower, solve_lower, solve_spd_clamped
+from gexplore.linalg import householder_lower, inverse_lower, solve_lower, solve_spd_clamped
 
 # ================================================================== dual
 
@@ -136,10 +137,12 @@ def solve_dual(
       eta_bounds: bounds of eta in units of the rewards' standard deviation.
       dual_ridge: ridge on v in standardised, whitened units (see module docstring).
       whiten_floor: relative floor of the whitening covariance.
-      maxiter: Newton steps (a fixed number: every cell of a grid costs the same).
+      maxiter: the most Newton steps; they stop earlier once the projected gradient
+        norm is below ``tol`` / 10 (under vmap: in every cell).
       standardise: centre the rewards and divide them by their std (eta_bounds and the
         ridge are then in those units); False works in the rewards' own units.
-      tol: gradient norm below which the dual counts as converged (health only).
+      tol: gradient norm below which the dual counts as converged (health; the
+        Newton steps stop ten times below it).
 
     Returns:
       :class:`DualSolution` with eta (), v (k,), weights (n,), kl () and its
@@ -197,13 +200,17 @@ def dual_health(sol: DualSolution, x, mask, log_eta, eta_bounds, grad_norm, iter
     )
 
 
+def _projected_norm(grad, eta, lo, hi):
+    """|grad| (k+1,) with the eta entry set to 0 where a bound holds eta against it."""
+    g_eta = grad[0]
+    held = ((eta <= lo * (1 + 1e-3)) & (g_eta > 0)) | ((eta >= hi * (1 - 1e-3)) & (g_eta < 0))
+    return jnp.linalg.norm(grad.at[0].set(jnp.where(held, 0.0, g_eta)))
+
+
 def _projected_grad_norm(z, x, mask, eta, v, eps, ridge, lo, hi):
     """|grad g| at (eta, v), the eta entry set to 0 where a bound holds eta against it."""
     _, grad, _ = _dual_terms(z, x, mask, eta, v, eps, ridge)
-    g_eta = grad[0]
-    held = ((eta <= lo * (1 + 1e-3)) & (g_eta > 0)) | ((eta >= hi * (1 - 1e-3)) & (g_eta < 0))
-    grad = grad.at[0].set(jnp.where(held, 0.0, g_eta))
-    return jnp.linalg.norm(grad)
+    return _projected_norm(grad, eta, lo, hi)
 
 
 def whiten_rows(x, mask, whiten_floor, factor=None, solve=None, clamped: bool = False):
@@ -219,7 +226,6 @@ def whiten_rows(x, mask, whiten_floor, factor=None, solve=None, clamped: bool = 
     S + f I directly; ``factor`` returns (L, clamped pivots). Returns L (k, k), (n, k),
     and with ``clamped`` also the number () of clamped pivots.
     """
-    solve = solve_lower if solve is None else solve
     k = x.shape[-1]
     count = jnp.maximum(jnp.sum(mask), 1.0)
     centred = jnp.where(mask[:, None] > 0, x - jnp.sum(x, axis=0) / count, 0.0)
@@ -234,7 +240,9 @@ def whiten_rows(x, mask, whiten_floor, factor=None, solve=None, clamped: bool = 
         n_clamped = jnp.sum(~(jnp.diagonal(chol) > 0)).astype(jnp.int32)
     else:
         chol, n_clamped = factor(centred.T @ centred / count + floor * eye)
-    rows = solve(chol, x.T).T
+    # the rows by one product with L^{-1} (k scan steps of O(k^2) and a GEMM), not a
+    # triangular solve with n right-hand sides (k steps of O(n k))
+    rows = x @ inverse_lower(chol).T if solve is None else solve(chol, x.T).T
     return (chol, rows, n_clamped) if clamped else (chol, rows)
 
 
@@ -321,39 +329,75 @@ def _dual_value(z, x, mask, eta, v, eps, ridge):
     return eta * eps + eta * masked_log_mean_exp(u, mask) + 0.5 * ridge * jnp.sum(v**2)
 
 
-def _newton_dual(z, x, mask, eps, lo, hi, ridge, iterations: int, tol: float, steps: int = 16):
-    """Minimises the standardised dual over eta in [lo, hi] and v by damped Newton steps.
+def _backtrack(z, x, mask, eps, ridge, eta_of, eta, v, value, step, steps: int):
+    """(eta, v) at the first of v - step, v - step / 2, ..., v - step / 2^(steps-1) (eta
+    re-solved by ``eta_of``) whose dual value is finite and <= ``value``; (eta, v) if none.
+    Tried one at a time, so a full step costs one evaluation."""
 
-    Starts from v = 0 and the exact eta for it. Each step solves the (k+1)-dimensional
-    Newton system (with a relative jitter), then backtracks over the step lengths
-    1, 1/2, ..., 2^-(steps-1), eta projected onto its bounds, and takes the first that
-    does not increase g (none: stay). A fixed number of steps, so the cost is the same
-    for every cell of a vmapped grid. Returns (v (k,), eta (), steps taken while the
-    gradient norm was above ``tol`` (), clamped pivots of the Newton systems ()).
+    def cond(carry):
+        j, _, _, done = carry
+        return (j < steps) & ~done
+
+    def body(carry):
+        j, best_eta, best_v, _ = carry
+        cand = v - (0.5 ** j.astype(x.dtype)) * step
+        cand_eta = eta_of(cand)
+        new = _dual_value(z, x, mask, cand_eta, cand, eps, ridge)
+        ok = jnp.isfinite(new) & (new <= value)
+        return j + 1, jnp.where(ok, cand_eta, best_eta), jnp.where(ok, cand, best_v), ok
+
+    _, eta, v, _ = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), eta, v, jnp.zeros((), bool)))
+    return eta, v
+
+
+def _newton_dual(z, x, mask, eps, lo, hi, ridge, iterations: int, tol: float, steps: int = 16,
+                 bisection: int = 40):
+    """Minimises the standardised dual over eta in [lo, hi] and v: Newton on v, eta eliminated.
+
+    For fixed v the dual is convex in eta and minimal where KL(p) = eps (or at a bound),
+    so g is minimised over G(v) = g(eta(v), v), itself convex. Its gradient is the v
+    part of g's gradient at eta(v), its Hessian the Schur complement
+    H_vv - h_ve h_ev / h_ee (H_vv where eta sits at a bound). Each step solves that
+    k-dimensional system (with a relative jitter), then backtracks over the step
+    lengths 1, 1/2, ..., 2^-(steps-1), with eta re-solved (``bisection`` halvings of
+    [log lo, log hi]) for every candidate, and takes the first that does not increase
+    g (none: stay; :func:`_backtrack`). Joint Newton steps in (eta, v), which this replaces, overshoot in
+    eta wherever eta is small (late updates): the quadratic model of g in eta is poor
+    there, and they stall far from the optimum. At most ``iterations`` steps; the loop
+    ends once the projected gradient norm is <= ``tol`` / 10 (a vmapped loop runs until
+    every cell is there). Returns (v (k,), eta (), steps taken while the gradient norm
+    was above ``tol`` (), clamped pivots of the Newton systems ()).
     """
     dtype = x.dtype
     k = x.shape[1]
+    log_lo, log_hi = jnp.log(lo), jnp.log(hi)
+    eta_of = lambda vv: jnp.exp(log_eta_for_kl(z + x @ vv, mask, eps, log_lo, log_hi, bisection))
     v0 = jnp.zeros((k,), dtype)
-    eta0 = jnp.exp(log_eta_for_kl(z, mask, eps, jnp.log(lo), jnp.log(hi)))
-    lengths = 0.5 ** jnp.arange(steps, dtype=dtype)
+    stop = tol / 10.0
 
-    def body(_, carry):
-        eta, v, used, clamped = carry
+    def cond(carry):
+        i, _, _, _, _, gnorm = carry
+        return (i < iterations) & (gnorm > stop)
+
+    def body(carry):
+        i, eta, v, used, clamped, _ = carry
         value, grad, hess = _dual_terms(z, x, mask, eta, v, eps, ridge)
-        jitter = 1e-7 * jnp.maximum(jnp.max(jnp.diagonal(hess)), jnp.finfo(dtype).tiny)
-        step, n_clamped = solve_spd_clamped(hess + jitter * jnp.eye(k + 1, dtype=dtype), grad)
+        gnorm = _projected_norm(grad, eta, lo, hi)
+        h_ee, h_ve, h_vv = hess[0, 0], hess[1:, 0], hess[1:, 1:]
+        free = (eta > lo * (1 + 1e-3)) & (eta < hi * (1 - 1e-3)) & (h_ee > 0)
+        schur = h_vv - jnp.where(free, 1.0, 0.0) * jnp.outer(h_ve, h_ve) / jnp.where(free, h_ee, 1.0)
+        jitter = 1e-7 * jnp.maximum(jnp.max(jnp.diagonal(h_vv)), jnp.finfo(dtype).tiny)
+        step, n_clamped = solve_spd_clamped(schur + jitter * jnp.eye(k, dtype=dtype), grad[1:])
         step = jnp.where(jnp.all(jnp.isfinite(step)), step, 0.0)
-        etas = jnp.clip(eta - lengths * step[0], lo, hi)
-        vs = v[None, :] - lengths[:, None] * step[None, 1:]
-        values = jax.vmap(_dual_value, in_axes=(None, None, None, 0, 0, None, None))(z, x, mask, etas, vs, eps, ridge)
-        ok = jnp.isfinite(values) & (values <= value)
-        first = jnp.argmax(ok)
-        take = ok[first]
+        eta, v = _backtrack(z, x, mask, eps, ridge, eta_of, eta, v, value, step, steps)
         used = used + (jnp.linalg.norm(grad) > tol).astype(jnp.int32)
-        return jnp.where(take, etas[first], eta), jnp.where(take, vs[first], v), used, clamped + n_clamped
+        # a point whose gradient is already below the stop needs no further step
+        gnorm = jnp.where(gnorm > stop, jnp.asarray(jnp.inf, dtype), gnorm)
+        return i + 1, eta, v, used, clamped + n_clamped, gnorm
 
     zero = jnp.zeros((), jnp.int32)
-    eta, v, used, clamped = jax.lax.fori_loop(0, iterations, body, (eta0, v0, zero, zero))
+    init = (zero, eta_of(v0), v0, zero, zero, jnp.asarray(jnp.inf, dtype))
+    _, eta, v, used, clamped, _ = jax.lax.while_loop(cond, body, init)
     return v, eta, used, clamped
 
 

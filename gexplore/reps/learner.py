@@ -202,10 +202,11 @@ class REPSConfig:
       never change still factorise.
     eta_bounds: bounds of eta in units of the rewards' std ((1e-4, 1e4)): wide enough
       that only an unattainable KL bound (eps > log n) or a vanishing drift reaches them.
-    dual_maxiter: fixed number of Newton steps of the dual (30): every cell of a grid
-      costs the same; ``health_dual_unconverged`` says when 30 were not enough.
+    dual_maxiter: the most Newton steps of the dual (30; 5-25 are typical);
+      ``health_dual_unconverged`` says when they were not enough.
     dual_tol: gradient norm of the standardised dual below which it counts as
-      converged (1e-3; reported only, changes nothing).
+      converged (1e-3); the Newton steps stop once it is ten times below (quadratic
+      convergence makes that one step more).
     mean_ridge: relative ridge of the GLS mean towards the current mean (1e-6):
       negligible for a well-posed fit, it fixes directions the weighted data do not
       determine.

@@ -1,0 +1,176 @@
+"""Where one REPS iteration spends its time: per phase, at several vmap widths.
+
+For a pendulum config (Fig. 3a, 3b, 4) the phases of one ``iteration`` of
+:func:`gexplore.reps.make_experiment` are timed one by one, each as its own
+``jax.jit(jax.vmap(...))`` over C cells, on the state after the experiment's own
+``init`` (the initial replay of R rollouts):
+
+* ``features``: value features phi(s), reset-aware phi(s') and policy features f(s)
+* ``dual``: :func:`gexplore.reps.solve_dual` on the flattened replay
+* ``gls_mean``: one GLS mean (Eq. 18)
+* ``d_fit``: one L-BFGS fit of D (:func:`gexplore.reps.fit_covariance`)
+* ``weighted_ml``: the whole ML step (GLS, ``ml_rounds`` x {D fit, GLS}, objective)
+* ``rollouts``: ``new_rollouts`` rollouts of the policy
+* ``replay``: pushing them into the replay
+* ``iteration``: the experiment's whole iteration (the sum, fused by XLA)
+
+Each is compiled once (``compile_s``) and then timed as the best of ``--repeats``
+calls (``block_until_ready``); ``per_cell_ms`` = time / C. Prints one JSON line per
+width and a table.
+
+    python -m benchmarks.reps_phases [--config configs/fig3a_balance.toml] [--widths 1,7,14,35,70]
+                                     [--repeats 3] [--phases dual,d_fit] [--set key=value ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gexplore import features as feats
+from gexplore.config import load_config, make_env
+from gexplore.reps import (
+    fit_covariance, gls_mean, make_experiment, policy_feature_fn, replay_push, reset_aware_next_features,
+    sample_rollouts, solve_dual, weighted_ml,
+)
+
+PHASES = ("features", "dual", "gls_mean", "d_fit", "weighted_ml", "rollouts", "replay", "iteration")
+
+
+def cell_inputs(cfg, width: int):
+    """(keys (C, 2), hyper {"beta": (C,)}) cycling through the config's betas."""
+    betas = np.asarray(cfg.beta, np.float32)
+    beta = jnp.asarray(betas[np.arange(width) % len(betas)])
+    keys = jax.random.split(jax.random.PRNGKey(cfg.seed), width)
+    return keys, {"beta": beta}
+
+
+def phase_functions(cfg, env, experiment):
+    """{phase: f(state, hyper)} for one cell; vmapped by the caller."""
+    r = cfg.reps
+    p = float(getattr(env, "termination_prob", 0.0))
+    f_policy = policy_feature_fn(r)
+    settings = r.ml_settings()
+
+    def inputs(state):
+        rp = state.replay
+        phi = feats.pendulum_rff(state.rff, rp.obs)
+        nxt = reset_aware_next_features(feats.pendulum_rff(state.rff, rp.next_obs), state.phi0, p)
+        return phi, nxt, f_policy(rp.obs)
+
+    def dual(state, hyper):
+        phi, nxt, _ = inputs(state)
+        k = phi.shape[-1]
+        rp = state.replay
+        return solve_dual(rp.rewards.reshape(-1), phi.reshape(-1, k), nxt.reshape(-1, k), r.epsilon,
+                          rp.mask.reshape(-1), eta_bounds=r.eta_bounds, dual_ridge=r.dual_ridge,
+                          whiten_floor=r.whiten_floor, maxiter=r.dual_maxiter,
+                          standardise=r.standardise_rewards, tol=r.dual_tol)
+
+    def weights(state):
+        rp = state.replay
+        return rp.mask / jnp.maximum(jnp.mean(rp.mask), 1e-9)
+
+    def gls(state, hyper):
+        rp = state.replay
+        return gls_mean(f_policy(rp.obs), rp.actions, weights(state), rp.mask, state.d,
+                        jnp.asarray(r.sigma, state.d.dtype), hyper["beta"], state.mean, r.mean_ridge,
+                        settings.method, settings.noise_floor)
+
+    def d_fit(state, hyper):
+        rp = state.replay
+        return fit_covariance(f_policy(rp.obs), rp.actions, weights(state), rp.mask, state.mean, hyper["beta"],
+                              state.d, settings)
+
+    def ml(state, hyper):
+        rp = state.replay
+        return weighted_ml(f_policy(rp.obs), rp.actions, weights(state), rp.mask, hyper["beta"], state.mean,
+                           state.d, settings)
+
+    def rollouts(state, hyper):
+        return sample_rollouts(env, state.key, r.new_rollouts, hyper["beta"], state.mean, state.d, r.horizon,
+                               f_policy)
+
+    def replay(state, hyper):
+        new = jax.tree.map(lambda x: x[: r.new_rollouts], state.replay)
+        return replay_push(state.replay, new)
+
+    return {
+        "features": lambda state, hyper: inputs(state),
+        "dual": dual,
+        "gls_mean": gls,
+        "d_fit": d_fit,
+        "weighted_ml": ml,
+        "rollouts": rollouts,
+        "replay": replay,
+        "iteration": lambda state, hyper: experiment.iteration(state, hyper),
+    }
+
+
+def time_phase(fn, state, hyper, repeats: int) -> tuple[float, float]:
+    """(compile seconds, best run seconds) of jit(vmap(fn)) on a batched state."""
+    jitted = jax.jit(jax.vmap(fn))
+    start = time.perf_counter()
+    compiled = jitted.lower(state, hyper).compile()
+    compile_s = time.perf_counter() - start
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(compiled(state, hyper))
+        best = min(best, time.perf_counter() - start)
+    return compile_s, best
+
+
+def profile(cfg, widths, phases, repeats: int) -> list[dict]:
+    env = make_env(cfg)
+    experiment = make_experiment(cfg, env=env)
+    fns = phase_functions(cfg, env, experiment)
+    rows = []
+    for width in widths:
+        keys, hyper = cell_inputs(cfg, width)
+        state = jax.block_until_ready(jax.jit(jax.vmap(experiment.init))(keys, hyper))
+        row = {"benchmark": "reps_phases", "experiment": cfg.experiment, "width": width,
+               "device": jax.devices()[0].device_kind, "phases": {}}
+        for name in phases:
+            compile_s, run_s = time_phase(fns[name], state, hyper, repeats)
+            row["phases"][name] = {"compile_s": round(compile_s, 3), "run_s": round(run_s, 5),
+                                   "per_cell_ms": round(1e3 * run_s / width, 3)}
+        print(json.dumps(row), flush=True)
+        rows.append(row)
+    return rows
+
+
+def print_table(rows, phases) -> None:
+    print(f"{'width':>6} " + " ".join(f"{p:>12}" for p in phases) + "   (ms per cell)")
+    for row in rows:
+        print(f"{row['width']:>6} " + " ".join(f"{row['phases'][p]['per_cell_ms']:>12.3f}" for p in phases))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default="configs/fig3a_balance.toml")
+    ap.add_argument("--widths", default="1,7,14,35,70")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--phases", default=",".join(PHASES))
+    ap.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE")
+    args = ap.parse_args(argv)
+    cfg = load_config(args.config, args.overrides)
+    phases = [p for p in args.phases.split(",") if p]
+    unknown = sorted(set(phases) - set(PHASES))
+    if unknown:
+        ap.error(f"--phases: unknown {unknown}; allowed: {', '.join(PHASES)}")
+    widths = [int(w) for w in args.widths.split(",")]
+    if any(w < 1 for w in widths):
+        ap.error(f"--widths must be integers >= 1, got {args.widths}")
+    rows = profile(cfg, widths, phases, args.repeats)
+    print_table(rows, phases)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
