@@ -41,9 +41,9 @@ log) after iterations 10, 20 and 30, the first iteration where any / every entry
 log D is at the lower bound (within 1e-3; null if never), the last iteration's reward
 and the health metric ``health_d_at_bound`` summed over iterations (gexplore variants).
 
-    nice -n 10 python benchmarks/d_collapse.py                  # CORE variants, 1 trial (~10 min)
-    nice -n 10 python benchmarks/d_collapse.py --trials 2 --variants all   # everything (~40 min)
-    nice -n 10 python benchmarks/d_collapse.py --variants gx_baseline,gx_plain_next_d_tol --trials 2
+    nice -n 10 python -m benchmarks.d_collapse                  # CORE variants, 1 trial (~10 min)
+    nice -n 10 python -m benchmarks.d_collapse --trials 2 --variants all   # everything (~40 min)
+    nice -n 10 python -m benchmarks.d_collapse --variants gx_baseline,gx_plain_next_d_tol --trials 2
 """
 
 from __future__ import annotations
@@ -56,13 +56,10 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
 import json  # noqa: E402
-import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "benchmarks"))
-sys.path.insert(0, str(ROOT))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -185,7 +182,7 @@ def run_gx(cfg, overrides, extra, seeds, beta):
 
 def run_np(cfg, fields, extra, seeds, beta):
     """Host loop: gexplore's init / rollouts / features, numpy_reps.update in float64."""
-    import numpy_reps
+    from benchmarks import numpy_reps
     from gexplore import features as feats
     from gexplore.config import make_env
     from gexplore.reps import (average_reward, make_experiment, policy_feature_fn, replay_push,

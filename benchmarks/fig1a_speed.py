@@ -14,7 +14,7 @@ first one included); ``speedup_total`` counts compilation once. Targets on a 2-c
 ``speedup_run >= 20`` and ``speedup_total >= 2``. Runs unchanged on a GPU (the JAX side
 uses the default device; the NumPy side always runs on the host CPU).
 
-    python benchmarks/fig1a_speed.py [--repeats 3] [--trials 20]
+    python -m benchmarks.fig1a_speed [--repeats 3] [--trials 20]
 """
 
 from __future__ import annotations
@@ -29,15 +29,11 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import json  # noqa: E402
 import statistics  # noqa: E402
-import sys  # noqa: E402
 import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import jax  # noqa: E402
 
-import numpy_fig1a  # noqa: E402
+from benchmarks import numpy_fig1a  # noqa: E402
 from gexplore.config import load_config  # noqa: E402
 from gexplore.sweep import run  # noqa: E402
 

@@ -45,9 +45,9 @@ Also the replays built on the default device (the GPU) are run through ``library
 show whether GPU-built replays fail more than CPU-built ones. Prints progress lines and
 one JSON line at the end (``--json PATH`` also writes it to a file).
 
-    python benchmarks/gpu_dual_failure.py                 # all 70 cells
-    python benchmarks/gpu_dual_failure.py --trials 2      # 14 cells, quick CPU check
-    python benchmarks/gpu_dual_failure.py --sweep-iterations 30 --sweep-baseline  # on a GPU
+    python -m benchmarks.gpu_dual_failure                 # all 70 cells
+    python -m benchmarks.gpu_dual_failure --trials 2      # 14 cells, quick CPU check
+    python -m benchmarks.gpu_dual_failure --sweep-iterations 30 --sweep-baseline  # on a GPU
 """
 
 from __future__ import annotations
@@ -61,7 +61,6 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 import gexplore  # noqa: E402,F401  (sets matmul precision "highest" before JAX starts)
 import jax  # noqa: E402

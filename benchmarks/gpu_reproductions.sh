@@ -18,7 +18,7 @@ if [[ $part == pendulum || $part == all ]]; then
     sweep fig3a_balance fig3a_mjx --set env.backend=mjx
     sweep fig3b_balance_delay fig3b
     sweep fig4_swingup fig4
-    python benchmarks/reps_speed.py | tee "$out/reps_speed.json"
+    python -m benchmarks.reps_speed | tee "$out/reps_speed.json"
 fi
 if [[ $part == hand || $part == all ]]; then
     python -m benchmarks.hand_speed --batches 30 256 1024 | tee "$out/hand_speed.json"

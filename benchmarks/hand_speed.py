@@ -30,7 +30,7 @@ import gexplore  # noqa: F401
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from envs.hand import HORIZON, TactileHand, balanced_grip_pairs
+from gexplore.envs.hand import HORIZON, TactileHand, balanced_grip_pairs
 
 
 def make_program(env: TactileHand, batch: int):

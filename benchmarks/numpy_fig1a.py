@@ -25,7 +25,7 @@ time steps, vectorised over the episodes of an iteration. Random numbers come fr
 ``SeedSequence(seed)``, so (as in gexplore) all cells share common random numbers per
 trial. The draws differ from JAX's; only the statistics are comparable.
 
-Run ``python benchmarks/numpy_fig1a.py`` for the full grid (6 betas x 5 alphas x 20
+Run ``python -m benchmarks.numpy_fig1a`` for the full grid (6 betas x 5 alphas x 20
 trials x 15 iterations x 7 episodes x 50 steps); it prints one JSON line
 ``{"numpy_s": ..., "env_steps": ..., "env_steps_per_s": ...}``.
 """

@@ -48,7 +48,7 @@ much slower than 10 chunks of 7 on a CPU).
 Prints one JSON line ``{"benchmark": "reps_update", "cells", "jax_s", "numpy_s_per_cell",
 "numpy_s", "speedup", "device", "agreement": {...}, ...}``.
 
-    python benchmarks/reps_speed.py [--cells 70] [--numpy-cells 7] [--repeats 2] [--task balance|swingup]
+    python -m benchmarks.reps_speed [--cells 70] [--numpy-cells 7] [--repeats 2] [--task balance|swingup]
                                     [--chunk N] [--x64] [--seed 0]
 """
 
@@ -66,19 +66,16 @@ import argparse  # noqa: E402
 import functools  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
-import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "benchmarks"))
-sys.path.insert(0, str(ROOT))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-import numpy_reps  # noqa: E402
+from benchmarks import numpy_reps  # noqa: E402
 from gexplore import features as feats  # noqa: E402
 from gexplore import reps  # noqa: E402
 from gexplore.config import load_config, make_env  # noqa: E402

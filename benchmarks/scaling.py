@@ -12,7 +12,7 @@
 
 One JSON line per measurement:
 
-    python benchmarks/scaling.py [--widths 1,16,256,4096] [--skip-landscape] [--repeats 3]
+    python -m benchmarks.scaling [--widths 1,16,256,4096] [--skip-landscape] [--repeats 3]
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ computed by the Kalman form in float32 and compared with the float64 Cholesky fo
 (notes §2). Prints one JSON line per beta with the median and maximum relative error
 of the cumulative scores. This is the measurement behind ``PGConfig.beta_switch``.
 
-    python benchmarks/tiny_beta.py
+    python -m benchmarks.tiny_beta
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from envs.point_mass import PointMass  # noqa: E402
+from gexplore.envs.point_mass import PointMass  # noqa: E402
 from gexplore.pg import prefix_scores_cholesky, prefix_scores_kalman  # noqa: E402
 from gexplore.rollout import rollout  # noqa: E402
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import importlib.resources
 import json
 import math
 import tomllib
@@ -26,15 +27,16 @@ import typing
 from pathlib import Path
 from typing import Any, Mapping
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+# the shipped configs (package data of gexplore.configs; configs/ in the repository)
+CONFIG_DIR = importlib.resources.files("gexplore.configs")
 DEFAULT_CONFIG = CONFIG_DIR / "fig1a_linear_pg.toml"
 
 # task name -> (module, config class, env class)
 TASKS: dict[str, tuple[str, str, str]] = {
-    "point_mass": ("envs.point_mass", "PointMassConfig", "PointMass"),
-    "pendulum_balance": ("envs.pendulum", "BalanceConfig", "PendulumBalance"),
-    "pendulum_swingup": ("envs.pendulum", "SwingUpConfig", "PendulumSwingUp"),
-    "tactile_hand": ("envs.hand", "HandConfig", "ConfiguredTactileHand"),
+    "point_mass": ("gexplore.envs.point_mass", "PointMassConfig", "PointMass"),
+    "pendulum_balance": ("gexplore.envs.pendulum", "BalanceConfig", "PendulumBalance"),
+    "pendulum_swingup": ("gexplore.envs.pendulum", "SwingUpConfig", "PendulumSwingUp"),
+    "tactile_hand": ("gexplore.envs.hand", "HandConfig", "ConfiguredTactileHand"),
 }
 # learner name -> (module, config class); the module provides make_experiment(cfg)
 LEARNERS: dict[str, tuple[str, str]] = {
@@ -381,9 +383,32 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
     return data
 
 
+def shipped_config(name: str):
+    """The shipped config ``name`` (``"fig3a_balance"`` or ``"fig3a_balance.toml"``), found
+    through ``importlib.resources`` so that it works from any directory and install."""
+    name = name if name.endswith(".toml") else name + ".toml"
+    path = CONFIG_DIR / name
+    if not path.is_file():
+        names = sorted(p.name[:-5] for p in CONFIG_DIR.iterdir() if p.name.endswith(".toml"))
+        raise ConfigError(f"no shipped config {name!r}; shipped: {names}")
+    return path
+
+
 def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> Config:
-    """Loads, overrides and validates a TOML config (default: Fig. 1a)."""
-    path = Path(path) if path is not None else DEFAULT_CONFIG
+    """Loads, overrides and validates a TOML config (default: Fig. 1a).
+
+    ``path`` is a file; a path that does not exist but names a shipped config
+    (``fig3a_balance``, ``configs/fig3a_balance.toml``) loads that one (:func:`shipped_config`).
+    """
+    if path is None:
+        path = DEFAULT_CONFIG
+    elif not Path(path).exists() and Path(path).parent in (Path("."), Path("configs")):
+        try:
+            path = shipped_config(Path(path).name)
+        except ConfigError:
+            raise ConfigError(f"config file not found: {path} (nor a shipped config of that name)") from None
+    else:
+        path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
     except FileNotFoundError:

@@ -220,7 +220,7 @@ def _hand_grip_data():
     """(mj model, [(grip name, MjData forwarded at the recorded settled qpos)])."""
     import mujoco
 
-    from envs.hand import grips as grips_lib
+    from gexplore.envs.hand import grips as grips_lib
 
     model = mujoco.MjModel.from_xml_path(grips_lib.XML_PATH)
     gs = grips_lib.load_grips()

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs.point_mass import PointMass, PointMassConfig
+from gexplore.envs.point_mass import PointMass, PointMassConfig
 from gexplore import exploration as ex
 from gexplore import pg
 from gexplore.config import ConfigError, load_config, make_config

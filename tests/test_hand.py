@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from envs.hand import env as env_lib
-from envs.hand import grips as grips_lib
-from envs.hand import tactile as tactile_lib
-from envs.hand.env import HORIZON, HandPhysics, TactileHand
+from gexplore.envs.hand import env as env_lib
+from gexplore.envs.hand import grips as grips_lib
+from gexplore.envs.hand import tactile as tactile_lib
+from gexplore.envs.hand.env import HORIZON, HandPhysics, TactileHand
 
 B = 8
 # lane: (start grip, target grip, constant action)
@@ -287,7 +287,7 @@ def test_grips_file_matches_what_the_env_loads(env, batch):
 
 
 def make_grips_expected():
-    from envs.hand.make_grips import EXPECTED_CONTACT
+    from gexplore.envs.hand.make_grips import EXPECTED_CONTACT
 
     return EXPECTED_CONTACT
 

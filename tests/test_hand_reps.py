@@ -237,7 +237,7 @@ def test_config_validation_names_the_field():
         hand.HandREPSConfig(new_rollouts=4).validate()
     with pytest.raises(ValueError, match=r"reps\.bandwidths"):
         hand.HandREPSConfig(bandwidths=(0.2, -1.0)).validate()
-    from envs.hand import HandConfig
+    from gexplore.envs.hand import HandConfig
 
     with pytest.raises(ValueError, match=r"env\.kp_finger.*\(0\.0, 100\.0\]"):
         HandConfig(kp_finger=-1.0).validate()
@@ -264,7 +264,7 @@ def test_fig6_config_loads_with_the_paper_settings():
 
 @pytest.mark.slow
 def test_real_hand_iteration_under_jit_and_vmap_over_beta():
-    from envs.hand import ConfiguredTactileHand, HandConfig
+    from gexplore.envs.hand import ConfiguredTactileHand, HandConfig
 
     exp = hand.make_experiment(TINY, env=ConfiguredTactileHand(HandConfig()), num_iterations=1)
     betas = jnp.array([0.0, 1.0])

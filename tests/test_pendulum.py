@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import gexplore  # noqa: F401  (sets the XLA CPU flag before JAX starts)
-from envs.pendulum import (
+from gexplore.envs.pendulum import (
     CM_INERTIA,
     BalanceConfig,
     PendulumBalance,

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from envs.point_mass import PointMass
+from gexplore.envs.point_mass import PointMass
 from gexplore import pg
 from gexplore.exploration import correlation_matrix
 from gexplore.rollout import rollout

@@ -10,7 +10,7 @@ import pytest
 import scipy.optimize
 
 import gexplore  # noqa: F401
-from envs.pendulum import PendulumBalance
+from gexplore.envs.pendulum import PendulumBalance
 from gexplore import features as feats
 from gexplore import linalg, reps
 from gexplore.config import CONFIG_DIR, ConfigError, load_config
@@ -493,7 +493,7 @@ def test_balancing_improves_at_beta_one_half(balancing_runs):
 def test_swing_up_iterations_stay_finite_and_fit_at_every_beta():
     # the RBF features that the data barely reach make the GLS normal matrix
     # ill-conditioned; the fit must stay finite (ml_ok) in float32, beta = 1 included
-    from envs.pendulum import PendulumSwingUp
+    from gexplore.envs.pendulum import PendulumSwingUp
 
     exp = reps.make_experiment(reps.swing_up_config(), PendulumSwingUp(), 2)
     betas = jnp.asarray([0.3, 1.0])

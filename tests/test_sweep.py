@@ -113,7 +113,7 @@ def test_nonfinite_values_are_reported_with_their_cell():
 def test_default_config_file_matches_the_embedded_defaults():
     from gexplore.config import Config
     from gexplore.pg import PGConfig
-    from envs.point_mass import PointMassConfig
+    from gexplore.envs.point_mass import PointMassConfig
 
     import dataclasses
     assert load_config() == dataclasses.replace(Config(), pg=PGConfig(), env=PointMassConfig())

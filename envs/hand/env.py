@@ -75,8 +75,8 @@ import numpy as np
 from brax.envs.base import Env, State
 from mujoco import mjx
 
-from envs.hand import grips as grips_lib
-from envs.hand import tactile as tactile_lib
+from gexplore.envs.hand import grips as grips_lib
+from gexplore.envs.hand import tactile as tactile_lib
 
 HORIZON = 30
 FINGERS = ("thumb", "index", "middle")
@@ -506,7 +506,7 @@ def check_grips_match(
     if grips.model_sha256 != grips_lib.xml_sha256():
         raise ValueError(
             "grips were recorded for another hand.xml (model_sha256 differs); "
-            "re-record them with `python -m envs.hand.make_grips`"
+            "re-record them with `python -m gexplore.envs.hand.make_grips`"
         )
     want = settings_record(physics, tactile)
     for group, values in want.items():
@@ -517,7 +517,7 @@ def check_grips_match(
             if have.get(key) != value:
                 raise ValueError(
                     f"grips were recorded with {group}.{key}={have.get(key)!r}, the env has "
-                    f"{value!r}; re-record them with `python -m envs.hand.make_grips` "
+                    f"{value!r}; re-record them with `python -m gexplore.envs.hand.make_grips` "
                     "or pass strict_grips=False"
                 )
 
@@ -536,7 +536,7 @@ class HandConfig:
       physics_steps_per_tick, ticks_per_step: the PD loop (see `HandPhysics`). Those
         in `GRIP_SHAPING_PHYSICS` shape the recorded grips: with `strict_grips` they
         must equal the values grips.json was recorded with (else re-record it with
-        `python -m envs.hand.make_grips`).
+        `python -m gexplore.envs.hand.make_grips`).
       action_low, action_high: the allowed PD targets of index and middle (rad).
       drop_depth, drop_radius: the `dropped` test (m).
       max_block_speed, max_joint_speed: the `unstable` test (m/s, rad/s).
@@ -584,7 +584,7 @@ class HandConfig:
                     raise ValueError(
                         f"{prefix}.{name} must equal the value grips.json was recorded with "
                         f"({recorded[name]!r}) while {prefix}.strict_grips is true; got {have!r} "
-                        "(re-record the grips with `python -m envs.hand.make_grips`)"
+                        "(re-record the grips with `python -m gexplore.envs.hand.make_grips`)"
                     )
 
 

@@ -5,7 +5,7 @@ Grips, in this order everywhere:
   1 "index_lifted":  thumb and middle finger hold the block, index finger lifted,
   2 "middle_lifted": thumb and index finger hold the block, middle finger lifted.
 
-Each grip is a demonstration recorded by `python -m envs.hand.make_grips` in this same
+Each grip is a demonstration recorded by `python -m gexplore.envs.hand.make_grips` in this same
 simulator: the scripted controller drives the PD targets to the grip, lets the hand
 settle, and records the settled state. The file `grips.json` (plain JSON, no pickle)
 holds, per grip g:

@@ -13,7 +13,7 @@ Each settled state is recorded: qpos, qvel, the PD torques acting, the six hinge
 arrays (z_d) and the contact flags. The script refuses to write a file in which a grip
 dropped the block, is not at rest, or has the wrong contact pattern.
 
-Run:  python -m envs.hand.make_grips [--out PATH]
+Run:  python -m gexplore.envs.hand.make_grips [--out PATH]
 """
 
 from __future__ import annotations
@@ -26,9 +26,9 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from envs.hand import env as env_lib
-from envs.hand import grips as grips_lib
-from envs.hand import tactile as tactile_lib
+from gexplore.envs.hand import env as env_lib
+from gexplore.envs.hand import grips as grips_lib
+from gexplore.envs.hand import tactile as tactile_lib
 
 CLOSED = 0.6
 LIFTED = -0.1

@@ -293,7 +293,7 @@ def grouped_grip_pairs(key: jax.Array, num: int) -> tuple[jax.Array, jax.Array]:
     Row g holds the num / 3 rollouts with target g (their starts alternate between the
     two other grips).
     """
-    from envs.hand.grips import balanced_grip_pairs
+    from gexplore.envs.hand.grips import balanced_grip_pairs
 
     start, target = balanced_grip_pairs(key, num)
     order = jnp.argsort(target, stable=True)
@@ -632,7 +632,7 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
             num_iterations = full.iterations
     cfg.validate()
     if env is None:
-        from envs.hand import ConfiguredTactileHand
+        from gexplore.envs.hand import ConfiguredTactileHand
 
         env = ConfiguredTactileHand()
     if num_iterations is None or int(num_iterations) < 1:
