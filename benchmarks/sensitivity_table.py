@@ -34,10 +34,10 @@ def run_rows(folder: Path) -> list[str]:
         cells = [folder.name, f"{row['beta']:g}", f"{row['final']:+.3f} ± {row['final_se']:.3f}",
                  f"{row['mean_over_iterations']:+.3f} ± {row['mean_over_iterations_se']:.3f}"]
         for name in EVENTS:
-            cells.append(f"{np.mean(_per_beta(results, name, i) > 0):.2f}" if name in results.arrays else "-")
+            cells.append(f"{np.mean(_per_beta(results, name, i) > 0):.2f}" if name in results.data_vars else "-")
         cells.append(f"{np.nanmean(_per_beta(results, 'dual_residual', i)):.3f}"
-                     if "dual_residual" in results.arrays else "-")
-        if "health_d_at_bound" in results.arrays:
+                     if "dual_residual" in results.data_vars else "-")
+        if "health_d_at_bound" in results.data_vars:
             hit = _per_beta(results, "health_d_at_bound", i) > 0
             first = [int(np.argmax(h)) + 1 for h in hit if h.any()]
             cells.append(f"{np.median(first):.0f} ({len(first)}/{hit.shape[0]})" if first else f"- (0/{hit.shape[0]})")

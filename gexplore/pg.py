@@ -898,13 +898,12 @@ def analysis(cfg, key: jax.Array) -> dict:
 
     ``x_std_initial`` (beta, trial, step): standard deviation over
     ``cfg.analysis.episodes`` episodes of the position x_t, per beta and trial;
-    ``x_examples`` (beta, path, step): ``cfg.analysis.example_paths`` trajectories of x
-    for each of ``cfg.analysis.example_betas``. Trial k uses fold_in(key, k). Computed
+    ``x_examples`` (example_beta, path, step): ``cfg.analysis.example_paths`` trajectories
+    of x for each of ``cfg.analysis.example_betas``. Trial k uses fold_in(key, k). Computed
     only when the config asks for ``fig2a`` or ``fig2b`` (one extra small program).
     """
     import numpy as np
-
-    from gexplore.results import LabelledArray
+    import xarray as xr
 
     if cfg.pg.conditions:
         return _condition_analysis(cfg, key)
@@ -925,19 +924,19 @@ def analysis(cfg, key: jax.Array) -> dict:
     spread, examples = program(jnp.asarray(cfg.beta, dtype), jnp.asarray(cfg.analysis.example_betas, dtype))
     steps = np.arange(cfg.horizon)
     return {
-        "x_std_initial": LabelledArray(np.array(spread), ("beta", "trial", "step"),
-                                       {"beta": np.asarray(cfg.beta), "trial": np.arange(cfg.trials), "step": steps}),
-        "x_examples": LabelledArray(np.array(examples), ("beta", "path", "step"),
-                                    {"beta": np.asarray(cfg.analysis.example_betas),
-                                     "path": np.arange(cfg.analysis.example_paths), "step": steps}),
+        "x_std_initial": xr.DataArray(np.array(spread), dims=("beta", "trial", "step"),
+                                      coords={"beta": np.asarray(cfg.beta), "trial": np.arange(cfg.trials), "step": steps}),
+        "x_examples": xr.DataArray(np.array(examples), dims=("example_beta", "path", "step"),
+                                   coords={"example_beta": np.asarray(cfg.analysis.example_betas),
+                                           "path": np.arange(cfg.analysis.example_paths), "step": steps}),
     }
 
 
 def _condition_analysis(cfg, key: jax.Array) -> dict:
     import numpy as np
+    import xarray as xr
 
     from gexplore.config import make_env
-    from gexplore.results import LabelledArray
 
     env = make_env(cfg)
     dtype = jnp.float64 if cfg.x64 else jnp.float32
@@ -956,9 +955,9 @@ def _condition_analysis(cfg, key: jax.Array) -> dict:
 
     spread = jax.jit(jax.vmap(lambda c: jax.vmap(lambda k: per(c, k))(trial_keys)))(
         jnp.arange(len(conds.labels), dtype=jnp.int32))
-    return {"x_std_initial": LabelledArray(
-        np.asarray(spread), ("condition", "trial", "step"),
-        {"condition": np.asarray(conds.labels), "trial": np.arange(cfg.trials), "step": np.arange(cfg.horizon)})}
+    return {"x_std_initial": xr.DataArray(
+        np.asarray(spread), dims=("condition", "trial", "step"),
+        coords={"condition": np.asarray(conds.labels), "trial": np.arange(cfg.trials), "step": np.arange(cfg.horizon)})}
 
 
 def summary_fields(cfg, results) -> dict:

@@ -23,33 +23,27 @@ import json
 
 import numpy as np
 
-from gexplore.results import LabelledArray, load_results, standard_error
-
-
-def _at(arr: LabelledArray, dim: str, i: int) -> LabelledArray:
-    return LabelledArray(np.take(arr.values, i, axis=arr.axis(dim)), tuple(d for d in arr.dims if d != dim),
-                         {k: v for k, v in arr.coords.items() if k != dim})
+from gexplore.results import best_step_size, config_of, load_results, provenance_of, standard_error
 
 
 def best_cells(results, metrics=()) -> list[tuple]:
     """Per coordinate of the leading grid axis: (coordinate, best alpha or None, reward
     (trial, iteration), [metric (trial, iteration) per ``metrics``]) at the step size
-    with the highest final mean reward."""
+    with the highest final mean reward (:func:`gexplore.results.best_step_size`)."""
     reward = results["reward"]
     lead = reward.dims[0]
     cells = []
-    for i, label in enumerate(reward.coords[lead]):
-        per = _at(reward, lead, i)
-        extra = [_at(results[m], lead, i) for m in metrics]
+    for i, label in enumerate(reward[lead].values):
+        per = reward.isel({lead: i})
+        extra = [results[m].isel({lead: i}) for m in metrics]
+        alpha = None
         if "alpha" in per.dims:
-            j = int(np.nanargmax(per.values[..., -1].mean(axis=-1)))
-            alpha = float(per.coords["alpha"][j])
-            per = _at(per, "alpha", j)
-            extra = [_at(e, "alpha", j) for e in extra]
-        else:
-            alpha = None
-        cells.append((label.item() if hasattr(label, "item") else label, alpha, per.values,
-                      [e.values for e in extra]))
+            alpha = float(best_step_size(per))
+            per = per.sel(alpha=alpha)
+            extra = [e.sel(alpha=alpha) for e in extra]
+        cells.append((label.item() if hasattr(label, "item") else label, alpha,
+                      per.transpose("trial", "iteration").values,
+                      [e.transpose("trial", "iteration", ...).values for e in extra]))
     return cells
 
 
@@ -75,8 +69,8 @@ def spread_rows(results) -> list[dict]:
     s = results["x_std_initial"]
     lead = s.dims[0]
     rows = []
-    for i, label in enumerate(s.coords[lead]):
-        v = np.take(s.values, i, axis=0)  # (trial, step)
+    for i, label in enumerate(s[lead].values):
+        v = s.isel({lead: i}).transpose("trial", "step").values  # (trial, step)
         growth = v[:, -1] - v[:, 0]
         rows.append({lead: label.item() if hasattr(label, "item") else label,
                      "x_std_first": float(v[:, 0].mean()), "x_std_last": float(v[:, -1].mean()),
@@ -95,14 +89,14 @@ def check_same_grid(results, other) -> None:
     if a.dims[0] != b.dims[0]:
         raise ValueError(f"the runs' grids differ: leading axis {a.dims[0]} vs {b.dims[0]}")
     lead = a.dims[0]
-    ca, cb = np.asarray(a.coords[lead]).tolist(), np.asarray(b.coords[lead]).tolist()
+    ca, cb = a[lead].values.tolist(), b[lead].values.tolist()
     if ca != cb:
         raise ValueError(f"the runs' {lead} grids differ: {ca} vs {cb}")
 
 
 def _seed(results):
-    seed = results.config.get("seed")
-    return results.provenance.get("seeds", {}).get("seed") if seed is None else seed
+    seed = config_of(results).get("seed")
+    return provenance_of(results).get("seeds", {}).get("seed") if seed is None else seed
 
 
 def unpaired_reason(results, other) -> str | None:
@@ -118,11 +112,11 @@ def unpaired_reason(results, other) -> str | None:
         return "a run does not record its seed"
     if sa != sb:
         return f"seeds differ: {sa} vs {sb}"
-    ka = results.provenance.get("seeds", {}).get("trial_key")
-    kb = other.provenance.get("seeds", {}).get("trial_key")
+    ka = provenance_of(results).get("seeds", {}).get("trial_key")
+    kb = provenance_of(other).get("seeds", {}).get("trial_key")
     if ka != kb:
         return f"trial keys are drawn differently: {ka} vs {kb}"
-    na, nb = (r["reward"].values.shape[r["reward"].axis("trial")] for r in (results, other))
+    na, nb = (r["reward"].sizes["trial"] for r in (results, other))
     if na != nb:
         return f"trial counts differ: {na} vs {nb}"
     return None
@@ -184,7 +178,7 @@ def compare_runs(results, other) -> list[dict]:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m gexplore.report", description=__doc__.splitlines()[0])
-    p.add_argument("run", help="a run folder (or its results.npz)")
+    p.add_argument("run", help="a run folder (or its results.nc)")
     p.add_argument("--metric", action="append", default=[], help="also report this metric's first/last iteration")
     p.add_argument("--json", action="store_true", help="print JSON lines instead of a table")
     p.add_argument("--compare", metavar="RUN", help="also print the differences to another run of the same grid "

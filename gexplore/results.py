@@ -1,14 +1,18 @@
-"""Labelled result arrays, saved without pickle, and the summary of a sweep.
+"""Results of a sweep as an :class:`xarray.Dataset`, saved as netCDF, and its summary.
 
-A :class:`Results` maps names to :class:`LabelledArray` (values + dimension names +
-coordinates). On disk it is ``results.npz`` (plain numeric arrays plus one JSON
-string of dims and coords), read back with ``allow_pickle=False``: loading a results
-file never executes code.
+A results Dataset has one data variable per metric (``reward`` with dims (beta, alpha,
+trial, iteration), ...) and a coordinate per grid axis; its attrs ``config`` and
+``provenance`` hold the resolved config and the provenance as JSON strings
+(:func:`config_of`, :func:`provenance_of`). On disk it is ``results.nc`` (netCDF4 through
+h5netcdf), read by :func:`load_results`: nothing is unpickled. ``summary.csv`` holds the
+per-condition statistics of ``summary.json``, one row per condition. Folders written
+before the Dataset (``results.npz``) still load; :func:`convert_legacy_results` (or
+``python -m gexplore.results FOLDER``) writes their ``results.nc``.
 """
 
 from __future__ import annotations
 
-import dataclasses
+import argparse
 import json
 import math
 import os
@@ -16,148 +20,185 @@ from pathlib import Path
 from typing import Mapping
 
 import numpy as np
+import xarray as xr
 
-RESULTS_FILE = "results.npz"
-_META_KEY = "__meta__"
+RESULTS_FILE = "results.nc"
+SUMMARY_CSV = "summary.csv"
+LEGACY_RESULTS_FILE = "results.npz"
+_LEGACY_META_KEY = "__meta__"
+# a dim of a legacy array whose coordinates differ from the dim of that name elsewhere
+# (x_examples holds the example betas, a subset of the grid's betas) gets its own name
+LEGACY_DIM_RENAMES = {("x_examples", "beta"): "example_beta"}
 
 
-@dataclasses.dataclass(frozen=True)
-class LabelledArray:
-    """``values`` with one name per axis in ``dims`` and optional ``coords`` per dim."""
+# ---------------------------------------------------------------------- Dataset
 
-    values: np.ndarray
-    dims: tuple[str, ...]
-    coords: Mapping[str, np.ndarray] = dataclasses.field(default_factory=dict)
 
-    def __post_init__(self):
-        if self.values.ndim != len(self.dims):
-            raise ValueError(f"values have {self.values.ndim} axes but dims are {self.dims}")
-        for dim, coord in self.coords.items():
-            axis = self.dims.index(dim)
-            if len(coord) != self.values.shape[axis]:
-                raise ValueError(f"coords[{dim!r}] has {len(coord)} entries, axis has {self.values.shape[axis]}")
+def make_results(data_vars: Mapping[str, tuple], coords: Mapping[str, np.ndarray], config: dict,
+                 provenance: dict) -> xr.Dataset:
+    """The results Dataset: ``data_vars`` name -> (dims, values), ``coords`` dim -> values,
+    ``config`` and ``provenance`` stored as JSON strings in the attrs."""
+    ds = xr.Dataset({name: (tuple(dims), np.asarray(v)) for name, (dims, v) in data_vars.items()}, coords=coords)
+    ds.attrs = {"config": json.dumps(config), "provenance": json.dumps(provenance)}
+    return ds
 
-    def axis(self, dim: str) -> int:
-        return self.dims.index(dim)
 
-    def sel(self, **where) -> "LabelledArray":
-        """Picks one coordinate value per named dim (``sel(beta=0.5, alpha=0.01)``)."""
-        values, dims, coords = self.values, list(self.dims), dict(self.coords)
-        for dim, value in where.items():
-            if dim not in dims:
-                raise KeyError(f"no dim {dim!r}; dims are {tuple(dims)}")
-            coord = np.asarray(coords.get(dim, np.arange(values.shape[dims.index(dim)])))
-            if coord.dtype.kind in "US":
-                hits = np.flatnonzero(coord == value)
-            else:
-                hits = np.flatnonzero(np.isclose(coord, value, rtol=1e-9, atol=1e-12))
-            if hits.size == 0:
-                raise KeyError(f"{dim}={value} not in {coord.tolist()}")
-            values = np.take(values, hits[0], axis=dims.index(dim))
-            dims.remove(dim)
-            coords.pop(dim, None)
-        return LabelledArray(np.asarray(values), tuple(dims), coords)
+def add_variables(results: xr.Dataset, arrays: Mapping[str, xr.DataArray]) -> xr.Dataset:
+    """``results`` with ``arrays`` added; a dim they share with it must have the same
+    coordinates (ValueError otherwise: give such an axis its own dim name)."""
+    if not arrays:
+        return results
+    named = [a.rename(name) for name, a in arrays.items()]
+    try:
+        merged = xr.merge([results, *named], join="exact", combine_attrs="override", compat="no_conflicts")
+    except ValueError as err:
+        raise ValueError(f"cannot add {sorted(arrays)} to the results: {err}") from None
+    merged.attrs = dict(results.attrs)
+    return merged
 
-    def reduce(self, fn, dim: str) -> "LabelledArray":
-        axis = self.axis(dim)
-        dims = tuple(d for d in self.dims if d != dim)
-        coords = {k: v for k, v in self.coords.items() if k != dim}
-        return LabelledArray(np.asarray(fn(self.values, axis=axis)), dims, coords)
 
-    def mean(self, dim: str) -> "LabelledArray":
-        return self.reduce(np.mean, dim)
+def config_of(results: xr.Dataset) -> dict:
+    """The resolved config a results Dataset was run with ({} if it records none)."""
+    return json.loads(results.attrs.get("config", "{}"))
 
-    def se(self, dim: str) -> "LabelledArray":
-        """Standard error over ``dim``: std (ddof 1) / sqrt(n); 0 for n = 1."""
-        return self.reduce(standard_error, dim)
+
+def provenance_of(results: xr.Dataset) -> dict:
+    """The provenance (packages, device, git, seeds, ...) of a results Dataset."""
+    return json.loads(results.attrs.get("provenance", "{}"))
+
+
+def save_results(results: xr.Dataset, directory: str | Path) -> Path:
+    """Writes ``directory/results.nc`` (netCDF4 via h5netcdf; atomically replaced)."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    path = directory / RESULTS_FILE
+    tmp = directory / (RESULTS_FILE + ".tmp")
+    results.to_netcdf(tmp, engine="h5netcdf")
+    os.replace(tmp, path)
+    return path
+
+
+def load_results(path: str | Path) -> xr.Dataset:
+    """The results Dataset of a run folder (or of its ``results.nc``), loaded into memory.
+
+    A folder written before ``results.nc`` existed (``results.npz``, or that file given)
+    is read too (:func:`read_legacy_results`), without unpickling anything.
+    """
+    path = Path(path)
+    if path.is_dir():
+        if (path / RESULTS_FILE).exists():
+            path = path / RESULTS_FILE
+        elif (path / LEGACY_RESULTS_FILE).exists():
+            path = path / LEGACY_RESULTS_FILE
+        else:
+            raise FileNotFoundError(f"{path} holds no {RESULTS_FILE} (nor a {LEGACY_RESULTS_FILE} of an older run)")
+    if path.suffix == ".npz":
+        return read_legacy_results(path)
+    return xr.load_dataset(path, engine="h5netcdf")
+
+
+def read_legacy_results(path: str | Path) -> xr.Dataset:
+    """The Dataset of a ``results.npz`` written before ``results.nc``: its arrays, their dims
+    and coords (``LEGACY_DIM_RENAMES`` applied), config and provenance (no pickle)."""
+    path = Path(path)
+    with np.load(path, allow_pickle=False) as data:
+        if _LEGACY_META_KEY not in data.files:
+            raise ValueError(f"{path} is not a gexplore results file (no {_LEGACY_META_KEY} entry)")
+        meta = json.loads(str(data[_LEGACY_META_KEY]))
+        arrays = {}
+        for name, info in meta["arrays"].items():
+            dims = tuple(LEGACY_DIM_RENAMES.get((name, d), d) for d in info["dims"])
+            coords = {LEGACY_DIM_RENAMES.get((name, d), d): np.asarray(v) for d, v in info["coords"].items()}
+            arrays[name] = xr.DataArray(np.asarray(data[name]), dims=dims, coords=coords)
+    results = make_results({}, {}, meta["config"], meta["provenance"])
+    return add_variables(results, arrays)
+
+
+def convert_legacy_results(folder: str | Path) -> Path:
+    """Writes ``folder/results.nc`` from the ``results.npz`` of an older run (which stays)."""
+    folder = Path(folder)
+    return save_results(read_legacy_results(folder / LEGACY_RESULTS_FILE), folder)
+
+
+# --------------------------------------------------------------------- statistics
 
 
 def standard_error(values: np.ndarray, axis: int) -> np.ndarray:
+    """std (ddof 1) / sqrt(n) over ``axis``; 0 for n = 1; NaN propagates."""
     n = values.shape[axis]
     if n < 2:
         return np.zeros(np.delete(values.shape, axis))
     return np.std(values, axis=axis, ddof=1) / math.sqrt(n)
 
 
-@dataclasses.dataclass
-class Results:
-    """The arrays of one sweep plus its resolved config and provenance."""
-
-    arrays: dict[str, LabelledArray]
-    config: dict
-    provenance: dict
-
-    def __getitem__(self, name: str) -> LabelledArray:
-        return self.arrays[name]
-
-    def __contains__(self, name: str) -> bool:
-        return name in self.arrays
-
-    def save(self, directory: str | Path) -> Path:
-        directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
-        payload = {}
-        meta = {"arrays": {}, "config": self.config, "provenance": self.provenance}
-        for name, arr in self.arrays.items():
-            payload[name] = np.asarray(arr.values)
-            meta["arrays"][name] = {
-                "dims": list(arr.dims),
-                "coords": {k: np.asarray(v).tolist() for k, v in arr.coords.items()},
-            }
-        payload[_META_KEY] = np.array(json.dumps(meta))
-        path = directory / RESULTS_FILE
-        tmp = directory / (RESULTS_FILE + ".tmp.npz")
-        np.savez(tmp, **payload)
-        os.replace(tmp, path)
-        return path
+def se(arr: xr.DataArray, dim: str = "trial") -> xr.DataArray:
+    """Standard error over ``dim`` (:func:`standard_error`), NaN kept."""
+    if arr.sizes[dim] < 2:
+        return xr.zeros_like(arr.isel({dim: 0}, drop=True), dtype=float)
+    return arr.std(dim, ddof=1, skipna=False) / math.sqrt(arr.sizes[dim])
 
 
-def load_results(path: str | Path) -> Results:
-    """Reads ``results.npz`` (or a run folder holding it) without unpickling anything."""
-    path = Path(path)
-    if path.is_dir():
-        path = path / RESULTS_FILE
-    with np.load(path, allow_pickle=False) as data:
-        meta = json.loads(str(data[_META_KEY]))
-        arrays = {}
-        for name, info in meta["arrays"].items():
-            coords = {k: np.asarray(v) for k, v in info["coords"].items()}
-            arrays[name] = LabelledArray(np.asarray(data[name]), tuple(info["dims"]), coords)
-    return Results(arrays=arrays, config=meta["config"], provenance=meta["provenance"])
+def final_mean(reward: xr.DataArray) -> xr.DataArray:
+    """Mean over trials of the last iteration, NaN kept: ``reward`` (..., trial, iteration) -> (...)."""
+    return reward.isel(iteration=-1, drop=True).mean("trial", skipna=False)
 
 
-def _coord(value):
+def best_step_size(reward: xr.DataArray, dim: str = "alpha") -> xr.DataArray:
+    """The step size of highest final mean reward, per cell of the other grid axes.
+
+    ``reward``: (..., ``dim``, ..., trial, iteration); returns the coordinate of ``dim``
+    (``idxmax`` of :func:`final_mean`) with the remaining grid axes as dims, e.g. (beta,),
+    so that ``reward.sel(alpha=best_step_size(reward))`` is (beta, trial, iteration).
+
+    NaN rule: the final mean keeps NaN (a step size with a non-finite final reward in any
+    trial has a non-finite mean), and a non-finite mean (NaN, inf or -inf) never wins;
+    where every step size's mean is non-finite, the first step size along ``dim`` is
+    returned. Ties go to the first step size too.
+    """
+    mean = final_mean(reward)
+    return mean.where(np.isfinite(mean), -np.inf).idxmax(dim)
+
+
+def at_best_step_size(arr: xr.DataArray, reward: xr.DataArray, dim: str = "alpha") -> xr.DataArray:
+    """``arr`` at :func:`best_step_size` of ``reward`` (``dim`` dropped, its chosen value
+    kept as a coordinate); ``arr`` itself when it has no ``dim``."""
+    if dim not in arr.dims:
+        return arr
+    return arr.sel({dim: best_step_size(reward, dim)})
+
+
+def plain_value(value):
+    """A coordinate as a plain Python value (numbers as float, labels as str)."""
     value = value.item() if hasattr(value, "item") else value
     return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else value
 
 
-def summarize_conditions(reward: LabelledArray, condition_fields=None) -> list[dict]:
+def summarize_conditions(reward: xr.DataArray, condition_fields=None) -> list[dict]:
     """Per-condition statistics of ``reward`` with dims (*axes, trial, iteration).
 
     For each cell of the axes: ``final_mean`` / ``final_se`` (mean and standard error
     over trials of the last iteration), ``mean_over_iterations`` (mean over trials and
-    iterations), and ``best_alpha_for_beta`` (this alpha has the highest final mean
-    among the cells sharing its other coordinates; always true without an alpha axis).
+    iterations), and ``best_alpha_for_beta`` (this alpha is :func:`best_step_size` among
+    the cells sharing its other coordinates; always true without an alpha axis).
     ``condition_fields(index)`` may add entries per condition (index: dim -> int).
     """
     axes = [d for d in reward.dims if d not in ("trial", "iteration")]
-    final = reward.values[..., -1]  # (*axes, trial)
-    final_mean = np.mean(final, axis=-1)
-    final_se = standard_error(final, axis=-1)
-    overall = np.mean(reward.values, axis=(-2, -1))
-    best = np.ones(final_mean.shape, bool)
+    final = reward.isel(iteration=-1, drop=True)
+    final_m = final.mean("trial", skipna=False).transpose(*axes).values
+    final_se = se(final, "trial").transpose(*axes).values
+    overall = reward.mean(("trial", "iteration"), skipna=False).transpose(*axes).values
     if "alpha" in axes:
-        a = axes.index("alpha")
-        filled = np.where(np.isfinite(final_mean), final_mean, -np.inf)
-        best = np.arange(final_mean.shape[a]).reshape(
-            [-1 if i == a else 1 for i in range(len(axes))]) == np.expand_dims(np.argmax(filled, axis=a), a)
+        best = (reward["alpha"] == best_step_size(reward)).transpose(*axes).values
+    else:
+        best = np.ones(final_m.shape, bool)
+    labels = {dim: reward[dim].values for dim in axes}
     conditions = []
-    for idx in np.ndindex(*final_mean.shape):
-        cond = {dim: _coord(reward.coords[dim][i]) for dim, i in zip(axes, idx)}
+    for idx in np.ndindex(*final_m.shape):
+        cond = {dim: plain_value(labels[dim][i]) for dim, i in zip(axes, idx)}
         if condition_fields is not None:
             cond.update(condition_fields(dict(zip(axes, map(int, idx)))))
         cond.update(
-            final_mean=float(final_mean[idx]),
+            final_mean=float(final_m[idx]),
             final_se=float(final_se[idx]),
             mean_over_iterations=float(overall[idx]),
             best_alpha_for_beta=bool(best[idx]),
@@ -166,25 +207,32 @@ def summarize_conditions(reward: LabelledArray, condition_fields=None) -> list[d
     return conditions
 
 
-def best_alpha_curves(reward: LabelledArray, dim: str = "beta") -> dict:
-    """coordinate of ``dim`` -> (best alpha, mean curve (iteration,), SE curve (iteration,)).
+def write_summary_csv(conditions: list[dict], path: str | Path) -> Path:
+    """``summary.csv``: one row per condition of :func:`summarize_conditions` (columns:
+    the grid axes, any condition fields, then the statistics), for ``pandas.read_csv``."""
+    import pandas as pd
+
+    path = Path(path)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    pd.DataFrame(conditions).to_csv(tmp, index=False)
+    os.replace(tmp, path)
+    return path
+
+
+def best_alpha_curves(reward: xr.DataArray, dim: str = "beta") -> dict:
+    """coordinate of ``dim`` -> (best alpha or None, mean curve (iteration,), SE curve (iteration,)).
 
     ``dim`` is the leading grid axis (``"beta"``, or ``"condition"`` for a list of
-    exploration schemes); the best alpha is the one with the highest final mean.
+    exploration schemes); the best alpha is :func:`best_step_size`.
     """
     out = {}
-    for i, beta in enumerate(reward.coords[dim]):
-        per_beta = LabelledArray(np.take(reward.values, i, axis=reward.axis(dim)),
-                                 tuple(d for d in reward.dims if d != dim),
-                                 {k: v for k, v in reward.coords.items() if k != dim})
-        if "alpha" in per_beta.dims:
-            final = per_beta.values[..., -1].mean(axis=-1)
-            j = int(np.argmax(np.where(np.isfinite(final), final, -np.inf)))
-            alpha = float(per_beta.coords["alpha"][j])
-            curve = per_beta.sel(alpha=alpha)
-        else:
-            alpha, curve = None, per_beta
-        out[_coord(beta)] = (alpha, curve.mean("trial").values, curve.se("trial").values)
+    for label in reward[dim].values:
+        per = reward.sel({dim: label})
+        alpha = None
+        if "alpha" in per.dims:
+            alpha = float(best_step_size(per))
+            per = per.sel(alpha=alpha)
+        out[plain_value(label)] = (alpha, per.mean("trial", skipna=False).values, se(per, "trial").values)
     return out
 
 
@@ -195,7 +243,7 @@ HEALTH_PREFIX = "health_"
 HEALTH_DIAGNOSTICS = ("dual_residual", "dual_grad_norm")
 
 
-def _per_update(arr: LabelledArray, axis: str | None) -> tuple[list, list[np.ndarray]]:
+def _per_update(arr: xr.DataArray, axis: str | None) -> tuple[list, list[np.ndarray]]:
     """(condition coordinates, per condition the flat values of its updates).
 
     An update is one (other grid axes..., trial, iteration) cell; axes after the
@@ -209,11 +257,11 @@ def _per_update(arr: LabelledArray, axis: str | None) -> tuple[list, list[np.nda
     if axis is None or axis not in arr.dims:
         return [None], [values.ravel()]
     a = arr.dims.index(axis)
-    coords = arr.coords.get(axis, np.arange(values.shape[a]))
-    return [_coord(c) for c in coords], [np.take(values, i, axis=a).ravel() for i in range(values.shape[a])]
+    coords = arr[axis].values
+    return [plain_value(c) for c in coords], [np.take(values, i, axis=a).ravel() for i in range(values.shape[a])]
 
 
-def health_summary(results: Results, axis: str | None) -> dict:
+def health_summary(results: xr.Dataset, axis: str | None) -> dict:
     """The ``health`` block of ``summary.json``: solver health per condition.
 
     ``axis`` is the condition axis (the leading grid axis, e.g. ``"beta"`` or
@@ -238,9 +286,10 @@ def health_summary(results: Results, axis: str | None) -> dict:
     ``reward``); ``nonfinite_reward``: how many of them have a NaN or inf ``reward``
     (present when the results hold ``reward``).
     """
-    names = sorted(n for n, a in results.arrays.items() if n.startswith(HEALTH_PREFIX) and "iteration" in a.dims)
-    diagnostics = [n for n in HEALTH_DIAGNOSTICS if n in results.arrays and "iteration" in results[n].dims]
-    reference = next((results[n] for n in ["reward", *names, *diagnostics] if n in results.arrays), None)
+    variables = results.data_vars
+    names = sorted(str(n) for n, a in variables.items() if str(n).startswith(HEALTH_PREFIX) and "iteration" in a.dims)
+    diagnostics = [n for n in HEALTH_DIAGNOSTICS if n in variables and "iteration" in results[n].dims]
+    reference = next((results[n] for n in ["reward", *names, *diagnostics] if n in variables), None)
     if reference is None or axis not in reference.dims:
         axis = None
     coords, per = _per_update(reference, axis) if reference is not None else ([], [])
@@ -262,7 +311,7 @@ def health_summary(results: Results, axis: str | None) -> dict:
         for cond, v in zip(conditions, _per_update(results[name], axis)[1]):
             cond["diagnostics"][name] = {"max": finite_stat(np.max, v), "mean": finite_stat(np.mean, v),
                                          "nonfinite": int(np.count_nonzero(~np.isfinite(v)))}
-    if "reward" in results.arrays:
+    if "reward" in variables:
         for cond, v in zip(conditions, _per_update(results["reward"], axis)[1]):
             cond["nonfinite_reward"] = int(np.count_nonzero(~np.isfinite(v)))
     return {"axis": axis, "metrics": names, "conditions": conditions}
@@ -299,3 +348,17 @@ def health_warnings(health: dict) -> list[str]:
         if parts:
             lines.append(f"warning: {_condition_tag(axis, cond.get(axis))}: " + ", ".join(parts))
     return lines
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m gexplore.results",
+                                description="Write results.nc into run folders that hold only an older results.npz.")
+    p.add_argument("folders", nargs="+", type=Path)
+    args = p.parse_args(argv)
+    for folder in args.folders:
+        print(f"wrote {convert_legacy_results(folder)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -4,8 +4,11 @@
 beta x alpha x 20 trials of the generalized policy gradient on the point mass, then
 writes to the output folder:
 
-* ``results.npz``: labelled arrays (dims beta, alpha, trial, iteration for learning
-  metrics; see :mod:`gexplore.results`), loaded with :func:`load_results`;
+* ``results.nc``: an :class:`xarray.Dataset` in netCDF (dims beta, alpha, trial,
+  iteration for learning metrics; see :mod:`gexplore.results`), loaded with
+  :func:`gexplore.results.load_results`;
+* ``summary.csv``: one row per condition (grid cell) with its final mean, standard
+  error, mean over iterations and whether its alpha is the best for its beta;
 * ``summary.json``: timings, env steps, per-condition statistics and the ``health``
   block (:func:`gexplore.results.health_summary`: per value of the leading grid axis,
   pooled over the other axes, trials and iterations, how many updates had an event in
@@ -45,12 +48,15 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import xarray as xr
 
 from gexplore.config import Config, ConfigError, learner_module, load_config
 from gexplore.experiment import Experiment
-from gexplore.results import LabelledArray, Results, health_summary, health_warnings, summarize_conditions
+from gexplore.results import (SUMMARY_CSV, add_variables, health_summary, health_warnings, make_results,
+                              plain_value, provenance_of, save_results, summarize_conditions, write_summary_csv)
 
-PACKAGES = ("gexplore", "jax", "jaxlib", "optax", "chex", "jaxopt", "brax", "mujoco", "mujoco-mjx", "numpy")
+PACKAGES = ("gexplore", "jax", "jaxlib", "optax", "chex", "jaxopt", "brax", "mujoco", "mujoco-mjx", "numpy",
+            "xarray", "h5netcdf", "h5py")
 
 
 # --------------------------------------------------------------------- keys, grid
@@ -330,8 +336,8 @@ def maybe_initialize_distributed() -> bool:
 
 def run(cfg: Config, progress: bool = True, log=None, *, chunk_size: int | None = None,
         memory_limit: int | None = None, folder: Path | None = None, should_stop=None,
-        on_plan=None) -> tuple[Results, dict]:
-    """Runs the grid of ``cfg``; returns (labelled results, summary dict).
+        on_plan=None) -> tuple[xr.Dataset, dict]:
+    """Runs the grid of ``cfg``; returns (results Dataset, summary dict).
 
     The flattened grid runs in chunks of cells (all at once by default; ``chunk_size``
     cells, or as many as ``memory_limit`` bytes allow), each chunk one call of the same
@@ -401,22 +407,22 @@ def run(cfg: Config, progress: bool = True, log=None, *, chunk_size: int | None 
     coords["trial"] = np.arange(cfg.trials)
     coords["iteration"] = np.arange(1, experiment.num_iterations + 1)
     dims = tuple(grid.axes) + ("trial", "iteration")
-    arrays = {}
+    data_vars = {}
     for name, value in metrics.items():  # (iterations, C, ...)
         extra = value.shape[2:]
         value = np.moveaxis(value, 0, 1).reshape(grid.shape + (experiment.num_iterations,) + extra)
         extra_dims = tuple(f"{name}_dim{i}" for i in range(len(extra)))
-        arrays[name] = LabelledArray(value, dims + extra_dims, coords)
+        data_vars[name] = (dims + extra_dims, value)
+    results = make_results(data_vars, coords, cfg.to_dict(), provenance(cfg))
 
     module = learner_module(cfg.learner)
     analysis_s = 0.0
     if hasattr(module, "analysis"):
         a0 = time.perf_counter()
-        arrays.update(module.analysis(cfg, run_keys(cfg.seed)[1]))
+        results = add_variables(results, module.analysis(cfg, run_keys(cfg.seed)[1]))
         analysis_s = time.perf_counter() - a0
 
     wall_s = time.perf_counter() - t0
-    results = Results(arrays=arrays, config=cfg.to_dict(), provenance=provenance(cfg))
     summary = make_summary(cfg, results, grid, experiment, wall_s, compile_s, run_s, analysis_s)
     summary.update(chunks=num_chunks, chunk_size=size, chunks_computed=computed,
                    devices=jax.device_count())
@@ -429,10 +435,10 @@ def env_steps(cfg: Config, grid: Grid, experiment: Experiment) -> int:
     return int(grid.size * experiment.num_iterations * steps)
 
 
-def nonfinite_report(results: Results) -> list[dict]:
+def nonfinite_report(results: xr.Dataset) -> list[dict]:
     """Where any metric holds NaN/inf: one entry per metric and grid cell."""
     report = []
-    for name, arr in results.arrays.items():
+    for name, arr in results.data_vars.items():
         if "trial" not in arr.dims or not np.issubdtype(arr.values.dtype, np.floating):
             continue
         bad = ~np.isfinite(arr.values)
@@ -442,7 +448,7 @@ def nonfinite_report(results: Results) -> list[dict]:
         reduce_axes = tuple(i for i, d in enumerate(arr.dims) if d not in lead)
         cells = np.argwhere(bad.any(axis=reduce_axes) if reduce_axes else bad)
         for idx in cells:
-            cell = {d: float(arr.coords[d][i]) if d in arr.coords else int(i) for d, i in zip(lead, idx)}
+            cell = {d: plain_value(arr[d].values[i]) if d in arr.coords else int(i) for d, i in zip(lead, idx)}
             report.append({"metric": name, **cell})
     return report
 
@@ -459,7 +465,7 @@ def make_summary(cfg, results, grid, experiment, wall_s, compile_s, run_s, analy
         "env_steps_per_s": steps / run_s if run_s > 0 else None,
         "cells": grid.size,
         "grid_shape": dict(zip(list(grid.axes) + ["trial"], grid.shape)),
-        "device": results.provenance["device"],
+        "device": provenance_of(results)["device"],
         "conditions": summarize_conditions(results["reward"], experiment.condition_fields),
         "nonfinite": nonfinite_report(results),
         "health": health_summary(results, experiment.axes[0] if experiment.axes else None),
@@ -517,16 +523,17 @@ def _write_json(path: Path, obj) -> None:
     os.replace(tmp, path)
 
 
-def write_outputs(cfg: Config, results: Results, summary: dict, out: Path) -> list[Path]:
-    """Writes results, summary, config, provenance and figures into ``out``."""
+def write_outputs(cfg: Config, results: xr.Dataset, summary: dict, out: Path) -> list[Path]:
+    """Writes results, summary (JSON and CSV), config, provenance and figures into ``out``."""
     from gexplore.plots import draw
 
     out.mkdir(parents=True, exist_ok=True)
-    paths = [results.save(out)]
+    paths = [save_results(results, out)]
     _write_json(out / "summary.json", summary)
+    paths.append(write_summary_csv(summary["conditions"], out / SUMMARY_CSV))
     (out / "config.toml").write_text(cfg.to_toml())
     _write_json(out / "config.json", cfg.to_dict())
-    _write_json(out / "provenance.json", results.provenance)
+    _write_json(out / "provenance.json", provenance_of(results))
     paths += [out / "summary.json", out / "config.toml", out / "config.json", out / "provenance.json"]
     paths += draw(results, cfg.figures, out)
     return paths

@@ -345,7 +345,7 @@ def test_smoothness_metric_is_recorded_for_every_condition(fig1b_two_trials, tmp
     assert rms.dims == ("condition", "alpha", "trial", "iteration")
     assert rms.values.shape[0] == len(cfg.pg.conditions)
     assert np.all(np.isfinite(rms.values)) and np.all(rms.values > 0)
-    assert [e["condition"] for e in summary["smoothness"]] == list(rms.coords["condition"])
+    assert [e["condition"] for e in summary["smoothness"]] == rms["condition"].values.tolist()
     from gexplore.plots import fig1b
 
     fig1b(results, tmp_path / "fig1b.png")

@@ -22,7 +22,8 @@ def test_cli_small_run_writes_results_summary_and_figures(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["experiment"] == "fig1a_linear_pg"
     assert len(summary["conditions"]) == 6
-    for name in ("results.npz", "fig1a.png", "fig2a.png", "fig2b.png", "config.toml", "provenance.json"):
+    for name in ("results.nc", "summary.csv", "fig1a.png", "fig2a.png", "fig2b.png", "config.toml",
+                 "provenance.json"):
         assert (out / name).exists(), name
 
 

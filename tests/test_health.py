@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from gexplore import sweep
-from gexplore.results import LabelledArray, Results, health_summary, health_warnings
+from gexplore.results import health_summary, health_warnings, make_results
 
 DIMS = ("beta", "alpha", "trial", "iteration")
 COORDS = {"beta": np.array([0.0, 1.0]), "alpha": np.array([0.1, 0.01, 0.001]), "trial": np.arange(4),
@@ -14,10 +14,10 @@ COORDS = {"beta": np.array([0.0, 1.0]), "alpha": np.array([0.1, 0.01, 0.001]), "
 SHAPE = (2, 3, 4, 5)  # 3 alphas x 4 trials x 5 iterations = 60 updates per beta
 
 
-def results_with(**metrics) -> Results:
-    arrays = {"reward": LabelledArray(np.zeros(SHAPE), DIMS, COORDS)}
-    arrays.update({name: LabelledArray(np.asarray(v, float), DIMS, COORDS) for name, v in metrics.items()})
-    return Results(arrays=arrays, config={}, provenance={})
+def results_with(**metrics):
+    data = {"reward": (DIMS, np.zeros(SHAPE))}
+    data.update({name: (DIMS, np.asarray(v, float)) for name, v in metrics.items()})
+    return make_results(data, COORDS, config={}, provenance={})
 
 
 def flags_in_beta0(positions, value=1.0) -> np.ndarray:
@@ -117,7 +117,6 @@ def test_a_label_axis_names_its_condition_by_label():
     dims = ("condition",) + DIMS[1:]
     x = np.zeros(SHAPE)
     x[1, 0, 0, 0] = 1.0
-    res = Results(arrays={"reward": LabelledArray(np.zeros(SHAPE), dims, coords),
-                          "health_x": LabelledArray(x, dims, coords)}, config={}, provenance={})
+    res = make_results({"reward": (dims, np.zeros(SHAPE)), "health_x": (dims, x)}, coords, config={}, provenance={})
     assert health_warnings(health_summary(res, "condition")) == [
         "warning: condition=chain beta=0.5: health_x in 1 of 60 updates (2%)"]

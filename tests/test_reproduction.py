@@ -14,7 +14,7 @@ def test_full_fig1a_grid_is_finite_and_lower_beta_spreads_x_more():
     assert len(summary["conditions"]) == 30
     std = results["x_std_initial"]
     growth = (std.values[:, :, -1] - std.values[:, :, 0]).mean(axis=1)  # (beta,)
-    betas = list(std.coords["beta"])
+    betas = std["beta"].values.tolist()
     tail = [growth[betas.index(b)] for b in (0.1, 0.3, 0.5, 0.7, 1.0)]
     assert all(a > b for a, b in zip(tail, tail[1:]))
 

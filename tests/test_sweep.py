@@ -82,12 +82,14 @@ def test_outputs_are_written_and_load_back_without_pickle(tmp_path):
                 analysis={"episodes": 5, "example_betas": [0.0, 1.0], "example_paths": 2})
     res, summary = sweep.run(cfg, progress=False)
     sweep.write_outputs(cfg, res, summary, tmp_path)
-    for name in ["results.npz", "summary.json", "config.toml", "config.json", "provenance.json",
+    for name in ["results.nc", "summary.csv", "summary.json", "config.toml", "config.json", "provenance.json",
                  "fig1a.png", "fig2a.png", "fig2b.png"]:
         assert (tmp_path / name).stat().st_size > 0, name
     loaded = load_results(tmp_path)
     np.testing.assert_array_equal(loaded["reward"].values, res["reward"].values)
     assert loaded["x_std_initial"].dims == ("beta", "trial", "step")
+    assert loaded["x_examples"].dims == ("example_beta", "path", "step")
+    np.testing.assert_array_equal(loaded["example_beta"], [0.0, 1.0])
     assert load_config(tmp_path / "config.toml") == cfg
     prov = json.loads((tmp_path / "provenance.json").read_text())
     assert {"packages", "device", "git", "seeds"} <= set(prov)

@@ -439,12 +439,12 @@ def summary_fields(cfg, results) -> dict:
 
     curves = {}
     for name in SUMMARY_CURVES:
-        if name not in results.arrays:
+        if name not in results.data_vars:
             continue
         arr = results[name]
         values = np.moveaxis(arr.values, arr.dims.index("trial"), -2)  # (beta, trial, iteration)
         curves[name] = {
-            f"{b:g}": [float(x) for x in np.mean(values[i], axis=0)] for i, b in enumerate(arr.coords["beta"])
+            f"{b:g}": [float(x) for x in np.mean(values[i], axis=0)] for i, b in enumerate(arr["beta"].values)
         }
     return {"per_iteration": curves}
 
