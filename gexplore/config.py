@@ -405,8 +405,8 @@ def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> Co
     elif not Path(path).exists() and Path(path).parent in (Path("."), Path("configs")):
         try:
             path = shipped_config(Path(path).name)
-        except ConfigError:
-            raise ConfigError(f"config file not found: {path} (nor a shipped config of that name)") from None
+        except ConfigError as err:
+            raise ConfigError(f"config file not found: {path} ({err})") from None
     else:
         path = Path(path)
     try:

@@ -1,6 +1,6 @@
 """Run a whole experiment grid as one jitted, vmapped XLA program.
 
-``python -m gexplore.sweep`` (no arguments) runs ``configs/fig1a_linear_pg.toml``:
+``python -m gexplore.sweep`` (no arguments) runs the shipped ``fig1a_linear_pg.toml``:
 beta x alpha x 20 trials of the generalized policy gradient on the point mass, then
 writes to the output folder:
 
@@ -581,7 +581,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         prog="python -m gexplore.sweep",
         description="Run an experiment grid of gexplore as one jitted, vmapped program.")
     p.add_argument("--config", type=Path, default=None,
-                   help="TOML config (default: configs/fig1a_linear_pg.toml)")
+                   help="TOML config file, or the name of a shipped config such as fig3a_balance "
+                        "(default: fig1a_linear_pg)")
     p.add_argument("--out", type=Path, default=None, help="output folder (default: a fresh folder under runs/)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value, e.g. --set trials=5 --set beta=[0,0.5,1] --set pg.estimator=parameter")

@@ -71,3 +71,21 @@ def test_iterations_in_the_reps_section_is_an_error_pointing_to_the_top_level(ta
     (tmp_path / "c.toml").write_text(f'task = "{task}"\nlearner = "reps"\nfigures = ["{figure}"]\n\n[reps]\niterations = 3\n')
     with pytest.raises(ConfigError, match=r"unknown key 'iterations' in \[reps\].*iterations is a top-level field"):
         load_config(tmp_path / "c.toml")
+
+
+def test_shipped_configs_are_package_data_found_through_importlib_resources(tmp_path, monkeypatch):
+    import importlib.resources
+
+    shipped = importlib.resources.files("gexplore.configs")
+    names = sorted(p.name for p in shipped.iterdir() if p.name.endswith(".toml"))
+    assert "fig1a_linear_pg.toml" in names and "fig3a_balance.toml" in names
+    monkeypatch.chdir(tmp_path)  # no configs/ folder here
+    assert load_config() == load_config(shipped / "fig1a_linear_pg.toml")
+    assert load_config("configs/fig3a_balance.toml") == load_config("fig3a_balance")
+    assert load_config("fig3a_balance").experiment == "fig3a_balance"
+
+
+def test_a_config_that_is_neither_a_file_nor_shipped_is_a_named_error(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ConfigError, match="config file not found: configs/fig9.toml"):
+        load_config("configs/fig9.toml")

@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from gexplore import sweep
@@ -91,6 +92,9 @@ def test_outputs_are_written_and_load_back_without_pickle(tmp_path):
     assert loaded["x_examples"].dims == ("example_beta", "path", "step")
     np.testing.assert_array_equal(loaded["example_beta"], [0.0, 1.0])
     assert load_config(tmp_path / "config.toml") == cfg
+    table = pd.read_csv(tmp_path / "summary.csv")  # one row per condition, as in summary.json
+    assert table[["beta", "alpha"]].values.tolist() == [[c["beta"], c["alpha"]] for c in summary["conditions"]]
+    assert table["final_mean"].tolist() == pytest.approx([c["final_mean"] for c in summary["conditions"]])
     prov = json.loads((tmp_path / "provenance.json").read_text())
     assert {"packages", "device", "git", "seeds"} <= set(prov)
     assert prov["packages"]["jax"]
