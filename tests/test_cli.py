@@ -1,6 +1,7 @@
 """``python -m gexplore.sweep`` end to end."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -8,9 +9,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def run_cli(*args, cwd=ROOT):
+def run_cli(*args, cwd=ROOT, env=None):
     return subprocess.run([sys.executable, "-m", "gexplore.sweep", *args], cwd=cwd, capture_output=True,
-                          text=True, timeout=600)
+                          text=True, timeout=600, env=env)
 
 
 def test_cli_small_run_writes_results_summary_and_figures(tmp_path):
@@ -39,3 +40,11 @@ def test_cli_bad_value_exits_with_an_error_naming_the_field(tmp_path):
     assert proc.returncode == 2
     assert "beta[0]" in proc.stderr and "[0, 1]" in proc.stderr
     assert not (tmp_path / "x").exists()
+
+
+def test_cli_finds_the_shipped_configs_from_another_directory(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}  # this checkout's gexplore, run from elsewhere
+    for args in ((), ("--config", "configs/fig3a_balance.toml")):
+        proc = run_cli(*args, "--set", "trials=0", "--out", str(tmp_path / "x"), cwd=tmp_path, env=env)
+        assert proc.returncode == 2, proc.stderr
+        assert "trials must be" in proc.stderr and "not found" not in proc.stderr, proc.stderr
