@@ -13,6 +13,7 @@ before the Dataset (``results.npz``) still load; :func:`convert_legacy_results` 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import math
 import os
@@ -210,11 +211,13 @@ def summarize_conditions(reward: xr.DataArray, condition_fields=None) -> list[di
 def write_summary_csv(conditions: list[dict], path: str | Path) -> Path:
     """``summary.csv``: one row per condition of :func:`summarize_conditions` (columns:
     the grid axes, any condition fields, then the statistics), for ``pandas.read_csv``."""
-    import pandas as pd
-
     path = Path(path)
+    columns = list(dict.fromkeys(key for cond in conditions for key in cond))
     tmp = path.with_suffix(path.suffix + ".tmp")
-    pd.DataFrame(conditions).to_csv(tmp, index=False)
+    with open(tmp, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=columns)
+        writer.writeheader()
+        writer.writerows(conditions)
     os.replace(tmp, path)
     return path
 
