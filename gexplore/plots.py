@@ -35,11 +35,11 @@ def learning_curves(
     curves = best_alpha_curves(arr, dim)
     colors = _beta_colors(list(curves))
     fig, ax = plt.subplots(figsize=(6, 4))
-    for beta, (alpha, mean, se) in curves.items():
+    for beta, (alpha, mean, err) in curves.items():
         x = np.arange(1, len(mean) + 1)
         name = f"beta={beta:g}" if isinstance(beta, float) else str(beta)
         label = name + (f" (alpha={alpha:g})" if alpha is not None else "")
-        ax.errorbar(x, mean, yerr=error_scale * se, color=colors[beta], label=label, capsize=2, lw=1.5)
+        ax.errorbar(x, mean, yerr=error_scale * err, color=colors[beta], label=label, capsize=2, lw=1.5)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     n = arr.sizes["trial"]
@@ -117,10 +117,10 @@ def fig1b(results: xr.Dataset, path: Path) -> None:
     for ax, chosen, title in ((axes[0], paper, "paper's baselines (best n, best alpha)"),
                               (axes[1], labels, "all conditions (best alpha)")):
         for lab in chosen:
-            alpha, mean, se = curves[lab]
+            alpha, mean, err = curves[lab]
             x = np.arange(1, len(mean) + 1)
             style = "-" if scheme_of[lab] in ("chain", "piecewise") else "--"
-            ax.errorbar(x, mean, yerr=se, color=colors[lab], ls=style, capsize=2, lw=1.5,
+            ax.errorbar(x, mean, yerr=err, color=colors[lab], ls=style, capsize=2, lw=1.5,
                         label=f"{lab} (alpha={alpha:g})")
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("iteration")
