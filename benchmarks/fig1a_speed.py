@@ -1,20 +1,35 @@
-"""Fig. 1a grid: gexplore (one jitted, vmapped program) against a plain NumPy loop.
+"""Fig. 1a grid: gexplore (one jitted, vmapped program) against two NumPy baselines.
 
 Runs the full default grid (6 beta x 5 alpha x 20 trials x 15 iterations x 7 episodes
-x 50 steps = 3.15 M env steps) through the library, then the NumPy reference of
-``benchmarks/numpy_fig1a.py`` (Python loops over conditions, trials, iterations and
-steps; vectorised over the episodes of an iteration), in the same process, and prints
-one JSON line::
+x 50 steps = 3.15 M env steps) through the library, then both modes of the NumPy
+reference ``benchmarks/numpy_fig1a.py`` in the same process:
 
-    {"jax_compile_s", "jax_run_s", "numpy_s", "speedup_run", "speedup_total",
-     "env_steps_per_s", ...}
+* ``loop``: Python loops over conditions, trials, iterations and steps, vectorised
+  over the episodes of an iteration, one O(T^3) Cholesky factorisation per episode;
+* ``vectorised``: every cell (beta x alpha x trial) and episode as array rows, the
+  Kalman form of the likelihood (as gexplore), Python loops over iterations and
+  steps only.
+
+Prints one JSON line::
+
+    {"jax_compile_s", "jax_run_s", "numpy_s", "numpy_vectorised_s", "speedup_run",
+     "speedup_run_vectorised", "speedup_total", "env_steps_per_s", "agreement", ...}
 
 ``jax_run_s`` is the median of ``--repeats`` executions of the compiled program (the
-first one included); ``speedup_total`` counts compilation once. Targets on a 2-core CPU:
-``speedup_run >= 20`` and ``speedup_total >= 2``. Runs unchanged on a GPU (the JAX side
-uses the default device; the NumPy side always runs on the host CPU).
+first one included); each NumPy mode is timed once (``--numpy-repeats`` for the
+median of more). ``speedup_run`` = numpy_s / jax_run_s (the loop),
+``speedup_run_vectorised`` = numpy_vectorised_s / jax_run_s; ``speedup_total`` counts
+compilation once (against the loop). Targets on a 2-core CPU: ``speedup_run >= 20``,
+``speedup_run_vectorised >= 3`` and ``speedup_total >= 2``.
 
-    python benchmarks/fig1a_speed.py [--repeats 3] [--trials 20]
+``agreement``: ``modes_max_abs_diff``, the largest difference of the two NumPy modes'
+reward curves (the same draws: rounding only); ``final_reward_max_z``, over the
+(beta, alpha) cells, the largest |mean_trials final reward (gexplore) - same (NumPy)|
+in units of its standard error (different random streams: about N(0, 1) per cell;
+the largest of 30 is below ~3.5 when the two agree). Runs unchanged on a GPU (the JAX
+side uses the default device; NumPy always runs on the host CPU).
+
+    python benchmarks/fig1a_speed.py [--repeats 3] [--numpy-repeats 1] [--trials 20]
 """
 
 from __future__ import annotations
@@ -34,32 +49,50 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # this tree's gexplore
 
 import jax  # noqa: E402
+import numpy as np  # noqa: E402
 
 import numpy_fig1a  # noqa: E402
 from gexplore.config import load_config  # noqa: E402
 from gexplore.sweep import run  # noqa: E402
 
 
+def _timed(fn, repeats: int):
+    """(median seconds of ``repeats`` calls of fn(), its last result)."""
+    times, out = [], None
+    for _ in range(repeats):
+        start = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times), out
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--numpy-repeats", type=int, default=1)
     p.add_argument("--trials", type=int, default=20)
     args = p.parse_args(argv)
 
     cfg = load_config(None, [f"trials={args.trials}", "figures=[]"])
     runs = []
-    _, first = run(cfg, progress=False)
+    results, first = run(cfg, progress=False)
     runs.append(first["run_s"])
     for _ in range(args.repeats - 1):
         _, again = run(cfg, progress=False)
         runs.append(again["run_s"])
     jax_run_s = statistics.median(runs)
 
-    start = time.perf_counter()
-    numpy_fig1a.run_grid(cfg.beta, cfg.alpha, cfg.trials, cfg.iterations, cfg.episodes, cfg.horizon, cfg.seed)
-    numpy_s = time.perf_counter() - start
+    grid_args = (cfg.beta, cfg.alpha, cfg.trials, cfg.iterations, cfg.episodes, cfg.horizon, cfg.seed)
+    numpy_s, loop = _timed(lambda: numpy_fig1a.run_grid(*grid_args), args.numpy_repeats)
+    numpy_vec_s, vectorised = _timed(lambda: numpy_fig1a.run_grid_vectorised(*grid_args), args.numpy_repeats)
+
+    final_jax = np.asarray(results["reward"].values, np.float64)[..., -1]   # (beta, alpha, trial)
+    final_np = vectorised[..., -1]
+    se = np.sqrt(final_jax.var(axis=-1, ddof=1) / cfg.trials + final_np.var(axis=-1, ddof=1) / cfg.trials)
+    z = np.abs(final_jax.mean(axis=-1) - final_np.mean(axis=-1)) / np.maximum(se, 1e-300)
 
     steps = first["env_steps"]
     out = {
@@ -70,9 +103,15 @@ def main(argv=None) -> dict:
         "jax_run_s": jax_run_s,
         "jax_run_s_all": runs,
         "numpy_s": numpy_s,
+        "numpy_vectorised_s": numpy_vec_s,
         "speedup_run": numpy_s / jax_run_s,
+        "speedup_run_vectorised": numpy_vec_s / jax_run_s,
         "speedup_total": numpy_s / (first["compile_s"] + jax_run_s),
         "env_steps_per_s": steps / jax_run_s,
+        "agreement": {
+            "modes_max_abs_diff": float(np.max(np.abs(vectorised - loop))),
+            "final_reward_max_z": float(np.max(z)),
+        },
     }
     print(json.dumps(out))
     return out

@@ -19,23 +19,43 @@ reference for the JAX engine in ``gexplore/``. It follows the same semantics:
 * Metric per iteration: the average reward per step over that iteration's episodes,
   before the update.
 
-Everything runs in float64 with Python loops over grid cells, trials, iterations and
-time steps, vectorised over the episodes of an iteration. Random numbers come from
-``numpy.random.default_rng``: trial k of every cell uses the k-th child of
-``SeedSequence(seed)``, so (as in gexplore) all cells share common random numbers per
-trial. The draws differ from JAX's; only the statistics are comparable.
+Two modes, same numbers on the same draws:
 
-Run ``python benchmarks/numpy_fig1a.py`` for the full grid (6 betas x 5 alphas x 20
-trials x 15 iterations x 7 episodes x 50 steps); it prints one JSON line
-``{"numpy_s": ..., "env_steps": ..., "env_steps_per_s": ...}``.
+* ``loop`` (:func:`run_grid`): Python loops over grid cells, trials, iterations and
+  time steps, vectorised over the episodes of an iteration; the action likelihood in
+  its O(T^3) Cholesky form (:func:`prefix_scores_cholesky`), one factorisation per
+  episode.
+* ``vectorised`` (:func:`run_grid_vectorised`): every cell (beta x alpha x trial) and
+  episode is one row of NumPy arrays; Python loops only over iterations and time
+  steps. The action likelihood in the Kalman form gexplore uses
+  (:func:`kalman_step`, O(T d^3) per episode: a Kalman filter on the chain with a
+  sensitivity recursion for d m_t / d mu and a Joseph-form covariance update, the
+  innovation variance floored at the smallest normal float; :func:`kalman_scores`
+  runs it on given episodes), and the parameter-path scores for the cells with
+  beta < ``BETA_SWITCH``. The chain, the point mass and the filter advance in the
+  same time loop.
+
+Everything runs in float64. Random numbers come from ``numpy.random.default_rng``:
+trial k of every cell uses the k-th child of ``SeedSequence(seed)`` and, per
+iteration, draws x_0 (E,), xdot_0 (E,) and the chain's noise (T, E, d) in that order,
+so (as in gexplore) all cells share common random numbers per trial. The vectorised
+mode draws each trial's stream for all iterations up front, which gives the same
+numbers (a Generator's normals are drawn sequentially), so both modes see identical
+draws and agree to rounding. The draws differ from JAX's; only the statistics are
+comparable with gexplore.
+
+Run ``python benchmarks/numpy_fig1a.py [--mode loop|vectorised]`` for the full grid (6
+betas x 5 alphas x 20 trials x 15 iterations x 7 episodes x 50 steps); it prints one
+JSON line ``{"mode": ..., "numpy_s": ..., "env_steps": ..., "env_steps_per_s": ...}``.
 """
 
 from __future__ import annotations
 
 import os
 
-# The reference is a single-threaded loop over 50 x 50 factorisations; BLAS threads
-# gain nothing at that size and cost a lot on a shared CPU. Only takes effect if NumPy
+# The loop mode is a single-threaded loop over 50 x 50 factorisations and the
+# vectorised mode works on arrays of a few thousand rows; BLAS threads gain nothing at
+# that size and cost a lot on a shared CPU. Only takes effect if NumPy
 # has not been imported yet (i.e. when run as a script).
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
@@ -229,17 +249,216 @@ def run_grid(betas, alphas, trials, iterations=ITERATIONS, episodes=EPISODES, ho
     return out
 
 
+# ------------------------------------------------------------- vectorised mode
+
+
+def trial_draws(seed: int, trials: int, iterations: int, episodes: int, horizon: int):
+    """Each trial's standard normals for all its iterations, in the loop mode's order.
+
+    Returns (x0 (K, I, E), v0 (K, I, E), eps (K, I, T, E, d)): per iteration the loop
+    mode draws x_0 (E,), xdot_0 (E,), then the chain's noise (T, E, d).
+    """
+    children = np.random.SeedSequence(seed).spawn(trials)
+    per_iteration = 2 * episodes + horizon * episodes * DIM
+    flat = np.stack([np.random.default_rng(c).standard_normal(iterations * per_iteration) for c in children])
+    flat = flat.reshape(trials, iterations, per_iteration)
+    x0 = flat[..., :episodes]
+    v0 = flat[..., episodes:2 * episodes]
+    eps = flat[..., 2 * episodes:].reshape(trials, iterations, horizon, episodes, DIM)
+    return x0, v0, eps
+
+
+def kalman_step(m, P, M, s, a, mu, keep, beta, fresh):
+    """One step of the Kalman filter of the action likelihood, batched over rows.
+
+    Hidden theta_t (chain of Eq. 5, Sigma_theta = I), observation a_t = s_t^T theta_t.
+    ``m`` (N, d) predicted mean of theta_t, ``P`` (N, d, d) its covariance, ``M``
+    (N, d, d) the sensitivity d m_t / d mu; ``s`` (N, d), ``a`` (N,), ``mu`` (N, d);
+    ``keep`` = 1 - beta, ``beta``, ``fresh`` = 2 beta - beta^2, each (N,). Returns the
+    score increment g_t = e_t / S_t (s_t^T M_t) (N, d), the next (m, P, M) and whether
+    the innovation variance S_t = s_t^T P_t s_t was floored (N,).
+    """
+    Ps = np.einsum("nij,nj->ni", P, s)
+    S_raw = np.einsum("ni,ni->n", s, Ps)
+    S = np.maximum(S_raw, np.finfo(np.float64).tiny)
+    e = a - np.einsum("ni,ni->n", s, m)
+    sM = np.einsum("ni,nij->nj", s, M)
+    g = (e / S)[:, None] * sM
+    K = Ps / S[:, None]
+    A = np.eye(s.shape[-1]) - K[:, :, None] * s[:, None, :]
+    m_post = m + K * e[:, None]
+    M_post = M - K[:, :, None] * sM[:, None, :]
+    P_post = A @ P @ A.transpose(0, 2, 1)
+    P_post = 0.5 * (P_post + P_post.transpose(0, 2, 1))
+    k1, k2 = keep[:, None], keep[:, None, None]
+    m = k1 * m_post + beta[:, None] * mu
+    P = k2**2 * P_post + fresh[:, None, None] * np.eye(s.shape[-1])
+    M = k2 * M_post + beta[:, None, None] * np.eye(s.shape[-1])
+    return g, m, P, M, S_raw < np.finfo(np.float64).tiny
+
+
+def kalman_scores(S, a, mu, beta) -> np.ndarray:
+    """Prefix-score increments (..., T, d) of the action likelihood by the Kalman filter.
+
+    ``S`` (..., T, d), ``a`` (..., T), ``mu`` (..., d) broadcastable to S's batch,
+    ``beta`` broadcastable to it; Sigma_theta = I. Equal to
+    :func:`prefix_scores_cholesky` for beta > 0 (the filter factorises the same
+    covariance sequentially).
+    """
+    S = np.asarray(S, np.float64)
+    batch, (T, d) = S.shape[:-2], S.shape[-2:]
+    rows = int(np.prod(batch))
+    S2 = S.reshape(rows, T, d)
+    a2 = np.broadcast_to(np.asarray(a, np.float64), batch + (T,)).reshape(rows, T)
+    mu2 = np.broadcast_to(np.asarray(mu, np.float64), batch + (d,)).reshape(rows, d)
+    b = np.broadcast_to(np.asarray(beta, np.float64), batch).reshape(rows)
+    keep, fresh = 1.0 - b, 2.0 * b - b * b
+    m, P, M = mu2.copy(), np.broadcast_to(np.eye(d), (rows, d, d)).copy(), np.broadcast_to(np.eye(d), (rows, d, d)).copy()
+    out = np.empty((rows, T, d))
+    for t in range(T):
+        out[:, t], m, P, M, _ = kalman_step(m, P, M, S2[:, t], a2[:, t], mu2, keep, b, fresh)
+    return out.reshape(batch + (T, d))
+
+
+class _Kalman2:
+    """The filter of :func:`kalman_step` for d = 2 with every matrix entry its own
+    contiguous (N,) array (P symmetric: p00, p01, p11; M: m00, m01, m10, m11; m: m0,
+    m1): the same arithmetic, without NumPy's slow batched products of 2 x 2 blocks."""
+
+    def __init__(self, mu0, mu1, beta):
+        n = mu0.shape[0]
+        one, zero = np.ones(n), np.zeros(n)
+        self.mu0, self.mu1, self.beta = mu0, mu1, beta
+        self.keep, self.fresh = 1.0 - beta, 2.0 * beta - beta * beta
+        self.m0, self.m1 = mu0.copy(), mu1.copy()
+        self.p00, self.p01, self.p11 = one.copy(), zero.copy(), one.copy()
+        self.M00, self.M01, self.M10, self.M11 = one.copy(), zero.copy(), zero.copy(), one.copy()
+
+    def step(self, s0, s1, a):
+        """Score increments (g0, g1) of step t and the advance to step t+1."""
+        ps0 = self.p00 * s0 + self.p01 * s1
+        ps1 = self.p01 * s0 + self.p11 * s1
+        S = np.maximum(s0 * ps0 + s1 * ps1, TINY)
+        e = a - s0 * self.m0 - s1 * self.m1
+        sM0 = s0 * self.M00 + s1 * self.M10
+        sM1 = s0 * self.M01 + s1 * self.M11
+        c = e / S
+        g0, g1 = c * sM0, c * sM1
+        k0, k1 = ps0 / S, ps1 / S
+        # Joseph form A P A^T, A = I - k s^T, symmetrised
+        a00, a01, a10, a11 = 1.0 - k0 * s0, -k0 * s1, -k1 * s0, 1.0 - k1 * s1
+        b00 = a00 * self.p00 + a01 * self.p01
+        b01 = a00 * self.p01 + a01 * self.p11
+        b10 = a10 * self.p00 + a11 * self.p01
+        b11 = a10 * self.p01 + a11 * self.p11
+        q00 = b00 * a00 + b01 * a01
+        q01 = 0.5 * (b00 * a10 + b01 * a11 + b10 * a00 + b11 * a01)
+        q11 = b10 * a10 + b11 * a11
+        keep, beta, keep2 = self.keep, self.beta, self.keep * self.keep
+        self.m0 = keep * (self.m0 + k0 * e) + beta * self.mu0
+        self.m1 = keep * (self.m1 + k1 * e) + beta * self.mu1
+        self.M00 = keep * (self.M00 - k0 * sM0) + beta
+        self.M01 = keep * (self.M01 - k0 * sM1)
+        self.M10 = keep * (self.M10 - k1 * sM0)
+        self.M11 = keep * (self.M11 - k1 * sM1) + beta
+        self.p00 = keep2 * q00 + self.fresh
+        self.p01 = keep2 * q01
+        self.p11 = keep2 * q11 + self.fresh
+        return g0, g1
+
+
+TINY = np.finfo(np.float64).tiny
+
+
+def run_grid_vectorised(betas, alphas, trials, iterations=ITERATIONS, episodes=EPISODES, horizon=HORIZON,
+                        seed=0) -> np.ndarray:
+    """:func:`run_grid` with every cell and episode as array rows; same draws, same shape.
+
+    Rows are the (beta, alpha, trial) cells, columns the E episodes; the cells with
+    beta < ``BETA_SWITCH`` (parameter-path scores) are put first so that the Kalman
+    cells are one contiguous block. Per iteration one loop over the T steps advances
+    the chain, the point mass and the Kalman filter (:class:`_Kalman2`, the arithmetic
+    of :func:`kalman_step`). Returns the average reward per step, (len(betas),
+    len(alphas), trials, iterations).
+    """
+    betas = np.asarray(betas, np.float64)
+    alphas = np.asarray(alphas, np.float64)
+    if np.any(~((betas >= 0.0) & (betas <= 1.0))):
+        raise ValueError(f"beta must lie in [0, 1], got {betas.tolist()}")
+    nb, na, K, E, T = len(betas), len(alphas), trials, episodes, horizon
+    x0_all, v0_all, eps_all = trial_draws(seed, trials, iterations, episodes, horizon)
+    grid = (nb, na, K)
+    beta = np.broadcast_to(betas[:, None, None], grid).reshape(-1)
+    order = np.argsort(beta >= BETA_SWITCH, kind="stable")     # parameter-path cells first
+    beta = beta[order]
+    alpha = np.broadcast_to(alphas[None, :, None], grid).reshape(-1)[order]
+    trial = np.broadcast_to(np.arange(K)[None, None, :], grid).reshape(-1)[order]
+    C = beta.shape[0]
+    nP = int(np.sum(beta < BETA_SWITCH))                          # cells [0, nP): parameter path
+    keep = (1.0 - beta)[:, None]
+    scale = np.sqrt(np.maximum(2.0 * beta - beta * beta, 0.0))[:, None]
+    beta_rows = np.repeat(beta[nP:], E)                           # per Kalman row (cell, episode)
+
+    mu = np.zeros((C, DIM))
+    out = np.empty((C, iterations))
+    for it in range(iterations):
+        x = X0_MEAN + X0_STD * x0_all[trial, it]                 # (C, E)
+        v = V0_MEAN + V0_STD * v0_all[trial, it]
+        eps = eps_all[trial, it]                                  # (C, T, E, d)
+        eps0 = np.ascontiguousarray(eps[..., 0].transpose(1, 0, 2))   # (T, C, E)
+        eps1 = np.ascontiguousarray(eps[..., 1].transpose(1, 0, 2))
+        mu0, mu1 = mu[:, :1], mu[:, 1:]
+        th0, th1 = mu0 + eps0[0], mu1 + eps1[0]
+        drift0, drift1 = beta[:, None] * mu0, beta[:, None] * mu1
+        kal = _Kalman2(np.repeat(mu[nP:, 0], E), np.repeat(mu[nP:, 1], E), beta_rows)
+        thetas = np.empty((T, 2, C, E))
+        g = np.empty((T, 2, C - nP, E))
+        rewards = np.empty((T, C, E))
+        for t in range(T):
+            if t > 0:
+                th0 = keep * th0 + drift0 + scale * eps0[t]
+                th1 = keep * th1 + drift1 + scale * eps1[t]
+            thetas[t, 0], thetas[t, 1] = th0, th1
+            a = x * th0 + v * th1
+            g0, g1 = kal.step(x[nP:].reshape(-1), v[nP:].reshape(-1), a[nP:].reshape(-1))
+            g[t, 0], g[t, 1] = g0.reshape(-1, E), g1.reshape(-1, E)
+            v = np.minimum(np.maximum(v + DT * (a - FRICTION * v) / MASS, -V_LIMIT), V_LIMIT)
+            x = np.minimum(np.maximum(x + DT * v, -X_LIMIT), X_LIMIT)
+            rewards[t] = reward(x, v)
+        out[:, it] = rewards.mean(axis=(0, 2))
+        scores = np.empty((T, 2, C, E))
+        scores[:, :, nP:] = g
+        if nP:
+            th, b = thetas[:, :, :nP], beta[:nP][:, None]
+            m = mu[:nP].T[:, :, None]                              # (2, nP, 1)
+            scores[0, :, :nP] = th[0] - m
+            scores[1:, :, :nP] = (th[1:] - (1.0 - b) * th[:-1] - b * m) / (2.0 - b)
+        adv = rewards - rewards.mean(axis=2, keepdims=True)      # (T, C, E)
+        R = np.cumsum(adv[::-1], axis=0)[::-1]
+        grad = np.einsum("tdce,tce->cd", scores, R) / E
+        finite = np.all(np.isfinite(grad), axis=-1, keepdims=True)
+        mu = mu + np.where(finite, alpha[:, None] * grad, 0.0)
+    result = np.empty_like(out)
+    result[order] = out
+    return result.reshape(nb, na, K, iterations)
+
+
+MODES = {"loop": run_grid, "vectorised": run_grid_vectorised}
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--mode", choices=sorted(MODES), default="loop")
     p.add_argument("--trials", type=int, default=TRIALS)
     p.add_argument("--iterations", type=int, default=ITERATIONS)
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
     t0 = time.perf_counter()
-    run_grid(BETAS, ALPHAS, args.trials, args.iterations, EPISODES, HORIZON, args.seed)
+    MODES[args.mode](BETAS, ALPHAS, args.trials, args.iterations, EPISODES, HORIZON, args.seed)
     seconds = time.perf_counter() - t0
     steps = len(BETAS) * len(ALPHAS) * args.trials * args.iterations * EPISODES * HORIZON
-    result = {"numpy_s": round(seconds, 3), "env_steps": steps, "env_steps_per_s": round(steps / seconds, 1)}
+    result = {"mode": args.mode, "numpy_s": round(seconds, 3), "env_steps": steps,
+              "env_steps_per_s": round(steps / seconds, 1)}
     print(json.dumps(result), flush=True)
     return result
 

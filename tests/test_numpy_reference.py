@@ -107,3 +107,22 @@ def test_small_grid_agrees_with_gexplore(ref):
     diff = final_np.mean() - final_jax.mean()
     assert abs(diff) <= 4.0 * se, (
         f"numpy {final_np.mean():.4f} vs gexplore {final_jax.mean():.4f}: |diff| {abs(diff):.4f} > 4 SE {4 * se:.4f}")
+
+
+@pytest.mark.parametrize("beta", [0.1, 0.5, 1.0])
+def test_kalman_scores_equal_cholesky_scores(ref, beta):
+    # The vectorised mode's Kalman filter against the loop mode's Cholesky form, float64.
+    S, a, mu, _ = (x.astype(np.float64) for x in _episode(seed=200 + int(beta * 10)))
+    np.testing.assert_allclose(ref.kalman_scores(S, a, mu, beta), ref.prefix_scores_cholesky(S, a, mu, beta),
+                               rtol=1e-9, atol=1e-9)
+
+
+def test_vectorised_grid_gives_the_loop_grids_numbers_on_the_same_draws(ref):
+    # Both modes draw the same normals per trial; the Kalman and Cholesky forms of the
+    # scores differ by float64 rounding only, so the reward curves agree to ~1e-13.
+    betas, alphas = (0.5, 0.0, 1.0, 0.1), (0.03, 0.003)
+    loop = ref.run_grid(betas, alphas, trials=2, iterations=3, seed=3)
+    vectorised = ref.run_grid_vectorised(betas, alphas, trials=2, iterations=3, seed=3)
+    assert vectorised.shape == loop.shape == (4, 2, 2, 3)
+    np.testing.assert_allclose(vectorised, loop, rtol=1e-9, atol=1e-9)
+    assert not np.allclose(loop[:, 0], loop[:, 1]), "the step sizes should change the curves"
