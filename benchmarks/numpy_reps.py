@@ -42,6 +42,14 @@ of ``gexplore.reps.reps_update``, used as a speed and correctness reference by
 
 The ML fit is vectorised over the rollouts of one batch; the benchmark calls
 :func:`update` once per grid cell in a Python loop.
+
+Tolerances: the defaults of :class:`Settings` (``dual_gtol`` = ``d_gtol`` = 1e-10, far
+tighter than gexplore's float32 results) make this the *reference* against which the
+accuracy of gexplore and of the timed baseline is measured. ``benchmarks/reps_speed.py``
+times the *matched* baseline: the same code with ``dual_gtol`` (trust-exact gradient
+norm) and ``d_gtol`` (L-BFGS-B projected gradient, in the units of gexplore's
+``d_tol``: J per valid step over log D) loosened as far as its errors against the
+reference stay within gexplore's (see that script for the rule and the values).
 """
 
 from __future__ import annotations
@@ -71,7 +79,7 @@ class Settings:
     log_d_bounds: tuple[float, float] = (-15.0, 15.0)
     mean_ridge: float = 1e-6
     noise_floor_rel: float = 100.0 * FLOAT32_EPS
-    # solver tolerances of this reference (not gexplore's)
+    # solver tolerances: the tight reference (reps_speed.py loosens them to gexplore's accuracy)
     dual_gtol: float = 1e-10
     dual_maxiter: int = 200
     d_maxiter: int = 500

@@ -10,26 +10,50 @@ default grid is the figure's 7 betas x 10 trials = 70 cells, ordered trial-major
 (``--cells N`` takes the first N, adding trials as needed), so that the first 7 cells
 cover every beta.
 
-Measured:
+Measured, all in one run:
 
 * ``jax_s``: ``jax.jit(jax.vmap(gexplore.reps.reps_update))`` over all cells, one
   call, best of ``--repeats`` after one compiling call (compilation excluded),
-  ``block_until_ready``. Default device (runs unchanged on a GPU).
-* ``numpy_s_per_cell``: ``benchmarks/numpy_reps.update`` (float64, host CPU) looped
-  over the first ``--numpy-cells`` cells (default 7, one per beta), total time
-  divided by that count; ``numpy_s`` = that x cells (linear scaling, stated as
-  ``numpy_scaled_from_cells`` in the JSON). ``speedup`` = numpy_s / jax_s.
-* ``agreement`` on those cells (JAX float32 unless ``--x64``, NumPy float64), maxima
-  over the cells: |KL_jax - KL_np|; eta, |v| (``v_rel``, no tolerance) and the policy
-  mean relative to NumPy's (``mean_in_sd``: the mean's difference in units of
-  sqrt(D_np)); weights as ``weights_rel_max`` = max |w_jax - w_np| / max w_np and
-  ``weights_l1_rel`` = sum |w_jax - w_np| / sum w_np (``weights_max_abs``, in units of
-  the mean weight 1, is reported without a tolerance); D as |log D_jax - log D_np|;
-  ``ml_objective_gap``: the NumPy objective J (per valid step) at JAX's (mu, D) minus
-  at NumPy's, both with NumPy's weights. ``same_weights_*`` isolate the ML fit: the
-  reference's fit from JAX's own weights against JAX's fit. ``per_beta`` lists the
-  main differences per cell (one cell per beta by default); ``failed`` names the
-  metrics outside ``TOLERANCES``, ``ok`` is true if none is.
+  ``block_until_ready``. Default device (runs unchanged on a GPU). ``jax_s_7``: the
+  same for the first 7 cells (one per beta), its own program; ``per_cell_ratio`` =
+  (jax_s / cells) / (jax_s_7 / 7), the growth of the per-cell cost with the vmap
+  width (target <= 1.25).
+* ``numpy_s``: ``benchmarks/numpy_reps.update`` (float64, host CPU) looped over all
+  cells at the *matched* tolerances below, timed on all of them (no extrapolation);
+  ``numpy_s_per_cell_7`` / ``numpy_s_per_cell`` (the first 7 cells / all cells) show
+  that the loop's cost is linear in the cells. ``speedup`` = numpy_s / jax_s.
+  ``numpy_tight_s``: the same loop at the reference tolerances (``speedup_vs_tight``).
+* ``accuracy``: the error of gexplore and of the matched NumPy update against a tight
+  reference, ``numpy_reps`` at its default tolerances (trust-exact dual to a gradient
+  norm of 1e-10 plus a Brent polish of eta; L-BFGS-B D fit to a projected gradient of
+  1e-10), on the same replay batch of every cell. Dual: ``eta_rel``, ``v_rel``
+  (|v - v_ref| / |v_ref|), ``weights_rel_max`` (max |w - w_ref| / max w_ref),
+  ``weights_l1_rel`` (sum |w - w_ref| / sum w_ref); ML fit: ``mean_in_sd`` (max
+  |mu - mu_ref| / sqrt(D_ref)) and ``log_d_abs`` (max |log D - log D_ref|); each as
+  the median and the maximum over the cells.
+* Matched tolerances (``numpy_tolerances``): the NumPy update is made no more accurate
+  than needed to match gexplore. On the first ``--calibration-cells`` cells (7, one per
+  beta) the dual's ``dual_gtol`` is the loosest of ``DUAL_LADDER`` whose dual errors
+  (median and maximum over those cells, every dual metric) are all no larger than
+  gexplore's; then, with those weights, ``d_gtol`` is the loosest of ``D_LADDER`` whose
+  ML errors (``mean_in_sd``, ``log_d_abs``) are no larger than gexplore's. gexplore's
+  own settings are ``dual_maxiter`` (30) fixed Newton steps (``dual_tol`` 1e-3 is only
+  reported) and an L-BFGS D fit to ``d_tol`` 1e-4 (at most ``d_maxiter`` 50) in float32;
+  its errors against the float64 reference are mostly float32 rounding, not the
+  tolerances, so the matched NumPy tolerances follow from the accuracy, not from
+  copying the tolerance values. The chosen values, the ladders' errors and both
+  accuracies are in the JSON.
+* ``agreement``: gexplore against the reference on the first ``--agreement-cells``
+  cells (7, one per beta, as before), maxima over those cells: |KL_jax - KL_np|;
+  eta, |v| (``v_rel``, no tolerance) and the policy mean relative to NumPy's
+  (``mean_in_sd``: the mean's difference in units of sqrt(D_np)); weights as
+  ``weights_rel_max`` = max |w_jax - w_np| / max w_np and ``weights_l1_rel`` =
+  sum |w_jax - w_np| / sum w_np (``weights_max_abs``, in units of the mean weight 1,
+  is reported without a tolerance); D as |log D_jax - log D_np|; ``ml_objective_gap``:
+  the NumPy objective J (per valid step) at JAX's (mu, D) minus at NumPy's, both with
+  NumPy's weights. ``same_weights_*`` isolate the ML fit: the reference's fit from
+  JAX's own weights against JAX's fit. ``per_beta`` lists the main differences per
+  cell; ``failed`` names the metrics outside ``TOLERANCES``, ``ok`` is true if none is.
 
   Measured on the 2-core CPU (float32): the dual agrees to ~0.3-0.7% of the largest
   weight; with ``--x64`` JAX and NumPy agree to 1e-9 on the weights, so the float32
@@ -42,13 +66,15 @@ Measured:
   ML fits agree to ~1e-3.
 
 ``--chunk N`` (not the default) runs ``jax.lax.map`` over chunks of N cells, each a
-vmap, instead of one vmap over all cells (see the report: one vmap over 70 cells is
-much slower than 10 chunks of 7 on a CPU).
+vmap, instead of one vmap over all cells (both programs; ignored where N does not
+divide their cells).
 
-Prints one JSON line ``{"benchmark": "reps_update", "cells", "jax_s", "numpy_s_per_cell",
-"numpy_s", "speedup", "device", "agreement": {...}, ...}``.
+Prints one JSON line ``{"benchmark": "reps_update", "cells", "jax_s", "jax_s_7",
+"per_cell_ratio", "numpy_s", "speedup", "numpy_tolerances", "accuracy", "agreement",
+"device", ...}``.
 
-    python benchmarks/reps_speed.py [--cells 70] [--numpy-cells 7] [--repeats 2] [--task balance|swingup]
+    python benchmarks/reps_speed.py [--cells 70] [--repeats 2] [--task balance|swingup]
+                                    [--calibration-cells 7] [--agreement-cells 7]
                                     [--chunk N] [--x64] [--seed 0]
 """
 
@@ -63,6 +89,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
+import dataclasses  # noqa: E402
 import functools  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
@@ -106,7 +133,7 @@ def make_batches(task: str, cells: int, seed: int):
     cell_beta = np.array([b for _ in range(trials) for b in betas][:cells])
     cell_trial = np.array([t for t in range(trials) for _ in betas][:cells])
     trial_keys = jax.random.split(jax.random.PRNGKey(seed), trials)
-    exp = reps.make_experiment(cfg, env)
+    exp = reps.make_experiment(cfg, env, num_iterations=full.iterations)
     p = float(env.termination_prob)
     f_policy = reps.policy_feature_fn(cfg, jnp.result_type(float))
 
@@ -135,72 +162,190 @@ def numpy_settings(cfg, dtype) -> numpy_reps.Settings:
     )
 
 
+# Tolerance ladders of the matched NumPy update, loosest first.
+DUAL_LADDER = (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 1e-4, 1e-6, 1e-8, 1e-10)
+D_LADDER = (1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 1e-6, 1e-8, 1e-10)
+DUAL_METRICS = ("eta_rel", "v_rel", "weights_rel_max", "weights_l1_rel")
+ML_METRICS = ("mean_in_sd", "log_d_abs")
+
+
 def rel(a, b) -> float:
     a, b = np.asarray(a, float), np.asarray(b, float)
     return float(np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-300)))
 
 
+def dual_errors(eta, v, weights, ref) -> dict:
+    """Errors of a dual solution (eta, v (k,), weights (R, H)) against a reference update."""
+    w, w_ref = np.asarray(weights, float), ref["weights"]
+    return {
+        "eta_rel": rel(eta, ref["eta"]),
+        "v_rel": float(np.linalg.norm(np.asarray(v, float) - ref["v"]) / np.linalg.norm(ref["v"])),
+        "weights_rel_max": float(np.max(np.abs(w - w_ref)) / np.max(w_ref)),
+        "weights_l1_rel": float(np.sum(np.abs(w - w_ref)) / np.sum(w_ref)),
+    }
+
+
+def ml_errors(mean, d, ref) -> dict:
+    """Errors of an ML fit (mean (d,), D (d,)) against a reference update."""
+    mean, d = np.asarray(mean, float), np.asarray(d, float)
+    return {
+        "mean_in_sd": float(np.max(np.abs(mean - ref["mean"]) / np.sqrt(ref["d"]))),
+        "log_d_abs": float(np.max(np.abs(np.log(d) - np.log(ref["d"])))),
+    }
+
+
+def summarise(errors: list[dict], keys) -> dict:
+    """{metric: {"median", "max"}} over cells."""
+    return {k: {"median": float(np.median([e[k] for e in errors])), "max": float(max(e[k] for e in errors))}
+            for k in keys}
+
+
+def within(candidate: dict, target: dict) -> bool:
+    """Every metric's median and maximum no larger than the target's."""
+    return all(candidate[k][q] <= target[k][q] for k in target for q in ("median", "max"))
+
+
+def cell_args(host, c):
+    """The numpy_reps.update arguments of cell c (all but epsilon and the settings)."""
+    return tuple(x[c] for x in host)
+
+
+def numpy_dual(args, epsilon, settings):
+    vf, nvf, r, _, _, mask = args[:6]
+    k = vf.shape[-1]
+    return numpy_reps.solve_dual(r.reshape(-1), vf.reshape(-1, k), nvf.reshape(-1, k), epsilon, mask.reshape(-1),
+                                 settings)
+
+
+def calibrate(host, refs, jax_dual, jax_ml, cell_beta, epsilon, tight, cells):
+    """Loosest ``dual_gtol`` and then ``d_gtol`` whose errors are within gexplore's (first ``cells`` cells)."""
+    shape = host[2].shape[1:]
+    jax_dual_err = summarise([dual_errors(jax_dual.eta[c], jax_dual.v[c], jax_dual.weights[c], refs[c])
+                              for c in range(cells)], DUAL_METRICS)
+    jax_ml_err = summarise([ml_errors(jax_ml.mean[c], jax_ml.d[c], refs[c]) for c in range(cells)], ML_METRICS)
+    dual_trace, ml_trace = [], []
+    dual_gtol, weights = DUAL_LADDER[-1], None
+    for tol in DUAL_LADDER:
+        s = dataclasses.replace(tight, dual_gtol=tol)
+        sols = [numpy_dual(cell_args(host, c), epsilon, s) for c in range(cells)]
+        err = summarise([dual_errors(x["eta"], x["v"], x["weights"].reshape(shape), refs[c])
+                         for c, x in enumerate(sols)], DUAL_METRICS)
+        dual_trace.append({"dual_gtol": tol, "errors": err})
+        weights = [x["weights"].reshape(shape) for x in sols]
+        if within(err, jax_dual_err):
+            dual_gtol = tol
+            break
+    d_gtol = D_LADDER[-1]
+    for tol in D_LADDER:
+        s = dataclasses.replace(tight, dual_gtol=dual_gtol, d_gtol=tol)
+        fits = []
+        for c in range(cells):
+            F, A, M, beta, mean, d0 = host[3][c], host[4][c], host[5][c], float(cell_beta[c]), host[7][c], host[8][c]
+            fits.append(numpy_reps.weighted_ml(F, A, weights[c], M, beta, mean, d0, s))
+        err = summarise([ml_errors(f["mean"], f["d"], refs[c]) for c, f in enumerate(fits)], ML_METRICS)
+        ml_trace.append({"d_gtol": tol, "errors": err})
+        if within(err, jax_ml_err):
+            d_gtol = tol
+            break
+    return dual_gtol, d_gtol, {"cells": cells, "gexplore": {**jax_dual_err, **jax_ml_err},
+                               "dual_ladder": dual_trace, "d_ladder": ml_trace}
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--cells", type=int, default=70)
-    p.add_argument("--numpy-cells", type=int, default=7)
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--task", choices=sorted(CONFIGS), default="balance")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--calibration-cells", type=int, default=7)
+    p.add_argument("--agreement-cells", type=int, default=7)
     p.add_argument("--chunk", type=int, default=0, help="lax.map over chunks of this many cells (0: one vmap)")
     p.add_argument("--x64", action="store_true", help="run the JAX side in float64 (an agreement check)")
     args = p.parse_args(argv)
     if args.x64:
         jax.config.update("jax_enable_x64", True)
-    n_np = max(1, min(args.numpy_cells, args.cells))
+    small = min(7, args.cells)
+    n_cal = max(1, min(args.calibration_cells, args.cells))
+    n_agree = max(1, min(args.agreement_cells, args.cells))
 
     wall = time.perf_counter()
     cfg, batch, cell_beta, _ = make_batches(args.task, args.cells, args.seed)
     dtype = batch[0].dtype
     eps = jnp.asarray(cfg.epsilon, dtype)
-
     update = jax.vmap(functools.partial(reps.reps_update, cfg=cfg), in_axes=(0,) * 9 + (None,))
-    if args.chunk and args.chunk < args.cells:
-        if args.cells % args.chunk:
-            p.error(f"--chunk {args.chunk} must divide --cells {args.cells}")
+
+    def program(cells):
+        chunk = args.chunk
+        if not (chunk and chunk < cells and cells % chunk == 0):
+            return jax.jit(update), cells
 
         def mapped(*xs):
-            parts = [x.reshape(-1, args.chunk, *x.shape[1:]) for x in xs[:-1]]
+            parts = [x.reshape(-1, chunk, *x.shape[1:]) for x in xs[:-1]]
             out = jax.lax.map(lambda ys: update(*ys, xs[-1]), parts)
             return jax.tree.map(lambda y: y.reshape(-1, *y.shape[2:]), out)
 
-        fn = jax.jit(mapped)
-    else:
-        fn = jax.jit(update)
-    start = time.perf_counter()
-    out = jax.block_until_ready(fn(*batch, eps))
-    compile_s = time.perf_counter() - start
-    runs = []
-    for _ in range(args.repeats):
+        return jax.jit(mapped), chunk
+
+    def timed(cells):
+        fn, chunk = program(cells)
+        xs = [x[:cells] for x in batch]
         start = time.perf_counter()
-        out = jax.block_until_ready(fn(*batch, eps))
-        runs.append(time.perf_counter() - start)
-    jax_s = min(runs)
+        out = jax.block_until_ready(fn(*xs, eps))
+        compile_s = time.perf_counter() - start
+        runs = []
+        for _ in range(args.repeats):
+            start = time.perf_counter()
+            out = jax.block_until_ready(fn(*xs, eps))
+            runs.append(time.perf_counter() - start)
+        return out, compile_s, runs, chunk
 
-    settings = numpy_settings(cfg, dtype)
+    out_small, compile_small, runs_small, _ = timed(small)
+    out, compile_s, runs, chunk = timed(args.cells)
+    jax_s, jax_s_small = min(runs), min(runs_small)
+    del out_small
+
+    # the tight reference on every cell, then the calibration and the matched loop
+    tight = numpy_settings(cfg, dtype)
     host = [np.asarray(x) for x in batch]
-    start = time.perf_counter()
-    ref = [
-        numpy_reps.update(*(x[c] for x in host), float(cfg.epsilon), settings)
-        for c in range(n_np)
-    ]
-    numpy_s_per_cell = (time.perf_counter() - start) / n_np
+    epsilon = float(cfg.epsilon)
 
+    def numpy_loop(settings):
+        results, stamps = [], []
+        start = time.perf_counter()
+        for c in range(args.cells):
+            results.append(numpy_reps.update(*cell_args(host, c), epsilon, settings))
+            stamps.append(time.perf_counter() - start)
+        return results, stamps
+
+    refs, tight_stamps = numpy_loop(tight)
     dual, ml = jax.tree.map(np.asarray, out.dual), jax.tree.map(np.asarray, out.ml)
+    dual_gtol, d_gtol, calibration = calibrate(host, refs, dual, ml, cell_beta, epsilon, tight, n_cal)
+    matched = dataclasses.replace(tight, dual_gtol=dual_gtol, d_gtol=d_gtol)
+    mine, stamps = numpy_loop(matched)
+    numpy_s, numpy_tight_s = stamps[-1], tight_stamps[-1]
+
+    jax_err = [{**dual_errors(dual.eta[c], dual.v[c], dual.weights[c], refs[c]),
+                **ml_errors(ml.mean[c], ml.d[c], refs[c])} for c in range(args.cells)]
+    np_err = [{**dual_errors(m["eta"], m["v"], m["weights"], refs[c]), **ml_errors(m["mean"], m["d"], refs[c])}
+              for c, m in enumerate(mine)]
+    accuracy = {
+        "cells": args.cells,
+        "reference": {"dual_gtol": tight.dual_gtol, "d_gtol": tight.d_gtol, "dtype": "float64"},
+        "gexplore": summarise(jax_err, DUAL_METRICS + ML_METRICS),
+        "numpy": summarise(np_err, DUAL_METRICS + ML_METRICS),
+    }
+    iterations = lambda rs, key: float(np.mean([r[key] for r in rs]))
+
     per_cell = []
-    for c, r in enumerate(ref):
+    for c in range(n_agree):
+        r = refs[c]
         F, A, M = host[3][c], host[4][c], host[5][c]
         beta = float(cell_beta[c])
         W, Wj = r["weights"], dual.weights[c].astype(float)
         mu_j, d_j = ml.mean[c].astype(float), ml.d[c].astype(float)
         # the ML fit alone: the reference's fit from JAX's weights against JAX's fit
-        same = numpy_reps.weighted_ml(F, A, Wj, M, beta, host[7][c], host[8][c], settings)
-        j_at = lambda w, mu, d: numpy_reps.ml_objective(d, F, A, w, M, mu, beta, settings)
+        same = numpy_reps.weighted_ml(F, A, Wj, M, beta, host[7][c], host[8][c], tight)
+        j_at = lambda w, mu, d: numpy_reps.ml_objective(d, F, A, w, M, mu, beta, tight)
         per_cell.append({
             "kl_abs": abs(float(dual.kl[c]) - r["kl"]),
             "eta_rel": rel(dual.eta[c], r["eta"]),
@@ -220,14 +365,13 @@ def main(argv=None) -> dict:
     agreement["failed"] = [key for key, tol in TOLERANCES.items() if not agreement[key] <= tol]
     agreement["ok"] = not agreement["failed"]
     agreement["tolerances"] = TOLERANCES
-    agreement["cells"] = n_np
+    agreement["cells"] = n_agree
     agreement["per_beta"] = {
         f"{cell_beta[c]:g}": {key: float(f"{per_cell[c][key]:.3g}") for key in ("weights_rel_max", "mean_rel", "log_d_abs",
                                                                        "same_weights_log_d_abs")}
-        for c in range(n_np)
+        for c in range(n_agree)
     }
 
-    numpy_s = numpy_s_per_cell * args.cells
     result = {
         "benchmark": "reps_update",
         "task": args.task,
@@ -240,12 +384,26 @@ def main(argv=None) -> dict:
         "jax_compile_s": compile_s,
         "jax_s": jax_s,
         "jax_s_all": runs,
-        "jax_chunk": args.chunk if args.chunk and args.chunk < args.cells else args.cells,
-        "numpy_s_per_cell": numpy_s_per_cell,
+        "jax_chunk": chunk,
+        "jax_compile_s_7": compile_small,
+        "jax_s_7": jax_s_small,
+        "jax_s_7_all": runs_small,
+        "per_cell_ratio": (jax_s / args.cells) / (jax_s_small / small),
         "numpy_s": numpy_s,
-        "numpy_scaled_from_cells": n_np,
+        "numpy_s_per_cell": numpy_s / args.cells,
+        "numpy_s_per_cell_7": stamps[small - 1] / small,
+        "numpy_cells_timed": args.cells,
+        "numpy_tolerances": {"dual_gtol": dual_gtol, "d_gtol": d_gtol,
+                             "dual_iterations_mean": iterations(mine, "dual_iterations"),
+                             "d_iterations_mean": iterations(mine, "d_iterations")},
         "speedup": numpy_s / jax_s,
+        "numpy_tight_s": numpy_tight_s,
+        "numpy_tight_iterations": {"dual_iterations_mean": iterations(refs, "dual_iterations"),
+                                   "d_iterations_mean": iterations(refs, "d_iterations")},
+        "speedup_vs_tight": numpy_tight_s / jax_s,
         "device": f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind}",
+        "accuracy": accuracy,
+        "calibration": calibration,
         "agreement": agreement,
         "wall_s": time.perf_counter() - wall,
     }
