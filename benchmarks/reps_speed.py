@@ -55,9 +55,9 @@ Measured, all in one run:
   JAX's own weights against JAX's fit. ``per_beta`` lists the main differences per
   cell; ``failed`` names the metrics outside ``TOLERANCES``, ``ok`` is true if none is.
 
-  Measured on the 2-core CPU (float32): the dual agrees to ~0.3-0.7% of the largest
-  weight; with ``--x64`` JAX and NumPy agree to 1e-9 on the weights, so the float32
-  gap is precision: the whitening covariance of the 100 RFF differences has condition
+  Measured on the 2-core CPU (float32, 70 cells): the dual agrees to 3e-4 (median)
+  and 9e-4 (max) of the largest weight; with ``--x64`` JAX and NumPy agree to 1e-9 on
+  the weights, so the float32 gap is precision: the whitening covariance of the 100 RFF differences has condition
   ~6e6 (``whiten_floor`` 1e-6 binds), float32 rounding of it moves the small-eigenvalue
   directions in which the ridge acts, and the weights follow. At beta = 0 the D
   likelihood is flat (theta is constant per rollout) and float32 evaluates it only to
