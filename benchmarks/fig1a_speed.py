@@ -16,8 +16,8 @@ Prints one JSON line::
      "speedup_run_vectorised", "speedup_total", "env_steps_per_s", "agreement", ...}
 
 ``jax_run_s`` is the median of ``--repeats`` executions of the compiled program (the
-first one included); each NumPy mode is timed once (``--numpy-repeats`` for the
-median of more). ``speedup_run`` = numpy_s / jax_run_s (the loop),
+first one included); the NumPy loop is timed once (``--numpy-repeats`` for the
+median of more), the vectorised mode as the median of ``--vectorised-repeats`` (3). ``speedup_run`` = numpy_s / jax_run_s (the loop),
 ``speedup_run_vectorised`` = numpy_vectorised_s / jax_run_s; ``speedup_total`` counts
 compilation once (against the loop). Targets on a 2-core CPU: ``speedup_run >= 20``,
 ``speedup_run_vectorised >= 3`` and ``speedup_total >= 2``.
@@ -29,7 +29,7 @@ in units of its standard error (different random streams: about N(0, 1) per cell
 the largest of 30 is below ~3.5 when the two agree). Runs unchanged on a GPU (the JAX
 side uses the default device; NumPy always runs on the host CPU).
 
-    python benchmarks/fig1a_speed.py [--repeats 3] [--numpy-repeats 1] [--trials 20]
+    python benchmarks/fig1a_speed.py [--repeats 3] [--numpy-repeats 1] [--vectorised-repeats 3] [--trials 20]
 """
 
 from __future__ import annotations
@@ -73,6 +73,7 @@ def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--numpy-repeats", type=int, default=1)
+    p.add_argument("--vectorised-repeats", type=int, default=3)
     p.add_argument("--trials", type=int, default=20)
     args = p.parse_args(argv)
 
@@ -87,7 +88,7 @@ def main(argv=None) -> dict:
 
     grid_args = (cfg.beta, cfg.alpha, cfg.trials, cfg.iterations, cfg.episodes, cfg.horizon, cfg.seed)
     numpy_s, loop = _timed(lambda: numpy_fig1a.run_grid(*grid_args), args.numpy_repeats)
-    numpy_vec_s, vectorised = _timed(lambda: numpy_fig1a.run_grid_vectorised(*grid_args), args.numpy_repeats)
+    numpy_vec_s, vectorised = _timed(lambda: numpy_fig1a.run_grid_vectorised(*grid_args), args.vectorised_repeats)
 
     final_jax = np.asarray(results["reward"].values, np.float64)[..., -1]   # (beta, alpha, trial)
     final_np = vectorised[..., -1]
@@ -104,6 +105,7 @@ def main(argv=None) -> dict:
         "jax_run_s_all": runs,
         "numpy_s": numpy_s,
         "numpy_vectorised_s": numpy_vec_s,
+        "numpy_repeats": {"loop": args.numpy_repeats, "vectorised": args.vectorised_repeats},
         "speedup_run": numpy_s / jax_run_s,
         "speedup_run_vectorised": numpy_vec_s / jax_run_s,
         "speedup_total": numpy_s / (first["compile_s"] + jax_run_s),
