@@ -29,7 +29,8 @@ in units of its standard error (different random streams: about N(0, 1) per cell
 the largest of 30 is below ~3.5 when the two agree). Runs unchanged on a GPU (the JAX
 side uses the default device; NumPy always runs on the host CPU).
 
-    python benchmarks/fig1a_speed.py [--repeats 3] [--numpy-repeats 1] [--vectorised-repeats 3] [--trials 20]
+    python benchmarks/fig1a_speed.py [--repeats 3] [--numpy-repeats 1] [--vectorised-repeats 3]
+                                     [--trials 20]
 """
 
 from __future__ import annotations

@@ -313,7 +313,8 @@ def kalman_scores(S, a, mu, beta) -> np.ndarray:
     mu2 = np.broadcast_to(np.asarray(mu, np.float64), batch + (d,)).reshape(rows, d)
     b = np.broadcast_to(np.asarray(beta, np.float64), batch).reshape(rows)
     keep, fresh = 1.0 - b, 2.0 * b - b * b
-    m, P, M = mu2.copy(), np.broadcast_to(np.eye(d), (rows, d, d)).copy(), np.broadcast_to(np.eye(d), (rows, d, d)).copy()
+    eye = np.broadcast_to(np.eye(d), (rows, d, d))
+    m, P, M = mu2.copy(), eye.copy(), eye.copy()
     out = np.empty((rows, T, d))
     for t in range(T):
         out[:, t], m, P, M, _ = kalman_step(m, P, M, S2[:, t], a2[:, t], mu2, keep, b, fresh)
