@@ -220,6 +220,14 @@ class PGConfig:
     conditions: exploration schemes to compare (:class:`Condition`). Empty (default):
       the grid is beta x alpha over the chain. Given: the grid is condition x alpha,
       ``beta`` is not an axis, and each condition names its scheme and parameters.
+    learn_beta: learn beta with mu (:mod:`gexplore.learned_beta`); the grid is then
+      beta x alpha x beta_alpha and its ``beta`` is the initial value.
+    beta_min: lower bound of the learned beta, in (0, 1): beta = beta_min +
+      (1 - beta_min) sigmoid(u) with u learned.
+    beta_alpha: step sizes > 0 of u (a grid axis with ``learn_beta``).
+    beta_init_margin: in (0, 0.5); an initial (beta - beta_min) / (1 - beta_min) outside
+      [m, 1 - m] (no finite u, e.g. beta = 1) is moved to it; metric ``beta_init_moved``.
+    beta_per_parameter: one learned beta per parameter dimension (needs ``learn_beta``).
     """
 
     estimator: str = "action"
@@ -228,6 +236,11 @@ class PGConfig:
     mean_init: float = 0.0
     action_noise_std: float = 9.03
     conditions: tuple[Condition, ...] = ()
+    learn_beta: bool = False
+    beta_min: float = 0.01
+    beta_alpha: tuple[float, ...] = (0.01,)
+    beta_init_margin: float = 0.01
+    beta_per_parameter: bool = False
 
     def validate(self, prefix: str = "pg") -> None:
         if self.estimator not in ESTIMATORS:
@@ -238,6 +251,7 @@ class PGConfig:
             raise ValueError(f"{prefix}.param_std must be > 0, got {self.param_std}")
         if not 0.0 < self.action_noise_std < float("inf"):
             raise ValueError(f"{prefix}.action_noise_std must be finite and > 0, got {self.action_noise_std}")
+        _check_learned_beta(self, prefix)
         seen = {}
         for i, cond in enumerate(self.conditions):
             if not isinstance(cond, Condition):
@@ -248,6 +262,19 @@ class PGConfig:
                 raise ValueError(f"{prefix}.conditions[{i}].label {label!r} repeats conditions[{seen[label]}]; "
                                  f"labels must be unique (set label = ...)")
             seen[label] = i
+
+
+def _check_learned_beta(c: PGConfig, prefix: str) -> None:
+    if not 0.0 < c.beta_min < 1.0:
+        raise ValueError(f"{prefix}.beta_min must lie in (0, 1), got {c.beta_min}")
+    if not 0.0 < c.beta_init_margin < 0.5:
+        raise ValueError(f"{prefix}.beta_init_margin must lie in (0, 0.5), got {c.beta_init_margin}")
+    if not c.beta_alpha or not all(0.0 < a < float("inf") for a in c.beta_alpha):
+        raise ValueError(f"{prefix}.beta_alpha must list step sizes, each finite and > 0, got {list(c.beta_alpha)}")
+    if c.beta_per_parameter and not c.learn_beta:
+        raise ValueError(f"{prefix}.beta_per_parameter needs {prefix}.learn_beta = true")
+    if c.learn_beta and c.conditions:
+        raise ValueError(f"{prefix}.learn_beta learns the chain's beta; leave {prefix}.conditions empty")
 
 
 # --------------------------------------------------------------------------- scores
@@ -830,6 +857,10 @@ def make_experiment(cfg) -> Experiment:
 
     if pg.conditions:
         return _condition_experiment(cfg, env, init, cov, dtype)
+    if pg.learn_beta:
+        from gexplore.learned_beta import make_experiment as learned
+
+        return learned(cfg, env, cov, dtype)
 
     def iteration(state: PGState, hyper):
         beta = jnp.asarray(hyper["beta"], dtype)

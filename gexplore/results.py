@@ -177,11 +177,13 @@ def best_alpha_curves(reward: LabelledArray, dim: str = "beta") -> dict:
         per_beta = LabelledArray(np.take(reward.values, i, axis=reward.axis(dim)),
                                  tuple(d for d in reward.dims if d != dim),
                                  {k: v for k, v in reward.coords.items() if k != dim})
-        if "alpha" in per_beta.dims:
+        others = [d for d in per_beta.dims if d not in ("trial", "iteration")]
+        if others:  # the best cell over alpha and any further axis (e.g. beta_alpha)
             final = per_beta.values[..., -1].mean(axis=-1)
-            j = int(np.argmax(np.where(np.isfinite(final), final, -np.inf)))
-            alpha = float(per_beta.coords["alpha"][j])
-            curve = per_beta.sel(alpha=alpha)
+            j = np.unravel_index(int(np.argmax(np.where(np.isfinite(final), final, -np.inf))), final.shape)
+            where = {dim: float(per_beta.coords[dim][i]) for dim, i in zip(others, j)}
+            alpha = where.get("alpha")
+            curve = per_beta.sel(**where)
         else:
             alpha, curve = None, per_beta
         out[_coord(beta)] = (alpha, curve.mean("trial").values, curve.se("trial").values)

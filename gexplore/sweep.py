@@ -149,11 +149,13 @@ def static_part(cfg: Config) -> Config:
     """The config with its traced fields blanked: the key of the compilation cache.
 
     A learner whose static structure depends on other fields (e.g. a list of
-    conditions) keeps them: only ``beta``, ``alpha``, ``seed`` and presentation fields
-    are blanked.
+    conditions) keeps them: only ``beta``, ``alpha``, ``pg.beta_alpha``, ``seed`` and
+    presentation fields are blanked.
     """
+    learner = getattr(cfg, cfg.learner)
+    traced = {cfg.learner: dataclasses.replace(learner, beta_alpha=())} if hasattr(learner, "beta_alpha") else {}
     return dataclasses.replace(cfg, experiment="", beta=(), alpha=(), seed=0, figures=(),
-                               analysis=type(cfg.analysis)())
+                               analysis=type(cfg.analysis)(), **traced)
 
 
 _COMPILED: dict = {}
