@@ -182,8 +182,41 @@ def landscape(results: Results, path: Path) -> None:
     plt.close(fig)
 
 
+def learned_beta(results: Results, path: Path) -> None:
+    """``learned_beta`` over iterations (mean ± SE over trials), one panel per beta step
+    size, one colour per initial beta, each at the alpha with the highest final mean
+    reward for that (initial beta, beta step size); per-parameter coherences are drawn
+    as one line style per parameter."""
+    lb, reward = results["learned_beta"], results["reward"]
+    betas, rates = lb.coords["beta"], lb.coords["beta_alpha"]
+    colors = _beta_colors(list(betas))
+    styles = ("-", "--", ":", "-.")
+    fig, axes = plt.subplots(1, len(rates), figsize=(4 * len(rates), 3.6), sharey=True, squeeze=False)
+    for ax, rate in zip(axes[0], rates):
+        for beta in betas:
+            cell = reward.sel(beta=float(beta), beta_alpha=float(rate))
+            alpha = float(cell.coords["alpha"][int(np.argmax(cell.values[..., -1].mean(axis=-1)))])
+            v = lb.sel(beta=float(beta), beta_alpha=float(rate), alpha=alpha).values  # (trial, iteration, [d])
+            v = v if v.ndim == 3 else v[..., None]
+            x = np.arange(1, v.shape[1] + 1)
+            for i in range(v.shape[2]):
+                mean = v[..., i].mean(axis=0)
+                se = v[..., i].std(axis=0, ddof=1) / np.sqrt(v.shape[0]) if v.shape[0] > 1 else 0 * mean
+                label = f"beta0={float(beta):g}" + (f" theta[{i}]" if v.shape[2] > 1 else "")
+                ax.plot(x, mean, styles[i % len(styles)], color=colors[float(beta)], label=label, lw=1.5)
+                ax.fill_between(x, mean - se, mean + se, color=colors[float(beta)], alpha=0.2, lw=0)
+        ax.set_title(f"beta step size {float(rate):g}")
+        ax.set_xlabel("iteration")
+    axes[0][0].set_ylabel("learned beta (mean ± SE over trials)")
+    axes[0][-1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 FIGURES: dict[str, Callable[[Results, Path], None]] = {
     "landscape": landscape,
+    "learned_beta": learned_beta,
     "fig3a": fig3a,
     "fig3b": fig3b,
     "fig4a": fig4a,
