@@ -1,0 +1,83 @@
+"""Learned coherence against the fixed-beta landscape on one task (docs/BEYOND.md).
+
+    python -m benchmarks.learned_beta_table runs/learned_scalar runs/landscape_full [MORE_FIXED ...]
+
+The first folder is a sweep with ``pg.learn_beta = true`` (axes beta, alpha, beta_alpha),
+the others fixed-beta sweeps of the same task, seed and trials (the landscape, and
+optionally the fixed betas equal to the initial values; their cells are pooled). Per
+(initial beta, beta step size), at the alpha with the highest final mean reward: the
+final reward and the mean over iterations (learning speed), each mean ± SE over
+trials; the learned beta at the first and the last iteration (per parameter where
+learned per parameter); and the difference in mean over iterations to the landscape's
+best fixed beta (at its best alpha) and to the fixed beta equal to the initial value,
+paired trial by trial (the same seed draws the same random numbers in trial k); only
+where both runs have the same trials and iterations.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+from gexplore.results import load_results
+
+
+def _se(v: np.ndarray) -> float:
+    return float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else 0.0
+
+
+def _best_alpha(reward) -> float:
+    """The alpha of the highest final mean reward in an array with dims (alpha, trial, iteration)."""
+    return float(reward.coords["alpha"][int(np.argmax(reward.values[..., -1].mean(axis=-1)))])
+
+
+def landscape_cells(fixed) -> dict:
+    """beta -> (alpha, reward (trial, iteration)) at the best alpha per beta."""
+    out = {}
+    for beta in fixed["reward"].coords["beta"]:
+        per = fixed["reward"].sel(beta=float(beta))
+        alpha = _best_alpha(per)
+        out[float(beta)] = (alpha, per.sel(alpha=alpha).values)
+    return out
+
+
+def main(learned_dir: str, *fixed_dirs: str) -> None:
+    learned, cells = load_results(learned_dir), {}
+    for folder in fixed_dirs:
+        cells.update(landscape_cells(load_results(folder)))
+    best_beta = max(cells, key=lambda b: cells[b][1].mean())
+    best_alpha, best = cells[best_beta]
+    print(f"landscape best fixed beta (mean over iterations): beta={best_beta:g} alpha={best_alpha:g} "
+          f"final {best[:, -1].mean():+.4f} ± {_se(best[:, -1]):.4f}  "
+          f"mean {best.mean(1).mean():+.4f} ± {_se(best.mean(1)):.4f}")
+    reward, lb = learned["reward"], learned["learned_beta"]
+    print("beta0  beta_alpha alpha   final            mean over its     learned beta first -> last"
+          "             mean - best fixed    mean - fixed beta0")
+    for beta0 in reward.coords["beta"]:
+        for rate in reward.coords["beta_alpha"]:
+            per = reward.sel(beta=float(beta0), beta_alpha=float(rate))
+            alpha = _best_alpha(per)
+            v = per.sel(alpha=alpha).values
+            b = lb.sel(beta=float(beta0), beta_alpha=float(rate), alpha=alpha).values
+            b = b if b.ndim == 3 else b[..., None]  # (trial, iteration, k)
+            track = ", ".join(f"{b[:, 0, i].mean():.3f} -> {b[:, -1, i].mean():.3f}±{_se(b[:, -1, i]):.3f}"
+                              for i in range(b.shape[2]))
+            if v.shape != best.shape:  # another number of trials or iterations: nothing to pair
+                text = same = "(other shape)"
+            else:
+                d_best = v.mean(1) - best.mean(1)
+                text = f"{d_best.mean():+.4f} ± {_se(d_best):.4f}"
+            if v.shape != best.shape:
+                pass
+            elif float(beta0) in cells:
+                d_same = v.mean(1) - cells[float(beta0)][1].mean(1)
+                same = f"{d_same.mean():+.4f} ± {_se(d_same):.4f}"
+            else:
+                same = "(not in landscape)"
+            print(f"{float(beta0):<6g} {float(rate):<10g} {alpha:<7g} {v[:, -1].mean():+.4f} ± {_se(v[:, -1]):.4f}"
+                  f"  {v.mean(1).mean():+.4f} ± {_se(v.mean(1)):.4f}  {track:<40} {text}   {same}")
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:])
