@@ -842,7 +842,8 @@ def make_experiment(cfg) -> Experiment:
     a_{t+1} - a_t), ``used_parameter_scores`` (0/1), and the health measures
     ``health_nonfinite_grad`` (0/1: the step was skipped) and
     ``health_innovation_floor`` (fraction of floored Kalman innovations); see
-    :func:`update` and the module docstring.
+    :func:`update` and the module docstring. With ``cfg.pg.learn_beta`` the learner of
+    :mod:`gexplore.learned_beta` (axes beta, alpha, beta_alpha; beta learned).
     """
     from gexplore.config import make_env
 

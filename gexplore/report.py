@@ -34,20 +34,21 @@ def _at(arr: LabelledArray, dim: str, i: int) -> LabelledArray:
 def best_cells(results, metrics=()) -> list[tuple]:
     """Per coordinate of the leading grid axis: (coordinate, best alpha or None, reward
     (trial, iteration), [metric (trial, iteration) per ``metrics``]) at the step size
-    with the highest final mean reward."""
+    with the highest final mean reward (jointly with any further grid axis, e.g.
+    ``beta_alpha`` of a learned-beta run)."""
     reward = results["reward"]
     lead = reward.dims[0]
     cells = []
     for i, label in enumerate(reward.coords[lead]):
         per = _at(reward, lead, i)
         extra = [_at(results[m], lead, i) for m in metrics]
-        if "alpha" in per.dims:
-            j = int(np.nanargmax(per.values[..., -1].mean(axis=-1)))
-            alpha = float(per.coords["alpha"][j])
-            per = _at(per, "alpha", j)
-            extra = [_at(e, "alpha", j) for e in extra]
-        else:
-            alpha = None
+        grid = [d for d in per.dims if d not in ("trial", "iteration")]
+        final = per.values[..., -1].mean(axis=-1)
+        best = dict(zip(grid, np.unravel_index(int(np.nanargmax(final)), final.shape))) if grid else {}
+        alpha = float(per.coords["alpha"][best["alpha"]]) if "alpha" in best else None
+        for dim, j in best.items():
+            per = _at(per, dim, int(j))
+            extra = [_at(e, dim, int(j)) for e in extra]
         cells.append((label.item() if hasattr(label, "item") else label, alpha, per.values,
                       [e.values for e in extra]))
     return cells

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from gexplore import sweep
+from gexplore import report, sweep
 from gexplore.config import ConfigError, load_config, make_config
 
 SMALL = dict(trials=2, iterations=4, episodes=4, horizon=10, figures=[], alpha=[0.01])
@@ -81,3 +81,10 @@ def test_per_parameter_beta_learns_one_coherence_per_parameter_dimension():
     np.testing.assert_allclose(lb.values[..., 0, :], 0.3, rtol=1e-5)
     last = lb.values[..., -1, :]
     assert np.all(np.abs(last[..., 0] - last[..., 1]) > 0.0)  # each entry follows its own gradient
+
+
+def test_the_report_gives_one_row_per_initial_beta_at_its_best_step_sizes(scalar_run):
+    rows = report.best_rows(scalar_run)
+    assert [r["beta"] for r in rows] == [0.0, 0.3]
+    best = scalar_run["reward"].sel(beta=0.3).values[..., -1].mean(-1).max()
+    assert rows[1]["final"] == pytest.approx(float(best))
