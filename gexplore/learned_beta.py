@@ -49,8 +49,8 @@ def init_state(key: jax.Array, mean: jax.Array, beta0, alpha, beta_alpha, pg) ->
     beta0 = jnp.broadcast_to(jnp.asarray(beta0, mean.dtype), shape)
     logit, moved = co.logit_from_beta(beta0, pg.beta_min, pg.beta_init_margin)
     return LearnedBetaState(
-        mean=mean, logit=logit, opt_state=_pg._optimizer(jnp.asarray(alpha, mean.dtype)).init(mean),
-        beta_opt_state=_pg._optimizer(jnp.asarray(beta_alpha, mean.dtype)).init(logit), moved=moved, key=key)
+        mean=mean, logit=logit, opt_state=_pg.optimizer(jnp.asarray(alpha, mean.dtype)).init(mean),
+        beta_opt_state=_pg.optimizer(jnp.asarray(beta_alpha, mean.dtype)).init(logit), moved=moved, key=key)
 
 
 def make_experiment(cfg, env, cov: jax.Array, dtype) -> Experiment:
@@ -90,7 +90,7 @@ def make_experiment(cfg, env, cov: jax.Array, dtype) -> Experiment:
                                     hyper["alpha"], used_parameter=used, innovation_floor=jnp.mean(floor))
         finite = jnp.all(jnp.isfinite(grad_u))
         step = jnp.where(finite, grad_u, 0.0)
-        updates, beta_opt_state = _pg._optimizer(hyper["beta_alpha"]).update(-step, state.beta_opt_state,
+        updates, beta_opt_state = _pg.optimizer(hyper["beta_alpha"]).update(-step, state.beta_opt_state,
                                                                               state.logit)
         metrics.update(
             learned_beta=beta,

@@ -653,8 +653,8 @@ class PGState(NamedTuple):
     key: jax.Array
 
 
-def _optimizer(alpha):
-    # Gradient *ascent*: optax.sgd descends, so updates are computed from -grad.
+def optimizer(alpha):
+    """optax SGD with the step size ``alpha`` injected (traced); ascent: updates from -grad."""
     return optax.inject_hyperparams(optax.sgd)(learning_rate=alpha)
 
 
@@ -775,7 +775,7 @@ def condition_set(cfg, cov: jax.Array, dtype=jnp.float32) -> ConditionSet:
 
 def init_state(key: jax.Array, mean: jax.Array, alpha) -> PGState:
     """The carry of a trial that starts at ``mean`` (d,) with step size ``alpha``."""
-    return PGState(mean=mean, opt_state=_optimizer(jnp.asarray(alpha, mean.dtype)).init(mean), key=key)
+    return PGState(mean=mean, opt_state=optimizer(jnp.asarray(alpha, mean.dtype)).init(mean), key=key)
 
 
 def update(state: PGState, key: jax.Array, episodes: Episode, grad: jax.Array, alpha, *,
@@ -795,7 +795,7 @@ def update(state: PGState, key: jax.Array, episodes: Episode, grad: jax.Array, a
     finite_entries = jnp.isfinite(grad)
     finite = jnp.all(finite_entries)
     step = jnp.where(finite, grad, 0.0)
-    updates, opt_state = _optimizer(alpha).update(-step, state.opt_state, state.mean)
+    updates, opt_state = optimizer(alpha).update(-step, state.opt_state, state.mean)
     mean = optax.apply_updates(state.mean, updates)
     diffs = jnp.diff(episodes.actions, axis=-1)
     metrics = {
@@ -814,7 +814,7 @@ def _condition_index(hyper) -> jax.Array:
     return jnp.round(hyper["condition"]).astype(jnp.int32)
 
 
-def _parameter_covariance(pg: PGConfig, d: int, dtype):
+def parameter_covariance(pg: PGConfig, d: int, dtype):
     """(Sigma_theta, its Cholesky factor, its inverse), each (d, d), computed on the host.
 
     Sigma_theta is a constant of the experiment; factorising it once here keeps every
@@ -851,7 +851,7 @@ def make_experiment(cfg) -> Experiment:
     pg = cfg.pg
     dtype = jnp.float64 if cfg.x64 else jnp.float32
     d = env.observation_size
-    cov, scale_tril, precision = _parameter_covariance(pg, d, dtype)
+    cov, scale_tril, precision = parameter_covariance(pg, d, dtype)
 
     def init(key, hyper):
         return init_state(key, jnp.full((d,), pg.mean_init, dtype), hyper["alpha"])

@@ -28,7 +28,7 @@ def initial_policy_positions(cfg, key: jax.Array, beta: jax.Array, num_episodes:
     dtype = jnp.float64 if cfg.x64 else jnp.float32
     d = env.observation_size
     mean = jnp.full((d,), cfg.pg.mean_init, dtype)
-    cov, scale_tril, _ = _pg()._parameter_covariance(cfg.pg, d, dtype)
+    cov, scale_tril, _ = _pg().parameter_covariance(cfg.pg, d, dtype)
     keys = jax.random.split(key, num_episodes)
     eps = jax.vmap(lambda k: rollout(env, k, jnp.asarray(beta, dtype), mean, cov, cfg.horizon,
                                      scale_tril=scale_tril))(keys)
@@ -88,7 +88,7 @@ def _condition_analysis(cfg, key: jax.Array) -> dict:
     dtype = jnp.float64 if cfg.x64 else jnp.float32
     d = env.observation_size
     mean = jnp.full((d,), cfg.pg.mean_init, dtype)
-    cov, scale_tril, _ = _pg()._parameter_covariance(cfg.pg, d, dtype)
+    cov, scale_tril, _ = _pg().parameter_covariance(cfg.pg, d, dtype)
     conds = _pg().condition_set(cfg, cov, dtype)
     trial_keys = jax.vmap(lambda t: jax.random.fold_in(key, t))(jnp.arange(cfg.trials))
 
