@@ -7,9 +7,11 @@ built in the whitened coordinates z = L^{-1}(theta - mu), Sigma = L L^T::
     z_0 ~ N(0, I),   z_{t+1} = (I - B) z_t + (2B - B^2)^{1/2} eps_t,   theta_t = mu + L z_t,
 
 so every z_t ~ N(0, I), every theta_t ~ N(mu, Sigma), and
-Cov(theta_t, theta_{t+k}) = L (I - B)^k L^T. Equal entries give Eq. 5 exactly (the same
-draws as :func:`gexplore.exploration.chain_step`). Why the whitened form, and when the
-direct one theta_{t+1} - mu = (I - B)(theta_t - mu) + w is stationary too: docs/BEYOND.md.
+Cov(theta_t, theta_{t+k}) = L (I - B)^k L^T, for any Sigma and B in [0, 1]^d. Equal
+entries give Eq. 5 exactly (the same draws as :func:`gexplore.exploration.chain_step`).
+The direct form theta_{t+1} - mu = (I - B)(theta_t - mu) + w would need
+Cov(w) = Sigma - (I - B) Sigma (I - B) to be PSD: true for diagonal Sigma (where it
+equals this chain) or equal betas, false in general (docs/BEYOND.md).
 
 Shapes: T steps, d parameters; ``beta`` is () (one coherence) or (d,) (one per
 parameter), and k = 1 or d is the number of coherence parameters.
