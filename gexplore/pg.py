@@ -220,6 +220,14 @@ class PGConfig:
     conditions: exploration schemes to compare (:class:`Condition`). Empty (default):
       the grid is beta x alpha over the chain. Given: the grid is condition x alpha,
       ``beta`` is not an axis, and each condition names its scheme and parameters.
+    learn_beta: learn beta with mu (:mod:`gexplore.learned_beta`); the grid is then
+      beta x alpha x beta_alpha and its ``beta`` is the initial value.
+    beta_min: lower bound of the learned beta, in (0, 1): beta = beta_min +
+      (1 - beta_min) sigmoid(u) with u learned.
+    beta_alpha: step sizes > 0 of u (a grid axis with ``learn_beta``).
+    beta_init_margin: in (0, 0.5); an initial (beta - beta_min) / (1 - beta_min) outside
+      [m, 1 - m] (no finite u, e.g. beta = 1) is moved to it; metric ``beta_init_moved``.
+    beta_per_parameter: one learned beta per parameter dimension (needs ``learn_beta``).
     """
 
     estimator: str = "action"
@@ -228,6 +236,11 @@ class PGConfig:
     mean_init: float = 0.0
     action_noise_std: float = 9.03
     conditions: tuple[Condition, ...] = ()
+    learn_beta: bool = False
+    beta_min: float = 0.01
+    beta_alpha: tuple[float, ...] = (0.01,)
+    beta_init_margin: float = 0.01
+    beta_per_parameter: bool = False
 
     def validate(self, prefix: str = "pg") -> None:
         if self.estimator not in ESTIMATORS:
@@ -238,6 +251,7 @@ class PGConfig:
             raise ValueError(f"{prefix}.param_std must be > 0, got {self.param_std}")
         if not 0.0 < self.action_noise_std < float("inf"):
             raise ValueError(f"{prefix}.action_noise_std must be finite and > 0, got {self.action_noise_std}")
+        _check_learned_beta(self, prefix)
         seen = {}
         for i, cond in enumerate(self.conditions):
             if not isinstance(cond, Condition):
@@ -248,6 +262,19 @@ class PGConfig:
                 raise ValueError(f"{prefix}.conditions[{i}].label {label!r} repeats conditions[{seen[label]}]; "
                                  f"labels must be unique (set label = ...)")
             seen[label] = i
+
+
+def _check_learned_beta(c: PGConfig, prefix: str) -> None:
+    if not 0.0 < c.beta_min < 1.0:
+        raise ValueError(f"{prefix}.beta_min must lie in (0, 1), got {c.beta_min}")
+    if not 0.0 < c.beta_init_margin < 0.5:
+        raise ValueError(f"{prefix}.beta_init_margin must lie in (0, 0.5), got {c.beta_init_margin}")
+    if not c.beta_alpha or not all(0.0 < a < float("inf") for a in c.beta_alpha):
+        raise ValueError(f"{prefix}.beta_alpha must list step sizes, each finite and > 0, got {list(c.beta_alpha)}")
+    if c.beta_per_parameter and not c.learn_beta:
+        raise ValueError(f"{prefix}.beta_per_parameter needs {prefix}.learn_beta = true")
+    if c.learn_beta and c.conditions:
+        raise ValueError(f"{prefix}.learn_beta learns the chain's beta; leave {prefix}.conditions empty")
 
 
 # --------------------------------------------------------------------------- scores
@@ -626,8 +653,8 @@ class PGState(NamedTuple):
     key: jax.Array
 
 
-def _optimizer(alpha):
-    # Gradient *ascent*: optax.sgd descends, so updates are computed from -grad.
+def optimizer(alpha):
+    """optax SGD with the step size ``alpha`` injected (traced); ascent: updates from -grad."""
     return optax.inject_hyperparams(optax.sgd)(learning_rate=alpha)
 
 
@@ -748,7 +775,7 @@ def condition_set(cfg, cov: jax.Array, dtype=jnp.float32) -> ConditionSet:
 
 def init_state(key: jax.Array, mean: jax.Array, alpha) -> PGState:
     """The carry of a trial that starts at ``mean`` (d,) with step size ``alpha``."""
-    return PGState(mean=mean, opt_state=_optimizer(jnp.asarray(alpha, mean.dtype)).init(mean), key=key)
+    return PGState(mean=mean, opt_state=optimizer(jnp.asarray(alpha, mean.dtype)).init(mean), key=key)
 
 
 def update(state: PGState, key: jax.Array, episodes: Episode, grad: jax.Array, alpha, *,
@@ -768,7 +795,7 @@ def update(state: PGState, key: jax.Array, episodes: Episode, grad: jax.Array, a
     finite_entries = jnp.isfinite(grad)
     finite = jnp.all(finite_entries)
     step = jnp.where(finite, grad, 0.0)
-    updates, opt_state = _optimizer(alpha).update(-step, state.opt_state, state.mean)
+    updates, opt_state = optimizer(alpha).update(-step, state.opt_state, state.mean)
     mean = optax.apply_updates(state.mean, updates)
     diffs = jnp.diff(episodes.actions, axis=-1)
     metrics = {
@@ -787,7 +814,7 @@ def _condition_index(hyper) -> jax.Array:
     return jnp.round(hyper["condition"]).astype(jnp.int32)
 
 
-def _parameter_covariance(pg: PGConfig, d: int, dtype):
+def parameter_covariance(pg: PGConfig, d: int, dtype):
     """(Sigma_theta, its Cholesky factor, its inverse), each (d, d), computed on the host.
 
     Sigma_theta is a constant of the experiment; factorising it once here keeps every
@@ -815,7 +842,8 @@ def make_experiment(cfg) -> Experiment:
     a_{t+1} - a_t), ``used_parameter_scores`` (0/1), and the health measures
     ``health_nonfinite_grad`` (0/1: the step was skipped) and
     ``health_innovation_floor`` (fraction of floored Kalman innovations); see
-    :func:`update` and the module docstring.
+    :func:`update` and the module docstring. With ``cfg.pg.learn_beta`` the learner of
+    :mod:`gexplore.learned_beta` (axes beta, alpha, beta_alpha; beta learned).
     """
     from gexplore.config import make_env
 
@@ -823,13 +851,17 @@ def make_experiment(cfg) -> Experiment:
     pg = cfg.pg
     dtype = jnp.float64 if cfg.x64 else jnp.float32
     d = env.observation_size
-    cov, scale_tril, precision = _parameter_covariance(pg, d, dtype)
+    cov, scale_tril, precision = parameter_covariance(pg, d, dtype)
 
     def init(key, hyper):
         return init_state(key, jnp.full((d,), pg.mean_init, dtype), hyper["alpha"])
 
     if pg.conditions:
         return _condition_experiment(cfg, env, init, cov, dtype)
+    if pg.learn_beta:
+        from gexplore.learned_beta import make_experiment as learned
+
+        return learned(cfg, env, cov, dtype)
 
     def iteration(state: PGState, hyper):
         beta = jnp.asarray(hyper["beta"], dtype)
@@ -870,119 +902,10 @@ def _condition_experiment(cfg, env, init, cov, dtype) -> Experiment:
                       coords={"condition": conds.labels}, condition_fields=condition_fields)
 
 
-def initial_policy_positions(cfg, key: jax.Array, beta: jax.Array, num_episodes: int) -> jax.Array:
-    """Positions x_t (num_episodes, T) under the initial policy (mu = mean_init), Fig. 2."""
-    from gexplore.config import make_env
-
-    env = make_env(cfg)
-    dtype = jnp.float64 if cfg.x64 else jnp.float32
-    d = env.observation_size
-    mean = jnp.full((d,), cfg.pg.mean_init, dtype)
-    cov, scale_tril, _ = _parameter_covariance(cfg.pg, d, dtype)
-    keys = jax.random.split(key, num_episodes)
-    eps = jax.vmap(lambda k: rollout(env, k, jnp.asarray(beta, dtype), mean, cov, cfg.horizon,
-                                     scale_tril=scale_tril))(keys)
-    return eps.obs[..., 0]
-
-
 def env_steps_per_iteration(cfg) -> int:
     """Env steps one trial takes per iteration."""
     return cfg.episodes * cfg.horizon
 
 
-def analysis(cfg, key: jax.Array) -> dict:
-    """Exploration under the initial policy (Fig. 2), as labelled arrays.
-
-    With ``cfg.pg.conditions``: ``x_std_initial`` (condition, trial, step) only, the
-    spread of x_t under each condition's scheme (no example paths).
-
-    ``x_std_initial`` (beta, trial, step): standard deviation over
-    ``cfg.analysis.episodes`` episodes of the position x_t, per beta and trial;
-    ``x_examples`` (example_beta, path, step): ``cfg.analysis.example_paths`` trajectories
-    of x for each of ``cfg.analysis.example_betas``. Trial k uses fold_in(key, k). Computed
-    only when the config asks for ``fig2a`` or ``fig2b`` (one extra small program).
-    """
-    import numpy as np
-    import xarray as xr
-
-    if cfg.pg.conditions:
-        return _condition_analysis(cfg, key)
-    if not {"fig2a", "fig2b"} & set(cfg.figures):
-        return {}
-    dtype = np.float64 if cfg.x64 else np.float32
-    trial_keys = jax.vmap(lambda t: jax.random.fold_in(key, t))(jnp.arange(cfg.trials))
-    example_key = jax.random.fold_in(key, cfg.trials)
-
-    @jax.jit
-    def program(betas, example_betas):
-        per = lambda b, k: jnp.std(initial_policy_positions(cfg, k, b, cfg.analysis.episodes), axis=0)
-        spread = jax.vmap(lambda b: jax.vmap(lambda k: per(b, k))(trial_keys))(betas)
-        examples = jax.vmap(lambda b: initial_policy_positions(cfg, example_key, b, cfg.analysis.example_paths))(
-            example_betas)
-        return spread, examples
-
-    spread, examples = program(jnp.asarray(cfg.beta, dtype), jnp.asarray(cfg.analysis.example_betas, dtype))
-    steps = np.arange(cfg.horizon)
-    return {
-        "x_std_initial": xr.DataArray(np.array(spread), dims=("beta", "trial", "step"),
-                                      coords={"beta": np.asarray(cfg.beta), "trial": np.arange(cfg.trials), "step": steps}),
-        "x_examples": xr.DataArray(np.array(examples), dims=("example_beta", "path", "step"),
-                                   coords={"example_beta": np.asarray(cfg.analysis.example_betas),
-                                           "path": np.arange(cfg.analysis.example_paths), "step": steps}),
-    }
-
-
-def _condition_analysis(cfg, key: jax.Array) -> dict:
-    import numpy as np
-    import xarray as xr
-
-    from gexplore.config import make_env
-
-    env = make_env(cfg)
-    dtype = jnp.float64 if cfg.x64 else jnp.float32
-    d = env.observation_size
-    mean = jnp.full((d,), cfg.pg.mean_init, dtype)
-    cov, scale_tril, _ = _parameter_covariance(cfg.pg, d, dtype)
-    conds = condition_set(cfg, cov, dtype)
-    trial_keys = jax.vmap(lambda t: jax.random.fold_in(key, t))(jnp.arange(cfg.trials))
-
-    def per(c, k):
-        params = conds.params(c)
-        eps = jax.vmap(lambda kk: rollout(env, kk, params, mean, cov, cfg.horizon, scheme=conds.scheme,
-                                          scale_tril=scale_tril))(
-            jax.random.split(k, cfg.analysis.episodes))
-        return jnp.std(eps.obs[..., 0], axis=0)
-
-    spread = jax.jit(jax.vmap(lambda c: jax.vmap(lambda k: per(c, k))(trial_keys)))(
-        jnp.arange(len(conds.labels), dtype=jnp.int32))
-    return {"x_std_initial": xr.DataArray(
-        np.asarray(spread), dims=("condition", "trial", "step"),
-        coords={"condition": np.asarray(conds.labels), "trial": np.arange(cfg.trials), "step": np.arange(cfg.horizon)})}
-
-
-def summary_fields(cfg, results) -> dict:
-    """Extra summary entries for a condition grid (none for the plain beta grid).
-
-    ``smoothness``: per condition at its best alpha (highest final mean reward), the
-    mean over trials of ``rms_action_diff`` (RMS of a_{t+1} - a_t) at the first and the
-    last iteration, and ``x_std_initial_last`` (spread of x at the last step under the
-    initial policy, mean over trials).
-    """
-    import numpy as np
-
-    from gexplore.results import best_alpha_curves
-
-    if not cfg.pg.conditions:
-        return {}
-    rms = results["rms_action_diff"]
-    best = best_alpha_curves(results["reward"], "condition")
-    out = []
-    for label, (alpha, _, _) in best.items():
-        curve = rms.sel(condition=label, alpha=alpha).mean("trial").values
-        entry = {"condition": label, "alpha": alpha, "rms_action_diff_first": float(curve[0]),
-                 "rms_action_diff_last": float(curve[-1])}
-        if "x_std_initial" in results:
-            entry["x_std_initial_last"] = float(
-                np.mean(results["x_std_initial"].sel(condition=label).values[:, -1]))
-        out.append(entry)
-    return {"smoothness": out}
+# the Fig. 2 analysis and the summary extras, which the sweep finds on this module
+from gexplore.pg_analysis import analysis, initial_policy_positions, summary_fields  # noqa: E402,F401

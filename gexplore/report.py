@@ -23,24 +23,25 @@ import json
 
 import numpy as np
 
-from gexplore.results import best_step_size, config_of, load_results, provenance_of, standard_error
+from gexplore.results import best_grid_cell, config_of, load_results, provenance_of, standard_error
 
 
 def best_cells(results, metrics=()) -> list[tuple]:
     """Per coordinate of the leading grid axis: (coordinate, best alpha or None, reward
     (trial, iteration), [metric (trial, iteration) per ``metrics``]) at the step size
-    with the highest final mean reward (:func:`gexplore.results.best_step_size`)."""
+    with the highest final mean reward, jointly with any further grid axis such as
+    ``beta_alpha`` (:func:`gexplore.results.best_grid_cell`)."""
     reward = results["reward"]
     lead = reward.dims[0]
     cells = []
     for i, label in enumerate(reward[lead].values):
         per = reward.isel({lead: i})
         extra = [results[m].isel({lead: i}) for m in metrics]
-        alpha = None
-        if "alpha" in per.dims:
-            alpha = float(best_step_size(per))
-            per = per.sel(alpha=alpha)
-            extra = [e.sel(alpha=alpha) for e in extra]
+        best = best_grid_cell(per)
+        alpha = best.get("alpha")
+        if best:
+            per = per.sel(best)
+            extra = [e.sel({d: v for d, v in best.items() if d in e.dims}) for e in extra]
         cells.append((label.item() if hasattr(label, "item") else label, alpha,
                       per.transpose("trial", "iteration").values,
                       [e.transpose("trial", "iteration", ...).values for e in extra]))

@@ -160,6 +160,21 @@ def best_step_size(reward: xr.DataArray, dim: str = "alpha") -> xr.DataArray:
     return mean.where(np.isfinite(mean), -np.inf).idxmax(dim)
 
 
+def best_grid_cell(reward: xr.DataArray) -> dict:
+    """{dim: coordinate} of the cell of highest final mean reward over every grid axis of
+    ``reward`` (dims (*axes, trial, iteration)), chosen jointly, e.g. alpha and
+    ``beta_alpha``; {} without grid axes. The NaN rule of :func:`best_step_size`:
+    a non-finite mean never wins, ties and an all non-finite grid give the first cell
+    (in the axes' order). With alpha as the only axis it equals :func:`best_step_size`."""
+    mean = final_mean(reward)
+    axes = list(mean.dims)
+    if not axes:
+        return {}
+    values = np.where(np.isfinite(mean.values), mean.values, -np.inf)
+    index = np.unravel_index(int(np.argmax(values)), values.shape)
+    return {d: plain_value(mean[d].values[i]) for d, i in zip(axes, index)}
+
+
 def at_best_step_size(arr: xr.DataArray, reward: xr.DataArray, dim: str = "alpha") -> xr.DataArray:
     """``arr`` at :func:`best_step_size` of ``reward`` (``dim`` dropped, its chosen value
     kept as a coordinate); ``arr`` itself when it has no ``dim``."""
@@ -231,10 +246,10 @@ def best_alpha_curves(reward: xr.DataArray, dim: str = "beta") -> dict:
     out = {}
     for label in reward[dim].values:
         per = reward.sel({dim: label})
-        alpha = None
-        if "alpha" in per.dims:
-            alpha = float(best_step_size(per))
-            per = per.sel(alpha=alpha)
+        best = best_grid_cell(per)
+        alpha = best.get("alpha")
+        if best:
+            per = per.sel(best)
         out[plain_value(label)] = (alpha, per.mean("trial", skipna=False).values, se(per, "trial").values)
     return out
 
