@@ -219,6 +219,7 @@ def test_an_all_unstable_batch_keeps_the_policy():
     assert np.all(np.asarray(out.dual.weights) == 0.0)
 
 
+@pytest.mark.slow  # kept out of the default run for its time; `pytest -m slow` runs it
 def test_iteration_runs_under_jit_and_vmap_over_beta_with_finite_metrics():
     exp = hand.make_experiment(TINY, env=ToyHand(), num_iterations=2)
     assert exp.axes == ("beta",)

@@ -82,6 +82,7 @@ def test_memory_limit_text_is_parsed_and_bad_text_is_named():
         sweep.parse_bytes("lots")
 
 
+@pytest.mark.slow  # kept out of the default run for its time; `pytest -m slow` runs it
 def test_sharded_over_four_devices_equals_one_device(tmp_path):
     args = ["--quiet", "--set", "trials=3", "--set", "iterations=3", "--set", "beta=[0,0.5,1]",
             "--set", "alpha=[0.1,0.01]", "--set", "figures=[]"]
@@ -94,6 +95,7 @@ def test_sharded_over_four_devices_equals_one_device(tmp_path):
                                load_results(tmp_path / "one")["reward"].values, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.slow  # kept out of the default run for its time; `pytest -m slow` runs it
 def test_sigterm_stops_after_a_chunk_and_resume_gives_the_same_bits(tmp_path):
     args = ["--quiet", "--set", "trials=4", "--set", "iterations=15", "--set", "figures=[]", "--chunk-size", "4"]
     full = cli(*args, "--out", str(tmp_path / "full"))
