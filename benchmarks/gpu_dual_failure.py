@@ -62,8 +62,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 
-import gexplore  # noqa: E402,F401  (sets matmul precision "highest" before JAX starts)
 import jax  # noqa: E402
+
+jax.config.update("jax_default_matmul_precision", "highest")   # as gexplore's solvers run (gexplore.linalg)
 import jax.numpy as jnp  # noqa: E402
 
 from gexplore import features as feats  # noqa: E402

@@ -23,9 +23,10 @@ import json
 import os
 import time
 
-# Importing gexplore first sets XLA_FLAGS against a CPU-runtime deadlock of wide
-# vmapped programs (see gexplore/__init__.py); it must happen before jax starts.
-import gexplore  # noqa: F401
+# The MJX rollout at width 1024 hangs under XLA's concurrency-optimised CPU scheduler
+# (gexplore.sweep.cli_xla_flags); set the flag for this process before jax starts.
+if "xla_cpu_enable_concurrency_optimized_scheduler" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_enable_concurrency_optimized_scheduler=false").strip()
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402

@@ -15,6 +15,8 @@ from typing import Any, Callable, Mapping, NamedTuple
 
 import jax
 
+from gexplore.linalg import full_precision
+
 Hyper = dict[str, jax.Array]
 Metrics = dict[str, jax.Array]
 
@@ -59,3 +61,10 @@ def run_trial(experiment: Experiment, key: jax.Array, hyper: Hyper) -> Metrics:
 
     _, metrics = jax.lax.scan(body, carry, None, length=experiment.num_iterations)
     return metrics
+
+
+
+def at_full_precision(experiment: Experiment) -> Experiment:
+    """The experiment with ``init`` and ``iteration`` under
+    :func:`gexplore.linalg.full_precision` (full float32 matrix products on a GPU)."""
+    return experiment._replace(init=full_precision(experiment.init), iteration=full_precision(experiment.iteration))

@@ -25,7 +25,7 @@ import optax
 
 from gexplore import coherence as co
 from gexplore import pg as _pg
-from gexplore.experiment import Experiment
+from gexplore.experiment import Experiment, at_full_precision
 from gexplore.exploration import beta_chain
 from gexplore.rollout import rollout
 
@@ -103,5 +103,5 @@ def make_experiment(cfg, env, cov: jax.Array, dtype) -> Experiment:
                                key=key)
         return new, metrics
 
-    return Experiment(axes=("beta", "alpha", "beta_alpha"), init=init, iteration=iteration,
-                      num_iterations=cfg.iterations, coords={"beta_alpha": tuple(pg.beta_alpha)})
+    return at_full_precision(Experiment(axes=("beta", "alpha", "beta_alpha"), init=init, iteration=iteration,
+                      num_iterations=cfg.iterations, coords={"beta_alpha": tuple(pg.beta_alpha)}))

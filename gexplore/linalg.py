@@ -7,18 +7,43 @@ All functions take one matrix; vmap them for batches.
 
 from __future__ import annotations
 
+import functools
+from typing import Callable
+
 import jax
 import jax.numpy as jnp
 
-# Why scans:
+# On a GPU, JAX's default precision lets float32 matrix products run in TF32 (a 10-bit
+# mantissa on an H100), which the REPS solvers (whitening, Newton systems, the GLS normal
+# equations of ill-conditioned features) do not tolerate. The setting is scoped: it
+# holds while a learner's functions are traced, not for the process.
+MATMUL_PRECISION = "highest"
+
+
+def full_precision(fn: Callable) -> Callable:
+    """``fn`` traced and run under ``jax.default_matmul_precision(MATMUL_PRECISION)``;
+    on a CPU it changes nothing."""
+
+    @functools.wraps(fn)
+    def wrapped(*args, **kwargs):
+        with jax.default_matmul_precision(MATMUL_PRECISION):
+            return fn(*args, **kwargs)
+
+    return wrapped
+
+
+# Why scans, not XLA's LAPACK (CPU) or cuSOLVER (GPU) calls:
 #
-# Cholesky factorisations and triangular solves as lax.scan loops in plain jax.numpy
-# instead of LAPACK custom calls. With jaxlib 0.10 on a CPU, batched LAPACK kernels
-# split their batch over XLA's intra-op thread pool and wait for it; inside vmapped
-# solver loops on a 2-core machine they were seen to deadlock. The scans here are
-# free of that, batch under vmap like any jnp code, run unchanged on a GPU, and are
-# not slower for the 2..200-sized matrices of these tasks (XLA's CPU triangular solve
-# with many right-hand sides is an order of magnitude slower than a scan).
+# Measured on the 2-core CPU with jaxlib 0.10.2 (docs/PERFORMANCE.md), vmapped over 7
+# cells: a 3100 x 100 Householder QR takes 8 ms per cell blocked (below), 30 ms as a
+# column scan and 154 ms through jnp.linalg.qr; a triangular solve with 3000
+# right-hand sides 7.8 ms as a scan, 25 ms through solve_triangular, 3.4 ms as one
+# product with L^-1; a 100 x 100 SPD solve 0.13 ms as a scan, 0.05 ms through LAPACK.
+# The LAPACK calls were once seen to hang inside vmapped solver loops on two cores;
+# ``python -m benchmarks.cpu_lapack_hang`` builds that pattern and finds no hang with
+# jaxlib 0.10.2, with or without XLA's concurrency-optimised scheduler.
+# So these functions stay jnp code for the speed, not for a hang; they also batch
+# under vmap like any jnp code and run unchanged on a GPU.
 
 
 def cholesky_clamped(a: jax.Array) -> tuple[jax.Array, jax.Array]:

@@ -108,7 +108,7 @@ import optax
 import scipy.linalg
 
 from gexplore import exploration as ex
-from gexplore.experiment import Experiment
+from gexplore.experiment import Experiment, at_full_precision
 from gexplore.exploration import correlation_matrix
 from gexplore.rollout import Episode, rollout
 
@@ -873,7 +873,8 @@ def make_experiment(cfg) -> Experiment:
         used = (pg.estimator == "parameter") | (beta < pg.beta_switch)
         return update(state, key, episodes, grad, hyper["alpha"], used_parameter=used, innovation_floor=floor)
 
-    return Experiment(axes=("beta", "alpha"), init=init, iteration=iteration, num_iterations=cfg.iterations)
+    return at_full_precision(
+        Experiment(axes=("beta", "alpha"), init=init, iteration=iteration, num_iterations=cfg.iterations))
 
 
 def _condition_experiment(cfg, env, init, cov, dtype) -> Experiment:
@@ -898,8 +899,9 @@ def _condition_experiment(cfg, env, init, cov, dtype) -> Experiment:
         cond = pg.conditions[index["condition"]]
         return {"scheme": cond.scheme, **cond.values(pg.action_noise_std)}
 
-    return Experiment(axes=("condition", "alpha"), init=init, iteration=iteration, num_iterations=cfg.iterations,
-                      coords={"condition": conds.labels}, condition_fields=condition_fields)
+    return at_full_precision(Experiment(axes=("condition", "alpha"), init=init, iteration=iteration,
+                                        num_iterations=cfg.iterations, coords={"condition": conds.labels},
+                                        condition_fields=condition_fields))
 
 
 def env_steps_per_iteration(cfg) -> int:

@@ -637,11 +637,39 @@ def _prepare(args) -> tuple[Config, Path, int | None, int | None]:
     return cfg, out, args.chunk_size, memory
 
 
+CPU_SCHEDULER_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
+
+
+def uses_mjx(cfg: Config) -> bool:
+    """True for configs whose rollouts step MuJoCo MJX (the hand, or ``env.backend = "mjx"``)."""
+    return cfg.task == "tactile_hand" or getattr(cfg.env, "backend", None) == "mjx"
+
+
+def cli_xla_flags(cfg: Config, environ=os.environ) -> bool:
+    """Adds :data:`CPU_SCHEDULER_FLAG` to ``XLA_FLAGS`` for an MJX run of this process.
+
+    The vmapped MJX hand rollout at width 1024 hangs in XLA's CPU runtime under its
+    concurrency-optimised scheduler with jaxlib 0.10 on two cores (widths up to 256 do
+    not; ``gexplore/envs/hand/env.py``); the flag turns that scheduler off. Only the
+    command line sets it, only for MJX configs, only if ``XLA_FLAGS`` does not already
+    name the option, and not with ``GEXPLORE_XLA_CPU_SCHEDULER_FIX=0``; it acts on the
+    CPU only and only before JAX starts its backend. Returns whether it was added.
+    """
+    flags = environ.get("XLA_FLAGS", "")
+    if not uses_mjx(cfg) or environ.get("GEXPLORE_XLA_CPU_SCHEDULER_FIX", "1") == "0":
+        return False
+    if "xla_cpu_enable_concurrency_optimized_scheduler" in flags:
+        return False
+    environ["XLA_FLAGS"] = (flags + " " + CPU_SCHEDULER_FLAG).strip()
+    return True
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
-        maybe_initialize_distributed()
         cfg, out, chunk_size, memory = _prepare(args)
+        cli_xla_flags(cfg)
+        maybe_initialize_distributed()
     except ConfigError as err:
         print(f"config error: {err}", file=sys.stderr)
         return 2

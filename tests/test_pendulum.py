@@ -7,7 +7,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import gexplore  # noqa: F401  (sets the XLA CPU flag before JAX starts)
 from gexplore.envs.pendulum import (
     CM_INERTIA,
     BalanceConfig,

@@ -525,3 +525,4 @@ def test_swing_up_iterations_stay_finite_and_fit_at_every_beta():
     for value in metrics.values():
         assert np.all(np.isfinite(np.asarray(value)))
     np.testing.assert_array_equal(np.asarray(metrics["ml_ok"]), 1.0)
+

@@ -53,8 +53,8 @@ slides 1.8 mm and turns 0.19 rad about the pinch line.
 
 Known issue (jaxlib 0.10.2, XLA:CPU on a 2-core machine): the vmapped rollout at width
 1024 deadlocks in XLA's CPU runtime unless XLA_FLAGS contains
---xla_cpu_enable_concurrency_optimized_scheduler=false, which importing gexplore adds
-(gexplore/__init__.py); widths up to 256 run without it.
+--xla_cpu_enable_concurrency_optimized_scheduler=false, which ``python -m gexplore.sweep``
+adds for MJX configs (gexplore.sweep.cli_xla_flags); widths up to 256 run without it.
 
 Why `brax.envs.base.Env` driving `mujoco.mjx` directly rather than `PipelineEnv`: the
 nested 2 ms / 10 ms / 50 ms loops need the PD torque recomputed inside the frame loop,

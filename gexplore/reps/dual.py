@@ -30,7 +30,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gexplore.linalg import householder_lower, inverse_lower, solve_lower, solve_spd_clamped
+from gexplore.linalg import full_precision, householder_lower, inverse_lower, solve_lower, solve_spd_clamped
 
 # ================================================================== dual
 
@@ -110,6 +110,7 @@ def dual_objective(eta, v, rewards, features, next_features, epsilon, mask=None)
     return eta * epsilon + eta * masked_log_mean_exp(delta / eta, mask)
 
 
+@full_precision
 def solve_dual(
     rewards: jax.Array,
     features: jax.Array,

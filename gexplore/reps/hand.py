@@ -29,9 +29,9 @@ import jax
 import jax.numpy as jnp
 
 from gexplore import features as feats
-from gexplore.experiment import Experiment
+from gexplore.experiment import Experiment, at_full_precision
 from gexplore.exploration import correlation_matrix
-from gexplore.linalg import cholesky_clamped, solve_lower
+from gexplore.linalg import cholesky_clamped, full_precision, solve_lower
 from gexplore.solvers import minimize
 from gexplore.reps.dual import (
     DualHealth, DualSolution, finish_dual, log_eta_for_kl, masked_log_mean_exp, standardise_rewards, whiten_rows,
@@ -312,6 +312,7 @@ def sample_hand_rollouts(env, key, num: int, beta, mean, lam, horizon: int, rff_
 # ================================================================== dual
 
 
+@full_precision
 def solve_block_dual(
     rewards: jax.Array, dphi: jax.Array, epsilon, mask: jax.Array, *,
     eta_bounds=(1e-4, 1e4), dual_ridge: float = 1e-3, whiten_floor: float = 1e-6, maxiter: int = 100,
@@ -402,6 +403,7 @@ def solve_block_dual(
 # ================================================================== weighted ML
 
 
+@full_precision
 def block_gls_mean(features, actions, weights, mask, lam, sigma, beta, prior_mean, ridge: float = 1e-6,
                    noise_floor: float = NOISE_FLOOR):
     """mu* of Eq. 18 (with the inverse) for D = lambda I and goal-block features.
@@ -488,6 +490,7 @@ class HandFit(NamedTuple):
     clamped_pivots: jax.Array
 
 
+@full_precision
 def hand_ml(features, gram, actions, weights, mask, beta, mean, lam, cfg: HandREPSConfig) -> HandFit:
     """Generalized weighted ML (Eq. 13-18) of one output: GLS mean, lambda by L-BFGS, alternated.
 
@@ -548,6 +551,7 @@ class HandUpdate(NamedTuple):
     fit: HandFit
 
 
+@full_precision
 def hand_update(replay: HandRollouts, rff_params, beta, mean, lam, cfg: HandREPSConfig) -> HandUpdate:
     """One REPS update on the grouped replay: dual, then the ML fit of both outputs.
 
@@ -676,4 +680,4 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
                                replay=replay_push(state.replay, new, axis=1))
         return carry, metrics
 
-    return Experiment(axes=("beta",), init=init, iteration=iteration, num_iterations=num_iterations)
+    return at_full_precision(Experiment(axes=("beta",), init=init, iteration=iteration, num_iterations=num_iterations))

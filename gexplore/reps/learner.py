@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 
 from gexplore import features as feats
-from gexplore.experiment import Experiment
+from gexplore.experiment import Experiment, at_full_precision
 from gexplore.exploration import chain_init, chain_step
 from gexplore.reps.dual import DualSolution, reset_aware_next_features, solve_dual
 from gexplore.reps.mlfit import D_FORMS, LIKELIHOODS, MLFit, MLSettings, weighted_ml
@@ -542,4 +542,4 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
         carry = state._replace(key=key, mean=upd.ml.mean, d=upd.ml.d, replay=replay_push(rp, new))
         return carry, metrics
 
-    return Experiment(axes=("beta",), init=init, iteration=iteration, num_iterations=num_iterations)
+    return at_full_precision(Experiment(axes=("beta",), init=init, iteration=iteration, num_iterations=num_iterations))

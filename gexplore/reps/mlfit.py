@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 
 from gexplore.exploration import correlation_matrix
-from gexplore.linalg import cholesky, cholesky_clamped, solve_lower, solve_spd_clamped
+from gexplore.linalg import cholesky, cholesky_clamped, full_precision, solve_lower, solve_spd_clamped
 from gexplore.solvers import minimize
 
 D_FORMS = ("diag", "spherical")
@@ -194,6 +194,7 @@ def _sqrt_weights(weights, mask):
     return jnp.sqrt(jnp.where(mask > 0, jnp.maximum(weights, 0.0), 0.0))
 
 
+@full_precision
 def gls_mean(
     features, actions, weights, mask, d_diag, sigma, beta, prior_mean, ridge: float = 1e-6, method: str = "auto",
     noise_floor: float = NOISE_FLOOR, _with_clamped: bool = False,
@@ -238,6 +239,7 @@ def gls_mean_clamped(*args, **kwargs) -> tuple[jax.Array, jax.Array]:
     return gls_mean(*args, **kwargs, _with_clamped=True)
 
 
+@full_precision
 def ml_objective(
     d_diag, sigma, features, actions, weights, mask, mean, beta, likelihood: str = "paper", method: str = "auto",
     noise_floor: float = NOISE_FLOOR,
@@ -324,6 +326,7 @@ def _fit_covariance(features, actions, weights, mask, mean, beta, d_init, settin
     return _expand_d(out.params, dim), out
 
 
+@full_precision
 def fit_covariance(features, actions, weights, mask, mean, beta, d_init, settings: MLSettings) -> jax.Array:
     """D* = argmax of the likelihood over log D (diag: d numbers; spherical: one), mean fixed.
 
@@ -369,6 +372,7 @@ def covariance_clamped_pivots(features, mask, d_diag, sigma, beta, noise_floor: 
     return jnp.sum(jax.vmap(lambda c: cholesky_clamped(c)[1])(cov))
 
 
+@full_precision
 def weighted_ml(features, actions, weights, mask, beta, mean, d_diag, settings: MLSettings) -> MLFit:
     """Generalized weighted ML (Eq. 13-18): mu by GLS, D numerically, alternated.
 
