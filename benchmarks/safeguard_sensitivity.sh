@@ -6,14 +6,18 @@
 # Every run writes summary.json (with its health block) under OUT; JOBS runs share the
 # device at once (the REPS grids are latency-bound on one GPU, so several overlap).
 #
-#   bash benchmarks/safeguard_sensitivity.sh [OUT] [PART] [JOBS]
+#   bash benchmarks/safeguard_sensitivity.sh [OUT] [PART] [JOBS] [SWEEP ARGS...]
 #
+# SWEEP ARGS are added to every sweep, e.g. `--set trials=3 --chunk-size 7` for a
+# CPU-sized study.
 # PART: fig3 (Fig. 3a and 3b with the extra Fig. 3a controls), fig4, pendulum (both),
 # hand, or all (default). JOBS: parallel sweeps (default 1).
 set -euo pipefail
 out=${1:-runs/sensitivity}
 part=${2:-all}
 jobs=${3:-1}
+shift $(( $# < 3 ? $# : 3 ))
+extra="$*"
 mkdir -p "$out"
 {
 case $part in fig3|fig4|pendulum|hand|all) ;; *) echo "PART must be fig3, fig4, pendulum, hand or all, got $part" >&2; exit 2;; esac
@@ -38,6 +42,6 @@ if [[ $part == hand || $part == all ]]; then
 fi
 } | xargs -P "$jobs" -L 1 bash -c '
     config=$0; name=$1; shift
-    python -m gexplore.sweep --config "configs/$config.toml" --out "'"$out"'/$name" "$@" > "'"$out"'/$name.log" 2>&1 \
+    python -m gexplore.sweep --config "configs/$config.toml" --out "'"$out"'/$name" "$@" '"$extra"' > "'"$out"'/$name.log" 2>&1 \
         && echo "done $name" || echo "FAILED $name (see '"$out"'/$name.log)"
 '
