@@ -34,15 +34,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import datetime as _dt
 import json
 import os
-import platform
 import signal
-import subprocess
 import sys
 import time
-from importlib import metadata
 from pathlib import Path
 
 import jax
@@ -52,11 +48,12 @@ import xarray as xr
 
 from gexplore.config import Config, ConfigError, learner_module, load_config
 from gexplore.experiment import Experiment
-from gexplore.results import (SUMMARY_CSV, add_variables, health_summary, health_warnings, make_results,
-                              plain_value, provenance_of, save_results, summarize_conditions, write_summary_csv)
+from gexplore.outputs import (  # noqa: F401 (re-exported)
+    PACKAGES, default_out, env_steps, make_summary, nonfinite_report, print_health_warnings, print_table, write_json,
+    provenance, write_outputs,
+)
+from gexplore.results import (add_variables, make_results)
 
-PACKAGES = ("gexplore", "jax", "jaxlib", "optax", "chex", "jaxopt", "brax", "mujoco", "mujoco-mjx", "numpy",
-            "xarray", "h5netcdf", "h5py")
 
 
 # --------------------------------------------------------------------- keys, grid
@@ -431,148 +428,30 @@ def run(cfg: Config, progress: bool = True, log=None, *, chunk_size: int | None 
     return results, summary
 
 
-def env_steps(cfg: Config, grid: Grid, experiment: Experiment) -> int:
-    per_iteration = getattr(learner_module(cfg.learner), "env_steps_per_iteration", None)
-    steps = per_iteration(cfg) if per_iteration else cfg.episodes * cfg.horizon
-    return int(grid.size * experiment.num_iterations * steps)
 
 
-def nonfinite_report(results: xr.Dataset) -> list[dict]:
-    """Where any metric holds NaN/inf: one entry per metric and grid cell."""
-    report = []
-    for name, arr in results.data_vars.items():
-        if "trial" not in arr.dims or not np.issubdtype(arr.values.dtype, np.floating):
-            continue
-        bad = ~np.isfinite(arr.values)
-        if not bad.any():
-            continue
-        lead = [d for d in arr.dims if d != "iteration" and not d.startswith(name + "_dim")]
-        reduce_axes = tuple(i for i, d in enumerate(arr.dims) if d not in lead)
-        cells = np.argwhere(bad.any(axis=reduce_axes) if reduce_axes else bad)
-        for idx in cells:
-            cell = {d: plain_value(arr[d].values[i]) if d in arr.coords else int(i) for d, i in zip(lead, idx)}
-            report.append({"metric": name, **cell})
-    return report
 
 
-def make_summary(cfg, results, grid, experiment, wall_s, compile_s, run_s, analysis_s) -> dict:
-    steps = env_steps(cfg, grid, experiment)
-    summary = {
-        "experiment": cfg.experiment,
-        "wall_s": wall_s,
-        "compile_s": compile_s,
-        "run_s": run_s,
-        "analysis_s": analysis_s,
-        "env_steps": steps,
-        "env_steps_per_s": steps / run_s if run_s > 0 else None,
-        "cells": grid.size,
-        "grid_shape": dict(zip(list(grid.axes) + ["trial"], grid.shape)),
-        "device": provenance_of(results)["device"],
-        "conditions": summarize_conditions(results["reward"], experiment.condition_fields),
-        "nonfinite": nonfinite_report(results),
-        "health": health_summary(results, experiment.axes[0] if experiment.axes else None),
-    }
-    extra = getattr(learner_module(cfg.learner), "summary_fields", None)
-    if extra:
-        summary.update(extra(cfg, results))
-    return summary
 
 
 # ------------------------------------------------------------------ provenance
 
 
-def _git_commit() -> dict:
-    root = Path(__file__).resolve().parent.parent
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
-                                timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=root, capture_output=True, text=True,
-                               timeout=10).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return {"commit": None, "dirty": None}
-    return {"commit": commit or None, "dirty": bool(dirty) if commit else None}
 
 
-def provenance(cfg: Config) -> dict:
-    versions = {}
-    for name in PACKAGES:
-        try:
-            versions[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            versions[name] = None
-    devices = jax.devices()
-    return {
-        "packages": versions,
-        "python": platform.python_version(),
-        "platform": platform.platform(),
-        "device": {"platform": devices[0].platform, "kind": devices[0].device_kind, "count": len(devices)},
-        "xla_flags": os.environ.get("XLA_FLAGS", ""),
-        "x64": bool(jax.config.jax_enable_x64),
-        "git": _git_commit(),
-        "seeds": {"seed": cfg.seed, "trial_key": "fold_in(split(PRNGKey(seed))[0], trial)",
-                  "analysis_key": "split(PRNGKey(seed))[1]"},
-        "time": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "argv": list(sys.argv),
-    }
 
 
 # --------------------------------------------------------------------- outputs
 
 
-def _write_json(path: Path, obj) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, allow_nan=True) + "\n")
-    os.replace(tmp, path)
 
 
-def write_outputs(cfg: Config, results: xr.Dataset, summary: dict, out: Path) -> list[Path]:
-    """Writes results, summary (JSON and CSV), config, provenance and figures into ``out``."""
-    from gexplore.plots import draw
-
-    out.mkdir(parents=True, exist_ok=True)
-    paths = [save_results(results, out)]
-    _write_json(out / "summary.json", summary)
-    paths.append(write_summary_csv(summary["conditions"], out / SUMMARY_CSV))
-    (out / "config.toml").write_text(cfg.to_toml())
-    _write_json(out / "config.json", cfg.to_dict())
-    _write_json(out / "provenance.json", provenance_of(results))
-    paths += [out / "summary.json", out / "config.toml", out / "config.json", out / "provenance.json"]
-    paths += draw(results, cfg.figures, out)
-    return paths
 
 
-def default_out(cfg: Config) -> Path:
-    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    base = Path("runs") / f"{cfg.experiment}-{stamp}"
-    out, n = base, 1
-    while out.exists():
-        n += 1
-        out = Path(f"{base}-{n}")
-    return out
 
 
-def print_table(summary: dict, file=sys.stdout) -> None:
-    best = [c for c in summary["conditions"] if c["best_alpha_for_beta"]]
-    print(f"{summary['experiment']}: {summary['env_steps']:,} env steps, compile {summary['compile_s']:.2f} s, "
-          f"run {summary['run_s']:.2f} s, wall {summary['wall_s']:.2f} s", file=file)
-    for c in best:
-        axes = [k for k in summary["grid_shape"] if k != "trial"]
-        tag = " ".join(f"{k}={c[k]:g}" if isinstance(c[k], float) else str(c[k]) for k in axes if k in c)
-        print(f"  {tag:<28} final {c['final_mean']:+.4f} ± {c['final_se']:.4f}   "
-              f"mean over iterations {c['mean_over_iterations']:+.4f}", file=file)
-    if summary["nonfinite"]:
-        print(f"  WARNING: non-finite values in {len(summary['nonfinite'])} metric/cell pairs; "
-              f"see 'nonfinite' in summary.json", file=file)
 
 
-def print_health_warnings(summary: dict, file=None) -> list[str]:
-    """Prints :func:`gexplore.results.health_warnings` of the summary's ``health``
-    block, one line per condition with an event, to ``file`` (default stderr);
-    prints nothing when every update was clean. Returns the lines."""
-    lines = health_warnings(summary.get("health", {}))
-    for line in lines:
-        print(line, file=sys.stderr if file is None else file, flush=True)
-    return lines
 
 
 MANIFEST = "manifest.json"
@@ -702,7 +581,7 @@ def _write_manifest(out: Path, cfg: Config, chunk_size: int) -> None:
     path = out / MANIFEST
     if path.exists():
         return
-    _write_json(path, {"experiment": cfg.experiment, "chunk_size": chunk_size, "devices": jax.device_count()})
+    write_json(path, {"experiment": cfg.experiment, "chunk_size": chunk_size, "devices": jax.device_count()})
 
 
 if __name__ == "__main__":
