@@ -25,8 +25,9 @@ import time
 
 # The MJX rollout at width 1024 hangs under XLA's concurrency-optimised CPU scheduler
 # (gexplore.sweep.cli_xla_flags); set the flag for this process before jax starts.
-if "xla_cpu_enable_concurrency_optimized_scheduler" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_enable_concurrency_optimized_scheduler=false").strip()
+from gexplore.sweep import add_cpu_scheduler_flag  # noqa: E402
+
+add_cpu_scheduler_flag()
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402

@@ -8,6 +8,7 @@ For a pendulum config (Fig. 3a, 3b, 4) the phases of one ``iteration`` of
 * ``features``: value features phi(s), reset-aware phi(s') and policy features f(s)
 * ``dual``: :func:`gexplore.reps.solve_dual` on the flattened replay
 * ``gls_mean``: one GLS mean (Eq. 18)
+* ``ml_grad``: one value and gradient of the D likelihood over log D (the Kalman form)
 * ``d_fit``: one L-BFGS fit of D (:func:`gexplore.reps.fit_covariance`)
 * ``weighted_ml``: the whole ML step (GLS, ``ml_rounds`` x {D fit, GLS}, objective)
 * ``rollouts``: ``new_rollouts`` rollouts of the policy
@@ -35,11 +36,11 @@ import numpy as np
 from gexplore import features as feats
 from gexplore.config import load_config, make_env
 from gexplore.reps import (
-    fit_covariance, gls_mean, make_experiment, policy_feature_fn, replay_push, reset_aware_next_features,
+    fit_covariance, gls_mean, make_experiment, ml_objective, policy_feature_fn, replay_push, reset_aware_next_features,
     sample_rollouts, solve_dual, weighted_ml,
 )
 
-PHASES = ("features", "dual", "gls_mean", "d_fit", "weighted_ml", "rollouts", "replay", "iteration")
+PHASES = ("features", "dual", "gls_mean", "ml_grad", "d_fit", "weighted_ml", "rollouts", "replay", "iteration")
 
 
 def cell_inputs(cfg, width: int):
@@ -82,6 +83,16 @@ def phase_functions(cfg, env, experiment):
                         jnp.asarray(r.sigma, state.d.dtype), hyper["beta"], state.mean, r.mean_ridge,
                         settings.method, settings.noise_floor)
 
+    def ml_grad(state, hyper):
+        rp = state.replay
+
+        def objective(log_d):
+            return ml_objective(jnp.exp(log_d), jnp.asarray(r.sigma, state.d.dtype), f_policy(rp.obs), rp.actions,
+                                weights(state), rp.mask, state.mean, hyper["beta"], r.likelihood, settings.method,
+                                settings.noise_floor)
+
+        return jax.value_and_grad(objective)(jnp.log(state.d))
+
     def d_fit(state, hyper):
         rp = state.replay
         return fit_covariance(f_policy(rp.obs), rp.actions, weights(state), rp.mask, state.mean, hyper["beta"],
@@ -104,6 +115,7 @@ def phase_functions(cfg, env, experiment):
         "features": lambda state, hyper: inputs(state),
         "dual": dual,
         "gls_mean": gls,
+        "ml_grad": ml_grad,
         "d_fit": d_fit,
         "weighted_ml": ml,
         "rollouts": rollouts,

@@ -32,18 +32,16 @@ def full_precision(fn: Callable) -> Callable:
     return wrapped
 
 
-# Why scans, not XLA's LAPACK (CPU) or cuSOLVER (GPU) calls:
+# Why jnp code, not XLA's LAPACK (CPU) or cuSOLVER (GPU) calls:
 #
-# Measured on the 2-core CPU with jaxlib 0.10.2 (docs/PERFORMANCE.md), vmapped over 7
-# cells: a 3100 x 100 Householder QR takes 8 ms per cell blocked (below), 30 ms as a
-# column scan and 154 ms through jnp.linalg.qr; a triangular solve with 3000
-# right-hand sides 7.8 ms as a scan, 25 ms through solve_triangular, 3.4 ms as one
-# product with L^-1; a 100 x 100 SPD solve 0.13 ms as a scan, 0.05 ms through LAPACK.
-# The LAPACK calls were once seen to hang inside vmapped solver loops on two cores;
+# ``python -m benchmarks.linalg_speed`` (2-core CPU, jaxlib 0.10.2, 7 cells): the
+# blocked QR below is as fast as jnp.linalg.qr (6.6 against 6.9 ms per cell), one
+# product with inverse_lower beats solve_triangular for the dual's 3000 right-hand
+# sides (0.41 against 1.37 ms), and LAPACK's SPD solve saves 0.07 ms of a Newton step.
+# LAPACK calls were once seen to hang inside vmapped solver loops on two cores;
 # ``python -m benchmarks.cpu_lapack_hang`` builds that pattern and finds no hang with
-# jaxlib 0.10.2, with or without XLA's concurrency-optimised scheduler.
-# So these functions stay jnp code for the speed, not for a hang; they also batch
-# under vmap like any jnp code and run unchanged on a GPU.
+# jaxlib 0.10.2. These functions also batch under vmap like any jnp code and run
+# unchanged on a GPU.
 
 
 def cholesky_clamped(a: jax.Array) -> tuple[jax.Array, jax.Array]:

@@ -524,23 +524,27 @@ def uses_mjx(cfg: Config) -> bool:
     return cfg.task == "tactile_hand" or getattr(cfg.env, "backend", None) == "mjx"
 
 
+def add_cpu_scheduler_flag(environ=os.environ) -> bool:
+    """Adds :data:`CPU_SCHEDULER_FLAG` to ``environ["XLA_FLAGS"]`` unless it already names
+    the option or ``GEXPLORE_XLA_CPU_SCHEDULER_FIX=0``; acts only before JAX starts its
+    backend, and on the CPU only. Returns whether it was added."""
+    flags = environ.get("XLA_FLAGS", "")
+    opted_out = environ.get("GEXPLORE_XLA_CPU_SCHEDULER_FIX", "1") == "0"
+    if opted_out or "xla_cpu_enable_concurrency_optimized_scheduler" in flags:
+        return False
+    environ["XLA_FLAGS"] = (flags + " " + CPU_SCHEDULER_FLAG).strip()
+    return True
+
+
 def cli_xla_flags(cfg: Config, environ=os.environ) -> bool:
-    """Adds :data:`CPU_SCHEDULER_FLAG` to ``XLA_FLAGS`` for an MJX run of this process.
+    """:func:`add_cpu_scheduler_flag` for an MJX config, in the command line's process.
 
     The vmapped MJX hand rollout at width 1024 hangs in XLA's CPU runtime under its
     concurrency-optimised scheduler with jaxlib 0.10 on two cores (widths up to 256 do
     not; ``gexplore/envs/hand/env.py``); the flag turns that scheduler off. Only the
-    command line sets it, only for MJX configs, only if ``XLA_FLAGS`` does not already
-    name the option, and not with ``GEXPLORE_XLA_CPU_SCHEDULER_FIX=0``; it acts on the
-    CPU only and only before JAX starts its backend. Returns whether it was added.
+    command line sets it, and only for MJX configs. Returns whether it was added.
     """
-    flags = environ.get("XLA_FLAGS", "")
-    if not uses_mjx(cfg) or environ.get("GEXPLORE_XLA_CPU_SCHEDULER_FIX", "1") == "0":
-        return False
-    if "xla_cpu_enable_concurrency_optimized_scheduler" in flags:
-        return False
-    environ["XLA_FLAGS"] = (flags + " " + CPU_SCHEDULER_FLAG).strip()
-    return True
+    return uses_mjx(cfg) and add_cpu_scheduler_flag(environ)
 
 
 def main(argv=None) -> int:

@@ -11,5 +11,6 @@ if str(ROOT) not in sys.path:
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # the command line's MJX workaround (gexplore.sweep.cli_xla_flags), for this process:
 # the tests step MJX batches in-process, before any JAX backend starts
-if "xla_cpu_enable_concurrency_optimized_scheduler" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_enable_concurrency_optimized_scheduler=false").strip()
+from gexplore.sweep import add_cpu_scheduler_flag  # noqa: E402
+
+add_cpu_scheduler_flag()
