@@ -20,7 +20,7 @@ import sys
 
 import numpy as np
 
-from gexplore.results import load_results
+from gexplore.results import best_cell, load_results
 
 
 def _se(v: np.ndarray) -> float:
@@ -29,7 +29,7 @@ def _se(v: np.ndarray) -> float:
 
 def _best_alpha(reward) -> float:
     """The alpha of the highest final mean reward in an array with dims (alpha, trial, iteration)."""
-    return float(reward.coords["alpha"][int(np.argmax(reward.values[..., -1].mean(axis=-1)))])
+    return best_cell(reward, ("alpha",))["alpha"]
 
 
 def landscape_cells(fixed) -> dict:

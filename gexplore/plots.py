@@ -16,7 +16,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import xarray as xr  # noqa: E402
 
-from gexplore.results import at_best_step_size, best_alpha_curves, config_of, se  # noqa: E402
+from gexplore.results import at_best_step_size, best_alpha_curves, best_cell, config_of, se  # noqa: E402
 
 
 def _beta_colors(betas):
@@ -187,7 +187,7 @@ def learned_beta(results: xr.Dataset, path: Path) -> None:
     for ax, rate in zip(axes[0], rates):
         for beta in betas:
             cell = reward.sel(beta=float(beta), beta_alpha=float(rate))
-            alpha = float(cell.coords["alpha"][int(np.argmax(cell.values[..., -1].mean(axis=-1)))])
+            alpha = best_cell(cell, ("alpha",))["alpha"]
             v = lb.sel(beta=float(beta), beta_alpha=float(rate), alpha=alpha).values  # (trial, iteration, [d])
             v = v if v.ndim == 3 else v[..., None]
             x = np.arange(1, v.shape[1] + 1)

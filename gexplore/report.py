@@ -23,21 +23,21 @@ import json
 
 import numpy as np
 
-from gexplore.results import best_grid_cell, config_of, load_results, provenance_of, standard_error
+from gexplore.results import best_cell, config_of, load_results, provenance_of, standard_error
 
 
 def best_cells(results, metrics=()) -> list[tuple]:
     """Per coordinate of the leading grid axis: (coordinate, best alpha or None, reward
     (trial, iteration), [metric (trial, iteration) per ``metrics``]) at the step size
     with the highest final mean reward, jointly with any further grid axis such as
-    ``beta_alpha`` (:func:`gexplore.results.best_grid_cell`)."""
+    ``beta_alpha`` (:func:`gexplore.results.best_cell`)."""
     reward = results["reward"]
     lead = reward.dims[0]
     cells = []
     for i, label in enumerate(reward[lead].values):
         per = reward.isel({lead: i})
         extra = [results[m].isel({lead: i}) for m in metrics]
-        best = best_grid_cell(per)
+        best = best_cell(per)
         alpha = best.get("alpha")
         if best:
             per = per.sel(best)

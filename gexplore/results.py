@@ -144,43 +144,50 @@ def final_mean(reward: xr.DataArray) -> xr.DataArray:
     return reward.isel(iteration=-1, drop=True).mean("trial", skipna=False)
 
 
-def best_step_size(reward: xr.DataArray, dim: str = "alpha") -> xr.DataArray:
-    """The step size of highest final mean reward, per cell of the other grid axes.
+# the grid axes that are step sizes: the best cell is chosen jointly over those present
+STEP_SIZE_DIMS = ("alpha", "beta_alpha")
 
-    ``reward``: (..., ``dim``, ..., trial, iteration); returns the coordinate of ``dim``
-    (``idxmax`` of :func:`final_mean`) with the remaining grid axes as dims, e.g. (beta,),
-    so that ``reward.sel(alpha=best_step_size(reward))`` is (beta, trial, iteration).
 
-    NaN rule: the final mean keeps NaN (a step size with a non-finite final reward in any
-    trial has a non-finite mean), and a non-finite mean (NaN, inf or -inf) never wins;
-    where every step size's mean is non-finite, the first step size along ``dim`` is
-    returned. Ties go to the first step size too.
+def best_step_size(reward: xr.DataArray, dims: tuple[str, ...] = STEP_SIZE_DIMS) -> dict[str, xr.DataArray]:
+    """The step sizes of highest final mean reward, chosen jointly over the axes ``dims``
+    that ``reward`` has, per cell of its other grid axes. The one best-step-size rule of
+    gexplore: summaries, reports, figures and benchmarks all use it.
+
+    ``reward``: (..., trial, iteration). Returns {dim: coordinate} for each of ``dims``
+    in ``reward`` (e.g. ``alpha`` and ``beta_alpha``), each an array over the remaining
+    grid axes (e.g. (beta,); 0-d where none remain), so that
+    ``reward.sel(best_step_size(reward))`` is (beta, trial, iteration). {} when
+    ``reward`` has none of ``dims``.
+
+    NaN rule: the final mean keeps NaN (a cell with a non-finite final reward in any
+    trial has a non-finite mean) and a non-finite mean (NaN, inf or -inf) never wins;
+    where every cell's mean is non-finite, the first cell is returned. Ties go to the
+    first cell too (cells ordered as ``dims``, the first varying slowest).
     """
     mean = final_mean(reward)
-    return mean.where(np.isfinite(mean), -np.inf).idxmax(dim)
-
-
-def best_grid_cell(reward: xr.DataArray) -> dict:
-    """{dim: coordinate} of the cell of highest final mean reward over every grid axis of
-    ``reward`` (dims (*axes, trial, iteration)), chosen jointly, e.g. alpha and
-    ``beta_alpha``; {} without grid axes. The NaN rule of :func:`best_step_size`:
-    a non-finite mean never wins, ties and an all non-finite grid give the first cell
-    (in the axes' order). With alpha as the only axis it equals :func:`best_step_size`."""
-    mean = final_mean(reward)
-    axes = list(mean.dims)
-    if not axes:
+    dims = [d for d in dims if d in mean.dims]
+    if not dims:
         return {}
-    values = np.where(np.isfinite(mean.values), mean.values, -np.inf)
-    index = np.unravel_index(int(np.argmax(values)), values.shape)
-    return {d: plain_value(mean[d].values[i]) for d, i in zip(axes, index)}
+    stacked = mean.stack(_cell=dims)
+    position = stacked.where(np.isfinite(stacked), -np.inf).argmax("_cell")
+    rest = position.drop_vars([c for c in position.coords if c not in position.dims])
+    return {d: rest.copy(data=stacked[d].values[position.values]) for d in dims}
 
 
-def at_best_step_size(arr: xr.DataArray, reward: xr.DataArray, dim: str = "alpha") -> xr.DataArray:
-    """``arr`` at :func:`best_step_size` of ``reward`` (``dim`` dropped, its chosen value
-    kept as a coordinate); ``arr`` itself when it has no ``dim``."""
-    if dim not in arr.dims:
-        return arr
-    return arr.sel({dim: best_step_size(reward, dim)})
+def best_cell(reward: xr.DataArray, dims: tuple[str, ...] = STEP_SIZE_DIMS) -> dict:
+    """:func:`best_step_size` of a ``reward`` with no other grid axes, as plain values
+    ({"alpha": 0.01, "beta_alpha": 0.1}; {} without step-size axes)."""
+    best = best_step_size(reward, dims)
+    if any(v.ndim for v in best.values()):
+        raise ValueError(f"best_cell: reward has grid axes besides {list(best)}: {list(best[next(iter(best))].dims)}")
+    return {d: plain_value(v.values) for d, v in best.items()}
+
+
+def at_best_step_size(arr: xr.DataArray, reward: xr.DataArray, dims: tuple[str, ...] = STEP_SIZE_DIMS) -> xr.DataArray:
+    """``arr`` at :func:`best_step_size` of ``reward`` (those dims dropped, their chosen
+    values kept as coordinates); ``arr`` itself when it has none of them."""
+    best = {d: v for d, v in best_step_size(reward, dims).items() if d in arr.dims}
+    return arr.sel(best) if best else arr
 
 
 def plain_value(value):
@@ -194,19 +201,21 @@ def summarize_conditions(reward: xr.DataArray, condition_fields=None) -> list[di
 
     For each cell of the axes: ``final_mean`` / ``final_se`` (mean and standard error
     over trials of the last iteration), ``mean_over_iterations`` (mean over trials and
-    iterations), and ``best_alpha_for_beta`` (this alpha is :func:`best_step_size` among
-    the cells sharing its other coordinates; always true without an alpha axis).
+    iterations), and ``best_alpha_for_beta`` (this cell's step sizes are
+    :func:`best_step_size` among the cells sharing its other coordinates; always true
+    without a step-size axis).
     ``condition_fields(index)`` may add entries per condition (index: dim -> int).
     """
     axes = [d for d in reward.dims if d not in ("trial", "iteration")]
     final = reward.isel(iteration=-1, drop=True)
-    final_m = final.mean("trial", skipna=False).transpose(*axes).values
+    final_mean_ = final.mean("trial", skipna=False)
+    final_m = final_mean_.transpose(*axes).values
     final_se = se(final, "trial").transpose(*axes).values
     overall = reward.mean(("trial", "iteration"), skipna=False).transpose(*axes).values
-    if "alpha" in axes:
-        best = (reward["alpha"] == best_step_size(reward)).transpose(*axes).values
-    else:
-        best = np.ones(final_m.shape, bool)
+    best = xr.DataArray(True)
+    for dim, value in best_step_size(reward).items():
+        best = best & (reward[dim] == value)
+    best = best.broadcast_like(final_mean_).transpose(*axes).values
     labels = {dim: reward[dim].values for dim in axes}
     conditions = []
     for idx in np.ndindex(*final_m.shape):
@@ -241,12 +250,12 @@ def best_alpha_curves(reward: xr.DataArray, dim: str = "beta") -> dict:
     """coordinate of ``dim`` -> (best alpha or None, mean curve (iteration,), SE curve (iteration,)).
 
     ``dim`` is the leading grid axis (``"beta"``, or ``"condition"`` for a list of
-    exploration schemes); the best alpha is :func:`best_step_size`.
+    exploration schemes); the best step sizes are :func:`best_cell` of each.
     """
     out = {}
     for label in reward[dim].values:
         per = reward.sel({dim: label})
-        best = best_grid_cell(per)
+        best = best_cell(per)
         alpha = best.get("alpha")
         if best:
             per = per.sel(best)

@@ -66,11 +66,28 @@ def test_best_step_size_is_the_highest_final_mean_and_a_nonfinite_mean_never_win
         [[np.nan, 0.0], [np.inf, 0.0], [-1.0, -np.inf]],  # beta 0.5: no finite final mean at all
     ])
     reward = xr.DataArray(reward_with_final(final), dims=DIMS, coords=COORDS)
-    best = best_step_size(reward)
+    best = best_step_size(reward)["alpha"]
     assert best.dims == ("beta",)
     assert best.sel(beta=0.0) == 0.01  # 2.0 ties 1 + 3 / 2 = 2.0: the first wins
     assert best.sel(beta=0.5) == 0.1  # all non-finite: the first step size
     assert at_best_step_size(reward, reward).dims == ("beta", "trial", "iteration")
+
+
+def test_step_sizes_are_chosen_jointly_over_alpha_and_beta_alpha():
+    # final mean (beta, alpha, beta_alpha); per beta the best pair is not the pair of
+    # each axis' best marginal
+    final_mean = np.array([[[1.0, 9.0], [5.0, 6.0]], [[np.nan, 0.0], [3.0, -1.0]]])
+    reward = np.zeros((2, 2, 2, 2, 3))
+    reward[..., -1] = final_mean[..., None]
+    coords = {"beta": [0.0, 0.5], "alpha": [0.1, 0.01], "beta_alpha": [1.0, 0.1], "trial": [0, 1],
+              "iteration": [1, 2, 3]}
+    reward = xr.DataArray(reward, dims=("beta", "alpha", "beta_alpha", "trial", "iteration"), coords=coords)
+    best = best_step_size(reward)
+    assert best["alpha"].values.tolist() == [0.1, 0.01]
+    assert best["beta_alpha"].values.tolist() == [0.1, 1.0]
+    assert at_best_step_size(reward, reward).dims == ("beta", "trial", "iteration")
+    flagged = [(c["beta"], c["alpha"], c["beta_alpha"]) for c in summarize_conditions(reward) if c["best_alpha_for_beta"]]
+    assert flagged == [(0.0, 0.1, 0.1), (0.5, 0.01, 1.0)]
 
 
 def test_summary_curves_and_report_pick_the_same_step_size():
