@@ -163,25 +163,30 @@ def print_table(rows, phases) -> None:
         print(f"{row['width']:>6} " + " ".join(f"{row['phases'][p]['per_cell_ms']:>12.3f}" for p in phases))
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--config", default="configs/fig3a_balance.toml")
-    ap.add_argument("--widths", default="1,7,14,35,70")
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--phases", default=",".join(PHASES))
+def cli(argv, description: str, config: str, widths: str, repeats: int, phases: tuple[str, ...], profile_fn) -> int:
+    """The command line shared by the phase benchmarks: parses the arguments, runs
+    ``profile_fn(cfg, widths, phases, repeats)`` and prints its table."""
+    ap = argparse.ArgumentParser(description=description)
+    ap.add_argument("--config", default=config)
+    ap.add_argument("--widths", default=widths)
+    ap.add_argument("--repeats", type=int, default=repeats)
+    ap.add_argument("--phases", default=",".join(phases))
     ap.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE")
     args = ap.parse_args(argv)
     cfg = load_config(args.config, args.overrides)
-    phases = [p for p in args.phases.split(",") if p]
-    unknown = sorted(set(phases) - set(PHASES))
+    chosen = [p for p in args.phases.split(",") if p]
+    unknown = sorted(set(chosen) - set(phases))
     if unknown:
-        ap.error(f"--phases: unknown {unknown}; allowed: {', '.join(PHASES)}")
-    widths = [int(w) for w in args.widths.split(",")]
-    if any(w < 1 for w in widths):
+        ap.error(f"--phases: unknown {unknown}; allowed: {', '.join(phases)}")
+    sizes = [int(w) for w in args.widths.split(",")]
+    if any(w < 1 for w in sizes):
         ap.error(f"--widths must be integers >= 1, got {args.widths}")
-    rows = profile(cfg, widths, phases, args.repeats)
-    print_table(rows, phases)
+    print_table(profile_fn(cfg, sizes, chosen, args.repeats), chosen)
     return 0
+
+
+def main(argv=None) -> int:
+    return cli(argv, __doc__.splitlines()[0], "configs/fig3a_balance.toml", "1,7,14,35,70", 3, PHASES, profile)
 
 
 if __name__ == "__main__":
