@@ -6,7 +6,9 @@
 #   bash benchmarks/gpu_reproductions.sh [OUT] [PART]
 #
 # PART: pendulum (Fig. 3a with both backends, 3b, 4, the REPS update benchmark),
-# hand (hand_speed and the Fig. 6 grid) or all (default).
+# hand (hand_speed and the Fig. 6 grid), phases (the per-phase tables of Fig. 3a,
+# Fig. 4 and Fig. 6), landscapes (the dense beta landscapes of Fig. 3a, 3b, 4 and 6)
+# or all (default: every part).
 set -euo pipefail
 out=${1:-runs/reproductions}
 part=${2:-all}
@@ -23,4 +25,14 @@ fi
 if [[ $part == hand || $part == all ]]; then
     python -m benchmarks.hand_speed --batches 30 256 1024 | tee "$out/hand_speed.json"
     sweep fig6_hand fig6
+fi
+if [[ $part == phases || $part == all ]]; then
+    python -m benchmarks.reps_phases --config configs/fig3a_balance.toml --widths 1,7,14,35,70 --repeats 2 \
+        --phases features,dual,gls_mean,d_fit,weighted_ml,rollouts,iteration | tee "$out/phases_fig3a.txt"
+    python -m benchmarks.reps_phases --config configs/fig4_swingup.toml --widths 1,7,14,35,70 --repeats 2 \
+        --phases features,dual,gls_mean,d_fit,weighted_ml,rollouts,iteration | tee "$out/phases_fig4.txt"
+    python -m benchmarks.hand_phases --widths 1,5,25 | tee "$out/phases_fig6.txt"
+fi
+if [[ $part == landscapes || $part == all ]]; then
+    for fig in fig3a fig3b fig4 fig6; do sweep "landscape_$fig" "landscape_$fig"; done
 fi
