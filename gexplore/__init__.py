@@ -8,3 +8,14 @@ one XLA CPU flag for its own process (:mod:`gexplore.sweep`).
 """
 
 __version__ = "0.1.0"
+
+_LAZY = {"register_task", "register_learner"}
+
+
+def __getattr__(name):
+    # gexplore.register_task / register_learner, imported from gexplore.registry on first use
+    if name in _LAZY:
+        from gexplore import registry
+
+        return getattr(registry, name)
+    raise AttributeError(f"module 'gexplore' has no attribute {name!r}")

@@ -5,8 +5,8 @@ A config file holds top-level fields of :class:`Config` and one table per sectio
 learner (``[pg]``, ``[reps]``). Unknown keys, wrong types and out-of-range values
 raise :class:`ConfigError` naming the field (``env.mass``, ``beta[2]``) and what is
 allowed. Nothing is clipped. A config holds only what its learner uses: a top-level
-field another learner reads (``LEARNER_UNUSED_FIELDS``: e.g. ``horizon`` or ``alpha`` with
-learner ``"reps"``, which reads ``reps.horizon`` and has no step size) is an error, and
+field another learner reads (the learner's registered ``unused_fields``: e.g. ``horizon`` or
+``alpha`` with learner ``"reps"``, which reads ``reps.horizon`` and has no step size) is an error, and
 :meth:`Config.to_dict` (the ``config.toml`` / ``config.json`` of a run) leaves it out.
 
 Static fields (counts, shapes, names) are closed over when a grid is compiled; the
@@ -31,64 +31,30 @@ from typing import Any, Mapping
 CONFIG_DIR = importlib.resources.files("gexplore.configs")
 DEFAULT_CONFIG = CONFIG_DIR / "fig1a_linear_pg.toml"
 
-# task name -> (module, config class, env class)
-TASKS: dict[str, tuple[str, str, str]] = {
-    "point_mass": ("gexplore.envs.point_mass", "PointMassConfig", "PointMass"),
-    "pendulum_balance": ("gexplore.envs.pendulum", "BalanceConfig", "PendulumBalance"),
-    "pendulum_swingup": ("gexplore.envs.pendulum", "SwingUpConfig", "PendulumSwingUp"),
-    "tactile_hand": ("gexplore.envs.hand", "HandConfig", "ConfiguredTactileHand"),
-}
-# learner name -> (module, config class); the module provides make_experiment(cfg)
-LEARNERS: dict[str, tuple[str, str]] = {
-    "pg": ("gexplore.pg", "PGConfig"),
-    "reps": ("gexplore.reps", "REPSConfig"),
-}
-# (task, learner) -> (module, config class): a task whose learner section has its own
-# settings class (other features, rollouts); the learner module still builds the run
-TASK_LEARNER_CONFIGS: dict[tuple[str, str], tuple[str, str]] = {
-    ("tactile_hand", "reps"): ("gexplore.reps.hand", "HandREPSConfig"),
-}
-
-# learner name -> {top-level field (or section) of Config it does not read: where its
-# setting lives instead}. Giving one is an error; Config.to_dict leaves them out.
-# REPS (make_experiment of gexplore.reps.learner and gexplore.reps.hand) reads iterations, trials, seed,
-# beta, x64, figures and its own section; PG alone reads episodes, horizon, alpha and
-# the initial-policy analysis (gexplore.pg analysis).
-LEARNER_UNUSED_FIELDS: dict[str, dict[str, str]] = {
-    "reps": {
-        "episodes": "rollouts per iteration are reps.new_rollouts, reps.initial_rollouts at the start",
-        "horizon": "the rollout length is reps.horizon",
-        "alpha": "REPS has no step size; reps.epsilon bounds each update",
-        "analysis": "the initial-policy analysis of Fig. 2 is run by the pg learner only",
-    },
-}
-
-
 class ConfigError(ValueError):
     """A config value is missing, of the wrong type, or out of its allowed range."""
 
 
-def _load(module: str, name: str):
-    return getattr(importlib.import_module(module), name)
+def _registry():
+    # imported at call time: gexplore.registry imports ConfigError from here
+    from gexplore import registry
+
+    return registry
 
 
 def task_config_class(task: str):
-    if task not in TASKS:
-        raise ConfigError(f"task must be one of {sorted(TASKS)}, got {task!r}")
-    return _load(*TASKS[task][:2])
+    """The class of the ``[env]`` table of ``task`` (:mod:`gexplore.registry`)."""
+    return _registry().task(task).env_config_class()
 
 
 def learner_config_class(learner: str, task: str | None = None):
-    """The class of the ``[learner]`` section; ``task`` may name its own (``TASK_LEARNER_CONFIGS``)."""
-    if learner not in LEARNERS:
-        raise ConfigError(f"learner must be one of {sorted(LEARNERS)}, got {learner!r}")
-    if (task, learner) in TASK_LEARNER_CONFIGS:
-        return _load(*TASK_LEARNER_CONFIGS[(task, learner)])
-    return _load(*LEARNERS[learner])
+    """The class of the ``[learner]`` section; ``task`` may name its own (:mod:`gexplore.registry`)."""
+    return _registry().learner_config_class(learner, task)
 
 
-def learner_module(learner: str):
-    return importlib.import_module(LEARNERS[learner][0])
+def learner_unused_fields(learner: str) -> Mapping[str, str]:
+    """Top-level fields ``learner`` does not read -> where that setting lives instead."""
+    return _registry().learner(learner).unused_fields
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,17 +63,26 @@ class AnalysisConfig:
 
     episodes: episodes per (beta, trial) for the standard deviation of x_t (Fig. 2b).
     example_betas: betas of the example trajectories (Fig. 2a); each must be in ``beta``.
+      Unset: those of 0, 0.5 and 1 in ``beta`` (:meth:`examples`).
     example_paths: example trajectories drawn per beta.
     """
 
     episodes: int = 100
-    example_betas: tuple[float, ...] = (0.0, 0.5, 1.0)
+    example_betas: tuple[float, ...] | None = None
     example_paths: int = 5
+
+    def examples(self, beta) -> tuple[float, ...]:
+        """The example betas: ``example_betas``, or if unset those of 0, 0.5 and 1 in the
+        grid ``beta`` (its first value if it has none of them)."""
+        if self.example_betas is not None:
+            return tuple(self.example_betas)
+        return tuple(b for b in (0.0, 0.5, 1.0) if b in beta) or (beta[0],)
 
     def validate(self, prefix: str = "analysis") -> None:
         _positive_int(f"{prefix}.episodes", self.episodes)
         _positive_int(f"{prefix}.example_paths", self.example_paths)
-        _unit_interval(f"{prefix}.example_betas", self.example_betas)
+        if self.example_betas is not None:
+            _unit_interval(f"{prefix}.example_betas", self.example_betas)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,7 +90,9 @@ class Config:
     """One experiment: a grid over beta x alpha x trial of one learner on one task.
 
     experiment: name, used in file names and the summary.
-    task / learner: registered names (see ``TASKS`` / ``LEARNERS``).
+    task / learner: registered names (:mod:`gexplore.registry`; ``task = "custom"`` is
+      an env object handed to ``run(cfg, env=...)``, ``"brax:<name>"`` any env of
+      brax's registry).
     seed: run seed; trial k's key is fold_in(PRNGKey(seed), k), the same for every
       grid cell (common random numbers across beta and alpha), so a cell's numbers
       do not depend on the grid it runs in.
@@ -141,12 +118,20 @@ class Config:
     pg: Any = None
     reps: Any = None
     analysis: AnalysisConfig = AnalysisConfig()
+    sections: tuple[tuple[str, Any], ...] = ()
+
+    def __getattr__(self, name):
+        # the section of a learner registered by third-party code (no field of its own)
+        for key, value in object.__getattribute__(self, "sections"):
+            if key == name:
+                return value
+        raise AttributeError(f"{type(self).__name__} has no field or section {name!r}")
 
     def validate(self) -> None:
         if not self.experiment or not isinstance(self.experiment, str):
             raise ConfigError("experiment must be a non-empty string")
         task_config_class(self.task)
-        learner_config_class(self.learner)
+        learner_config_class(self.learner, self.task)
         if self.seed < 0:
             raise ConfigError(f"seed must be >= 0, got {self.seed}")
         for name in ("trials", "iterations", "episodes", "horizon"):
@@ -182,24 +167,27 @@ class Config:
         if "landscape" in self.figures and learns:
             raise ConfigError(f"figures: landscape is the fixed-beta landscape; with {self.learner}.learn_beta "
                               "use fig1a or learned_beta")
-        missing = [b for b in self.analysis.example_betas if b not in self.beta]
+        missing = [b for b in self.analysis.examples(self.beta) if b not in self.beta]
         if missing and "fig2a" in self.figures:
             raise ConfigError(f"analysis.example_betas {missing} are not in beta {list(self.beta)}")
         defaults = Config()
-        for name in LEARNER_UNUSED_FIELDS.get(self.learner, {}):
+        for name in learner_unused_fields(self.learner):
             if getattr(self, name) != getattr(defaults, name):
                 raise unused_field_error(self.learner, name, _to_plain(getattr(self, name)))
 
     def to_dict(self) -> dict:
         """The config as plain data (lists for tuples), holding only the fields its
-        learner uses: no ``LEARNER_UNUSED_FIELDS`` and no other learner's section.
-        ``config_from_dict`` of it gives back an equal config."""
+        learner uses: none of the learner's ``unused_fields`` and no other learner's
+        section. ``config_from_dict`` of it gives back an equal config (for task
+        ``"custom"``, without the env object: the file records the env's class only)."""
         data = _to_plain(self)
-        for name in LEARNER_UNUSED_FIELDS.get(self.learner, {}):
+        for name in learner_unused_fields(self.learner):
             data.pop(name, None)
-        for other in set(LEARNERS) - {self.learner}:
-            if data.get(other) is None:
+        for other in _registry().learner_names() + ["pg", "reps"]:
+            if other != self.learner and data.get(other) is None:
                 data.pop(other, None)
+        for name, section in data.pop("sections"):
+            data[name] = section
         return data
 
     def to_toml(self) -> str:
@@ -209,7 +197,7 @@ class Config:
 
 
 def unused_field_error(learner: str, name: str, value) -> ConfigError:
-    hint = LEARNER_UNUSED_FIELDS[learner][name]
+    hint = learner_unused_fields(learner)[name]
     return ConfigError(f"{name} must be left out: it is unused by the {learner} learner ({hint}), got {value!r}")
 
 
@@ -225,8 +213,11 @@ def _unit_interval(name: str, values) -> None:
 
 
 def _to_plain(obj):
+    if hasattr(obj, "to_table"):
+        return obj.to_table()
     if dataclasses.is_dataclass(obj):
-        return {f.name: _to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+        return {f.name: _to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)
+                if not f.metadata.get("runtime")}
     if isinstance(obj, tuple):
         return [_to_plain(v) for v in obj]
     return obj
@@ -318,10 +309,14 @@ def _coerce(name: str, value, annotation):
 
 def from_dict(cls, data: Mapping[str, Any], prefix: str = ""):
     """Builds dataclass ``cls`` from a mapping, checking keys and types by field."""
+    if hasattr(cls, "from_table"):
+        return cls.from_table(data, prefix)
     if not isinstance(data, Mapping):
         raise ConfigError(f"{prefix or 'config'} must be a table, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
-    fields = {f.name for f in dataclasses.fields(cls)}
+    fields = {f.name for f in dataclasses.fields(cls) if not f.metadata.get("runtime")}
+    if cls is Config:
+        fields.discard("sections")
     unknown = sorted(set(data) - fields)
     if unknown:
         where = f"[{prefix}]" if prefix else "the top level"
@@ -347,18 +342,21 @@ def config_from_dict(data: Mapping[str, Any]) -> Config:
         raise ConfigError(f"learner must be a string, got {learner!r}")
     env_cls = task_config_class(task)
     learner_cls = learner_config_class(learner, task)
-    for name in LEARNER_UNUSED_FIELDS.get(learner, {}):
+    for name in learner_unused_fields(learner):
         if name in data:
             raise unused_field_error(learner, name, data[name])
     sections = {"env": env_cls, learner: learner_cls}
     built = {}
     for name, cls in sections.items():
         built[name] = from_dict(cls, data.pop(name, {}), name)
-    for other in set(LEARNERS) - {learner}:
+    for other in set(_registry().learner_names()) - {learner}:
         if other in data:
             raise ConfigError(f"section [{other}] given but learner is {learner!r}")
     top = {k: v for k, v in data.items()}
     cfg = from_dict(Config, top)
+    own = {f.name for f in dataclasses.fields(Config)}
+    if learner not in own:  # a learner registered by third-party code
+        built["sections"] = ((learner, built.pop(learner)),)
     cfg = dataclasses.replace(cfg, **built)
     cfg.validate()
     return cfg
@@ -430,6 +428,5 @@ def make_config(**fields) -> Config:
 
 
 def make_env(cfg: Config):
-    """The brax ``Env`` of ``cfg.task`` built from ``cfg.env``."""
-    module, _, env_cls = TASKS[cfg.task]
-    return _load(module, env_cls)(cfg.env)
+    """The brax ``Env`` of ``cfg.task`` built from ``cfg.env`` (:func:`gexplore.registry.make_env`)."""
+    return _registry().make_env(cfg)

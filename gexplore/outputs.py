@@ -23,7 +23,8 @@ import jax
 import numpy as np
 import xarray as xr
 
-from gexplore.config import Config, learner_module
+from gexplore import registry
+from gexplore.config import Config
 from gexplore.experiment import Experiment
 from gexplore.results import (SUMMARY_CSV, health_summary, health_warnings, plain_value, provenance_of,
                               save_results, summarize_conditions, write_summary_csv)
@@ -36,7 +37,7 @@ PACKAGES = ("gexplore", "jax", "jaxlib", "optax", "chex", "jaxopt", "brax", "muj
 
 
 def env_steps(cfg: Config, grid: Grid, experiment: Experiment) -> int:
-    per_iteration = getattr(learner_module(cfg.learner), "env_steps_per_iteration", None)
+    per_iteration = registry.learner(cfg.learner).resolved("env_steps_per_iteration")
     steps = per_iteration(cfg) if per_iteration else cfg.episodes * cfg.horizon
     return int(grid.size * experiment.num_iterations * steps)
 
@@ -76,10 +77,29 @@ def make_summary(cfg, results, grid, experiment, wall_s, compile_s, run_s, analy
         "nonfinite": nonfinite_report(results),
         "health": health_summary(results, experiment.axes[0] if experiment.axes else None),
     }
-    extra = getattr(learner_module(cfg.learner), "summary_fields", None)
-    if extra:
+    spec = registry.learner(cfg.learner)
+    if spec.summary_curves:
+        summary["per_iteration"] = per_iteration_curves(results, spec.summary_curves)
+    extra = spec.resolved("summary_fields")
+    if extra is not None:
         summary.update(extra(cfg, results))
     return summary
+
+
+def per_iteration_curves(results: xr.Dataset, names) -> dict:
+    """For each metric of ``names`` that the run has: its mean over trials per value of
+    the first grid axis and iteration, ``{metric: {label: [..]}}`` (labels ``f"{b:g}"``
+    for numbers), so that e.g. the KL of every REPS update can be read from summary.json."""
+    curves = {}
+    for name in names:
+        if name not in results.data_vars:
+            continue
+        arr = results[name]
+        lead = arr.dims[0]
+        mean = arr.mean([d for d in arr.dims if d not in (lead, "iteration")])
+        curves[name] = {(f"{b:g}" if isinstance(b, (float, np.floating)) else str(b)): [float(x) for x in row]
+                        for b, row in zip(arr[lead].values.tolist(), mean.transpose(lead, "iteration").values)}
+    return curves
 
 
 def _git_commit() -> dict:

@@ -467,7 +467,7 @@ def parameter_covariance(pg: PGConfig, d: int, dtype):
             jnp.asarray(np.linalg.inv(cov), dtype))
 
 
-def make_experiment(cfg) -> Experiment:
+def make_experiment(cfg, env=None) -> Experiment:
     """The Fig. 1a experiment of one trial as an :class:`Experiment` (axes beta, alpha).
 
     With ``cfg.pg.conditions`` (Fig. 1b) the axes are ("condition", "alpha"):
@@ -486,10 +486,13 @@ def make_experiment(cfg) -> Experiment:
     ``health_innovation_floor`` (fraction of floored Kalman innovations); see
     :func:`update` and the module docstring. With ``cfg.pg.learn_beta`` the learner of
     :mod:`gexplore.learned_beta` (axes beta, alpha, beta_alpha; beta learned).
+    ``env`` (a brax ``Env``) replaces the env of ``cfg.task``; the policy has
+    ``env.observation_size`` parameters.
     """
-    from gexplore.config import make_env
+    if env is None:
+        from gexplore.registry import make_env
 
-    env = make_env(cfg)
+        env = make_env(cfg)
     pg = cfg.pg
     dtype = jnp.float64 if cfg.x64 else jnp.float32
     d = env.observation_size

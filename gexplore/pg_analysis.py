@@ -22,7 +22,7 @@ def _pg():
 
 def initial_policy_positions(cfg, key: jax.Array, beta: jax.Array, num_episodes: int) -> jax.Array:
     """Positions x_t (num_episodes, T) under the initial policy (mu = mean_init), Fig. 2."""
-    from gexplore.config import make_env
+    from gexplore.registry import make_env
 
     env = make_env(cfg)
     dtype = jnp.float64 if cfg.x64 else jnp.float32
@@ -44,7 +44,7 @@ def analysis(cfg, key: jax.Array) -> dict:
     ``x_std_initial`` (beta, trial, step): standard deviation over
     ``cfg.analysis.episodes`` episodes of the position x_t, per beta and trial;
     ``x_examples`` (example_beta, path, step): ``cfg.analysis.example_paths`` trajectories
-    of x for each of ``cfg.analysis.example_betas``. Trial k uses fold_in(key, k). Computed
+    of x for each of ``cfg.analysis.examples(cfg.beta)``. Trial k uses fold_in(key, k). Computed
     only when the config asks for ``fig2a`` or ``fig2b`` (one extra small program).
     """
     import numpy as np
@@ -66,13 +66,13 @@ def analysis(cfg, key: jax.Array) -> dict:
             example_betas)
         return spread, examples
 
-    spread, examples = program(jnp.asarray(cfg.beta, dtype), jnp.asarray(cfg.analysis.example_betas, dtype))
+    spread, examples = program(jnp.asarray(cfg.beta, dtype), jnp.asarray(cfg.analysis.examples(cfg.beta), dtype))
     steps = np.arange(cfg.horizon)
     return {
         "x_std_initial": xr.DataArray(np.array(spread), dims=("beta", "trial", "step"),
                                       coords={"beta": np.asarray(cfg.beta), "trial": np.arange(cfg.trials), "step": steps}),
         "x_examples": xr.DataArray(np.array(examples), dims=("example_beta", "path", "step"),
-                                   coords={"example_beta": np.asarray(cfg.analysis.example_betas),
+                                   coords={"example_beta": np.asarray(cfg.analysis.examples(cfg.beta)),
                                            "path": np.arange(cfg.analysis.example_paths), "step": steps}),
     }
 
@@ -82,7 +82,7 @@ def _condition_analysis(cfg, key: jax.Array) -> dict:
 
     import xarray as xr
 
-    from gexplore.config import make_env
+    from gexplore.registry import make_env
 
     env = make_env(cfg)
     dtype = jnp.float64 if cfg.x64 else jnp.float32

@@ -46,7 +46,8 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-from gexplore.config import Config, ConfigError, learner_module, load_config
+from gexplore import registry
+from gexplore.config import Config, ConfigError, load_config
 from gexplore.experiment import Experiment
 from gexplore.outputs import (  # noqa: F401 (re-exported)
     PACKAGES, default_out, env_steps, make_summary, nonfinite_report, print_health_warnings, print_table, write_json,
@@ -186,7 +187,7 @@ def compiled_program(cfg: Config, num_cells: int, progress: bool = True):
     if key in _COMPILED:
         exe, experiment = _COMPILED[key]
         return exe, experiment, 0.0
-    experiment = learner_module(cfg.learner).make_experiment(cfg)
+    experiment = registry.make_experiment(cfg)
     dtype = jnp.float64 if cfg.x64 else jnp.float32
     keys = jax.ShapeDtypeStruct((num_cells, 2), jnp.uint32)
     hyper = {name: jax.ShapeDtypeStruct((num_cells,), dtype) for name in experiment.axes}
@@ -335,8 +336,13 @@ def maybe_initialize_distributed() -> bool:
 
 def run(cfg: Config, progress: bool = True, log=None, *, chunk_size: int | None = None,
         memory_limit: int | None = None, folder: Path | None = None, should_stop=None,
-        on_plan=None) -> tuple[xr.Dataset, dict]:
+        on_plan=None, env=None) -> tuple[xr.Dataset, dict]:
     """Runs the grid of ``cfg``; returns (results Dataset, summary dict).
+
+    ``env``: a brax ``Env`` object to run the grid on instead of the env of
+    ``cfg.task``; the run's config then names the task ``"custom"`` and records the
+    env's class in ``env.env_class`` (:func:`gexplore.registry.bind_env`). Policy sizes
+    come from ``env.observation_size``.
 
     The flattened grid runs in chunks of cells (all at once by default; ``chunk_size``
     cells, or as many as ``memory_limit`` bytes allow), each chunk one call of the same
@@ -347,11 +353,13 @@ def run(cfg: Config, progress: bool = True, log=None, *, chunk_size: int | None 
     receives progress lines; ``on_plan(chunk_size)`` is told the chunk size before the
     first chunk runs.
     """
+    if env is not None:
+        cfg = registry.bind_env(cfg, env)
     cfg.validate()
     _x64(cfg)
     log = log if log is not None else (lambda msg: print(msg, file=sys.stderr, flush=True))
     t0 = time.perf_counter()
-    experiment = learner_module(cfg.learner).make_experiment(cfg)
+    experiment = registry.make_experiment(cfg)
     grid = make_grid(cfg, experiment)
     dtype = np.float64 if cfg.x64 else np.float32
     hyper_np, trial_idx = grid.flat()
@@ -414,11 +422,11 @@ def run(cfg: Config, progress: bool = True, log=None, *, chunk_size: int | None 
         data_vars[name] = (dims + extra_dims, value)
     results = make_results(data_vars, coords, cfg.to_dict(), provenance(cfg))
 
-    module = learner_module(cfg.learner)
+    analysis = registry.learner(cfg.learner).resolved("analysis")
     analysis_s = 0.0
-    if hasattr(module, "analysis"):
+    if analysis is not None:
         a0 = time.perf_counter()
-        results = add_variables(results, module.analysis(cfg, run_keys(cfg.seed)[1]))
+        results = add_variables(results, analysis(cfg, run_keys(cfg.seed)[1]))
         analysis_s = time.perf_counter() - a0
 
     wall_s = time.perf_counter() - t0
@@ -520,8 +528,13 @@ CPU_SCHEDULER_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
 
 
 def uses_mjx(cfg: Config) -> bool:
-    """True for configs whose rollouts step MuJoCo MJX (the hand, or ``env.backend = "mjx"``)."""
-    return cfg.task == "tactile_hand" or getattr(cfg.env, "backend", None) == "mjx"
+    """True for configs whose rollouts step MuJoCo MJX (the hand, a ``playground:`` task,
+    or ``env.backend = "mjx"``)."""
+    if cfg.task == "tactile_hand" or cfg.task.startswith("playground:"):
+        return True
+    if isinstance(cfg.env, registry.EnvKwargs):
+        return cfg.env.get("backend") == "mjx"
+    return getattr(cfg.env, "backend", None) == "mjx"
 
 
 def add_cpu_scheduler_flag(environ=os.environ) -> bool:

@@ -13,7 +13,7 @@ from gexplore.sweep import CPU_SCHEDULER_FLAG, cli_xla_flags
 
 def test_importing_gexplore_leaves_jax_config_and_xla_flags_unchanged():
     code = ("import os, jax; before = (jax.config.jax_default_matmul_precision, os.environ.get('XLA_FLAGS')); "
-            "import gexplore, gexplore.sweep, gexplore.reps, gexplore.pg; "
+            "import gexplore, gexplore.sweep, gexplore.reps, gexplore.pg, gexplore.registry; gexplore.register_task; "
             "after = (jax.config.jax_default_matmul_precision, os.environ.get('XLA_FLAGS')); "
             "print(before == after)")
     env = {"PATH": "/usr/bin:/bin", "JAX_PLATFORMS": "cpu"}

@@ -18,7 +18,7 @@ from gexplore.reps.dual import (  # noqa: F401 (re-exported)
     reweighting_kl, solve_dual, standardise_rewards, whiten_rows,
 )
 from gexplore.reps.learner import (  # noqa: F401 (re-exported)
-    POLICIES, REPSConfig, REPSState, Rollouts, SUMMARY_CURVES, TASK_EXPERIMENTS, UpdateResult, average_reward,
+    POLICIES, REPSConfig, REPSState, Rollouts, SUMMARY_CURVES, UpdateResult, average_reward,
     balancing_config, env_steps_per_iteration, field_checks, health_metrics, make_experiment, parameter_path, policy_feature_fn,
     replay_push, reps_update, rms_action_diff, rollout, sample_rollouts, summary_fields, swing_up_config,
     zero_masked,

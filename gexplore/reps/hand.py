@@ -612,7 +612,7 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
 
     Args:
       cfg: a :class:`HandREPSConfig`, or a full config (task "tactile_hand", its ``reps``
-        section a HandREPSConfig; then ``env`` defaults to ``config.make_env(cfg)`` and
+        section a HandREPSConfig; then ``env`` defaults to ``registry.make_env(cfg)`` and
         ``num_iterations`` to its top-level ``iterations``).
       env: a TactileHand (or anything with its ``reset_with`` / ``step`` / info flags).
       num_iterations: learning iterations (required with a bare HandREPSConfig).
@@ -629,7 +629,7 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
         if not isinstance(cfg, HandREPSConfig):
             raise TypeError(f"hand.make_experiment takes a HandREPSConfig, got {type(cfg).__name__}")
         if env is None:
-            from gexplore.config import make_env
+            from gexplore.registry import make_env
 
             env = make_env(full)
         if num_iterations is None:

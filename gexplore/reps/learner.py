@@ -419,10 +419,6 @@ class REPSState(NamedTuple):
     initial_reward: jax.Array
 
 
-# tasks whose REPS experiment is built elsewhere (their own features and rollouts):
-# task name -> module with make_experiment(full_config)
-TASK_EXPERIMENTS = {"tactile_hand": "gexplore.reps.hand"}
-
 # per-iteration metrics that summary.json reports as curves (mean over trials per beta)
 SUMMARY_CURVES = ("kl", "eta", "episode_length", "kept_fraction", "unstable_rollouts")
 
@@ -455,7 +451,7 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
 
     Args:
       cfg: a :class:`REPSConfig`, or a full experiment config with a ``reps`` section
-        (then ``env`` defaults to ``gexplore.config.make_env(cfg)`` and
+        (then ``env`` defaults to ``gexplore.registry.make_env(cfg)`` and
         ``num_iterations`` to its top-level ``iterations``).
       env: the brax Env (envs.pendulum); its ``termination_prob`` enters the
         reset-aware next features.
@@ -475,13 +471,9 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
     """
     if hasattr(cfg, "reps") and not isinstance(cfg, REPSConfig):
         full = cfg
-        if full.task in TASK_EXPERIMENTS:
-            import importlib
-
-            return importlib.import_module(TASK_EXPERIMENTS[full.task]).make_experiment(full)
         cfg = full.reps
         if env is None:
-            from gexplore.config import make_env
+            from gexplore.registry import make_env
 
             env = make_env(full)
         if num_iterations is None:
@@ -498,8 +490,9 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
         raise ValueError(f"num_iterations must be an integer >= 1, got {num_iterations}")
     p = float(getattr(env, "termination_prob", 0.0))
     dtype = jnp.result_type(float)
-    f_policy = policy_feature_fn(cfg, dtype)
-    dim = cfg.policy_dim
+    from gexplore.reps.any_env import env_features
+
+    f_policy, dim, bandwidths, value_features = env_features(cfg, env, dtype)
 
     def sample(key, beta, mean, d, num):
         return sample_rollouts(env, key, num, beta, mean, d, cfg.horizon, f_policy)
@@ -507,9 +500,9 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
     def init(key, hyper):
         beta = jnp.asarray(hyper["beta"], dtype)
         k_rff, k_s0, k_roll, key = jax.random.split(key, 4)
-        rff_params = feats.init_rff(k_rff, cfg.num_features, cfg.bandwidths, dtype)
+        rff_params = feats.init_rff(k_rff, cfg.num_features, bandwidths, dtype)
         s0 = jax.vmap(env.reset)(jax.random.split(k_s0, cfg.reset_samples)).obs
-        phi0 = jnp.mean(feats.pendulum_rff(rff_params, s0), axis=0)
+        phi0 = jnp.mean(value_features(rff_params, s0), axis=0)
         mean = jnp.zeros((dim,), dtype)
         d = jnp.broadcast_to(jnp.asarray(cfg.d_init, dtype), (dim,))
         replay = sample(k_roll, beta, mean, d, cfg.initial_rollouts)
@@ -518,8 +511,8 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
     def iteration(state: REPSState, hyper):
         beta = jnp.asarray(hyper["beta"], dtype)
         rp = state.replay
-        phi = feats.pendulum_rff(state.rff, rp.obs)
-        phi_next = reset_aware_next_features(feats.pendulum_rff(state.rff, rp.next_obs), state.phi0, p)
+        phi = value_features(state.rff, rp.obs)
+        phi_next = reset_aware_next_features(value_features(state.rff, rp.next_obs), state.phi0, p)
         upd = reps_update(
             phi, phi_next, rp.rewards, f_policy(rp.obs),
             rp.actions, rp.mask, beta, state.mean, state.d, cfg.epsilon, cfg,

@@ -1,0 +1,450 @@
+"""The names a config's ``task`` and ``learner`` may take, and what each stands for.
+
+A task is anything with the brax ``Env`` interface (``reset``, ``step``,
+``observation_size``, ``action_size``); a learner turns a config into an
+:class:`~gexplore.experiment.Experiment`. Third-party code adds its own without
+editing gexplore, as with brax's ``envs.register_environment`` and MuJoCo
+Playground's ``registry``::
+
+    import gexplore
+    gexplore.register_task("my_cart", make_env=MyCart, config_class=MyCartConfig)
+    # then: task = "my_cart" in a TOML file, its [env] table a MyCartConfig
+
+Names resolved here (:func:`task`, :func:`learner`):
+
+* the built-in tasks ``point_mass``, ``pendulum_balance``, ``pendulum_swingup``,
+  ``tactile_hand`` and the learners ``pg`` and ``reps``;
+* ``custom``: the user's own env object, handed to ``gexplore.sweep.run(cfg, env=...)``
+  or a learner's ``make_experiment(cfg, env=...)`` (:func:`bind_env`); its ``[env]``
+  table only records the env's class;
+* ``brax:<name>``: ``brax.envs.get_environment(name, **env)`` for any env of brax's
+  registry, the ``[env]`` table its keyword arguments (e.g. ``backend = "mjx"``);
+* ``playground:<name>``: ``mujoco_playground.registry.load(name, config_overrides=env)``.
+
+The envs of the last two become absorbing at ``done`` (:class:`Absorbing`).
+Registering only adds an entry to this module's dicts; module and class references
+may be given as ``"module:attribute"`` strings, imported when first used, so the
+built-in entries below import nothing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import math
+from typing import Any, Callable, Mapping
+
+from gexplore.config import ConfigError
+
+Ref = Any  # an object, or "module:attribute" naming one
+
+
+def _resolve(ref: Ref):
+    if isinstance(ref, str):
+        module, _, name = ref.partition(":")
+        obj = importlib.import_module(module)
+        for part in name.split(".") if name else ():
+            obj = getattr(obj, part)
+        return obj
+    return ref
+
+
+@dataclasses.dataclass(frozen=True)
+class Task:
+    """A registered task.
+
+    name: the config's ``task``.
+    make_env: ``make_env(env_config) -> Env``, env_config an instance of ``config_class``.
+    config_class: the class of the ``[env]`` table (a frozen dataclass with
+      ``validate(prefix)``, or a class with ``from_table(data, prefix)``).
+    learner_configs: learner name -> class of that learner's section on this task,
+      where it differs from the learner's own (e.g. the hand's REPS settings).
+    learner_experiments: learner name -> ``make_experiment(cfg, env=None)`` that
+      builds that learner's experiment on this task instead of the learner's own.
+    """
+
+    name: str
+    make_env: Ref
+    config_class: Ref
+    learner_configs: Mapping[str, Ref] = dataclasses.field(default_factory=dict)
+    learner_experiments: Mapping[str, Ref] = dataclasses.field(default_factory=dict)
+
+    def env_config_class(self):
+        return _resolve(self.config_class)
+
+    def learner_config_class(self, learner: str):
+        return _resolve(self.learner_configs[learner]) if learner in self.learner_configs else None
+
+
+@dataclasses.dataclass(frozen=True)
+class Learner:
+    """A registered learner.
+
+    name: the config's ``learner``; its section is the table of that name.
+    make_experiment: ``make_experiment(cfg, env=None) -> Experiment`` for a full config;
+      ``env`` (a brax ``Env``) replaces the one the config's task would build.
+    config_class: the class of its section.
+    unused_fields: top-level fields of the config it does not read -> where that
+      setting lives instead; giving one is an error and ``Config.to_dict`` leaves them out.
+    env_steps_per_iteration: ``f(cfg) -> int``, env steps one trial takes per iteration
+      (None: ``episodes x horizon``).
+    summary_fields: ``f(cfg, results) -> dict`` of extra ``summary.json`` entries, or None.
+    summary_curves: metrics that ``summary.json`` reports per iteration (mean over
+      trials per value of the first grid axis, under ``per_iteration``).
+    analysis: ``f(cfg, key) -> {name: DataArray}`` run once after the grid (e.g. the
+      PG's Fig. 2), or None.
+    max_action_size: the largest ``env.action_size`` its policies handle (None: any);
+      :func:`make_experiment` refuses a larger env with a :class:`ConfigError`.
+    """
+
+    name: str
+    make_experiment: Ref
+    config_class: Ref
+    unused_fields: Mapping[str, str] = dataclasses.field(default_factory=dict)
+    env_steps_per_iteration: Ref = None
+    summary_fields: Ref = None
+    summary_curves: tuple[str, ...] = ()
+    analysis: Ref = None
+    max_action_size: int | None = None
+
+    def resolved(self, field: str):
+        return _resolve(getattr(self, field))
+
+
+_TASKS: dict[str, Task] = {}
+_LEARNERS: dict[str, Learner] = {}
+# task prefix -> (make_env(name, env_kwargs), names(): the names it knows, or None)
+_FAMILIES: dict[str, tuple[Callable, Callable]] = {}
+
+
+def register_task(name: str, make_env: Ref, config_class: Ref, *, learner_configs: Mapping[str, Ref] | None = None,
+                  learner_experiments: Mapping[str, Ref] | None = None) -> Task:
+    """Registers (or replaces) task ``name``; returns its :class:`Task`. Only this
+    module's registry changes. ``name`` may not contain ``":"`` (the prefixes
+    ``brax:`` and ``playground:`` are reserved)."""
+    if not isinstance(name, str) or not name or ":" in name:
+        raise ConfigError(f"task name must be a non-empty string without ':', got {name!r}")
+    spec = Task(name, make_env, config_class, dict(learner_configs or {}), dict(learner_experiments or {}))
+    _TASKS[name] = spec
+    return spec
+
+
+def register_learner(name: str, make_experiment: Ref, config_class: Ref, *,
+                     unused_fields: Mapping[str, str] | None = None, env_steps_per_iteration: Ref = None,
+                     summary_fields: Ref = None, summary_curves: tuple[str, ...] = (),
+                     analysis: Ref = None, max_action_size: int | None = None) -> Learner:
+    """Registers (or replaces) learner ``name``; returns its :class:`Learner` (fields there)."""
+    if not isinstance(name, str) or not name.isidentifier():
+        raise ConfigError(f"learner name must be a Python identifier (it names a config section), got {name!r}")
+    from gexplore.config import Config
+
+    reserved = {f.name for f in dataclasses.fields(Config)} - {"pg", "reps"}
+    if name in reserved:
+        raise ConfigError(f"learner name {name!r} is a field of the config; choose another")
+    spec = Learner(name, make_experiment, config_class, dict(unused_fields or {}), env_steps_per_iteration,
+                   summary_fields, tuple(summary_curves), analysis, max_action_size)
+    _LEARNERS[name] = spec
+    return spec
+
+
+def task_names() -> list[str]:
+    """The registered task names, then the prefixed families (``brax:<name>``, ...)."""
+    return sorted(_TASKS) + [f"{prefix}:<name>" for prefix in sorted(_FAMILIES)]
+
+
+def learner_names() -> list[str]:
+    return sorted(_LEARNERS)
+
+
+def task(name: str) -> Task:
+    """The :class:`Task` of a config's ``task``; a :class:`ConfigError` naming the field
+    and listing the registered tasks when there is none."""
+    if not isinstance(name, str):
+        raise ConfigError(f"task must be a string, got {name!r}")
+    if name in _TASKS:
+        return _TASKS[name]
+    prefix, sep, rest = name.partition(":")
+    if sep and prefix in _FAMILIES:
+        make, names = _FAMILIES[prefix]
+        known = names()
+        if not rest or (known is not None and rest not in known):
+            raise ConfigError(f"task {name!r}: {prefix} has no environment {rest!r}; "
+                              f"{prefix}'s registry holds: {sorted(known) if known is not None else '?'}")
+        return Task(name, lambda env_cfg, _make=make, _rest=rest: _make(_rest, env_cfg), EnvKwargs,
+                    learner_configs={"reps": ANY_ENV_REPS})
+    raise ConfigError(f"task must be a registered task, got {name!r}; registered: {task_names()}")
+
+
+def learner(name: str) -> Learner:
+    """The :class:`Learner` of a config's ``learner`` (ConfigError listing them if none)."""
+    if not isinstance(name, str) or name not in _LEARNERS:
+        raise ConfigError(f"learner must be a registered learner, got {name!r}; registered: {learner_names()}")
+    return _LEARNERS[name]
+
+
+def learner_config_class(learner_name: str, task_name: str | None = None):
+    """The class of the ``[learner]`` section; the task may name its own."""
+    spec = learner(learner_name)
+    if task_name is not None:
+        own = task(task_name).learner_config_class(learner_name)
+        if own is not None:
+            return own
+    return _resolve(spec.config_class)
+
+
+def make_env(cfg):
+    """The brax ``Env`` of ``cfg.task`` built from ``cfg.env``."""
+    return _resolve(task(cfg.task).make_env)(cfg.env)
+
+
+def make_experiment(cfg, env=None):
+    """The :class:`~gexplore.experiment.Experiment` of a full config: the task's own
+    builder for this learner if it registered one, else the learner's, called as
+    ``build(cfg, env=env)``. With ``env``, the config is first bound to it
+    (:func:`bind_env`); without, the env is the task's (:func:`make_env`). An env with
+    more actions than the learner's ``max_action_size`` is a :class:`ConfigError`."""
+    if env is not None:
+        cfg = bind_env(cfg, env)
+    env = make_env(cfg)
+    own = task(cfg.task).learner_experiments.get(cfg.learner)
+    spec = learner(cfg.learner)
+    if own is None and spec.max_action_size is not None and env.action_size > spec.max_action_size:
+        raise ConfigError(f"task {cfg.task!r}: env.action_size is {env.action_size}; the {cfg.learner} learner's "
+                          f"policies have at most {spec.max_action_size} action(s)")
+    build = _resolve(own if own is not None else spec.make_experiment)
+    return build(cfg, env=env)
+
+
+# ------------------------------------------------------------ the user's own env
+
+
+class _Identity:
+    """Holds an object; equal only to a holder of the same object (so that two envs
+    never share a compiled program, whatever their own ``__eq__``)."""
+
+    __slots__ = ("obj",)
+
+    def __init__(self, obj):
+        self.obj = obj
+
+    def __eq__(self, other):
+        return isinstance(other, _Identity) and other.obj is self.obj
+
+    def __hash__(self):
+        return id(self.obj)
+
+    def __repr__(self):
+        return f"<{type(self.obj).__name__} at {id(self.obj):#x}>"
+
+
+@dataclasses.dataclass(frozen=True)
+class GivenEnv:
+    """The ``[env]`` of task ``"custom"``: an env object handed in from Python.
+
+    env_class: ``"module.QualName"`` of that env: a record in the run's config.
+    instance: the env itself (not written to any file); None in a config loaded from
+      a file, which then needs ``env=`` again to run.
+    """
+
+    env_class: str = ""
+    instance: Any = dataclasses.field(default=None, metadata={"runtime": True})
+
+    def validate(self, prefix: str = "env") -> None:
+        if not isinstance(self.env_class, str):
+            raise ConfigError(f"{prefix}.env_class must be a string, got {self.env_class!r}")
+
+
+def _given_env(env_cfg: GivenEnv):
+    if env_cfg.instance is None:
+        where = f" (a {env_cfg.env_class})" if env_cfg.env_class else ""
+        raise ConfigError(f"task 'custom' runs an env object{where} handed in from Python: pass it as "
+                          "gexplore.sweep.run(cfg, env=...) or make_experiment(cfg, env=...)")
+    return env_cfg.instance.obj
+
+
+def bind_env(cfg, env):
+    """``cfg`` for the env object ``env``: task ``"custom"``, its ``[env]`` a
+    :class:`GivenEnv` recording the env's class. The settings of the task ``cfg``
+    named before (its ``[env]`` table) are dropped: they configured another env; the
+    learner's section is kept as it is."""
+    if not (hasattr(env, "reset") and hasattr(env, "step")):
+        raise ConfigError(f"env must be a brax Env (reset, step, observation_size, action_size), "
+                          f"got {type(env).__name__}")
+    if cfg.task == "custom" and isinstance(cfg.env, GivenEnv) and cfg.env.instance is not None \
+            and cfg.env.instance.obj is env:
+        return cfg
+    name = f"{type(env).__module__}.{type(env).__qualname__}"
+    return dataclasses.replace(cfg, task="custom", env=GivenEnv(env_class=name, instance=_Identity(env)))
+
+
+# ------------------------------------------------------- brax: and playground: tasks
+
+
+class EnvKwargs:
+    """The ``[env]`` table of a ``brax:`` or ``playground:`` task: keyword arguments
+    passed through as they are (lists become tuples, so the config stays hashable)."""
+
+    def __init__(self, items: Mapping[str, Any] = ()):
+        self.items = tuple(sorted((str(k), _frozen(v)) for k, v in dict(items).items()))
+
+    @classmethod
+    def from_table(cls, data, prefix: str = "env") -> EnvKwargs:
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"{prefix} must be a table, got {type(data).__name__}")
+        return cls(data)
+
+    def to_table(self) -> dict:
+        return {k: _thawed(v) for k, v in self.items}
+
+    def kwargs(self) -> dict:
+        return self.to_table()
+
+    def get(self, name: str, default=None):
+        return dict(self.items).get(name, default)
+
+    def validate(self, prefix: str = "env") -> None:
+        for k, v in self.items:
+            if isinstance(v, float) and not math.isfinite(v):
+                raise ConfigError(f"{prefix}.{k} must be finite, got {v}")
+
+    def __eq__(self, other):
+        return isinstance(other, EnvKwargs) and other.items == self.items
+
+    def __hash__(self):
+        return hash(self.items)
+
+    def __repr__(self):
+        return f"EnvKwargs({dict(self.items)!r})"
+
+
+def _frozen(v):
+    if isinstance(v, (list, tuple)):
+        return tuple(_frozen(x) for x in v)
+    if isinstance(v, Mapping):
+        return tuple(sorted((k, _frozen(x)) for k, x in v.items()))
+    return v
+
+
+def _thawed(v):
+    return list(_thawed(x) for x in v) if isinstance(v, tuple) else v
+
+
+class Absorbing:
+    """Wraps a brax ``Env`` whose ``done`` ends the episode in failure (brax's and
+    Playground's envs: they do not reset themselves) into one with a fixed horizon:
+    from the step that sets ``done`` on, the env stays in that state with reward 0,
+    and ``done`` is never set. A learner with a fixed horizon or a reset mask then
+    scores an early end as zeros for the rest of the horizon. ``info["absorbed"]``
+    () is 1 from the ending step on. Shapes are those of the wrapped env.
+    """
+
+    def __init__(self, env):
+        self.env = env
+
+    def reset(self, rng):
+        import jax.numpy as jnp
+
+        state = self.env.reset(rng)
+        return state.replace(info={**state.info, "absorbed": jnp.zeros_like(state.reward)},
+                             done=jnp.zeros_like(state.done))
+
+    def step(self, state, action):
+        import jax
+        import jax.numpy as jnp
+
+        nxt = self.env.step(state, action)
+        before = state.info["absorbed"] > 0
+        stay = state.replace(reward=jnp.zeros_like(nxt.reward))
+        out = jax.tree.map(lambda old, new: jnp.where(before, old, new), stay, nxt)
+        absorbed = jnp.maximum(state.info["absorbed"], (nxt.done > 0).astype(state.info["absorbed"].dtype))
+        return out.replace(info={**out.info, "absorbed": absorbed}, done=jnp.zeros_like(nxt.done))
+
+    @property
+    def observation_size(self):
+        return self.env.observation_size
+
+    @property
+    def action_size(self):
+        return self.env.action_size
+
+    @property
+    def backend(self):
+        return getattr(self.env, "backend", None)
+
+    def __getattr__(self, name):
+        if name == "env":
+            raise AttributeError(name)
+        return getattr(self.env, name)
+
+
+def _brax_env(name: str, env_cfg: EnvKwargs):
+    import brax.envs
+
+    try:
+        env = brax.envs.get_environment(name, **env_cfg.kwargs())
+    except TypeError as err:
+        raise ConfigError(f"env: brax's {name!r} does not take these keyword arguments "
+                          f"{env_cfg.kwargs()}: {err}") from None
+    return Absorbing(env)
+
+
+def _brax_names():
+    import brax.envs
+
+    return set(brax.envs._envs)  # brax keeps its registry in this dict (no public listing)
+
+
+def _playground_env(name: str, env_cfg: EnvKwargs):
+    try:
+        from mujoco_playground import registry as pg_registry
+    except ImportError:
+        raise ConfigError("task 'playground:...' needs MuJoCo Playground: pip install playground") from None
+    overrides = env_cfg.kwargs() or None
+    try:
+        env = pg_registry.load(name, config_overrides=overrides)
+    except (KeyError, AttributeError, ValueError) as err:
+        raise ConfigError(f"env: playground's {name!r} with config overrides {overrides}: {err}") from None
+    return Absorbing(env)
+
+
+def _playground_names():
+    try:
+        from mujoco_playground import registry as pg_registry
+    except ImportError:
+        raise ConfigError("task 'playground:...' needs MuJoCo Playground: pip install playground") from None
+    return set(pg_registry.ALL_ENVS)
+
+
+_FAMILIES["brax"] = (_brax_env, _brax_names)
+_FAMILIES["playground"] = (_playground_env, _playground_names)
+
+
+# ------------------------------------------------------------------- built-ins
+
+ANY_ENV_REPS = "gexplore.reps.any_env:AnyEnvREPSConfig"
+
+register_task("point_mass", "gexplore.envs.point_mass:PointMass", "gexplore.envs.point_mass:PointMassConfig",
+              learner_configs={"reps": ANY_ENV_REPS})
+register_task("pendulum_balance", "gexplore.envs.pendulum:PendulumBalance", "gexplore.envs.pendulum:BalanceConfig")
+register_task("pendulum_swingup", "gexplore.envs.pendulum:PendulumSwingUp", "gexplore.envs.pendulum:SwingUpConfig")
+register_task("tactile_hand", "gexplore.envs.hand:ConfiguredTactileHand", "gexplore.envs.hand:HandConfig",
+              learner_configs={"reps": "gexplore.reps.hand:HandREPSConfig"},
+              learner_experiments={"reps": "gexplore.reps.hand:make_experiment"})
+register_task("custom", _given_env, GivenEnv, learner_configs={"reps": ANY_ENV_REPS})
+
+register_learner(
+    "pg", "gexplore.pg:make_experiment", "gexplore.pg:PGConfig",
+    env_steps_per_iteration="gexplore.pg:env_steps_per_iteration",
+    summary_fields="gexplore.pg_analysis:summary_fields", analysis="gexplore.pg_analysis:analysis",
+    max_action_size=1)
+register_learner(
+    "reps", "gexplore.reps.learner:make_experiment", "gexplore.reps.learner:REPSConfig",
+    unused_fields={
+        "episodes": "rollouts per iteration are reps.new_rollouts, reps.initial_rollouts at the start",
+        "horizon": "the rollout length is reps.horizon",
+        "alpha": "REPS has no step size; reps.epsilon bounds each update",
+        "analysis": "the initial-policy analysis of Fig. 2 is run by the pg learner only",
+    },
+    env_steps_per_iteration="gexplore.reps.learner:env_steps_per_iteration",
+    summary_curves=("kl", "eta", "episode_length", "kept_fraction", "unstable_rollouts"),
+    max_action_size=1)
