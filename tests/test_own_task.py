@@ -1,0 +1,161 @@
+"""A user's own task: an env object of their own, brax's registry, and registering a task.
+
+The env below is defined here, as a user would: nothing of gexplore is touched but
+``make_config``, ``run`` and the public registry functions.
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.base import Env, State
+
+import gexplore
+from gexplore.config import ConfigError, config_from_dict, load_config, make_config
+from gexplore.sweep import run
+
+
+class Point(Env):
+    """A unit mass in ``dims`` dimensions pushed by a force per dimension; obs [pos, vel]
+    (2 dims,), action (dims,), reward -|pos|^2 after the step."""
+
+    def __init__(self, dims: int = 2, dt: float = 0.1):
+        self.dims, self.dt = dims, dt
+
+    def reset(self, rng):
+        pos = 2.0 * jax.random.normal(rng, (self.dims,))
+        zero = jnp.zeros(())
+        return State(pipeline_state=None, obs=jnp.concatenate([pos, jnp.zeros(self.dims)]), reward=zero, done=zero)
+
+    def step(self, state, action):
+        pos, vel = state.obs[: self.dims], state.obs[self.dims:]
+        vel = vel + self.dt * jnp.reshape(action, (self.dims,))
+        pos = pos + self.dt * vel
+        return state.replace(obs=jnp.concatenate([pos, vel]), reward=-jnp.sum(pos**2))
+
+    @property
+    def observation_size(self):
+        return 2 * self.dims
+
+    @property
+    def action_size(self):
+        return self.dims
+
+    @property
+    def backend(self):
+        return "analytic"
+
+
+PG = dict(learner="pg", trials=2, iterations=2, episodes=3, horizon=10, beta=[0.0, 0.5], alpha=[0.01], figures=[])
+REPS = dict(learner="reps", trials=1, iterations=1, beta=[0.0, 0.5], figures=[],
+            reps=dict(initial_rollouts=4, new_rollouts=2, horizon=5, num_features=8, reset_samples=10))
+
+NEEDS_MULTI_ACTION = pytest.mark.xfail(reason="needs action_dim > 1 policies", strict=True, raises=ConfigError)
+
+
+@NEEDS_MULTI_ACTION
+def test_a_pg_grid_runs_on_a_users_own_env_with_two_actions():
+    results, _ = run(make_config(**PG), env=Point(dims=2), progress=False)
+    assert results["reward"].dims == ("beta", "alpha", "trial", "iteration")
+    assert np.all(np.isfinite(results["reward"].values))
+
+
+@pytest.mark.slow  # as below, once it runs
+@NEEDS_MULTI_ACTION
+def test_a_reps_grid_runs_on_a_users_own_env_with_two_actions():
+    results, _ = run(make_config(**REPS), env=Point(dims=2), progress=False)
+    assert results["reward"].dims == ("beta", "trial", "iteration")
+    assert np.all(np.isfinite(results["reward"].values))
+
+
+def test_a_pg_grid_on_a_users_own_env_takes_the_policy_size_from_the_env():
+    # three observation entries: a point mass config would give two
+    results, _ = run(make_config(**PG), env=Point(dims=1), progress=False)
+    assert results["reward"].shape == (2, 1, 2, 2)
+    assert np.all(np.isfinite(results["reward"].values))
+
+
+@pytest.mark.slow  # the REPS program compiles for about a minute on two cores
+def test_a_reps_grid_on_a_users_own_env_learns_a_policy_of_the_envs_size():
+    results, _ = run(make_config(**REPS), env=Point(dims=1), progress=False)
+    assert results["policy_mean"].shape[-1] == 2
+    assert np.all(np.isfinite(results["reward"].values))
+
+
+def test_the_default_configs_need_no_task_settings_for_an_env_passed_in():
+    make_config(learner="pg", trials=2, beta=[0.0, 0.5])
+    make_config(learner="reps", trials=2, beta=[0.0, 0.5])
+
+
+def test_a_run_on_an_env_object_names_its_task_custom_and_records_the_envs_class():
+    results, _ = run(make_config(**PG), env=Point(dims=1), progress=False)
+    saved = results.attrs["config"]
+    assert '"custom"' in saved and "test_own_task.Point" in saved
+
+
+def test_a_custom_config_loaded_from_a_file_asks_for_the_env_object(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text('task = "custom"\nlearner = "pg"\nfigures = []\n\n[env]\nenv_class = "mine.Cart"\n')
+    cfg = load_config(path)
+    with pytest.raises(ConfigError, match=r"task 'custom' runs an env object \(a mine.Cart\).*env="):
+        run(cfg, progress=False)
+
+
+@pytest.mark.parametrize("name", ["nope", "brax:nope"])
+def test_an_unknown_task_is_an_error_naming_the_field_and_listing_the_registered(name):
+    with pytest.raises(ConfigError, match=r"task.*(registered|registry holds).*point_mass|inverted_pendulum") as err:
+        make_config(task=name)
+    assert name.split(":")[-1] in str(err.value)
+
+
+def test_an_unknown_learner_is_an_error_listing_the_registered():
+    with pytest.raises(ConfigError, match=r"^learner must be a registered learner, got 'nope'; registered: .*'pg'"):
+        make_config(learner="nope")
+
+
+@dataclasses.dataclass(frozen=True)
+class PointConfig:
+    dims: int = 1
+    dt: float = 0.1
+
+    def validate(self, prefix="env"):
+        if self.dims < 1:
+            raise ValueError(f"{prefix}.dims must be >= 1, got {self.dims}")
+
+
+def test_a_task_registered_by_third_party_code_runs_from_its_config(tmp_path):
+    gexplore.register_task("test_own_point", lambda c: Point(c.dims, c.dt), PointConfig)
+    path = tmp_path / "c.toml"
+    path.write_text('task = "test_own_point"\nlearner = "pg"\ntrials = 2\niterations = 2\nepisodes = 3\n'
+                    'horizon = 10\nbeta = [0.0, 0.5]\nalpha = [0.01]\nfigures = []\n\n[env]\ndt = 0.05\n')
+    cfg = load_config(path)
+    assert cfg.env == PointConfig(dt=0.05)
+    results, _ = run(cfg, progress=False)
+    assert results["reward"].shape == (2, 1, 2, 2)
+    with pytest.raises(ConfigError, match=r"env.dims must be >= 1"):
+        make_config(task="test_own_point", env={"dims": 0})
+
+
+def test_a_brax_task_takes_the_env_table_as_keyword_arguments():
+    cfg = make_config(task="brax:inverted_pendulum", env={"backend": "mjx"}, figures=[])
+    assert config_from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ConfigError, match=r"does not take these keyword arguments"):
+        from gexplore.registry import make_env
+
+        make_env(make_config(task="brax:inverted_pendulum", env={"bogus": 1}, figures=[]))
+
+
+@pytest.mark.parametrize("backend", ["spring", pytest.param("mjx", marks=pytest.mark.slow)])
+def test_brax_inverted_pendulum_runs_two_iterations(backend):
+    # the shipped config's MJX physics compiles for about a minute on two cores
+    cfg = load_config("brax_inverted_pendulum_pg", ["trials=1", "iterations=2", "episodes=2", "horizon=20",
+                                                    "beta=[0.0, 0.5]", "alpha=[0.001]", "figures=[]",
+                                                    f"env.backend={backend}"])
+    results, summary = run(cfg, progress=False)
+    reward = results["reward"].values
+    assert reward.shape == (2, 1, 1, 2)
+    # 1 per step until the pole falls, 0 after (absorbing): a fraction of the horizon
+    assert np.all((reward >= 0.0) & (reward <= 1.0))
+    assert summary["env_steps"] == 2 * 2 * 2 * 20
