@@ -21,7 +21,9 @@ def _pg():
 
 
 def initial_policy_positions(cfg, key: jax.Array, beta: jax.Array, num_episodes: int) -> jax.Array:
-    """Positions x_t (num_episodes, T) under the initial policy (mu = mean_init), Fig. 2."""
+    """Positions x_t (num_episodes, T) under the initial policy (mu = mean_init), Fig. 2:
+    the first entry of the observation (the point mass's x; on another task whatever
+    its first entry is)."""
     from gexplore.registry import make_env
 
     env = make_env(cfg)

@@ -159,3 +159,13 @@ def test_brax_inverted_pendulum_runs_two_iterations(backend):
     # 1 per step until the pole falls, 0 after (absorbing): a fraction of the horizon
     assert np.all((reward >= 0.0) & (reward <= 1.0))
     assert summary["env_steps"] == 2 * 2 * 2 * 20
+
+
+@pytest.mark.slow  # imports MuJoCo Playground and compiles its MJX cart-pole: about a minute
+def test_a_playground_task_runs_with_the_env_table_as_config_overrides():
+    pytest.importorskip("mujoco_playground")
+    cfg = make_config(task="playground:CartpoleBalance", env={"impl": "jax"}, learner="pg", trials=1, iterations=2,
+                      episodes=2, horizon=20, beta=[0.0, 0.5], alpha=[0.001], figures=[])
+    results, _ = run(cfg, progress=False)
+    reward = results["reward"].values
+    assert reward.shape == (2, 1, 1, 2) and np.all(np.isfinite(reward))

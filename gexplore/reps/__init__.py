@@ -8,6 +8,7 @@ One module per concept:
   :func:`weighted_ml`.
 * :mod:`gexplore.reps.learner`: :class:`REPSConfig`, rollouts with the replay, one
   update (:func:`reps_update`) and :func:`make_experiment` for the pendulum tasks.
+* :mod:`gexplore.reps.any_env`: the settings and features of REPS on any other env.
 * :mod:`gexplore.reps.hand`: the tactile hand's learner (block-structured dual and fit).
 
 The public names of the first three are re-exported here.
@@ -23,6 +24,7 @@ from gexplore.reps.learner import (  # noqa: F401 (re-exported)
     replay_push, reps_update, rms_action_diff, rollout, sample_rollouts, summary_fields, swing_up_config,
     zero_masked,
 )
+from gexplore.reps.any_env import AnyEnvREPSConfig, env_features  # noqa: F401 (re-exported)
 from gexplore.reps.mlfit import (  # noqa: F401 (re-exported)
     D_FORMS, KALMAN_MAX_DIM, LIKELIHOODS, METHODS, MLFit, MLSettings, action_covariance, action_noise,
     covariance_clamped_pivots, dense_whiten, fit_covariance, fraction_at_bounds, gaussian_terms, gls_mean,
