@@ -78,8 +78,9 @@ def make_summary(cfg, results, grid, experiment, wall_s, compile_s, run_s, analy
         "health": health_summary(results, experiment.axes[0] if experiment.axes else None),
     }
     spec = registry.learner(cfg.learner)
-    if spec.summary_curves:
-        summary["per_iteration"] = per_iteration_curves(results, spec.summary_curves)
+    curves = spec.resolved("summary_curves")
+    if curves:
+        summary["per_iteration"] = per_iteration_curves(results, curves)
     extra = spec.resolved("summary_fields")
     if extra is not None:
         summary.update(extra(cfg, results))

@@ -89,8 +89,8 @@ class Learner:
     env_steps_per_iteration: ``f(cfg) -> int``, env steps one trial takes per iteration
       (None: ``episodes x horizon``).
     summary_fields: ``f(cfg, results) -> dict`` of extra ``summary.json`` entries, or None.
-    summary_curves: metrics that ``summary.json`` reports per iteration (mean over
-      trials per value of the first grid axis, under ``per_iteration``).
+    summary_curves: names of the metrics that ``summary.json`` reports per iteration
+      (mean over trials per value of the first grid axis, under ``per_iteration``).
     analysis: ``f(cfg, key) -> {name: DataArray}`` run once after the grid (e.g. the
       PG's Fig. 2), or None.
     max_action_size: the largest ``env.action_size`` its policies handle (None: any);
@@ -103,7 +103,7 @@ class Learner:
     unused_fields: Mapping[str, str] = dataclasses.field(default_factory=dict)
     env_steps_per_iteration: Ref = None
     summary_fields: Ref = None
-    summary_curves: tuple[str, ...] = ()
+    summary_curves: Ref = ()
     analysis: Ref = None
     max_action_size: int | None = None
 
@@ -131,7 +131,7 @@ def register_task(name: str, make_env: Ref, config_class: Ref, *, learner_config
 
 def register_learner(name: str, make_experiment: Ref, config_class: Ref, *,
                      unused_fields: Mapping[str, str] | None = None, env_steps_per_iteration: Ref = None,
-                     summary_fields: Ref = None, summary_curves: tuple[str, ...] = (),
+                     summary_fields: Ref = None, summary_curves: Ref = (),
                      analysis: Ref = None, max_action_size: int | None = None) -> Learner:
     """Registers (or replaces) learner ``name``; returns its :class:`Learner` (fields there)."""
     if not isinstance(name, str) or not name.isidentifier():
@@ -142,7 +142,8 @@ def register_learner(name: str, make_experiment: Ref, config_class: Ref, *,
     if name in reserved:
         raise ConfigError(f"learner name {name!r} is a field of the config; choose another")
     spec = Learner(name, make_experiment, config_class, dict(unused_fields or {}), env_steps_per_iteration,
-                   summary_fields, tuple(summary_curves), analysis, max_action_size)
+                   summary_fields, summary_curves if isinstance(summary_curves, str) else tuple(summary_curves),
+                   analysis, max_action_size)
     _LEARNERS[name] = spec
     return spec
 
@@ -446,5 +447,5 @@ register_learner(
         "analysis": "the initial-policy analysis of Fig. 2 is run by the pg learner only",
     },
     env_steps_per_iteration="gexplore.reps.learner:env_steps_per_iteration",
-    summary_curves=("kl", "eta", "episode_length", "kept_fraction", "unstable_rollouts"),
+    summary_curves="gexplore.reps.learner:SUMMARY_CURVES",
     max_action_size=1)
