@@ -169,3 +169,38 @@ def test_a_playground_task_runs_with_the_env_table_as_config_overrides():
     results, _ = run(cfg, progress=False)
     reward = results["reward"].values
     assert reward.shape == (2, 1, 1, 2) and np.all(np.isfinite(reward))
+
+
+@dataclasses.dataclass(frozen=True)
+class ConstantConfig:
+    offset: float = 0.0
+
+    def validate(self, prefix="constant"):
+        if not self.offset >= 0.0:
+            raise ValueError(f"{prefix}.offset must be >= 0, got {self.offset}")
+
+
+def make_constant_experiment(cfg, env=None):
+    from gexplore.experiment import Experiment
+
+    def init(key, hyper):
+        return jnp.zeros(())
+
+    def iteration(carry, hyper):
+        return carry + 1.0, {"reward": hyper["beta"] + cfg.constant.offset + 0.0 * carry}
+
+    return Experiment(axes=("beta",), init=init, iteration=iteration, num_iterations=cfg.iterations)
+
+
+def test_a_learner_registered_by_third_party_code_reads_its_own_section():
+    gexplore.register_learner("constant", make_constant_experiment, ConstantConfig,
+                              unused_fields={"alpha": "no step size"}, env_steps_per_iteration=lambda cfg: 0)
+    cfg = make_config(learner="constant", trials=2, iterations=3, beta=[0.0, 0.5], figures=[],
+                      constant={"offset": 1.0})
+    assert cfg.constant == ConstantConfig(offset=1.0)
+    assert config_from_dict(cfg.to_dict()) == cfg and "alpha" not in cfg.to_dict()
+    results, summary = run(cfg, progress=False)
+    np.testing.assert_allclose(results["reward"].sel(beta=0.5).values, 1.5)
+    assert summary["env_steps"] == 0
+    with pytest.raises(ConfigError, match=r"^alpha must be left out: it is unused by the constant learner"):
+        make_config(learner="constant", alpha=[0.1])
