@@ -554,5 +554,5 @@ def env_steps_per_iteration(cfg) -> int:
     return cfg.episodes * cfg.horizon
 
 
-# the Fig. 2 analysis and the summary extras, which the sweep finds on this module
+# the Fig. 2 analysis and the summary extras (registered for the pg learner in gexplore.registry)
 from gexplore.pg_analysis import analysis, initial_policy_positions, summary_fields  # noqa: E402,F401

@@ -1,6 +1,6 @@
 """Exploration under the initial policy (Fig. 2) and the summary extras of the PG learner.
 
-:mod:`gexplore.pg` exposes :func:`analysis` and :func:`summary_fields` to the sweep;
+:func:`analysis` and :func:`summary_fields` are the pg learner's in :mod:`gexplore.registry`;
 they live here, apart from the learner, because they run once per sweep outside the
 compiled grid. ``cfg`` is a :class:`gexplore.config.Config` with ``learner == "pg"``.
 """

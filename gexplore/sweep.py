@@ -28,6 +28,7 @@ From Python::
     from gexplore.sweep import run
     results, summary = run(make_config(trials=3, beta=[0.0, 0.5, 1.0], alpha=[0.01]))
     results["reward"].sel(beta=0.5, alpha=0.01).mean("trial").values   # (iteration,)
+    run(make_config(learner="reps", trials=2, beta=[0.0, 0.5]), env=my_env)   # any brax Env (task "custom")
 """
 
 from __future__ import annotations

@@ -204,3 +204,33 @@ def test_a_learner_registered_by_third_party_code_reads_its_own_section():
     assert summary["env_steps"] == 0
     with pytest.raises(ConfigError, match=r"^alpha must be left out: it is unused by the constant learner"):
         make_config(learner="constant", alpha=[0.1])
+
+
+class Countdown(Env):
+    """obs x counts up by one per step; reward 1 per step; done once x reaches 3."""
+
+    def reset(self, rng):
+        zero = jnp.zeros(())
+        return State(pipeline_state=None, obs=jnp.zeros(1), reward=zero, done=zero, info={})
+
+    def step(self, state, action):
+        obs = state.obs + 1.0
+        return state.replace(obs=obs, reward=jnp.ones(()), done=(obs[0] >= 3.0).astype(jnp.float32))
+
+    observation_size, action_size, backend = 1, 1, "analytic"
+
+
+def test_an_absorbing_env_stays_at_its_ending_state_with_reward_zero_and_no_done():
+    from gexplore.registry import Absorbing
+
+    env = Absorbing(Countdown())
+    state = env.reset(jax.random.PRNGKey(0))
+    obs, rewards, dones = [], [], []
+    for _ in range(5):
+        state = jax.jit(env.step)(state, jnp.zeros(1))
+        obs.append(float(state.obs[0]))
+        rewards.append(float(state.reward))
+        dones.append(float(state.done))
+    assert obs == [1.0, 2.0, 3.0, 3.0, 3.0]
+    assert rewards == [1.0, 1.0, 1.0, 0.0, 0.0]
+    assert dones == [0.0] * 5 and float(state.info["absorbed"]) == 1.0
