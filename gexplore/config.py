@@ -100,6 +100,9 @@ class Config:
     beta: coherence values in [0, 1] (Eq. 5); alpha: step sizes > 0.
     x64: run in float64 (``jax_enable_x64``).
     figures: figure names to draw (``gexplore.plots.FIGURES``).
+    env, pg, reps, analysis: the sections (``[env]`` of the task's config class).
+    sections: the section of a learner registered by third-party code, as one
+      (name, section) pair; read as ``cfg.<name>`` and written as the table ``[<name>]``.
     """
 
     experiment: str = "fig1a_linear_pg"
