@@ -8,6 +8,7 @@ One module per concept:
   :func:`weighted_ml`.
 * :mod:`gexplore.reps.learner`: :class:`REPSConfig`, rollouts with the replay, one
   update (:func:`reps_update`) and :func:`make_experiment` for the pendulum tasks.
+* :mod:`gexplore.reps.any_env`: the settings and features of REPS on any other env.
 * :mod:`gexplore.reps.hand`: the tactile hand's learner (block-structured dual and fit).
 
 The public names of the first three are re-exported here.
@@ -18,11 +19,12 @@ from gexplore.reps.dual import (  # noqa: F401 (re-exported)
     reweighting_kl, solve_dual, standardise_rewards, whiten_rows,
 )
 from gexplore.reps.learner import (  # noqa: F401 (re-exported)
-    POLICIES, REPSConfig, REPSState, Rollouts, SUMMARY_CURVES, TASK_EXPERIMENTS, UpdateResult, average_reward,
+    POLICIES, REPSConfig, REPSState, Rollouts, SUMMARY_CURVES, UpdateResult, average_reward,
     balancing_config, env_steps_per_iteration, field_checks, health_metrics, make_experiment, parameter_path, policy_feature_fn,
     replay_push, reps_update, rms_action_diff, rollout, sample_rollouts, summary_fields, swing_up_config,
     zero_masked,
 )
+from gexplore.reps.any_env import AnyEnvREPSConfig, env_features  # noqa: F401 (re-exported)
 from gexplore.reps.mlfit import (  # noqa: F401 (re-exported)
     D_FORMS, KALMAN_MAX_DIM, LIKELIHOODS, METHODS, MLFit, MLSettings, action_covariance, action_noise,
     covariance_clamped_pivots, dense_whiten, fit_covariance, fraction_at_bounds, gaussian_terms, gls_mean,
