@@ -40,6 +40,9 @@ colored_noise   noise_std, color_exponent  theta_t = mu, n = sigma x with x a
                                            whole episode at t = 0
 piecewise       n (steps per block, >= 1)  theta redrawn from N(mu, Sigma) at
                                            t = 0, n, 2n, ...; held in between
+smooth_chain    beta in [0, 1] (matched    AR(2) on theta with a double root, the
+                coherence)                 chain's correlation time at that beta
+                                           (:mod:`gexplore.smooth_chain`)
 ==============  =========================  ==========================================
 
 Their temporal correlations: white I; coherent (1-beta)^|j-k| (the same E as the chain,
@@ -569,3 +572,13 @@ def sample_scheme(
 
     _, (thetas, noise) = jax.lax.scan(body, state, jax.random.split(step_key, num_steps))
     return thetas, noise
+
+
+def __getattr__(name: str):
+    """The second-order chain, defined in :mod:`gexplore.smooth_chain`, also reachable
+    here (``exploration.smooth_chain``, ``exploration.SmoothChainParams``)."""
+    if name in ("smooth_chain", "SmoothChainParams", "SmoothChainState"):
+        from gexplore import smooth_chain as module
+
+        return getattr(module, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

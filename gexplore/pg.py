@@ -67,6 +67,7 @@ T x T covariance (:func:`action_covariance`; sigma = the action-noise std)::
     ou           Sigma_jk = sigma^2 exp(-kappa dt |j-k|)
     colored      Sigma_jk = sigma^2 K_jk,  K = exploration.colored_correlation(c, T)
     piecewise    Sigma_jk = s_j^T Sigma_theta s_k 1[floor(j/n) == floor(k/n)]
+    smooth_chain Sigma_jk = s_j^T Sigma_theta s_k rho(|j-k|),  rho of gexplore.smooth_chain
 
 * Action noise (white, coherent, ou, colored): Sigma_a = sigma^2 K does not depend on
   the states, and a - S mu is the noise itself. White, coherent and OU noise are AR(1)
@@ -108,6 +109,7 @@ import optax
 import scipy.linalg
 
 from gexplore import exploration as ex
+from gexplore import smooth_chain as smooth
 from gexplore.experiment import Experiment, at_full_precision
 from gexplore.rollout import Episode, rollout
 from gexplore.pg_scores import (  # noqa: F401 (re-exported: the scores and the estimator)
@@ -134,8 +136,10 @@ class Condition:
     scheme: one of ``SCHEMES``: ``"chain"`` (Eq. 5, the proposed method), ``"white"``
       / ``"coherent"`` (additive Gaussian action noise, independent / AR(1) with
       coherence beta), ``"piecewise"`` (theta redrawn every n steps), ``"colored"``
-      (1/f^c action noise), ``"ou"`` (Ornstein-Uhlenbeck action noise).
-    beta: coherence; chain: [0, 1]; coherent: (0, 1].
+      (1/f^c action noise), ``"ou"`` (Ornstein-Uhlenbeck action noise),
+      ``"smooth_chain"`` (second-order chain, :mod:`gexplore.smooth_chain`).
+    beta: coherence; chain: [0, 1]; coherent: (0, 1]; smooth_chain: [0, 1], the chain's
+      coherence whose correlation time it matches.
     n: piecewise block length, an integer >= 1 (n >= horizon: one block).
     noise_std: action-noise standard deviation > 0 (default ``pg.action_noise_std``);
       for OU the stationary one.
@@ -168,7 +172,8 @@ class Condition:
             if value is None and name in allowed and name != "noise_std":
                 raise ValueError(f"{prefix}.{name} is required for scheme {self.scheme!r}")
         checks = {
-            "beta": lambda v: (0.0 <= v <= 1.0, "[0, 1]") if self.scheme == "chain" else (0.0 < v <= 1.0, "(0, 1]"),
+            "beta": lambda v: ((0.0 <= v <= 1.0, "[0, 1]") if self.scheme in ("chain", "smooth_chain")
+                               else (0.0 < v <= 1.0, "(0, 1]")),
             "n": lambda v: (v >= 1, "an integer >= 1"),
             "noise_std": lambda v: (0.0 < v < float("inf"), "finite and > 0"),
             "color_exponent": lambda v: (0.0 <= v <= ex.MAX_COLOR_EXPONENT, f"[0, {ex.MAX_COLOR_EXPONENT:g}]"),
@@ -307,7 +312,7 @@ def scheme_sampler(scheme: str, horizon: int) -> ex.ExplorationScheme:
     """The :class:`~gexplore.exploration.ExplorationScheme` of a scheme name."""
     samplers = {
         "chain": ex.beta_chain, "white": ex.white_noise, "coherent": ex.coherent_noise,
-        "piecewise": ex.piecewise_constant, "ou": ex.ou_noise,
+        "piecewise": ex.piecewise_constant, "ou": ex.ou_noise, "smooth_chain": smooth.smooth_chain,
     }
     if scheme == "colored":
         return ex.colored_noise(horizon)
@@ -334,6 +339,8 @@ def scheme_params(scheme: str, values: dict, dtype=jnp.float32, dt: float | None
         return ex.CoherentNoiseParams(f("noise_std"), f("beta"))
     if scheme == "piecewise":
         return ex.PiecewiseParams(jnp.asarray(values["n"], jnp.int32))
+    if scheme == "smooth_chain":
+        return smooth.SmoothChainParams(f("beta"))
     if scheme == "colored":
         return ex.ColoredNoiseParams(f("noise_std"), f("color_exponent"))
     if scheme == "ou":

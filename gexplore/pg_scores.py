@@ -2,7 +2,8 @@
 
 The scores of every scheme of :mod:`gexplore.pg` (the beta chain's exact action
 likelihood in its Cholesky, whitened and Kalman forms; the parameter-path form; PEPG,
-G(PO)MDP; AR(1), piecewise-constant and other noise) and the estimator that turns
+G(PO)MDP; AR(1), piecewise-constant and other noise; the smooth chain's, from
+:mod:`gexplore.smooth_chain`) and the estimator that turns
 episodes into a gradient (returns to go against a per-step baseline). Derivations are in
 the :mod:`gexplore.pg` module docstring. ``gexplore.pg`` re-exports these names.
 """
@@ -15,6 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from gexplore import exploration as ex
+from gexplore import smooth_chain as smooth
 from gexplore.exploration import correlation_matrix
 from gexplore.rollout import Episode
 
@@ -27,6 +29,7 @@ SCHEME_FIELDS: dict[str, tuple[str, ...]] = {
     "piecewise": ("n",),
     "colored": ("noise_std", "color_exponent"),
     "ou": ("noise_std", "reversion_rate"),
+    "smooth_chain": ("beta",),
 }
 SCHEMES = tuple(SCHEME_FIELDS)
 
@@ -223,6 +226,8 @@ def action_covariance(scheme: str, params, features: jax.Array, cov: jax.Array) 
         return state_cov * correlation_matrix(params, T)
     if scheme == "piecewise":
         return state_cov * ex.piecewise_correlation(params.n, T)
+    if scheme == "smooth_chain":
+        return state_cov * smooth.correlation_matrix(params.beta, T).astype(features.dtype)
     var = jnp.asarray(params.noise_std, features.dtype) ** 2
     if scheme == "white":
         return var * jnp.eye(T, dtype=features.dtype)
@@ -271,6 +276,10 @@ def scheme_scores_and_floor(
         scores, floor = jax.vmap(lambda ep: episode_scores_and_floor(ep, mean, cov, params, estimator,
                                                                      beta_switch, precision=precision))(episodes)
         return scores, jnp.mean(floor)
+    if scheme == "smooth_chain":
+        scores, floor = jax.vmap(lambda ep: smooth.episode_scores_and_floor(
+            ep, mean, cov, params, estimator, beta_switch, precision))(episodes)
+        return scores, jnp.mean(floor)
     scores = _other_scheme_scores(scheme, episodes, mean, cov, params, estimator, precision, whitener)
     return scores, jnp.zeros((), scores.dtype)
 
@@ -307,6 +316,8 @@ def uses_parameter_scores(scheme: str, params, estimator: str = "action", beta_s
         return jnp.asarray((estimator == "parameter") | (jnp.asarray(params) < beta_switch))
     if scheme == "piecewise":
         return jnp.asarray((estimator == "parameter") | (jnp.asarray(params.n) >= 2))
+    if scheme == "smooth_chain":
+        return jnp.asarray((estimator == "parameter") | (jnp.asarray(params.beta) < beta_switch))
     return jnp.asarray(False)
 
 
