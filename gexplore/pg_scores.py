@@ -311,13 +311,14 @@ def _other_scheme_scores(scheme, episodes, mean, cov, params, estimator, precisi
 def uses_parameter_scores(scheme: str, params, estimator: str = "action", beta_switch: float = 1e-6) -> jax.Array:
     """() bool: whether :func:`scheme_scores` used a parameter-path form (chain below
     ``beta_switch`` or with the parameter estimator; piecewise with n >= 2 or the
-    parameter estimator); never for action noise."""
+    parameter estimator; smooth chain: :func:`gexplore.smooth_chain.uses_parameter_scores`);
+    never for action noise."""
     if scheme == "chain":
         return jnp.asarray((estimator == "parameter") | (jnp.asarray(params) < beta_switch))
     if scheme == "piecewise":
         return jnp.asarray((estimator == "parameter") | (jnp.asarray(params.n) >= 2))
     if scheme == "smooth_chain":
-        return jnp.asarray((estimator == "parameter") | (jnp.asarray(params.beta) < beta_switch))
+        return smooth.uses_parameter_scores(params, estimator, beta_switch)
     return jnp.asarray(False)
 
 

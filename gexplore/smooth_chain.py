@@ -249,19 +249,34 @@ def path_log_likelihood(thetas: jax.Array, mean: jax.Array, cov: jax.Array, beta
     return total + logn(x[2:] - 2.0 * co.r * x[1:-1] + co.r**2 * x[:-2], co.c2).sum()
 
 
+def uses_parameter_scores(params: SmoothChainParams, estimator: str, beta_switch: float) -> jax.Array:
+    """() bool: whether :func:`episode_scores_and_floor` uses the parameter-path form.
+
+    With ``estimator = "parameter"``, or when the innovation variance c^2 (units of
+    Sigma) is below the first-order chain's at ``beta_switch``, 2 b - b^2 with
+    b = ``pg.beta_switch``: the noise-free Kalman form then loses accuracy as the
+    chain's does below ``beta_switch``. c^2 ~ 32 beta^3 for small beta, so the default
+    b = 1e-6 switches below beta = 0.0040 (float32 action scores there are within 0.4%
+    of float64 on point-mass episodes; at beta = 1e-3 they are not finite).
+    """
+    b = jnp.asarray(beta_switch, jnp.result_type(float))
+    c2 = coefficients(jnp.asarray(params.beta, b.dtype)).c2
+    return jnp.asarray(estimator == "parameter") | (c2 < 2.0 * b - b * b)
+
+
 def episode_scores_and_floor(episode, mean: jax.Array, cov: jax.Array, params: SmoothChainParams,
                              estimator: str, beta_switch: float, precision: jax.Array | None = None,
                              ) -> tuple[jax.Array, jax.Array]:
     """(prefix-score increments (T, d), fraction () of floored Kalman innovations) of one
     episode (:class:`gexplore.rollout.Episode`): the Kalman action form, or the
-    parameter-path form with ``estimator = "parameter"`` or below ``beta_switch``
-    (where the action covariance is near singular), as for the first-order chain."""
+    parameter-path form where :func:`uses_parameter_scores` says so (the fraction is
+    then 0), as for the first-order chain."""
     beta = jnp.asarray(params.beta, episode.features.dtype)
     param = parameter_scores(episode.thetas, mean, cov, beta, precision)
     zero = jnp.zeros((), param.dtype)
     if estimator == "parameter":
         return param, zero
     action, _, floored = kalman_filter(episode.features, episode.actions, mean, cov, beta)
-    use_param = beta < beta_switch
+    use_param = uses_parameter_scores(params, estimator, beta_switch)
     return (jnp.where(use_param, param, action),
             jnp.where(use_param, zero, jnp.mean(floored.astype(param.dtype))))

@@ -214,12 +214,19 @@ def test_pg_scheme_scores_switch_to_the_path_form_below_beta_switch():
         params = sc.SmoothChainParams(jnp.float64(0.3))
         action = pg.scheme_scores("smooth_chain", ep, mean, cov, params)[0]
         path = pg.scheme_scores("smooth_chain", ep, mean, cov, params, estimator="parameter")[0]
-        switched = pg.scheme_scores("smooth_chain", ep, mean, cov, params, beta_switch=0.5)[0]
+        # c^2 = 0.314 at beta = 0.3; the chain's innovation variance at 0.2 is 0.36
+        switched = pg.scheme_scores("smooth_chain", ep, mean, cov, params, beta_switch=0.2)[0]
         np.testing.assert_allclose(action, sc.kalman_filter(features, actions, mean, cov, 0.3)[0], rtol=1e-12)
         np.testing.assert_allclose(path, sc.parameter_scores(thetas, mean, cov, 0.3), rtol=1e-12)
         np.testing.assert_allclose(switched, path, rtol=1e-12)
-        assert bool(pg.uses_parameter_scores("smooth_chain", params, beta_switch=0.5))
+        assert bool(pg.uses_parameter_scores("smooth_chain", params, beta_switch=0.2))
+        assert not bool(pg.uses_parameter_scores("smooth_chain", params, beta_switch=0.1))
         assert not bool(pg.uses_parameter_scores("smooth_chain", params))
+
+
+def test_the_default_beta_switch_moves_the_smooth_chain_to_the_path_form_below_beta_0_004():
+    used = lambda b: bool(sc.uses_parameter_scores(sc.SmoothChainParams(jnp.float32(b)), "action", 1e-6))
+    assert used(0.0) and used(0.0039) and not used(0.0041) and not used(0.05)
 
 
 # ------------------------------------------------------------------ REPS's ML fit
