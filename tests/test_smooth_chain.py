@@ -247,6 +247,32 @@ def test_rollout_actions_have_the_covariance_that_the_reps_fit_assumes():
     np.testing.assert_array_less(np.abs(np.cov(actions.T) - want), 5 * se + 1e-4)
 
 
+def test_a_dense_ml_fit_of_d_under_the_smooth_chains_correlation_recovers_d():
+    """REPS's likelihood (Eq. 17) with E = smooth_chain.correlation_matrix, through
+    mlfit.dense_whiten: the maximiser over a spherical D = lambda I is the true lambda
+    within 10% (300 rollouts of 15 steps); the first-order chain's E at the same beta
+    fits the same data worse."""
+    from gexplore.reps.mlfit import dense_whiten
+
+    M, H, d, lam, sigma, beta = 300, 15, 3, 2.0, 0.3, 0.2
+    k1, k2, k3 = jax.random.split(jax.random.PRNGKey(0), 3)
+    features = jax.random.normal(k1, (M, H, d))
+    thetas = jax.vmap(lambda k: ex.sample_scheme(k, sc.smooth_chain, sc.SmoothChainParams(jnp.float32(beta)),
+                                                 jnp.zeros(d), lam * jnp.eye(d), H)[0])(jax.random.split(k2, M))
+    actions = jnp.sum(features * thetas, -1) + sigma * jax.random.normal(k3, (M, H))
+
+    def nll(log_lam, corr):
+        dd = jnp.full((d,), jnp.exp(log_lam))
+        z, log_pivots = jax.vmap(lambda f, y: dense_whiten(f, y, jnp.ones(H), dd, sigma, corr))(features, actions)
+        return 0.5 * jnp.sum(z**2 + log_pivots)
+
+    grid = jnp.linspace(np.log(0.5), np.log(8.0), 201)
+    smooth = jax.jit(jax.vmap(lambda g: nll(g, sc.correlation_matrix(beta, H))))(grid)
+    first = jax.jit(jax.vmap(lambda g: nll(g, ex.correlation_matrix(beta, H))))(grid)
+    assert abs(float(jnp.exp(grid[jnp.argmin(smooth)])) / lam - 1.0) < 0.1
+    assert float(smooth.min()) < float(first.min())
+
+
 # ------------------------------------------------------------------ configuration
 
 
