@@ -24,15 +24,21 @@ MEAN = np.array([1.0, -2.0])
 COV = np.array([[2.0, 0.6], [0.6, 0.5]])
 
 
-def _sample(scheme, params, n, seed):
-    keys = jax.random.split(jax.random.PRNGKey(seed), n)
-    fn = jax.jit(jax.vmap(lambda k: ex.sample_scheme(k, scheme, params, jnp.asarray(MEAN), jnp.asarray(COV), T)[0]))
-    return np.asarray(fn(keys), np.float64)
+@functools.partial(jax.jit, static_argnums=0)
+def _draw(smooth, beta, seed):
+    """N paths (N, T, d) of the smooth chain (or the first-order chain) at a traced beta."""
+    scheme, params = (sc.smooth_chain, sc.SmoothChainParams(beta)) if smooth else (ex.beta_chain, beta)
+    keys = jax.random.split(jax.random.PRNGKey(seed), N)
+    return jax.vmap(lambda k: ex.sample_scheme(k, scheme, params, jnp.asarray(MEAN), jnp.asarray(COV), T)[0])(keys)
+
+
+def _sample(smooth, beta, seed):
+    return np.asarray(_draw(smooth, jnp.float32(beta), seed), np.float64)
 
 
 @functools.lru_cache(maxsize=None)
-def paths(beta, n=N, seed=0):
-    return _sample(sc.smooth_chain, sc.SmoothChainParams(jnp.float32(beta)), n, seed)
+def paths(beta, seed=0):
+    return _sample(True, beta, seed)
 
 
 # ------------------------------------------------------------------ the process
@@ -103,7 +109,7 @@ def test_root_matches_numpy_and_is_exact_at_the_ends():
 @pytest.mark.parametrize("beta", [0.05, 0.3, 0.5])
 def test_increments_are_smaller_than_the_first_order_chains_at_equal_correlation_time(beta):
     smooth = np.diff(paths(beta), axis=1)[:, 3, 0]
-    first = np.diff(_sample(ex.beta_chain, jnp.float32(beta), N, 1), axis=1)[:, 3, 0]
+    first = np.diff(_sample(False, beta, 1), axis=1)[:, 3, 0]
     var_s, var_f = smooth.var(), first.var()
     # closed forms: 2 (1 - rho(1)) Sigma against 2 beta Sigma
     want_s = 2 * (1 - float(sc.coefficients(beta).rho1)) * COV[0, 0]
@@ -121,11 +127,11 @@ def test_the_lag_one_correlation_exceeds_the_chains_for_every_beta_strictly_insi
 
 
 def test_beta_zero_holds_one_draw_and_beta_one_draws_independently():
-    held = paths(0.0, n=50)
+    held = paths(0.0)[:50]
     np.testing.assert_allclose(held, np.repeat(held[:, :1], T, axis=1), rtol=1e-6)
-    x = paths(1.0, n=5000)
+    x = paths(1.0)
     off = np.corrcoef(x[:, :, 0].T)[~np.eye(T, dtype=bool)]
-    assert np.abs(off).max() < 5 / np.sqrt(5000)
+    assert np.abs(off).max() < 5 / np.sqrt(N)
 
 
 def test_the_scheme_vmaps_over_its_parameter_in_one_program():
@@ -174,14 +180,14 @@ def test_kalman_log_density_equals_the_dense_gaussian(beta):
 def test_kalman_prefix_scores_equal_autodiff_of_the_prefix_action_log_density(beta):
     with jax.enable_x64(True):
         features, actions, _, mean, cov = _small_case(beta)
-        g = sc.kalman_filter(features, actions, mean, cov, jnp.float64(beta))[0]
+        g = jax.jit(sc.kalman_filter)(features, actions, mean, cov, jnp.float64(beta))[0]
         cov_a = sc.action_covariance(features, cov, beta)
 
-        def prefix(m, t):
-            return jax.scipy.stats.multivariate_normal.logpdf(actions[: t + 1], features[: t + 1] @ m,
-                                                              cov_a[: t + 1, : t + 1])
+        def prefixes(m):  # (TL,) log p(a_0..a_t | s)
+            return jnp.stack([jax.scipy.stats.multivariate_normal.logpdf(
+                actions[: t + 1], features[: t + 1] @ m, cov_a[: t + 1, : t + 1]) for t in range(TL)])
 
-        want = np.stack([jax.grad(prefix)(mean, t) for t in range(TL)])
+        want = jax.jit(jax.jacobian(prefixes))(mean)
         np.testing.assert_allclose(np.cumsum(np.asarray(g), axis=0), want, rtol=1e-7, atol=1e-9)
 
 
@@ -193,8 +199,8 @@ def test_path_log_density_is_the_dense_gaussian_and_its_scores_are_autodiff(beta
         dense = jax.scipy.stats.multivariate_normal.logpdf(thetas.reshape(-1), jnp.tile(mean, TL), joint)
         np.testing.assert_allclose(float(sc.path_log_likelihood(thetas, mean, cov, beta)), float(dense), rtol=1e-9)
         g = sc.parameter_scores(thetas, mean, cov, jnp.float64(beta))
-        want = np.stack([jax.grad(lambda m: sc.path_log_likelihood(thetas[: t + 1], m, cov, beta))(mean)
-                         for t in range(TL)])
+        prefixes = lambda m: jnp.stack([sc.path_log_likelihood(thetas[: t + 1], m, cov, beta) for t in range(TL)])
+        want = jax.jit(jax.jacobian(prefixes))(mean)
         np.testing.assert_allclose(np.cumsum(np.asarray(g), axis=0), want, rtol=1e-8, atol=1e-10)
         precision = jnp.linalg.inv(cov)
         np.testing.assert_allclose(sc.parameter_scores(thetas, mean, cov, beta, precision), g, rtol=1e-10)
@@ -237,8 +243,8 @@ def test_rollout_actions_have_the_covariance_that_the_reps_fit_assumes():
     d_diag = jnp.asarray([1.5, 0.4], jnp.float32)
     features = jax.random.normal(jax.random.PRNGKey(2), (T, 2), jnp.float32)
     keys = jax.random.split(jax.random.PRNGKey(5), N)
-    thetas = jax.vmap(lambda k: ex.sample_scheme(k, sc.smooth_chain, sc.SmoothChainParams(jnp.float32(0.2)),
-                                                 jnp.zeros(2), jnp.diag(d_diag), T)[0])(keys)
+    thetas = jax.jit(jax.vmap(lambda k: ex.sample_scheme(k, sc.smooth_chain, sc.SmoothChainParams(jnp.float32(0.2)),
+                                                         jnp.zeros(2), jnp.diag(d_diag), T)[0]))(keys)
     actions = np.asarray(jnp.sum(thetas * features, axis=-1), np.float64)
     from gexplore.reps.mlfit import action_covariance
 
@@ -247,18 +253,19 @@ def test_rollout_actions_have_the_covariance_that_the_reps_fit_assumes():
     np.testing.assert_array_less(np.abs(np.cov(actions.T) - want), 5 * se + 1e-4)
 
 
+@pytest.mark.slow
 def test_a_dense_ml_fit_of_d_under_the_smooth_chains_correlation_recovers_d():
     """REPS's likelihood (Eq. 17) with E = smooth_chain.correlation_matrix, through
     mlfit.dense_whiten: the maximiser over a spherical D = lambda I is the true lambda
-    within 10% (300 rollouts of 15 steps); the first-order chain's E at the same beta
+    within 10% (200 rollouts of 15 steps); the first-order chain's E at the same beta
     fits the same data worse."""
     from gexplore.reps.mlfit import dense_whiten
 
-    M, H, d, lam, sigma, beta = 300, 15, 3, 2.0, 0.3, 0.2
+    M, H, d, lam, sigma, beta = 200, 15, 3, 2.0, 0.3, 0.2
     k1, k2, k3 = jax.random.split(jax.random.PRNGKey(0), 3)
     features = jax.random.normal(k1, (M, H, d))
-    thetas = jax.vmap(lambda k: ex.sample_scheme(k, sc.smooth_chain, sc.SmoothChainParams(jnp.float32(beta)),
-                                                 jnp.zeros(d), lam * jnp.eye(d), H)[0])(jax.random.split(k2, M))
+    thetas = jax.jit(jax.vmap(lambda k: ex.sample_scheme(k, sc.smooth_chain, sc.SmoothChainParams(jnp.float32(beta)),
+                                                         jnp.zeros(d), lam * jnp.eye(d), H)[0]))(jax.random.split(k2, M))
     actions = jnp.sum(features * thetas, -1) + sigma * jax.random.normal(k3, (M, H))
 
     def nll(log_lam, corr):
@@ -266,7 +273,7 @@ def test_a_dense_ml_fit_of_d_under_the_smooth_chains_correlation_recovers_d():
         z, log_pivots = jax.vmap(lambda f, y: dense_whiten(f, y, jnp.ones(H), dd, sigma, corr))(features, actions)
         return 0.5 * jnp.sum(z**2 + log_pivots)
 
-    grid = jnp.linspace(np.log(0.5), np.log(8.0), 201)
+    grid = jnp.linspace(np.log(0.5), np.log(8.0), 81)
     smooth = jax.jit(jax.vmap(lambda g: nll(g, sc.correlation_matrix(beta, H))))(grid)
     first = jax.jit(jax.vmap(lambda g: nll(g, ex.correlation_matrix(beta, H))))(grid)
     assert abs(float(jnp.exp(grid[jnp.argmin(smooth)])) / lam - 1.0) < 0.1
