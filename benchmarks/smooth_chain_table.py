@@ -10,7 +10,8 @@ reward and the mean over iterations (learning speed), mean ± SE over trials;
 the same mu for every alpha) and at the last; ``grad_norm`` at the first iteration;
 and the spread of x at the last step under the initial policy (``x_std_initial``).
 Then the smooth minus the chain differences, paired trial by trial (trial k of every
-condition uses the same key: the same initial states and noise draws).
+condition uses the same key: the same initial states, and in a pair the same theta_0
+and the same innovations eps_t, see ``smooth_chain.smooth_init``).
 """
 
 from __future__ import annotations

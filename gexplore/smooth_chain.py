@@ -118,12 +118,14 @@ def smooth_init(key: jax.Array, params: SmoothChainParams, mean: jax.Array,
                 scale_tril: jax.Array) -> SmoothChainState:
     """(theta_0, theta_{-1}) from the stationary joint: x_0 = L z_0,
     x_{-1} = rho(1) x_0 + sqrt(1 - rho(1)^2) L z_1. ``scale_tril``: (d, d) the lower
-    factor L of Sigma, or (d,) its diagonal."""
+    factor L of Sigma, or (d,) its diagonal. z_0 is drawn from ``key`` as
+    :func:`gexplore.exploration.chain_init` draws it (the same theta_0 for the same
+    key), z_1 from ``fold_in(key, 1)``; each step draws eps_t as ``chain_step`` does."""
     check_beta(params.beta, "beta (smooth_chain matched coherence)")
     co = coefficients(jnp.asarray(params.beta, mean.dtype))
-    z = jax.random.normal(key, (2,) + mean.shape, mean.dtype)
-    x0 = _scaled(scale_tril, z[0])
-    x_prev = co.rho1 * x0 + jnp.sqrt(jnp.maximum(1.0 - co.rho1**2, 0.0)) * _scaled(scale_tril, z[1])
+    x0 = _scaled(scale_tril, jax.random.normal(key, mean.shape, mean.dtype))
+    z1 = jax.random.normal(jax.random.fold_in(key, 1), mean.shape, mean.dtype)
+    x_prev = co.rho1 * x0 + jnp.sqrt(jnp.maximum(1.0 - co.rho1**2, 0.0)) * _scaled(scale_tril, z1)
     return SmoothChainState(theta=mean + x0, previous=mean + x_prev)
 
 

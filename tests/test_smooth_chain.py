@@ -145,6 +145,12 @@ def test_the_scheme_vmaps_over_its_parameter_in_one_program():
         np.testing.assert_allclose(together[i], alone, rtol=1e-5, atol=1e-6)
 
 
+def test_the_first_parameters_are_the_chains_for_the_same_key():
+    key, mean, L = jax.random.PRNGKey(4), jnp.asarray(MEAN, jnp.float32), jnp.linalg.cholesky(jnp.asarray(COV))
+    smooth = sc.smooth_init(key, sc.SmoothChainParams(jnp.float32(0.3)), mean, L)
+    np.testing.assert_array_equal(smooth.theta, ex.chain_init(key, 0.3, mean, L).theta)
+
+
 def test_a_concrete_beta_outside_0_1_is_an_error_naming_it():
     with pytest.raises(ValueError, match="beta"):
         sc.smooth_init(jax.random.PRNGKey(0), sc.SmoothChainParams(1.5), jnp.zeros(2), jnp.eye(2))
