@@ -9,7 +9,8 @@ reward and the mean over iterations (learning speed), mean ± SE over trials;
 ``rms_action_diff`` (RMS of a_{t+1} - a_t) at the first iteration (the initial policy,
 the same mu for every alpha) and at the last; ``grad_norm`` at the first iteration;
 and the spread of x at the last step under the initial policy (``x_std_initial``).
-Then the smooth minus the chain differences, paired trial by trial (trial k of every
+Then the smooth minus the chain differences (mean ± SE, the median and the three
+lowest and highest of the mean over iterations), paired trial by trial (trial k of every
 condition uses the same key: the same initial states, and in a pair the same theta_0
 and the same innovations eps_t, see ``smooth_chain.smooth_init``).
 """
@@ -52,10 +53,12 @@ def main(folder: str) -> None:
             cells[(b, scheme)] = v
             print(f"{b:<5g} {scheme:<13} {alpha:<6g} {_fmt(v[:, -1])}  {_fmt(v.mean(1))}  "
                   f"{rms[:, 0].mean():6.3f}  {rms[:, -1].mean():6.3f}  {gn[:, 0].mean():10.1f}    {spread:.3f}")
-    print("beta  smooth - chain: final          mean over its")
+    print("beta  smooth - chain: final          mean over its      median (mean over its)  worst 3 / best 3 trials")
     for b in betas:
         s, c = cells[(b, "smooth_chain")], cells[(b, "chain")]
-        print(f"{b:<5g} {_fmt(s[:, -1] - c[:, -1])}   {_fmt(s.mean(1) - c.mean(1))}")
+        d = np.sort(s.mean(1) - c.mean(1))
+        print(f"{b:<5g} {_fmt(s[:, -1] - c[:, -1])}   {_fmt(d)}  {np.median(d):+.4f}  "
+              f"{[round(float(x), 3) for x in d[:3]]} / {[round(float(x), 3) for x in d[-3:]]}")
 
 
 if __name__ == "__main__":
