@@ -213,7 +213,9 @@ class PGConfig:
     estimator: ``"action"`` (prefix action likelihood, the paper's) or ``"parameter"``
       (parameter-path likelihood).
     beta_switch: below this beta the action estimator uses the parameter-path scores
-      (see module docstring); in [0, 1). Default 1e-6.
+      (see module docstring); in [0, 1). Default 1e-6. A ``smooth_chain`` condition
+      switches where its innovation variance is below the chain's at this beta
+      (:func:`gexplore.smooth_chain.uses_parameter_scores`; beta < 0.004 at 1e-6).
     param_std: Sigma_theta = param_std^2 I (the paper: 1).
     mean_init: initial value of every entry of mu (the paper: 0).
     action_noise_std: standard deviation of the action-noise baselines when a condition
