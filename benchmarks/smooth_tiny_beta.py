@@ -27,7 +27,7 @@ from gexplore.envs.point_mass import PointMass  # noqa: E402
 from gexplore.pg import prefix_scores_gaussian  # noqa: E402
 from gexplore.rollout import rollout  # noqa: E402
 
-BETAS = (1e-1, 3e-2, 1e-2, 7e-3, 5e-3, 4e-3, 3e-3, 2e-3, 1e-3)
+BETAS = (1e-1, 3e-2, 1e-2, 7e-3, 5e-3, 4e-3, 3e-3, 2e-3, 1e-3, 3e-4, 1e-4)
 
 
 def relative_errors(beta: float, episodes: int = 20) -> np.ndarray:

@@ -258,9 +258,9 @@ def uses_parameter_scores(params: SmoothChainParams, estimator: str, beta_switch
     Sigma) is below the first-order chain's at ``beta_switch``, 2 b - b^2 with
     b = ``pg.beta_switch``: the noise-free Kalman form then loses accuracy as the
     chain's does below ``beta_switch``. c^2 ~ 32 beta^3 for small beta, so the default
-    b = 1e-6 switches below beta = 0.0040. On point-mass episodes the float32 action
-    scores are within 1.5% (median 0.03%) of float64 for beta in [0.002, 0.005] and
-    within 5e-6 at 0.1; at beta = 1e-3 some are not finite
+    b = 1e-6 switches below beta = 0.0040. On 20 point-mass episodes the float32 action
+    scores are within 4e-6 (relative) of float64 at beta = 0.1, within 0.5% for beta in
+    [0.003, 0.01], 1.3% at 1e-3, and not all finite at 3e-4
     (``python -m benchmarks.smooth_tiny_beta``).
     """
     b = jnp.asarray(beta_switch, jnp.result_type(float))
