@@ -185,15 +185,16 @@ def run_np(cfg, fields, extra, seeds, beta):
     from benchmarks import numpy_reps
     from gexplore import features as feats
     from gexplore.config import make_env
-    from gexplore.reps import (average_reward, make_experiment, policy_feature_fn, replay_push,
-                               reset_aware_next_features, sample_rollouts)
+    from gexplore.reps import average_reward, make_experiment, make_policy, replay_push, reset_aware_next_features
+    from gexplore.rollout import sample_rollouts
 
     rcfg = cfg.reps
     env = make_env(cfg)
     exp = make_experiment(rcfg, env, cfg.iterations)
     p = 0.0 if extra.get("plain_next") else float(env.termination_prob)
     dtype = jnp.result_type(float)
-    f_policy = policy_feature_fn(rcfg, dtype)
+    policy = make_policy(rcfg, env.observation_size, env.action_size, dtype)
+    f_policy = policy.features
     base = dict(
         eta_bounds=tuple(rcfg.eta_bounds), dual_ridge=rcfg.dual_ridge, whiten_floor=rcfg.whiten_floor,
         d_form=rcfg.d_form, sigma=rcfg.sigma, sigma_scale=rcfg.sigma_scale, likelihood=rcfg.likelihood,
@@ -209,12 +210,13 @@ def run_np(cfg, fields, extra, seeds, beta):
         rp = state.replay
         phi = feats.pendulum_rff(state.rff, rp.obs)
         nxt = reset_aware_next_features(feats.pendulum_rff(state.rff, rp.next_obs), state.phi0, p)
-        return phi, nxt, rp.rewards, f_policy(rp.obs), rp.actions, rp.mask
+        return phi, nxt, rp.rewards, f_policy(rp.obs), rp.actions[..., 0], rp.mask
 
     @jax.jit
     def advance(state, mean, d):
         key, k_new = jax.random.split(state.key)
-        new = sample_rollouts(env, k_new, rcfg.new_rollouts, b, mean, d, rcfg.horizon, f_policy)
+        new = sample_rollouts(env, k_new, rcfg.new_rollouts, policy, b, mean, jnp.sqrt(d), rcfg.horizon,
+                              keep_features=False, keep_thetas=False)
         return state._replace(key=key, mean=mean, d=d, replay=replay_push(state.replay, new)), \
             average_reward(new.rewards, new.mask)
 

@@ -36,9 +36,10 @@ import numpy as np
 from gexplore import features as feats
 from gexplore.config import load_config, make_env
 from gexplore.reps import (
-    fit_covariance, gls_mean, make_experiment, ml_objective, policy_feature_fn, replay_push, reset_aware_next_features,
-    sample_rollouts, solve_dual, weighted_ml,
+    fit_covariance, gls_mean, make_experiment, make_policy, ml_objective, replay_push, reset_aware_next_features,
+    solve_dual, weighted_ml,
 )
+from gexplore.rollout import sample_rollouts
 
 PHASES = ("features", "dual", "gls_mean", "ml_grad", "d_fit", "weighted_ml", "rollouts", "replay", "iteration")
 
@@ -55,7 +56,8 @@ def phase_functions(cfg, env, experiment):
     """{phase: f(state, hyper)} for one cell; vmapped by the caller."""
     r = cfg.reps
     p = float(getattr(env, "termination_prob", 0.0))
-    f_policy = policy_feature_fn(r)
+    policy = make_policy(r, env.observation_size, env.action_size)
+    f_policy = policy.features
     settings = r.ml_settings()
 
     def inputs(state):
@@ -79,7 +81,7 @@ def phase_functions(cfg, env, experiment):
 
     def gls(state, hyper):
         rp = state.replay
-        return gls_mean(f_policy(rp.obs), rp.actions, weights(state), rp.mask, state.d,
+        return gls_mean(f_policy(rp.obs), rp.actions[..., 0], weights(state), rp.mask, state.d,
                         jnp.asarray(r.sigma, state.d.dtype), hyper["beta"], state.mean, r.mean_ridge,
                         settings.method, settings.noise_floor)
 
@@ -87,7 +89,7 @@ def phase_functions(cfg, env, experiment):
         rp = state.replay
 
         def objective(log_d):
-            return ml_objective(jnp.exp(log_d), jnp.asarray(r.sigma, state.d.dtype), f_policy(rp.obs), rp.actions,
+            return ml_objective(jnp.exp(log_d), jnp.asarray(r.sigma, state.d.dtype), f_policy(rp.obs), rp.actions[..., 0],
                                 weights(state), rp.mask, state.mean, hyper["beta"], r.likelihood, settings.method,
                                 settings.noise_floor)
 
@@ -95,17 +97,17 @@ def phase_functions(cfg, env, experiment):
 
     def d_fit(state, hyper):
         rp = state.replay
-        return fit_covariance(f_policy(rp.obs), rp.actions, weights(state), rp.mask, state.mean, hyper["beta"],
+        return fit_covariance(f_policy(rp.obs), rp.actions[..., 0], weights(state), rp.mask, state.mean, hyper["beta"],
                               state.d, settings)
 
     def ml(state, hyper):
         rp = state.replay
-        return weighted_ml(f_policy(rp.obs), rp.actions, weights(state), rp.mask, hyper["beta"], state.mean,
+        return weighted_ml(f_policy(rp.obs), rp.actions[..., 0], weights(state), rp.mask, hyper["beta"], state.mean,
                            state.d, settings)
 
     def rollouts(state, hyper):
-        return sample_rollouts(env, state.key, r.new_rollouts, hyper["beta"], state.mean, state.d, r.horizon,
-                               f_policy)
+        return sample_rollouts(env, state.key, r.new_rollouts, policy, hyper["beta"], state.mean, jnp.sqrt(state.d),
+                               r.horizon, keep_features=False, keep_thetas=False)
 
     def replay(state, hyper):
         new = jax.tree.map(lambda x: x[: r.new_rollouts], state.replay)

@@ -139,7 +139,7 @@ def make_batches(task: str, cells: int, seed: int):
         rp = st.replay
         phi = feats.pendulum_rff(st.rff, rp.obs)
         phi_next = reps.reset_aware_next_features(feats.pendulum_rff(st.rff, rp.next_obs), st.phi0, p)
-        return (phi, phi_next, rp.rewards, f_policy(rp.obs), rp.actions, rp.mask, jnp.asarray(beta, phi.dtype),
+        return (phi, phi_next, rp.rewards, f_policy(rp.obs), rp.actions[..., 0], rp.mask, jnp.asarray(beta, phi.dtype),
                 st.mean, st.d)
 
     dtype = jnp.result_type(float)

@@ -21,6 +21,7 @@ import numpy as np  # noqa: E402
 
 from gexplore.envs.point_mass import PointMass  # noqa: E402
 from gexplore.pg import prefix_scores_cholesky, prefix_scores_kalman  # noqa: E402
+from gexplore.policies import identity  # noqa: E402
 from gexplore.rollout import rollout  # noqa: E402
 
 BETAS = (1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9)
@@ -32,7 +33,7 @@ def relative_errors(beta: float, episodes: int = 20) -> np.ndarray:
     f32 = lambda x: jnp.asarray(x, jnp.float32)
     errors = []
     for seed in range(episodes):
-        ep = rollout(env, jax.random.PRNGKey(seed), jnp.asarray(beta), mean, cov, 50)
+        ep = rollout(env, jax.random.PRNGKey(seed), identity(2, 1), jnp.asarray(beta), mean, jnp.linalg.cholesky(cov), 50)
         ref = np.cumsum(prefix_scores_cholesky(ep.features, ep.actions, mean, cov, beta), axis=0)
         low = np.cumsum(prefix_scores_kalman(f32(ep.features), f32(ep.actions), f32(mean), f32(cov), f32(beta)), axis=0)
         errors.append(np.abs(low - ref).max() / np.abs(ref).max())

@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from gexplore.exploration import ExplorationScheme
+from gexplore.policies import output_blocks
 
 # ------------------------------------------------------------- parametrisation
 
@@ -147,7 +148,29 @@ def kalman_scores(features: jax.Array, actions: jax.Array, mean: jax.Array, scal
     ``beta`` () or (d,). Returns (g (T, d) mu-score increments, h (T, k) beta-score
     increments, log-density increments (T,), floored (T,) bool: S_t was raised to the
     smallest normal float, as in :func:`gexplore.pg.kalman_filter`).
+
+    Several actions: ``actions`` (T, A), ``mean`` (P,) = vec(M), ``scale_tril`` (P, P)
+    block diagonal over outputs, ``beta`` () or (P,): one filter per output on its
+    block (outputs independent, as in :mod:`gexplore.pg_scores`); g (T, P) and, per
+    parameter, h (T, P) in vec(Theta) order; a scalar beta's h summed over outputs,
+    (T, 1); logp summed; floored where any output's was.
     """
+    if actions.ndim == 2 and actions.shape[-1] == 1:
+        actions = actions[:, 0]
+    if actions.ndim == 1:
+        return _kalman_scores_one(features, actions, mean, scale_tril, beta)
+    A = actions.shape[-1]
+    beta = jnp.asarray(beta, features.dtype)
+    betas = beta.reshape(A, -1) if beta.ndim == 1 else jnp.broadcast_to(beta, (A,))
+    g, h, logp, floored = jax.vmap(lambda a, m, L, b: _kalman_scores_one(features, a, m, L, b), in_axes=(1, 0, 0, 0))(
+        actions, mean.reshape(A, -1), output_blocks(scale_tril, A), betas)
+    join = lambda x: jnp.moveaxis(x, 0, -2).reshape(x.shape[1], -1)
+    h = join(h) if beta.ndim == 1 else jnp.sum(h, axis=0)
+    return join(g), h, jnp.sum(logp, axis=0), jnp.any(floored, axis=0)
+
+
+def _kalman_scores_one(features, actions, mean, scale_tril, beta):
+    """:func:`kalman_scores` of one output."""
     dtype = features.dtype
     d = mean.shape[0]
     b, D = _directions(beta, d, dtype)

@@ -71,13 +71,15 @@ class ExplorationScheme(NamedTuple):
     ``init(key, beta, mean, scale_tril) -> state`` draws the state of step 0;
     ``step(key, state, beta, mean, scale_tril) -> state`` draws step t+1 given step t.
     ``mean`` is (dim,); ``scale_tril`` (dim, dim) is the lower Cholesky factor L of the
-    parameter covariance Sigma = L L^T, factorised once by the caller (:func:`sample_path`,
-    :func:`gexplore.rollout.rollout`) so that no factorisation runs inside the time
-    loop. For the beta chain ``beta`` is the
+    parameter covariance Sigma = L L^T (or (dim,), the square roots of a diagonal
+    Sigma), factorised once by the caller (:func:`sample_scheme`) so that no
+    factorisation runs inside the time loop. For the beta chain ``beta`` is the
     scalar coherence in [0, 1]; for the other schemes this argument holds the scheme's
     parameter NamedTuple (e.g. :class:`PiecewiseParams`). Every state has ``theta``
     (dim,), the parameters in force at that step; action-space schemes also carry
-    ``noise`` (), added to the action: a_t = f(s_t)^T theta_t + noise_t.
+    ``noise``, added to the action: a_t = f(s_t)^T theta_t + noise_t. The noise has the
+    shape of the scheme's ``noise_std``: () for one action, (A,) for A actions with
+    independent noise per action (pass ``noise_std`` broadcast to (A,)).
     """
 
     init: Callable[..., ChainState]
@@ -131,7 +133,8 @@ beta_chain = ExplorationScheme(init=chain_init, step=chain_step)
 
 
 def sample_path(
-    key: jax.Array, beta: jax.Array, mean: jax.Array, cov: jax.Array, num_steps: int
+    key: jax.Array, beta: jax.Array, mean: jax.Array, cov: jax.Array | None, num_steps: int, *,
+    scale_tril: jax.Array | None = None,
 ) -> jax.Array:
     """One parameter path theta_0 ... theta_{T-1} of the chain of Eq. 5.
 
@@ -139,26 +142,18 @@ def sample_path(
       key: PRNG key.
       beta: coherence in [0, 1] (scalar, may be traced).
       mean: (dim,) the mean mu.
-      cov: (dim, dim) the marginal covariance Sigma (Lambda^{-1} in the paper).
+      cov: (dim, dim) the marginal covariance Sigma (Lambda^{-1} in the paper); may be
+        None when ``scale_tril`` is given.
       num_steps: T, static.
+      scale_tril: optional factor of Sigma: (dim, dim) lower Cholesky factor, or (dim,)
+        the square root of a diagonal Sigma.
 
     Returns:
-      (num_steps, dim) array; row t is theta_t.
+      (num_steps, dim) array; row t is theta_t. :func:`sample_scheme` with
+      :data:`beta_chain` (the same draws).
     """
     check_beta(beta)
-    mean = jnp.asarray(mean)
-    cov = jnp.asarray(cov, mean.dtype)
-    chex.assert_rank(mean, 1)
-    chex.assert_shape(cov, (mean.shape[0], mean.shape[0]))
-    init_key, step_key = jax.random.split(key)
-    scale_tril = jnp.linalg.cholesky(cov)
-    state = chain_init(init_key, beta, mean, scale_tril)
-
-    def body(state, k):
-        return chain_step(k, state, beta, mean, scale_tril), state.theta
-
-    _, path = jax.lax.scan(body, state, jax.random.split(step_key, num_steps))
-    return path
+    return sample_scheme(key, beta_chain, beta, mean, cov, num_steps, scale_tril=scale_tril)[0]
 
 
 def correlation_matrix(beta: jax.Array, num_steps: int) -> jax.Array:
@@ -224,7 +219,8 @@ def check_range(value, name: str, low: float, high: float = np.inf, *, low_open:
 
 class NoiseState(NamedTuple):
     """State of an action-noise scheme: ``theta`` (d,) the unperturbed mean mu, and
-    ``noise`` () the additive action noise n_t of the current step."""
+    ``noise`` (shape of ``noise_std``: () or (A,)) the additive action noise n_t of the
+    current step, independent across actions."""
 
     theta: jax.Array
     noise: jax.Array
@@ -239,8 +235,8 @@ class PiecewiseState(NamedTuple):
 
 
 class ColoredNoiseState(NamedTuple):
-    """State of colored action noise: ``theta`` (d,) = mu, ``noise`` () = path[t],
-    ``t`` () int32 the current step, ``path`` (T,) the episode's noise sequence."""
+    """State of colored action noise: ``theta`` (d,) = mu, ``noise`` () or (A,) = path[t],
+    ``t`` () int32 the current step, ``path`` (T,) or (T, A) the episode's noise sequence."""
 
     theta: jax.Array
     noise: jax.Array
@@ -249,7 +245,8 @@ class ColoredNoiseState(NamedTuple):
 
 
 class WhiteNoiseParams(NamedTuple):
-    """``noise_std`` (): sigma > 0, the standard deviation of the action noise."""
+    """``noise_std`` () or (A,): sigma > 0, the standard deviation of the action noise
+    (its shape is the noise's: one entry per action output)."""
 
     noise_std: jax.Array
 
@@ -300,7 +297,7 @@ def white_init(key: jax.Array, params: WhiteNoiseParams, mean: jax.Array, scale_
     del scale_tril
     _check_noise_std(params)
     std = jnp.asarray(params.noise_std, mean.dtype)
-    return NoiseState(theta=mean, noise=std * jax.random.normal(key, (), mean.dtype))
+    return NoiseState(theta=mean, noise=std * jax.random.normal(key, std.shape, mean.dtype))
 
 
 def white_step(key: jax.Array, state: NoiseState, params: WhiteNoiseParams, mean: jax.Array,
@@ -317,7 +314,7 @@ white_noise = ExplorationScheme(init=white_init, step=white_step)
 
 
 def _ar1_next(key, noise, keep, fresh_var, std):
-    eps = jax.random.normal(key, (), noise.dtype)
+    eps = jax.random.normal(key, noise.shape, noise.dtype)
     return keep * noise + jnp.sqrt(jnp.maximum(fresh_var, 0.0)) * std * eps
 
 
@@ -327,7 +324,7 @@ def coherent_init(key: jax.Array, params: CoherentNoiseParams, mean: jax.Array, 
     _check_noise_std(params)
     check_range(params.beta, "beta (coherence of the action noise)", 0.0, 1.0, low_open=True)
     std = jnp.asarray(params.noise_std, mean.dtype)
-    return NoiseState(theta=mean, noise=std * jax.random.normal(key, (), mean.dtype))
+    return NoiseState(theta=mean, noise=std * jax.random.normal(key, std.shape, mean.dtype))
 
 
 def coherent_step(key: jax.Array, state: NoiseState, params: CoherentNoiseParams, mean: jax.Array,
@@ -354,7 +351,7 @@ def ou_init(key: jax.Array, params: OUParams, mean: jax.Array, scale_tril: jax.A
     check_range(params.reversion_rate, "reversion_rate (OU kappa, 1/s)", 0.0, low_open=True)
     check_range(params.dt, "dt (OU time step, s)", 0.0, low_open=True)
     std = jnp.asarray(params.noise_std, mean.dtype)
-    return NoiseState(theta=mean, noise=std * jax.random.normal(key, (), mean.dtype))
+    return NoiseState(theta=mean, noise=std * jax.random.normal(key, std.shape, mean.dtype))
 
 
 def ou_step(key: jax.Array, state: NoiseState, params: OUParams, mean: jax.Array, scale_tril: jax.Array) -> NoiseState:
@@ -441,10 +438,12 @@ def colored_noise(num_steps: int) -> ExplorationScheme:
              scale_tril: jax.Array) -> ColoredNoiseState:
         del scale_tril
         _check_noise_std(params)
+        std = jnp.asarray(params.noise_std, mean.dtype)
         w = colored_spectrum(params.color_exponent, num_steps).astype(mean.dtype)
         cos, sin = _colored_basis(num_steps, mean.dtype)
-        ab = jax.random.normal(key, (2, num_steps + 1), mean.dtype) * jnp.sqrt(w)
-        path = jnp.asarray(params.noise_std, mean.dtype) * (cos @ ab[0] + sin @ ab[1])
+        ab = jax.random.normal(key, (2, num_steps + 1) + std.shape, mean.dtype)
+        ab = ab * jnp.sqrt(w).reshape((num_steps + 1,) + (1,) * std.ndim)
+        path = std * (jnp.tensordot(cos, ab[0], 1) + jnp.tensordot(sin, ab[1], 1))
         return ColoredNoiseState(theta=mean, noise=path[0], t=jnp.zeros((), jnp.int32), path=path)
 
     def step(key: jax.Array, state: ColoredNoiseState, params: ColoredNoiseParams, mean: jax.Array,
@@ -479,7 +478,7 @@ def piecewise_step(key: jax.Array, state: PiecewiseState, params: PiecewiseParam
     """
     t = state.t + 1
     eps = jax.random.normal(key, mean.shape, mean.dtype)
-    fresh = mean + scale_tril @ eps
+    fresh = mean + _scaled(scale_tril, eps)
     redraw = jnp.mod(t, jnp.asarray(params.n).astype(jnp.int32)) == 0
     return PiecewiseState(theta=jnp.where(redraw, fresh, state.theta), t=t)
 
@@ -507,7 +506,8 @@ class SwitchParams(NamedTuple):
 
 
 class SwitchState(NamedTuple):
-    """``theta`` (d,) and ``noise`` () of the active scheme; ``states``: every scheme's
+    """``theta`` (d,) and ``noise`` (() or (A,), zeros for a parameter scheme) of the
+    active scheme; ``states``: every scheme's
     own state (the inactive ones are carried unchanged)."""
 
     theta: jax.Array
@@ -527,7 +527,9 @@ def switch_scheme(schemes: tuple[ExplorationScheme, ...]) -> ExplorationScheme:
 
     def view(index, states, dtype):
         theta = jnp.stack([s.theta for s in states])[index]
-        noise = jnp.stack([_noise_or_zero(s, dtype) for s in states])[index]
+        noises = [_noise_or_zero(s, dtype) for s in states]
+        shape = jnp.broadcast_shapes(*(n.shape for n in noises))
+        noise = jnp.stack([jnp.broadcast_to(n, shape) for n in noises])[index]
         return theta, noise
 
     def init(key, params: SwitchParams, mean, scale_tril) -> SwitchState:
@@ -550,18 +552,27 @@ def switch_scheme(schemes: tuple[ExplorationScheme, ...]) -> ExplorationScheme:
 
 
 def sample_scheme(
-    key: jax.Array, scheme: ExplorationScheme, params, mean: jax.Array, cov: jax.Array, num_steps: int
+    key: jax.Array, scheme: ExplorationScheme, params, mean: jax.Array, cov: jax.Array | None, num_steps: int, *,
+    scale_tril: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
-    """One episode of any scheme without an environment: (thetas (T, d), noise (T,)).
+    """The one sampler of an exploration path: (thetas (T, d), noise (T, ...)).
 
-    Row t holds theta_t and the additive action noise n_t (0 for parameter-space
-    schemes). Uses the keys as :func:`sample_path` does, so
-    ``sample_scheme(key, beta_chain, beta, ...)[0] == sample_path(key, beta, ...)``.
+    Row t holds theta_t and the additive action noise n_t (zeros for parameter-space
+    schemes; shape (T,) + the shape of the scheme's ``noise_std``, so (T,) for one
+    action). ``cov`` (d, d) is Sigma (factorised here), or None when ``scale_tril`` is
+    given: its (d, d) lower Cholesky factor, or (d,) the square roots of a diagonal
+    Sigma (the REPS policies' D). Keys: ``init_key, step_key = split(key)``; step t
+    uses ``split(step_key, T)[t]``. :func:`gexplore.rollout.rollout` draws the episode's
+    path with this function before its time loop.
     """
     mean = jnp.asarray(mean)
-    cov = jnp.asarray(cov, mean.dtype)
+    chex.assert_rank(mean, 1)
+    if scale_tril is None:
+        cov = jnp.asarray(cov, mean.dtype)
+        chex.assert_shape(cov, (mean.shape[0], mean.shape[0]))
+        scale_tril = jnp.linalg.cholesky(cov)
+    scale_tril = jnp.asarray(scale_tril, mean.dtype)
     init_key, step_key = jax.random.split(key)
-    scale_tril = jnp.linalg.cholesky(cov)
     state = scheme.init(init_key, params, mean, scale_tril)
 
     def body(state, k):

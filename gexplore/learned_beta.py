@@ -27,7 +27,6 @@ from gexplore import coherence as co
 from gexplore import pg as _pg
 from gexplore.experiment import Experiment, at_full_precision
 from gexplore.exploration import beta_chain
-from gexplore.rollout import rollout
 
 
 class LearnedBetaState(NamedTuple):
@@ -53,10 +52,11 @@ def init_state(key: jax.Array, mean: jax.Array, beta0, alpha, beta_alpha, pg) ->
         beta_opt_state=_pg.optimizer(jnp.asarray(beta_alpha, mean.dtype)).init(logit), moved=moved, key=key)
 
 
-def make_experiment(cfg, env, cov: jax.Array, dtype) -> Experiment:
+def make_experiment(cfg, env, cov: jax.Array, dtype, policy=None) -> Experiment:
     """One trial of the learner as an :class:`Experiment` with axes (beta, alpha, beta_alpha).
 
-    ``cov`` Sigma_theta (d, d), a concrete array. Metrics per iteration: those of
+    ``cov`` Sigma_theta (P, P), a concrete array; ``policy`` the
+    :class:`~gexplore.policies.LinearPolicy` (default :func:`gexplore.pg.linear_policy`). Metrics per iteration: those of
     :func:`gexplore.pg.update`, ``learned_beta`` (the beta in force for the
     iteration's episodes: () or, per parameter, (d,)), ``beta_grad_norm`` (norm of
     the gradient with respect to u) and ``beta_init_moved`` (0/1; the same in every
@@ -64,6 +64,7 @@ def make_experiment(cfg, env, cov: jax.Array, dtype) -> Experiment:
     ``health_nonfinite_grad`` is 1.0 if either was skipped.
     """
     pg = cfg.pg
+    policy = _pg.linear_policy(env) if policy is None else policy
     d = cov.shape[0]
     scale_tril_np = np.linalg.cholesky(np.asarray(cov, np.float64))
     scale_tril = jnp.asarray(scale_tril_np, dtype)
@@ -77,9 +78,8 @@ def make_experiment(cfg, env, cov: jax.Array, dtype) -> Experiment:
     def iteration(state: LearnedBetaState, hyper):
         beta = co.beta_from_logit(state.logit, pg.beta_min)
         key, sample_key = jax.random.split(state.key)
-        keys = jax.random.split(sample_key, cfg.episodes)
-        episodes = jax.vmap(lambda k: rollout(env, k, beta, state.mean, cov, cfg.horizon, scheme=scheme,
-                                              scale_tril=scale_tril))(keys)
+        episodes = _pg.sample_episodes(env, sample_key, policy, beta, state.mean, scale_tril, cfg.horizon,
+                                       cfg.episodes, scheme)
         g, h, floor = jax.vmap(lambda ep: co.episode_scores(ep, state.mean, scale_tril, whitening, beta,
                                                             pg.estimator, pg.beta_switch))(episodes)
         grad_mu = _pg.gradient_from_scores(g, episodes.rewards)

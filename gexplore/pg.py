@@ -1,7 +1,12 @@
 """The generalized policy gradient of Sec. 2.1 for a linear Gaussian policy.
 
 Policy: a_t = s_t^T theta_t with theta_t following the beta chain of Eq. 5 around the
-learned mean mu, marginal covariance Sigma_theta (Lambda^{-1} in the paper). The
+learned mean mu, marginal covariance Sigma_theta (Lambda^{-1} in the paper). With A =
+``env.action_size`` actions, a_t = s_t^T Theta_t, Theta (observation size, A), and
+theta = vec(Theta), mu, Sigma_theta = param_std^2 I over its P entries
+(:mod:`gexplore.policies`); the outputs are then independent and every score below is
+computed per output (:func:`gexplore.pg_scores.over_outputs`). Episodes come from the one
+rollout (:mod:`gexplore.rollout`); rewards after an episode's end (its mask) count 0. The
 gradient of the expected return J = E[sum_t r_t] is estimated as (Sec. 2.1)::
 
     grad J ~ mean_episodes sum_t grad_mu log pi(a_0..a_t | s_0..s_t) (r_t - b_t)
@@ -108,8 +113,9 @@ import optax
 import scipy.linalg
 
 from gexplore import exploration as ex
+from gexplore import policies
 from gexplore.experiment import Experiment, at_full_precision
-from gexplore.rollout import Episode, rollout
+from gexplore.rollout import Rollouts, rms_action_diff, rollout
 from gexplore.pg_scores import (  # noqa: F401 (re-exported: the scores and the estimator)
     SCHEMES, SCHEME_FIELDS, action_covariance,
     episode_scores, episode_scores_and_floor, gpomdp_scores, gradient, gradient_and_floor, gradient_from_scores,
@@ -320,12 +326,16 @@ def scheme_sampler(scheme: str, horizon: int) -> ex.ExplorationScheme:
 _STAND_IN = {"beta": 1.0, "n": 1, "noise_std": 1.0, "color_exponent": 0.0, "reversion_rate": 1.0}
 
 
-def scheme_params(scheme: str, values: dict, dtype=jnp.float32, dt: float | None = None):
+def scheme_params(scheme: str, values: dict, dtype=jnp.float32, dt: float | None = None, action_size: int = 1):
     """The parameter pytree of ``scheme`` from ``Condition.values`` (the chain: beta).
 
-    ``dt`` (the env's step in s) is needed by the OU scheme only.
+    ``dt`` (the env's step in s) is needed by the OU scheme only. With
+    ``action_size`` A > 1 the action noise's ``noise_std`` is broadcast to (A,): every
+    action output gets its own noise of that scale.
     """
-    f = lambda name: jnp.asarray(values[name], dtype)
+    shape = () if action_size == 1 else (action_size,)
+    f = lambda name: (jnp.broadcast_to(jnp.asarray(values[name], dtype), shape) if name == "noise_std"
+                      else jnp.asarray(values[name], dtype))
     if scheme == "chain":
         return f("beta")
     if scheme == "white":
@@ -367,18 +377,20 @@ class ConditionSet(NamedTuple):
     scores_and_floor: Callable
 
 
-def condition_set(cfg, cov: jax.Array, dtype=jnp.float32) -> ConditionSet:
+def condition_set(cfg, cov: jax.Array, dtype=jnp.float32, dt: float | None = None,
+                  action_size: int = 1) -> ConditionSet:
     """Builds the :class:`ConditionSet` of ``cfg.pg.conditions`` (non-empty) for the
-    parameter covariance ``cov`` Sigma_theta (d, d), a concrete array."""
+    parameter covariance ``cov`` Sigma_theta (P, P), a concrete array; ``dt`` the env's
+    step (default ``cfg.env.dt``), ``action_size`` A (action noise per output)."""
     pg = cfg.pg
     conditions = pg.conditions
     kinds = tuple(dict.fromkeys(c.scheme for c in conditions))
-    dt = getattr(cfg.env, "dt", None)
+    dt = getattr(cfg.env, "dt", None) if dt is None else dt
     index = jnp.asarray([kinds.index(c.scheme) for c in conditions], jnp.int32)
     tables = []
     for kind in kinds:
         rows = [scheme_params(kind, c.values(pg.action_noise_std) if c.scheme == kind
-                              else {k: _STAND_IN[k] for k in SCHEME_FIELDS[kind]}, dtype, dt)
+                              else {k: _STAND_IN[k] for k in SCHEME_FIELDS[kind]}, dtype, dt, action_size)
                 for c in conditions]
         tables.append(jax.tree.map(lambda *xs: jnp.stack(xs), *rows))
     tables = tuple(tables)
@@ -420,11 +432,11 @@ def init_state(key: jax.Array, mean: jax.Array, alpha) -> PGState:
     return PGState(mean=mean, opt_state=optimizer(jnp.asarray(alpha, mean.dtype)).init(mean), key=key)
 
 
-def update(state: PGState, key: jax.Array, episodes: Episode, grad: jax.Array, alpha, *,
+def update(state: PGState, key: jax.Array, episodes: Rollouts, grad: jax.Array, alpha, *,
            used_parameter=False, innovation_floor=0.0) -> tuple[PGState, dict]:
     """One gradient-ascent step mu <- mu + alpha ``grad`` and the iteration's metrics.
 
-    ``episodes`` (leading (E,) axis) are the iteration's episodes, ``grad`` (d,) their
+    ``episodes`` (leading (E,) axis) are the iteration's episodes, ``grad`` (P,) their
     gradient (:func:`gradient_and_floor`), ``key`` the carry's next PRNG key;
     ``used_parameter`` and ``innovation_floor`` are passed through to the metrics.
     A ``grad`` with any NaN or inf entry is not applied: mu stays as it is, the
@@ -439,12 +451,11 @@ def update(state: PGState, key: jax.Array, episodes: Episode, grad: jax.Array, a
     step = jnp.where(finite, grad, 0.0)
     updates, opt_state = optimizer(alpha).update(-step, state.opt_state, state.mean)
     mean = optax.apply_updates(state.mean, updates)
-    diffs = jnp.diff(episodes.actions, axis=-1)
     metrics = {
         "reward": jnp.mean(episodes.rewards),
         "return": jnp.mean(jnp.sum(episodes.rewards, axis=-1)),
         "grad_norm": jnp.linalg.norm(jnp.where(finite_entries, grad, 0.0)),
-        "rms_action_diff": jnp.sqrt(jnp.mean(diffs**2)),
+        "rms_action_diff": rms_action_diff(episodes.actions, episodes.mask),
         "used_parameter_scores": jnp.asarray(used_parameter, dtype),
         "health_nonfinite_grad": 1.0 - finite.astype(dtype),
         "health_innovation_floor": jnp.asarray(innovation_floor, dtype),
@@ -459,15 +470,31 @@ def _condition_index(hyper) -> jax.Array:
 def parameter_covariance(pg: PGConfig, d: int, dtype):
     """(Sigma_theta, its Cholesky factor, its inverse), each (d, d), computed on the host.
 
-    Sigma_theta is a constant of the experiment; factorising it once here keeps every
-    LAPACK call out of the compiled time and iteration loops.
+    ``d`` = P, the length of vec(Theta). Sigma_theta = param_std^2 I is a constant of
+    the experiment; factorising it once here keeps every LAPACK call out of the
+    compiled time and iteration loops.
     """
     cov = (pg.param_std**2) * np.eye(d)
     return (jnp.asarray(cov, dtype), jnp.asarray(np.linalg.cholesky(cov), dtype),
             jnp.asarray(np.linalg.inv(cov), dtype))
 
 
-def make_experiment(cfg) -> Experiment:
+def linear_policy(env) -> policies.LinearPolicy:
+    """The PG's policy on ``env``: a = s^T Theta, Theta (observation size, action size)."""
+    return policies.identity(*policies.env_sizes(env))
+
+
+def sample_episodes(env, key, policy, params, mean, scale_tril, horizon: int, num: int,
+                    scheme: ex.ExplorationScheme = ex.beta_chain) -> Rollouts:
+    """``num`` episodes of the one rollout (leaves (num, T, ...)), rewards after an
+    episode's end (the rollout's mask) set to 0 (a no-op on envs that never end)."""
+    keys = jax.random.split(key, num)
+    eps = jax.vmap(lambda k: rollout(env, k, policy, params, mean, scale_tril, horizon, scheme,
+                                     keep_features=True, keep_thetas=True))(keys)
+    return eps._replace(rewards=eps.rewards * eps.mask)
+
+
+def make_experiment(cfg, env=None) -> Experiment:
     """The Fig. 1a experiment of one trial as an :class:`Experiment` (axes beta, alpha).
 
     With ``cfg.pg.conditions`` (Fig. 1b) the axes are ("condition", "alpha"):
@@ -476,7 +503,10 @@ def make_experiment(cfg) -> Experiment:
     compiled program; ``coords`` gives the labels and ``condition_fields`` the scheme
     and its parameters for the summary. The metrics are the same in both cases.
 
-    ``cfg`` is a :class:`gexplore.config.Config` with ``learner == "pg"``. Each iteration
+    ``cfg`` is a :class:`gexplore.config.Config` with ``learner == "pg"``; ``env`` a
+    brax ``Env`` (default: the config's task, ``gexplore.config.make_env(cfg)``). The
+    policy is a = s^T Theta with Theta of shape (env.observation_size, env.action_size)
+    (:func:`linear_policy`), mu = vec(M) of P entries. Each iteration
     samples ``cfg.episodes`` episodes of ``cfg.horizon`` steps with the current mean,
     estimates the gradient and takes one optax step. Metrics per iteration:
     ``reward`` (average reward per step of the iteration's episodes), ``return``
@@ -487,30 +517,30 @@ def make_experiment(cfg) -> Experiment:
     :func:`update` and the module docstring. With ``cfg.pg.learn_beta`` the learner of
     :mod:`gexplore.learned_beta` (axes beta, alpha, beta_alpha; beta learned).
     """
-    from gexplore.config import make_env
+    if env is None:
+        from gexplore.config import make_env
 
-    env = make_env(cfg)
+        env = make_env(cfg)
     pg = cfg.pg
     dtype = jnp.float64 if cfg.x64 else jnp.float32
-    d = env.observation_size
+    policy = linear_policy(env)
+    d = policy.num_params
     cov, scale_tril, precision = parameter_covariance(pg, d, dtype)
 
     def init(key, hyper):
         return init_state(key, jnp.full((d,), pg.mean_init, dtype), hyper["alpha"])
 
     if pg.conditions:
-        return _condition_experiment(cfg, env, init, cov, dtype)
+        return _condition_experiment(cfg, env, policy, init, cov, dtype)
     if pg.learn_beta:
         from gexplore.learned_beta import make_experiment as learned
 
-        return learned(cfg, env, cov, dtype)
+        return learned(cfg, env, cov, dtype, policy)
 
     def iteration(state: PGState, hyper):
         beta = jnp.asarray(hyper["beta"], dtype)
         key, sample_key = jax.random.split(state.key)
-        keys = jax.random.split(sample_key, cfg.episodes)
-        episodes = jax.vmap(lambda k: rollout(env, k, beta, state.mean, cov, cfg.horizon,
-                                              scale_tril=scale_tril))(keys)
+        episodes = sample_episodes(env, sample_key, policy, beta, state.mean, scale_tril, cfg.horizon, cfg.episodes)
         grad, floor = gradient_and_floor(episodes, state.mean, cov, beta, pg.estimator, pg.beta_switch, precision)
         used = (pg.estimator == "parameter") | (beta < pg.beta_switch)
         return update(state, key, episodes, grad, hyper["alpha"], used_parameter=used, innovation_floor=floor)
@@ -519,8 +549,8 @@ def make_experiment(cfg) -> Experiment:
         Experiment(axes=("beta", "alpha"), init=init, iteration=iteration, num_iterations=cfg.iterations))
 
 
-def _condition_experiment(cfg, env, init, cov, dtype) -> Experiment:
-    conds = condition_set(cfg, cov, dtype)
+def _condition_experiment(cfg, env, policy, init, cov, dtype) -> Experiment:
+    conds = condition_set(cfg, cov, dtype, getattr(env, "dt", None), policy.action_size)
     scale_tril = jnp.asarray(np.linalg.cholesky(np.asarray(cov, np.float64)), dtype)
     pg = cfg.pg
 
@@ -528,10 +558,8 @@ def _condition_experiment(cfg, env, init, cov, dtype) -> Experiment:
         c = _condition_index(hyper)
         params = conds.params(c)
         key, sample_key = jax.random.split(state.key)
-        keys = jax.random.split(sample_key, cfg.episodes)
-        episodes = jax.vmap(
-            lambda k: rollout(env, k, params, state.mean, cov, cfg.horizon, scheme=conds.scheme,
-                              scale_tril=scale_tril))(keys)
+        episodes = sample_episodes(env, sample_key, policy, params, state.mean, scale_tril, cfg.horizon,
+                                   cfg.episodes, conds.scheme)
         scores, floor = conds.scores_and_floor(episodes, state.mean, c)
         grad = gradient_from_scores(scores, episodes.rewards)
         return update(state, key, episodes, grad, hyper["alpha"], used_parameter=conds.used_parameter(c),

@@ -10,8 +10,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from gexplore.rollout import rollout
-
 
 def _pg():
     # imported at call time: gexplore.pg re-exports this module's functions
@@ -26,12 +24,12 @@ def initial_policy_positions(cfg, key: jax.Array, beta: jax.Array, num_episodes:
 
     env = make_env(cfg)
     dtype = jnp.float64 if cfg.x64 else jnp.float32
-    d = env.observation_size
+    policy = _pg().linear_policy(env)
+    d = policy.num_params
     mean = jnp.full((d,), cfg.pg.mean_init, dtype)
     cov, scale_tril, _ = _pg().parameter_covariance(cfg.pg, d, dtype)
-    keys = jax.random.split(key, num_episodes)
-    eps = jax.vmap(lambda k: rollout(env, k, jnp.asarray(beta, dtype), mean, cov, cfg.horizon,
-                                     scale_tril=scale_tril))(keys)
+    eps = _pg().sample_episodes(env, key, policy, jnp.asarray(beta, dtype), mean, scale_tril, cfg.horizon,
+                                num_episodes)
     return eps.obs[..., 0]
 
 
@@ -86,17 +84,17 @@ def _condition_analysis(cfg, key: jax.Array) -> dict:
 
     env = make_env(cfg)
     dtype = jnp.float64 if cfg.x64 else jnp.float32
-    d = env.observation_size
+    policy = _pg().linear_policy(env)
+    d = policy.num_params
     mean = jnp.full((d,), cfg.pg.mean_init, dtype)
     cov, scale_tril, _ = _pg().parameter_covariance(cfg.pg, d, dtype)
-    conds = _pg().condition_set(cfg, cov, dtype)
+    conds = _pg().condition_set(cfg, cov, dtype, getattr(env, "dt", None), policy.action_size)
     trial_keys = jax.vmap(lambda t: jax.random.fold_in(key, t))(jnp.arange(cfg.trials))
 
     def per(c, k):
         params = conds.params(c)
-        eps = jax.vmap(lambda kk: rollout(env, kk, params, mean, cov, cfg.horizon, scheme=conds.scheme,
-                                          scale_tril=scale_tril))(
-            jax.random.split(k, cfg.analysis.episodes))
+        eps = _pg().sample_episodes(env, k, policy, params, mean, scale_tril, cfg.horizon, cfg.analysis.episodes,
+                                    conds.scheme)
         return jnp.std(eps.obs[..., 0], axis=0)
 
     spread = jax.jit(jax.vmap(lambda c: jax.vmap(lambda k: per(c, k))(trial_keys)))(

@@ -5,6 +5,15 @@ likelihood in its Cholesky, whitened and Kalman forms; the parameter-path form; 
 G(PO)MDP; AR(1), piecewise-constant and other noise) and the estimator that turns
 episodes into a gradient (returns to go against a per-step baseline). Derivations are in
 the :mod:`gexplore.pg` module docstring. ``gexplore.pg`` re-exports these names.
+
+Several actions. ``actions`` (T,) is one output; (T, A) are A outputs of the policy
+a = phi(s)^T Theta (:mod:`gexplore.policies`), with ``mean`` (P,) = vec(M) and a
+parameter covariance (P, P) that is block diagonal over outputs (the PG's
+param_std^2 I; :func:`gexplore.policies.check_outputs_independent`). Then the outputs'
+action sequences are independent, the log-likelihood is the sum of the outputs'
+log-likelihoods, and the action-form scores are computed per output
+(:func:`over_outputs`) and stacked in vec(Theta) order, (T, P). The parameter-path
+forms (PEPG, piecewise) work on vec(Theta) directly, with the full covariance.
 """
 
 from __future__ import annotations
@@ -16,7 +25,8 @@ import jax.numpy as jnp
 
 from gexplore import exploration as ex
 from gexplore.exploration import correlation_matrix
-from gexplore.rollout import Episode
+from gexplore.policies import output_blocks
+from gexplore.rollout import Rollouts as Episode
 
 # scheme name -> the fields of a condition it takes (noise_std may fall back to
 # pg.action_noise_std); the order is that of the summary entries.
@@ -31,6 +41,36 @@ SCHEME_FIELDS: dict[str, tuple[str, ...]] = {
 SCHEMES = tuple(SCHEME_FIELDS)
 
 
+# --------------------------------------------------------------------------- outputs
+
+
+def over_outputs(score, actions: jax.Array, mean: jax.Array, *blocks):
+    """``score(a (T,), mu (F,), *blocks)`` -> (T, F) applied per action output, joined.
+
+    ``actions`` (T,) or (T, A); ``mean`` (P,) = vec(M), P = F A. Each of ``blocks`` is
+    either a (P, P) matrix over vec(Theta), of which output k gets its (F, F) diagonal
+    block (:func:`gexplore.policies.output_blocks`), or a scalar / (A,) vector, of which
+    output k gets entry k. Returns (T, P): output k's scores in columns k F .. (k+1) F - 1
+    (vec(Theta) order). With one output (A = 1 or actions (T,)) ``score`` is called once
+    on the arrays as given.
+    """
+    if actions.ndim == 2 and actions.shape[-1] == 1:
+        actions = actions[:, 0]
+    if actions.ndim == 1:
+        blocks = tuple(jnp.reshape(b, ()) if jnp.ndim(b) == 1 else b for b in blocks)
+        return score(actions, mean, *blocks)
+    A = actions.shape[-1]
+    per = tuple(output_blocks(b, A) if jnp.ndim(b) == 2 else jnp.broadcast_to(jnp.asarray(b), (A,))
+                for b in blocks)
+    out = jax.vmap(score, in_axes=(1, 0) + (0,) * len(per))(actions, mean.reshape(A, -1), *per)
+    return join_outputs(out)
+
+
+def join_outputs(scores: jax.Array) -> jax.Array:
+    """(A, T, F) per-output scores -> (T, A F) in vec(Theta) order."""
+    return jnp.moveaxis(scores, 0, -2).reshape(scores.shape[1], -1)
+
+
 # --------------------------------------------------------------------------- scores
 
 
@@ -42,10 +82,15 @@ def prefix_scores_cholesky(
     ``features`` S (T, d), ``actions`` a (T,), ``mean`` mu (d,), ``cov`` Sigma_theta
     (d, d). grad_mu log p(a_0..a_t | s_0..s_t) = sum_{j<=t} g_j because L is lower
     triangular and its leading blocks are the Cholesky factors of Sigma's leading blocks.
+    ``actions`` (T, A) with ``mean`` (P,), ``cov`` (P, P): per output, (T, P) (module
+    docstring).
     """
-    T = features.shape[0]
-    sigma = (features @ cov @ features.T) * correlation_matrix(beta, T)
-    return prefix_scores_gaussian(features, actions, mean, sigma)
+    corr = correlation_matrix(beta, features.shape[0])
+
+    def one(a, mu, c):
+        return prefix_scores_gaussian(features, a, mu, (features @ c @ features.T) * corr)
+
+    return over_outputs(one, actions, mean, cov)
 
 
 def prefix_scores_gaussian(features: jax.Array, actions: jax.Array, mean: jax.Array,
@@ -55,7 +100,8 @@ def prefix_scores_gaussian(features: jax.Array, actions: jax.Array, mean: jax.Ar
 
     ``features`` S (T, d), ``actions`` a (T,), ``mean`` mu (d,). With L = chol(Sigma_a),
     z = L^{-1}(a - S mu) and G = L^{-1} S, g_j = z_j G_j and
-    grad_mu log p(a_0..a_t | s_0..s_t) = sum_{j<=t} g_j.
+    grad_mu log p(a_0..a_t | s_0..s_t) = sum_{j<=t} g_j. ``actions`` (T, A) with
+    ``mean`` (P,): A independent outputs with the same Sigma_a, scores (T, P).
     """
     return prefix_scores_from_cholesky(features, actions, mean, jnp.linalg.cholesky(action_cov))
 
@@ -65,9 +111,8 @@ def prefix_scores_from_cholesky(features: jax.Array, actions: jax.Array, mean: j
     """:func:`prefix_scores_gaussian` given the lower Cholesky factor (T, T) of Sigma_a,
     so that a factor that does not depend on the states is computed once per batch."""
     solve = lambda b: jax.scipy.linalg.solve_triangular(chol, b, lower=True)
-    z = solve(actions - features @ mean)
     G = solve(features)
-    return z[:, None] * G
+    return over_outputs(lambda a, mu: solve(a - features @ mu)[:, None] * G, actions, mean)
 
 
 def prefix_scores_whitened(features: jax.Array, actions: jax.Array, mean: jax.Array,
@@ -76,9 +121,8 @@ def prefix_scores_whitened(features: jax.Array, actions: jax.Array, mean: jax.Ar
     Cholesky factor of Sigma_a: z = W (a - S mu), G = W S, g_j = z_j G_j. Matrix
     products only, for a Sigma_a that is a constant of the run (see
     :func:`noise_whitener`)."""
-    z = whitener @ (actions - features @ mean)
     G = whitener @ features
-    return z[:, None] * G
+    return over_outputs(lambda a, mu: (whitener @ (a - features @ mu))[:, None] * G, actions, mean)
 
 
 class _KalmanCarry(NamedTuple):
@@ -103,7 +147,25 @@ def kalman_filter(
     S_t is floored at the smallest normal float of the dtype (it reaches 0 or below
     only when the action covariance is singular in floating point). With
     ``with_floor=True`` a third output, (T,) bool, says at which steps the floor acted.
+
+    ``actions`` (T, A), ``mean`` (P,), ``cov`` (P, P): one filter per output on its
+    block (module docstring); g (T, P) in vec(Theta) order, the log-density increments
+    summed over outputs, the floor flag set where it acted for any output.
     """
+    if actions.ndim == 2 and actions.shape[-1] == 1:
+        actions = actions[:, 0]
+    if actions.ndim == 2:
+        A = actions.shape[-1]
+        g, logp, floored = jax.vmap(lambda a, m, c: _kalman_one(features, a, m, c, beta), in_axes=(1, 0, 0))(
+            actions, mean.reshape(A, -1), output_blocks(cov, A))
+        g, logp, floored = join_outputs(g), jnp.sum(logp, axis=0), jnp.any(floored, axis=0)
+    else:
+        g, logp, floored = _kalman_one(features, actions, mean, cov, beta)
+    return (g, logp, floored) if with_floor else (g, logp)
+
+
+def _kalman_one(features, actions, mean, cov, beta):
+    """:func:`kalman_filter` of one output: (g (T, F), logp (T,), floored (T,))."""
     beta = jnp.asarray(beta, features.dtype)
     d = mean.shape[0]
     eye = jnp.eye(d, dtype=features.dtype)
@@ -135,7 +197,7 @@ def kalman_filter(
 
     init = _KalmanCarry(m=mean, P=cov, M=eye)
     _, (g, logp, floored) = jax.lax.scan(body, init, (features, actions))
-    return (g, logp, floored) if with_floor else (g, logp)
+    return g, logp, floored
 
 
 def prefix_scores_kalman(features, actions, mean, cov, beta) -> jax.Array:
@@ -165,9 +227,14 @@ def _times_precision(raw: jax.Array, cov: jax.Array, precision: jax.Array | None
 
 
 def gpomdp_scores(features: jax.Array, actions: jax.Array, mean: jax.Array, cov: jax.Array) -> jax.Array:
-    """G(PO)MDP increments (T, d) of the marginal policy N(a; s^T mu, s^T Sigma s), beta = 1."""
-    var = jnp.einsum("td,de,te->t", features, cov, features)
-    return ((actions - features @ mean) / var)[:, None] * features
+    """G(PO)MDP increments (T, d) of the marginal policy N(a; s^T mu, s^T Sigma s), beta = 1
+    (per output for ``actions`` (T, A): (T, P))."""
+
+    def one(a, mu, c):
+        var = jnp.einsum("td,de,te->t", features, c, features)
+        return ((a - features @ mu) / var)[:, None] * features
+
+    return over_outputs(one, actions, mean, cov)
 
 
 def pepg_scores(thetas: jax.Array, mean: jax.Array, cov: jax.Array) -> jax.Array:
@@ -185,15 +252,20 @@ def prefix_scores_ar1(features: jax.Array, actions: jax.Array, mean: jax.Array, 
     1 - beta; OU: rho = exp(-kappa dt)); rho in [0, 1). With n_j = a_j - s_j^T mu:
     g_0 = n_0 / sigma^2 s_0 and g_j = (n_j - rho n_{j-1}) / ((1 - rho^2) sigma^2)
     (s_j - rho s_{j-1}), the Cholesky form of :func:`prefix_scores_gaussian` for this
-    covariance written out. ``features`` (T, d), ``actions`` (T,), ``mean`` (d,).
+    covariance written out. ``features`` (T, d), ``actions`` (T,), ``mean`` (d,); or
+    ``actions`` (T, A), ``mean`` (P,) and ``noise_std`` () or (A,): per output, (T, P).
     """
     rho = jnp.asarray(rho, features.dtype)
-    var = jnp.asarray(noise_std, features.dtype) ** 2
-    n = actions - features @ mean
-    innov = n.at[1:].add(-rho * n[:-1])
     ds = features.at[1:].add(-rho * features[:-1])
-    innov_var = jnp.full_like(n, (1.0 - rho**2) * var).at[0].set(var)
-    return (innov / innov_var)[:, None] * ds
+
+    def one(a, mu, std):
+        var = jnp.asarray(std, features.dtype) ** 2
+        n = a - features @ mu
+        innov = n.at[1:].add(-rho * n[:-1])
+        innov_var = jnp.full_like(n, (1.0 - rho**2) * var).at[0].set(var)
+        return (innov / innov_var)[:, None] * ds
+
+    return over_outputs(one, actions, mean, jnp.asarray(noise_std, features.dtype))
 
 
 def prefix_scores_piecewise(thetas: jax.Array, mean: jax.Array, cov: jax.Array, n: jax.Array,
@@ -288,9 +360,11 @@ def _other_scheme_scores(scheme, episodes, mean, cov, params, estimator, precisi
     if scheme == "colored":
         if whitener is not None:
             return per_episode(lambda ep: prefix_scores_whitened(ep.features, ep.actions, mean, whitener))
-        K = ex.colored_correlation(params.color_exponent, episodes.actions.shape[-1]).astype(dtype)
-        chol = jnp.linalg.cholesky(jnp.asarray(params.noise_std, dtype) ** 2 * K)
-        return per_episode(lambda ep: prefix_scores_from_cholesky(ep.features, ep.actions, mean, chol))
+        K = ex.colored_correlation(params.color_exponent, episodes.rewards.shape[-1]).astype(dtype)
+        chol = jnp.linalg.cholesky(K)          # sigma per output scales z and so the scores by 1/sigma^2
+        std = jnp.asarray(params.noise_std, dtype)
+        scale = jnp.repeat(jnp.broadcast_to(std, (max(std.size, 1),)) ** -2, episodes.features.shape[-1])
+        return per_episode(lambda ep: prefix_scores_from_cholesky(ep.features, ep.actions, mean, chol)) * scale
     rho = {"white": lambda p: 0.0, "coherent": lambda p: 1.0 - jnp.asarray(p.beta, dtype),
            "ou": ex.ou_correlation_per_step}
     if scheme in rho:

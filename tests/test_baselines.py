@@ -17,7 +17,19 @@ from gexplore.envs.point_mass import PointMass, PointMassConfig
 from gexplore import exploration as ex
 from gexplore import pg
 from gexplore.config import ConfigError, load_config, make_config
-from gexplore.rollout import Episode, rollout
+
+from gexplore import policies
+from gexplore.rollout import Rollouts
+from gexplore import rollout as _ro
+from gexplore.exploration import beta_chain
+
+
+def rollout(env, key, params, mean, cov, T, scheme=beta_chain):
+    """One episode of the one rollout under a = s^T theta (one action: actions (T,))."""
+    policy = policies.identity(env.observation_size, 1)
+    ep = _ro.rollout(env, key, policy, params, mean, jnp.linalg.cholesky(cov), T, scheme)
+    return ep._replace(actions=ep.actions[..., 0])
+
 
 ROOT = Path(__file__).resolve().parent.parent
 FIG1B = ROOT / "configs" / "fig1b_baselines.toml"
@@ -152,7 +164,8 @@ def _small_case(scheme_name, params, seed=0):
     scheme = pg.scheme_sampler(scheme_name, TG)
     thetas, noise = ex.sample_scheme(k2, scheme, params, mean, cov, TG)
     actions = jnp.sum(features * thetas, axis=-1) + noise
-    ep = Episode(obs=features, features=features, actions=actions, rewards=jnp.zeros(TG), thetas=thetas)
+    ep = Rollouts(obs=features, next_obs=features, features=features, actions=actions, applied=actions,
+                  rewards=jnp.zeros(TG), mask=jnp.ones(TG), thetas=thetas)
     return jax.tree.map(lambda a: a[None], ep), mean, cov
 
 

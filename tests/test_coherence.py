@@ -10,7 +10,18 @@ from gexplore.envs.point_mass import PointMass
 from gexplore import coherence as co
 from gexplore import exploration as ex
 from gexplore import pg
-from gexplore.rollout import rollout
+
+from gexplore import policies
+from gexplore import rollout as _ro
+from gexplore.exploration import beta_chain
+
+
+def rollout(env, key, params, mean, cov, T, scheme=beta_chain):
+    """One episode of the one rollout under a = s^T theta (one action: actions (T,))."""
+    policy = policies.identity(env.observation_size, 1)
+    ep = _ro.rollout(env, key, policy, params, mean, jnp.linalg.cholesky(cov), T, scheme)
+    return ep._replace(actions=ep.actions[..., 0])
+
 
 COV = jnp.array([[1.5, 0.3], [0.3, 0.6]])
 L = jnp.linalg.cholesky(COV)

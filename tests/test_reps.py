@@ -15,7 +15,8 @@ from gexplore import features as feats
 from gexplore import linalg, reps
 from gexplore.config import CONFIG_DIR, ConfigError, load_config
 from gexplore.experiment import run_trial
-from gexplore.exploration import sample_path
+from gexplore import policies
+from gexplore.rollout import sample_rollouts
 
 # ------------------------------------------------------------------ test data
 
@@ -390,16 +391,10 @@ def test_all_zero_weights_keep_the_current_mean():
 # ------------------------------------------------------------------ rollouts and replay
 
 
-def test_parameter_path_is_the_exploration_chain_of_eq_5():
-    key, mean, d = jax.random.PRNGKey(14), jnp.array([1.0, -2.0]), jnp.array([4.0, 0.25])
-    for beta in (0.0, 0.3, 1.0):
-        ours = reps.parameter_path(key, beta, mean, d, 20)
-        np.testing.assert_allclose(np.asarray(ours), np.asarray(sample_path(key, beta, mean, jnp.diag(d), 20)), rtol=1e-6)
-
-
 def test_rollout_mask_ends_with_the_terminating_step():
     env = PendulumBalance()
-    ro = jax.jit(lambda k: reps.sample_rollouts(env, k, 2000, 0.5, jnp.zeros(2), jnp.array([1.0, 1.0]), 50, lambda s: s))(
+    policy = policies.identity(2, 1)
+    ro = jax.jit(lambda k: sample_rollouts(env, k, 2000, policy, 0.5, jnp.zeros(2), jnp.ones(2), 50))(
         jax.random.PRNGKey(15)
     )
     m = np.asarray(ro.mask)
@@ -416,7 +411,9 @@ def test_replay_push_drops_the_oldest_and_appends_the_newest():
     def batch(values):
         v = jnp.asarray(values, jnp.float32)[:, None]
         ones = jnp.ones((len(values), 3))
-        return reps.Rollouts(v[..., None] * jnp.ones((1, 3, 2)), v[..., None] * jnp.ones((1, 3, 2)), v * ones, v * ones, v * ones, ones)
+        obs = v[..., None] * jnp.ones((1, 3, 2))
+        return reps.Rollouts(obs=obs, next_obs=obs, features=None, actions=(v * ones)[..., None],
+                             applied=(v * ones)[..., None], rewards=v * ones, mask=ones, thetas=None)
 
     replay = batch([0, 1, 2, 3, 4, 5])
     replay = reps.replay_push(replay, batch([6, 7]))

@@ -6,8 +6,8 @@ One module per concept:
   :func:`solve_dual`.
 * :mod:`gexplore.reps.mlfit`: the generalized weighted ML fit (Eq. 13-18),
   :func:`weighted_ml`.
-* :mod:`gexplore.reps.learner`: :class:`REPSConfig`, rollouts with the replay, one
-  update (:func:`reps_update`) and :func:`make_experiment` for the pendulum tasks.
+* :mod:`gexplore.reps.learner`: :class:`REPSConfig`, the replay of rollouts
+  (:mod:`gexplore.rollout`), one update (:func:`reps_update`) and :func:`make_experiment` for the pendulum tasks.
 * :mod:`gexplore.reps.hand`: the tactile hand's learner (block-structured dual and fit).
 
 The public names of the first three are re-exported here.
@@ -19,9 +19,9 @@ from gexplore.reps.dual import (  # noqa: F401 (re-exported)
 )
 from gexplore.reps.learner import (  # noqa: F401 (re-exported)
     POLICIES, REPSConfig, REPSState, Rollouts, SUMMARY_CURVES, TASK_EXPERIMENTS, UpdateResult, average_reward,
-    balancing_config, env_steps_per_iteration, field_checks, health_metrics, make_experiment, parameter_path, policy_feature_fn,
-    replay_push, reps_update, rms_action_diff, rollout, sample_rollouts, summary_fields, swing_up_config,
-    zero_masked,
+    balancing_config, env_steps_per_iteration, field_checks, health_metrics, initial_d, make_experiment, make_policy,
+    policy_feature_fn, replay_push, reps_update, rms_action_diff, summary_fields, swing_up_config,
+    weighted_ml_outputs, zero_masked,
 )
 from gexplore.reps.mlfit import (  # noqa: F401 (re-exported)
     D_FORMS, KALMAN_MAX_DIM, LIKELIHOODS, METHODS, MLFit, MLSettings, action_covariance, action_noise,

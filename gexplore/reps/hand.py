@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 
 from gexplore import features as feats
+from gexplore import policies
 from gexplore.experiment import Experiment, at_full_precision
 from gexplore.exploration import correlation_matrix
 from gexplore.linalg import cholesky_clamped, full_precision, solve_lower
@@ -36,9 +37,8 @@ from gexplore.solvers import minimize
 from gexplore.reps.dual import (
     DualHealth, DualSolution, finish_dual, log_eta_for_kl, masked_log_mean_exp, standardise_rewards, whiten_rows,
 )
-from gexplore.reps.learner import (
-    average_reward, field_checks, health_metrics, parameter_path, replay_push, rms_action_diff, zero_masked,
-)
+from gexplore.reps.learner import field_checks, health_metrics
+from gexplore.rollout import average_reward, replay_push, rms_action_diff, rollout, zero_masked
 from gexplore.reps.mlfit import LIKELIHOODS, NOISE_FLOOR, MLFit, dense_whiten, fraction_at_bounds, gaussian_terms, noise_floor_rel
 
 NUM_GOALS = 3        # grips (envs.hand.grips.GRIP_NAMES)
@@ -252,7 +252,10 @@ class HandRollouts(NamedTuple):
 
 
 def hand_rollout(env, key, start, target, beta, mean, lam, horizon: int, rff_params) -> HandRollouts:
-    """One rollout from ``start`` towards ``target`` with fresh chain paths per output.
+    """One rollout from ``start`` towards ``target``: :func:`gexplore.rollout.rollout`
+    of the policy a = rff(s)^T Theta_target (Theta_target (K, 2), the target's block)
+    with the beta chain over vec(Theta_target) around N(vec(mu_target), diag(lambda_k))
+    (lambda_k for the K entries of output k), plus the grips and the end-of-rollout flags.
 
     Args:
       env: a TactileHand (``reset_with``, ``step``, info ``pd_target``, ``dropped``, ``unstable``).
@@ -263,19 +266,14 @@ def hand_rollout(env, key, start, target, beta, mean, lam, horizon: int, rff_par
     Returns:
       :class:`HandRollouts` with leaves (H, ...) (start, target, dropped, unstable: ()).
     """
-    k_reset, k_path = jax.random.split(key)
-    state = env.reset_with(k_reset, start, target)
-    dtype = state.obs.dtype
-    mu = mean[:, target].astype(dtype)                                     # (2, K)
-    paths = jax.vmap(lambda k, m, l: parameter_path(k, beta, m, jnp.broadcast_to(l, m.shape), horizon))(
-        jax.random.split(k_path, NUM_OUTPUTS), mu, lam.astype(dtype))       # (2, H, K)
-
-    def body(state, theta):                                                # theta (2, K)
-        a = theta @ feats.rff(rff_params, state.obs)
-        nxt = env.step(state, a)
-        return nxt, (state.obs, nxt.obs, a, nxt.info["pd_target"], nxt.reward)
-
-    final, (obs, next_obs, actions, applied, rewards) = jax.lax.scan(body, state, jnp.swapaxes(paths, 0, 1))
+    K = mean.shape[-1]
+    policy = policies.rff(rff_params, NUM_OUTPUTS)
+    mu = policies.vec(mean[:, target])                                     # (2 K,)
+    scale = jnp.repeat(jnp.sqrt(lam), K)                                   # (2 K,) sqrt of diag(D)
+    ro, final = rollout(env, key, policy, beta, mu, scale, horizon, reset=lambda k: env.reset_with(k, start, target),
+                        applied_key="pd_target", keep_features=False, keep_thetas=False, return_final_state=True)
+    obs, next_obs, actions, applied, rewards = ro.obs, ro.next_obs, ro.actions, ro.applied, ro.rewards
+    dtype = rewards.dtype
     unstable = final.info["unstable"]
     dropped = final.info["dropped"]
     zero = lambda x: jnp.where(unstable, jnp.zeros_like(x), x)

@@ -16,9 +16,14 @@ and the next rollout starts from the initial-state distribution. The replay is a
 fixed-size stack of the most recent rollouts, oldest first (60 = 3 x 20 for balancing,
 75 = 50 + 25 for the swing-up).
 
-Actions. ``actions`` are the policy's a = f(s)^T theta before the env clips them (the
-likelihood of Eq. 15 models those); rewards and ``rms_action_diff`` (Fig. 4b) use the
-clipped torque the env applied (``state.info["action"]``).
+Actions. ``actions`` (R, H, A) are the policy's a = f(s)^T Theta before the env clips
+them (the likelihood of Eq. 15 models those); rewards and ``rms_action_diff`` (Fig. 4b)
+use what the env applied (the pendulum's clipped torque, ``state.info["action"]``).
+The rollouts are those of :func:`gexplore.rollout.rollout`; the policy is
+a = f(s)^T Theta, Theta (F, A) with A = ``env.action_size`` and F the observation size
+(``policy = "linear"``) or the RBF grid's size; mu and D are (P,) over vec(Theta)
+(:mod:`gexplore.policies`). The weighted ML fit runs per output (the outputs are
+independent under a diagonal D), vmapped over outputs (:func:`weighted_ml_outputs`).
 """
 
 from __future__ import annotations
@@ -31,123 +36,15 @@ import jax
 import jax.numpy as jnp
 
 from gexplore import features as feats
+from gexplore import policies
 from gexplore.experiment import Experiment, at_full_precision
-from gexplore.exploration import chain_init, chain_step
 from gexplore.reps.dual import DualSolution, reset_aware_next_features, solve_dual
 from gexplore.reps.mlfit import D_FORMS, LIKELIHOODS, MLFit, MLSettings, weighted_ml
+from gexplore.rollout import (  # noqa: F401 (re-exported)
+    Rollouts, average_reward, replay_push, rms_action_diff, rollout, sample_rollouts, zero_masked,
+)
 
 POLICIES = ("linear", "rbf")
-
-
-class Rollouts(NamedTuple):
-    """A stack of M rollouts padded to H steps (any leading batch shape ``...``).
-
-    obs: (..., H, ds) s_t. next_obs: (..., H, ds) the physical successor s_{t+1}.
-    actions: (..., H) policy actions f(s_t)^T theta_t (unclipped).
-    torques: (..., H) the clipped torque the env applied for a_t.
-    rewards: (..., H) r(s_t, a_t). mask: (..., H) 1 up to and including the step
-    that terminated the episode, 0 after it.
-    """
-
-    obs: jax.Array
-    next_obs: jax.Array
-    actions: jax.Array
-    torques: jax.Array
-    rewards: jax.Array
-    mask: jax.Array
-
-
-def parameter_path(key, beta, mean, d_diag, horizon: int) -> jax.Array:
-    """theta_0 .. theta_{H-1} of the beta chain (Eq. 5) for diagonal D; (H, d).
-
-    The chain of gexplore.exploration (its chain_init / chain_step) with the diagonal
-    factor diag(sqrt(D)) given as the vector sqrt(D).
-    """
-    scale = jnp.sqrt(d_diag)
-    init_key, step_key = jax.random.split(key)
-    state = chain_init(init_key, beta, mean, scale)
-
-    def body(state, k):
-        return chain_step(k, state, beta, mean, scale), state.theta
-
-    _, path = jax.lax.scan(body, state, jax.random.split(step_key, horizon))
-    return path
-
-
-def rollout(env, key, beta, mean, d_diag, horizon: int, policy_features: Callable) -> Rollouts:
-    """One episode of at most ``horizon`` steps with a fresh beta-chain parameter path.
-
-    Args:
-      env: a brax Env with scalar action whose ``done`` marks a reset (envs.pendulum).
-      key: PRNG key. beta: () coherence. mean: (d,), d_diag: (d,) the policy N(mu, D).
-      horizon: H, static. policy_features: f, (ds,) -> (d,).
-
-    Returns:
-      :class:`Rollouts` of one episode (leaves (H, ...)).
-    """
-    reset_key, path_key = jax.random.split(key)
-    state = env.reset(reset_key)
-    thetas = parameter_path(path_key, beta, mean, d_diag, horizon)
-    dtype = state.obs.dtype
-
-    def body(carry, theta):
-        state, alive = carry
-        action = policy_features(state.obs) @ theta
-        nxt = env.step(state, action[None])
-        torque = nxt.info.get("action", action) if isinstance(nxt.info, dict) else action
-        out = (state.obs, nxt.obs, action, torque, nxt.reward, alive)
-        return (nxt, alive * (1.0 - nxt.done)), out
-
-    _, (obs, next_obs, actions, torques, rewards, mask) = jax.lax.scan(
-        body, (state, jnp.ones((), dtype)), thetas.astype(dtype)
-    )
-    return Rollouts(obs, next_obs, actions, torques, rewards, mask)
-
-
-def sample_rollouts(env, key, num, beta, mean, d_diag, horizon: int, policy_features: Callable) -> Rollouts:
-    """``num`` independent rollouts (leaves (num, H, ...))."""
-    keys = jax.random.split(key, num)
-    return jax.vmap(lambda k: rollout(env, k, beta, mean, d_diag, horizon, policy_features))(keys)
-
-
-def replay_push(replay, new, axis: int = 0):
-    """Drops the oldest rollouts of ``replay`` along ``axis`` and appends ``new``.
-
-    Any pytree of rollouts (:class:`Rollouts`, the hand's grouped rollouts with
-    ``axis=1``); (..., R, ...) + (..., m, ...) -> (..., R, ...), oldest first.
-    """
-    m = jax.tree.leaves(new)[0].shape[axis]
-    return jax.tree.map(
-        lambda old, nw: jnp.concatenate([jax.lax.slice_in_dim(old, m, old.shape[axis], axis=axis), nw], axis=axis),
-        replay, new,
-    )
-
-
-def zero_masked(x, mask):
-    """x with entries of masked samples replaced by 0 (mask (..., H), x (..., H) or (..., H, k))."""
-    valid = mask > 0
-    valid = valid.reshape(valid.shape + (1,) * (x.ndim - valid.ndim))
-    return jnp.where(valid, x, jnp.zeros_like(x))
-
-
-def average_reward(rewards: jax.Array, mask: jax.Array) -> jax.Array:
-    """Average reward per valid step; rewards, mask (..., H) -> ()."""
-    return jnp.sum(zero_masked(rewards, mask)) / jnp.maximum(jnp.sum(mask), 1.0)
-
-
-def rms_action_diff(applied: jax.Array, mask: jax.Array) -> jax.Array:
-    """Root-mean-square of a_{t+1} - a_t within rollouts (Fig. 4b); ().
-
-    applied: (..., H) or (..., H, A) the actions the env applied; mask: (..., H). With
-    A outputs the mean runs over outputs too.
-    """
-    applied = zero_masked(applied, mask)
-    if applied.ndim == mask.ndim:
-        applied = applied[..., None]
-    diff = jnp.diff(applied, axis=-2)                             # (..., H-1, A)
-    both = (mask[..., 1:] * mask[..., :-1])[..., None]
-    count = jnp.maximum(jnp.sum(both) * diff.shape[-1], 1.0)
-    return jnp.sqrt(jnp.sum(both * diff**2) / count)
 
 
 # ================================================================== config and update
@@ -247,6 +144,8 @@ class REPSConfig:
 
     @property
     def policy_dim(self) -> int:
+        """Policy features F per action on the pendulum tasks (2 for the linear policy of
+        [x, xdot], 63 for the RBF grid); on another env :func:`make_policy` decides."""
         return 2 if self.policy == "linear" else math.prod(feats.SWING_UP_GRID)
 
     def validate(self, prefix: str = "reps") -> None:
@@ -332,10 +231,59 @@ def swing_up_config(**overrides) -> REPSConfig:
 
 def policy_feature_fn(cfg: REPSConfig, dtype=None) -> Callable:
     """f(s) of the policy: identity (linear policy) or the swing-up RBF grid; (2,) -> (d,)."""
+    return make_policy(cfg, 2, 1, dtype).features
+
+
+def make_policy(cfg: REPSConfig, observation_size: int, action_size: int = 1, dtype=None) -> policies.LinearPolicy:
+    """The policy a = f(s)^T Theta of ``cfg.policy`` for an env's sizes: ``"linear"``,
+    f(s) = s; ``"rbf"``, the swing-up's RBF grid over (angle, velocity), which needs a
+    2-entry observation."""
     if cfg.policy == "linear":
-        return lambda s: s
+        return policies.identity(observation_size, action_size)
     grid = feats.rbf_grid(dtype=dtype)
-    return lambda s: feats.rbf(grid, s)
+    if observation_size != grid.centers.shape[1]:
+        raise ValueError(f"reps.policy = 'rbf' is the swing-up's grid over {grid.centers.shape[1]} state entries; "
+                         f"the env's observations have {observation_size} (use policy = 'linear')")
+    return policies.rbf(grid, action_size)
+
+
+def initial_d(cfg: REPSConfig, policy: policies.LinearPolicy, dtype) -> jax.Array:
+    """D_0 (P,) over vec(Theta) from ``cfg.d_init``: one entry for all, one per feature
+    (the same for every action), or one per parameter (P = F A, vec(Theta) order)."""
+    F, P = policy.num_features, policy.num_params
+    n = len(cfg.d_init)
+    if n not in (1, F, P):
+        sizes = " or ".join(str(k) for k in dict.fromkeys((1, F, P)))
+        raise ValueError(f"reps.d_init must have {sizes} entries for this env's policy "
+                         f"({F} features x {policy.action_size} actions), got {cfg.d_init!r}")
+    d = jnp.asarray(cfg.d_init, dtype)
+    return jnp.broadcast_to(d, (P,)) if n in (1, P) else jnp.tile(d, policy.action_size)
+
+
+def weighted_ml_outputs(features, actions, weights, mask, beta, mean, d_diag, settings: MLSettings) -> MLFit:
+    """Generalized weighted ML (:func:`gexplore.reps.mlfit.weighted_ml`) for A outputs.
+
+    ``actions`` (M, H) (one output) or (M, H, A); ``mean``, ``d_diag`` (P,) over
+    vec(Theta) (P = F A); ``features`` (M, H, F) shared by the outputs. Under a diagonal
+    D the outputs' actions are independent given the states, so the likelihood is the
+    sum of per-output likelihoods and each output is fitted alone (vmapped; with
+    ``d_form = "spherical"`` that is D = lambda_k I per output, and sigma per output).
+    Returns an :class:`MLFit` with mean, d (P,) in vec(Theta) order, sigma (A,),
+    objective () the sum over outputs, ok / converged () 1 only if every output's is,
+    iterations and clamped pivots summed, d_at_bound averaged.
+    """
+    if actions.ndim == features.ndim and actions.shape[-1] == 1:
+        actions = actions[..., 0]
+    if actions.ndim == features.ndim - 1:
+        return weighted_ml(features, actions, weights, mask, beta, mean, d_diag, settings)
+    A = actions.shape[-1]
+    fit = jax.vmap(lambda a, mu, d: weighted_ml(features, a, weights, mask, beta, mu, d, settings))(
+        jnp.moveaxis(actions, -1, 0), mean.reshape(A, -1), d_diag.reshape(A, -1))
+    return MLFit(
+        mean=fit.mean.reshape(-1), d=fit.d.reshape(-1), sigma=fit.sigma, objective=jnp.sum(fit.objective),
+        ok=jnp.min(fit.ok), converged=jnp.min(fit.converged), iterations=jnp.sum(fit.iterations),
+        d_at_bound=jnp.mean(fit.d_at_bound), clamped_pivots=jnp.sum(fit.clamped_pivots),
+    )
 
 
 class UpdateResult(NamedTuple):
@@ -353,8 +301,9 @@ def reps_update(
 
     Args:
       value_features: (R, H, k) phi(s_t). next_value_features: (R, H, k) reset-aware.
-      rewards: (R, H). policy_features: (R, H, d) f(s_t). actions: (R, H). mask: (R, H).
-      beta: (). mean, d_diag: (d,) the current policy. epsilon: () KL bound.
+      rewards: (R, H). policy_features: (R, H, F) f(s_t). actions: (R, H) or (R, H, A).
+      mask: (R, H). beta: (). mean, d_diag: (P,) the current policy over vec(Theta).
+      epsilon: () KL bound.
       cfg: static settings.
 
     Returns:
@@ -369,7 +318,7 @@ def reps_update(
         tol=cfg.dual_tol,
     )
     weights = dual.weights.reshape(shape)
-    ml = weighted_ml(policy_features, actions, weights, mask, beta, mean, d_diag, cfg.ml_settings())
+    ml = weighted_ml_outputs(policy_features, actions, weights, mask, beta, mean, d_diag, cfg.ml_settings())
     return UpdateResult(dual=dual._replace(weights=weights), ml=ml)
 
 
@@ -406,7 +355,7 @@ def health_metrics(dual: DualSolution, ml: MLFit) -> dict:
 
 
 class REPSState(NamedTuple):
-    """Carry of one trial: ``key``; policy ``mean`` (d,), ``d`` (d,); value-feature
+    """Carry of one trial: ``key``; policy ``mean`` (P,), ``d`` (P,); value-feature
     ``rff`` params; ``phi0`` (k,) = E_{s0}[phi(s0)]; ``replay`` (:class:`Rollouts`, R
     rollouts); ``initial_reward`` () of the initial rollouts."""
 
@@ -457,8 +406,9 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
       cfg: a :class:`REPSConfig`, or a full experiment config with a ``reps`` section
         (then ``env`` defaults to ``gexplore.config.make_env(cfg)`` and
         ``num_iterations`` to its top-level ``iterations``).
-      env: the brax Env (envs.pendulum); its ``termination_prob`` enters the
-        reset-aware next features.
+      env: a brax Env (envs.pendulum); its ``termination_prob`` (0 if it has none)
+        enters the reset-aware next features, its ``observation_size`` and
+        ``action_size`` give the policy's sizes (:func:`make_policy`).
       num_iterations: learning iterations; required with a bare :class:`REPSConfig`.
 
     Returns:
@@ -469,7 +419,7 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
       policy and pushes them into the replay. Metrics (all per iteration):
       ``reward`` (average reward per step of the new rollouts), ``kl``, ``eta``,
       ``rms_action_diff`` (of the new rollouts), ``episode_length`` (mean valid steps of
-      the new rollouts), ``policy_mean`` (d,), ``policy_var`` (d,) the new D,
+      the new rollouts), ``policy_mean`` (P,), ``policy_var`` (P,) the new D,
       ``ml_objective``, ``ml_ok`` (1 if the fit was finite) and ``initial_reward``
       (the same value every iteration: the initial rollouts' average reward).
     """
@@ -498,11 +448,14 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
         raise ValueError(f"num_iterations must be an integer >= 1, got {num_iterations}")
     p = float(getattr(env, "termination_prob", 0.0))
     dtype = jnp.result_type(float)
-    f_policy = policy_feature_fn(cfg, dtype)
-    dim = cfg.policy_dim
+    policy = make_policy(cfg, *policies.env_sizes(env), dtype)
+    f_policy = policy.features
+    dim = policy.num_params
+    d_start = initial_d(cfg, policy, dtype)
 
     def sample(key, beta, mean, d, num):
-        return sample_rollouts(env, key, num, beta, mean, d, cfg.horizon, f_policy)
+        return sample_rollouts(env, key, num, policy, beta, mean, jnp.sqrt(d), cfg.horizon,
+                               keep_features=False, keep_thetas=False)
 
     def init(key, hyper):
         beta = jnp.asarray(hyper["beta"], dtype)
@@ -511,7 +464,7 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
         s0 = jax.vmap(env.reset)(jax.random.split(k_s0, cfg.reset_samples)).obs
         phi0 = jnp.mean(feats.pendulum_rff(rff_params, s0), axis=0)
         mean = jnp.zeros((dim,), dtype)
-        d = jnp.broadcast_to(jnp.asarray(cfg.d_init, dtype), (dim,))
+        d = d_start
         replay = sample(k_roll, beta, mean, d, cfg.initial_rollouts)
         return REPSState(key, mean, d, rff_params, phi0, replay, average_reward(replay.rewards, replay.mask))
 
@@ -530,7 +483,7 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
             "reward": average_reward(new.rewards, new.mask),
             "kl": upd.dual.kl,
             "eta": upd.dual.eta,
-            "rms_action_diff": rms_action_diff(new.torques, new.mask),
+            "rms_action_diff": rms_action_diff(new.applied, new.mask),
             "episode_length": jnp.mean(jnp.sum(new.mask, axis=-1)),
             "policy_mean": upd.ml.mean,
             "policy_var": upd.ml.d,

@@ -1,0 +1,284 @@
+"""The one rollout and linear policies with several actions; the PG's scores and REPS's
+ML objective for action_dim = 2 against autodiff of the exact joint log-likelihood."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.base import Env, State
+
+from gexplore import coherence as co
+from gexplore import exploration as ex
+from gexplore import pg, policies, reps
+from gexplore.config import make_config
+from gexplore.experiment import run_trial
+from gexplore.rollout import rollout, sample_rollouts
+
+
+class TwoForce(Env):
+    """A 2-D point mass pushed by two forces (obs [x, y, vx, vy], action (2,)), the
+    action clipped to [-1, 1] and reported in info["action"]; done once |x| > 1."""
+
+    def reset(self, rng):
+        obs = jnp.concatenate([0.5 * jax.random.normal(rng, (2,)), jnp.zeros(2)])
+        zero = jnp.zeros(())
+        return State(pipeline_state=None, obs=obs, reward=zero, done=zero, info={"action": jnp.zeros(2)})
+
+    def step(self, state, action):
+        a = jnp.clip(action, -1.0, 1.0)
+        v = 0.9 * state.obs[2:] + 0.1 * a
+        x = state.obs[:2] + 0.1 * v
+        obs = jnp.concatenate([x, v])
+        done = jnp.maximum(state.done, (jnp.abs(x[0]) > 1.0).astype(jnp.float32))
+        return state.replace(obs=obs, reward=-jnp.sum(x**2), done=done, info={"action": a})
+
+    @property
+    def observation_size(self):
+        return 4
+
+    @property
+    def action_size(self):
+        return 2
+
+    @property
+    def backend(self):
+        return "analytic"
+
+
+ENV = TwoForce()
+POLICY = policies.identity(4, 2)
+P = POLICY.num_params
+
+
+def test_vec_ordering_puts_output_k_in_block_k():
+    theta = jnp.arange(8.0)
+    cols = policies.unvec(theta, 2)
+    np.testing.assert_array_equal(cols, [[0, 1, 2, 3], [4, 5, 6, 7]])   # Theta[:, k] = theta[4k:4k+4]
+    np.testing.assert_array_equal(policies.vec(cols), theta)
+    phi = jnp.array([1.0, 0.0, 2.0, -1.0])
+    np.testing.assert_allclose(POLICY.act(theta, phi), [0 + 4 - 3, 4 + 12 - 7])
+
+
+def test_rollout_actions_are_the_policy_of_the_recorded_parameters_and_the_env_applies_its_clip():
+    ro = jax.jit(lambda k: rollout(ENV, k, POLICY, 0.3, jnp.zeros(P), 2.0 * jnp.eye(P), 12))(jax.random.PRNGKey(0))
+    assert ro.actions.shape == ro.applied.shape == (12, 2) and ro.thetas.shape == (12, P)
+    want = jnp.einsum("tkf,tf->tk", policies.unvec(ro.thetas, 2), ro.features)
+    np.testing.assert_allclose(ro.actions, want, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(ro.applied, jnp.clip(ro.actions, -1, 1))
+    np.testing.assert_array_equal(ro.next_obs[:-1], ro.obs[1:])
+
+
+def test_mask_is_one_up_to_and_including_the_terminating_step():
+    ro = jax.jit(lambda k: sample_rollouts(ENV, k, 200, POLICY, 0.0, jnp.zeros(P), 30.0 * jnp.ones(P), 40))(
+        jax.random.PRNGKey(1))
+    m = np.asarray(ro.mask)
+    assert np.all(np.diff(m, axis=1) <= 0) and np.all(m[:, 0] == 1)
+    ended = np.abs(np.asarray(ro.next_obs)[..., 0]) > 1.0              # step t ended the episode
+    some = ended.any(axis=1)
+    assert 0 < some.sum() < len(some)
+    np.testing.assert_array_equal(m.sum(axis=1), np.where(some, np.argmax(ended, axis=1) + 1, 40))
+
+
+def test_the_parameters_of_every_step_have_the_chains_marginal():
+    mean = jnp.linspace(-1.0, 1.0, P)
+    sd = jnp.linspace(0.5, 2.0, P)
+    ro = jax.jit(lambda k: sample_rollouts(ENV, k, 4000, POLICY, 0.2, mean, sd, 6))(jax.random.PRNGKey(2))
+    th = np.asarray(ro.thetas)                                            # (N, T, P)
+    n = th.shape[0]
+    np.testing.assert_allclose(th.mean(0), np.broadcast_to(mean, (6, P)), atol=5 * float(sd.max()) / np.sqrt(n))
+    np.testing.assert_allclose(th.std(0) / sd, 1.0, atol=5 * np.sqrt(0.5 / n))
+
+
+def test_action_noise_for_two_actions_needs_a_noise_std_per_action():
+    with pytest.raises(ValueError, match="noise_std broadcast to"):
+        rollout(ENV, jax.random.PRNGKey(0), POLICY, ex.WhiteNoiseParams(jnp.float32(1.0)), jnp.zeros(P),
+                jnp.eye(P), 5, ex.white_noise)
+    ro = rollout(ENV, jax.random.PRNGKey(0), POLICY, ex.WhiteNoiseParams(jnp.ones(2)), jnp.zeros(P),
+                 jnp.eye(P), 5, ex.white_noise)
+    noise = ro.actions                                                     # mean 0: the actions are the noise
+    assert not np.allclose(noise[:, 0], noise[:, 1])
+
+
+# ----------------------------------------------- PG scores, action_dim = 2
+
+T = 7
+BLOCKS = (np.array([[1.5, 0.3, 0.0, 0.1], [0.3, 0.6, 0.1, 0.0], [0.0, 0.1, 0.8, 0.2], [0.1, 0.0, 0.2, 1.1]]),
+          np.diag([0.4, 0.9, 1.3, 0.7]))
+COV = jnp.asarray(np.block([[BLOCKS[0], np.zeros((4, 4))], [np.zeros((4, 4)), BLOCKS[1]]]), jnp.float32)
+MEAN = jnp.array([0.2, -0.5, 0.1, 0.3, -0.2, 0.4, 0.0, -0.1])
+
+
+def episode(beta, scheme=ex.beta_chain, params=None, seed=3):
+    params = jnp.float32(beta) if params is None else params
+    return rollout(ENV, jax.random.PRNGKey(seed), POLICY, params, MEAN, jnp.linalg.cholesky(COV), T, scheme)
+
+
+def joint_logdensity(mu, features, actions, t, beta):
+    """log p(a_0..a_t) of the stacked actions, a_j = S_j vec(Theta_j), S_j = I_2 (x) phi_j^T,
+    vec(Theta) on the chain: Cov(a_j, a_k) = S_j Sigma S_k^T (1-beta)^|j-k| (dense, joint)."""
+    S = jnp.einsum("ab,tf->tabf", jnp.eye(2), features).reshape(T, 2, P)[: t + 1]
+    lag = jnp.abs(jnp.arange(t + 1)[:, None] - jnp.arange(t + 1)[None, :])
+    corr = jnp.where(lag == 0, 1.0, (1.0 - beta) ** lag)
+    cov = jnp.einsum("jap,pq,kbq,jk->jakb", S, COV, S, corr).reshape(2 * (t + 1), 2 * (t + 1))
+    return jax.scipy.stats.multivariate_normal.logpdf(actions[: t + 1].reshape(-1), (S @ mu).reshape(-1), cov)
+
+
+@pytest.mark.parametrize("form", ["cholesky", "kalman"])
+@pytest.mark.parametrize("beta", [0.3, 1.0])
+def test_two_action_prefix_scores_equal_autodiff_of_the_joint_prefix_log_density(form, beta):
+    ep = episode(beta)
+    fn = pg.prefix_scores_cholesky if form == "cholesky" else pg.prefix_scores_kalman
+    g = fn(ep.features, ep.actions, MEAN, COV, beta)
+    assert g.shape == (T, P)
+    for t in (0, 3, T - 1):
+        auto = jax.grad(joint_logdensity)(MEAN, ep.features, ep.actions, t, beta)
+        np.testing.assert_allclose(g[: t + 1].sum(0), auto, rtol=3e-3, atol=3e-3 * float(jnp.abs(auto).max()))
+
+
+def test_two_action_kalman_log_density_is_the_joint_one():
+    ep = episode(0.4)
+    _, logp = pg.kalman_filter(ep.features, ep.actions, MEAN, COV, 0.4)
+    np.testing.assert_allclose(logp.sum(), joint_logdensity(MEAN, ep.features, ep.actions, T - 1, 0.4), rtol=1e-3)
+
+
+def test_two_action_gpomdp_is_the_beta_one_form():
+    ep = episode(1.0)
+    np.testing.assert_allclose(pg.gpomdp_scores(ep.features, ep.actions, MEAN, COV),
+                               pg.prefix_scores_kalman(ep.features, ep.actions, MEAN, COV, 1.0), rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("beta", [0.0, 0.3])
+def test_two_action_parameter_path_scores_equal_autodiff_of_the_path_log_density(beta):
+    ep = episode(beta)
+
+    def logp(mu):
+        first = jax.scipy.stats.multivariate_normal.logpdf(ep.thetas[0], mu, COV)
+        if beta == 0.0:
+            return first
+        innov = ep.thetas[1:] - (1 - beta) * ep.thetas[:-1] - beta * mu
+        return first + jnp.sum(jax.scipy.stats.multivariate_normal.logpdf(innov, jnp.zeros(P), (2 * beta - beta**2) * COV))
+
+    scores = pg.prefix_scores_parameter(ep.thetas, MEAN, COV, beta)
+    np.testing.assert_allclose(scores.sum(0), jax.grad(logp)(MEAN), rtol=2e-3, atol=2e-3)
+
+
+def test_two_action_ar1_noise_scores_equal_autodiff_of_the_noise_log_density():
+    rho, sigma = 0.6, jnp.array([1.5, 0.7])
+    params = ex.CoherentNoiseParams(sigma, jnp.float32(1 - rho))
+    ep = episode(None, ex.coherent_noise, params)
+    lag = jnp.abs(jnp.arange(T)[:, None] - jnp.arange(T)[None, :])
+
+    def logp(mu):
+        mean = jnp.einsum("tf,kf->tk", ep.features, mu.reshape(2, 4))
+        return sum(jax.scipy.stats.multivariate_normal.logpdf(ep.actions[:, k], mean[:, k], sigma[k] ** 2 * rho**lag)
+                   for k in range(2))
+
+    g = pg.prefix_scores_ar1(ep.features, ep.actions, MEAN, sigma, rho)
+    np.testing.assert_allclose(g.sum(0), jax.grad(logp)(MEAN), rtol=2e-3, atol=2e-3)
+
+
+@pytest.mark.parametrize("per_parameter", [False, True])
+def test_two_action_learned_beta_scores_equal_autodiff(per_parameter):
+    beta = jnp.linspace(0.2, 0.6, P) if per_parameter else jnp.float32(0.4)
+    scheme = co.diagonal_chain if per_parameter else ex.beta_chain
+    ep = episode(None, scheme, beta)
+    L = jnp.linalg.cholesky(COV)
+
+    def logp(mu, b):
+        blocks = policies.output_blocks(L, 2)
+        bs = b.reshape(2, 4) if per_parameter else (b, b)
+        return sum(jax.scipy.stats.multivariate_normal.logpdf(
+            ep.actions[:, k], ep.features @ mu.reshape(2, 4)[k], co.action_covariance(ep.features, blocks[k], bs[k]))
+            for k in range(2))
+
+    g, h, _, _ = co.kalman_scores(ep.features, ep.actions, MEAN, L, beta)
+    gm, gb = jax.grad(logp, argnums=(0, 1))(MEAN, beta)
+    np.testing.assert_allclose(g.sum(0), gm, rtol=3e-3, atol=3e-3)
+    np.testing.assert_allclose(h.sum(0).reshape(jnp.shape(gb)) if per_parameter else h.sum(), gb, rtol=3e-3, atol=3e-3)
+
+
+def test_pg_learns_on_a_users_two_action_env():
+    cfg = make_config(learner="pg", trials=1, iterations=3, episodes=4, horizon=10, beta=[0.5], alpha=[0.01],
+                      figures=["fig1a"])
+    exp = pg.make_experiment(cfg, env=ENV)
+    hyper = {"beta": 0.5, "alpha": 0.01}
+    state, metrics = jax.jit(lambda k: exp.iteration(exp.init(k, hyper), hyper))(jax.random.PRNGKey(0))
+    assert state.mean.shape == (P,)
+    assert all(np.all(np.isfinite(np.asarray(v))) for v in metrics.values())
+    assert np.all(np.isfinite(np.asarray(run_trial(exp, jax.random.PRNGKey(1), hyper)["reward"])))
+
+
+# ----------------------------------------------- REPS ML, action_dim = 2
+
+
+def ml_batch(M=3, H=5, seed=4):
+    ro = sample_rollouts(ENV, jax.random.PRNGKey(seed), M, POLICY, 0.4, MEAN, jnp.sqrt(jnp.diag(COV)), H)
+    w = jax.random.uniform(jax.random.PRNGKey(seed + 1), ro.mask.shape, minval=0.2, maxval=2.0)
+    return ro.features, ro.actions, w, ro.mask
+
+
+def joint_ml_objective(mean, log_d, features, actions, weights, mask, beta, sigma):
+    """The paper's objective over both outputs at once: 1/(2N) sum_i [log det C_i +
+    u_i^T C_i^{-1} u_i], C_i the (2H, 2H) covariance of rollout i's stacked actions
+    (vec(Theta) on the chain, diagonal D) plus sigma^2 I, u = W^{1/2} (a - F mu)."""
+    M, H, F = features.shape
+    d = jnp.exp(log_d)
+    S = jnp.einsum("ab,mhf->mhabf", jnp.eye(2), features).reshape(M, H, 2, P)
+    lag = jnp.abs(jnp.arange(H)[:, None] - jnp.arange(H)[None, :])
+    corr = (1.0 - beta) ** lag
+    total, count = 0.0, 0.0
+    for i in range(M):
+        v = np.asarray(mask[i]) > 0
+        Si = S[i][v]
+        c = jnp.einsum("jap,p,kbp,jk->jakb", Si, d, Si, corr[np.ix_(v, v)]).reshape(2 * v.sum(), -1)
+        c = c + sigma**2 * jnp.eye(c.shape[0])
+        u = (jnp.sqrt(weights[i][v])[:, None] * (actions[i][v] - Si @ mean)).reshape(-1)
+        total = total + jnp.linalg.slogdet(c)[1] + u @ jnp.linalg.solve(c, u)
+        count = count + v.sum()
+    return 0.5 * total / count
+
+
+def per_output_objective(mean, log_d, features, actions, weights, mask, beta, sigma):
+    """The objective REPS minimises for two outputs: the sum of mlfit.ml_objective per output."""
+    mu, d = mean.reshape(2, -1), jnp.exp(log_d).reshape(2, -1)
+    return sum(reps.ml_objective(d[k], sigma, features, actions[..., k], weights, mask, mu[k], beta) for k in range(2))
+
+
+def test_two_action_ml_objective_and_its_gradient_equal_autodiff_of_the_joint_likelihood():
+    features, actions, w, mask = ml_batch()
+    log_d = jnp.log(jnp.linspace(0.3, 2.0, P))
+    mask = np.asarray(mask)
+    grads = lambda fn: jax.jit(jax.value_and_grad(lambda mu, ld: fn(mu, ld, features, actions, w, mask, 0.4, 0.3),
+                                                  argnums=(0, 1)))(MEAN, log_d)
+    ours, (g_mu, g_d) = grads(per_output_objective)
+    want, (w_mu, w_d) = grads(joint_ml_objective)
+    np.testing.assert_allclose(ours, want, rtol=1e-4)
+    np.testing.assert_allclose(g_mu, w_mu, rtol=2e-3, atol=2e-3 * float(jnp.abs(w_mu).max()))
+    np.testing.assert_allclose(g_d, w_d, rtol=2e-3, atol=2e-3 * float(jnp.abs(w_d).max()))
+
+
+@pytest.mark.slow
+def test_two_action_ml_fit_maximises_the_joint_likelihood_in_the_mean():
+    features, actions, w, mask = ml_batch()
+    settings = reps.MLSettings(d_form="diag", sigma=0.3)
+    d0 = jnp.diag(COV)
+    fit = jax.jit(lambda: reps.weighted_ml_outputs(features, actions, w, mask, 0.4, MEAN, d0, settings))()
+    assert float(fit.ok) == 1.0 and fit.mean.shape == fit.d.shape == (P,)
+    mask = np.asarray(mask)
+    obj = jax.jit(jax.value_and_grad(lambda mu, log_d: joint_ml_objective(mu, log_d, features, actions, w, mask,
+                                                                          0.4, 0.3)))
+    value, g_mu = obj(fit.mean, jnp.log(fit.d))                          # mu is the GLS optimum given D
+    np.testing.assert_allclose(fit.objective, value, rtol=1e-4, atol=1e-4)
+    scale = float(jnp.abs(obj(MEAN, jnp.log(fit.d))[1]).max())
+    assert float(jnp.abs(g_mu).max()) < 1e-3 * scale
+
+
+def test_reps_learns_on_a_users_two_action_env():
+    cfg = reps.REPSConfig(initial_rollouts=6, new_rollouts=3, horizon=8, num_features=10, reset_samples=20,
+                          d_init=(1.0,))
+    exp = reps.make_experiment(cfg, env=ENV, num_iterations=2)
+    hyper = {"beta": 0.5}
+    state, metrics = jax.jit(lambda k: exp.iteration(exp.init(k, hyper), hyper))(jax.random.PRNGKey(0))
+    assert state.mean.shape == state.d.shape == metrics["policy_mean"].shape == (P,)
+    assert state.replay.actions.shape == (6, 8, 2)
+    assert np.isfinite(float(metrics["reward"])) and float(metrics["ml_ok"]) == 1.0
