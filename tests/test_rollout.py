@@ -282,3 +282,12 @@ def test_reps_learns_on_a_users_two_action_env():
     assert state.mean.shape == state.d.shape == metrics["policy_mean"].shape == (P,)
     assert state.replay.actions.shape == (6, 8, 2)
     assert np.isfinite(float(metrics["reward"])) and float(metrics["ml_ok"]) == 1.0
+
+
+def test_reps_d_init_is_one_entry_one_per_feature_or_one_per_parameter_of_the_envs_policy():
+    d = lambda d_init: reps.initial_d(reps.REPSConfig(d_init=d_init), POLICY, jnp.float32)
+    np.testing.assert_array_equal(d((2.0,)), np.full(P, 2.0))
+    np.testing.assert_array_equal(d((1.0, 2.0, 3.0, 4.0)), [1, 2, 3, 4, 1, 2, 3, 4])
+    np.testing.assert_array_equal(d(tuple(range(1, P + 1))), np.arange(1, P + 1))
+    with pytest.raises(ValueError, match=r"reps.d_init must have 1 or 4 or 8 entries"):
+        d((1.0, 2.0))

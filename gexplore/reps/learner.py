@@ -78,7 +78,9 @@ class REPSConfig:
     bandwidths: their bandwidths for [cos x, sin x, xdot] ((0.35, 0.35, 6.5)).
     policy: ``"linear"`` (a = s^T theta) or ``"rbf"`` (the 9 x 7 grid of Sec. 3.5).
     d_form: ``"diag"`` or ``"spherical"`` (D = lambda I).
-    d_init: initial diagonal of D: one entry per policy feature, or one entry for all
+    d_init: initial diagonal of D: one entry per policy feature (shared by the actions),
+      one per parameter of vec(Theta), or one entry for all (checked against the env's
+      sizes by :func:`initial_d`)
       (diag(120^2, 9^2) balancing; lambda = 400 swing-up, our choice: the paper does not
       print it; it gives torques of about +-30 N m, the limit, under the initial policy).
     sigma: action-noise std of Eq. 15 (1), used when sigma_scale is None.
