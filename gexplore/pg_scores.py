@@ -26,7 +26,7 @@ import jax.numpy as jnp
 from gexplore import exploration as ex
 from gexplore.exploration import correlation_matrix
 from gexplore.policies import output_blocks
-from gexplore.rollout import Rollouts as Episode
+from gexplore.rollout import Rollouts
 
 # scheme name -> the fields of a condition it takes (noise_std may fall back to
 # pg.action_noise_std); the order is that of the summary entries.
@@ -309,7 +309,7 @@ def action_covariance(scheme: str, params, features: jax.Array, cov: jax.Array) 
 
 
 def scheme_scores(
-    scheme: str, episodes: Episode, mean: jax.Array, cov: jax.Array, params,
+    scheme: str, episodes: Rollouts, mean: jax.Array, cov: jax.Array, params,
     estimator: str = "action", beta_switch: float = 1e-6, *,
     precision: jax.Array | None = None, whitener: jax.Array | None = None,
 ) -> jax.Array:
@@ -332,7 +332,7 @@ def scheme_scores(
 
 
 def scheme_scores_and_floor(
-    scheme: str, episodes: Episode, mean: jax.Array, cov: jax.Array, params,
+    scheme: str, episodes: Rollouts, mean: jax.Array, cov: jax.Array, params,
     estimator: str = "action", beta_switch: float = 1e-6, *,
     precision: jax.Array | None = None, whitener: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
@@ -394,7 +394,7 @@ def returns_to_go(rewards: jax.Array, baseline: jax.Array) -> jax.Array:
 
 
 def episode_scores(
-    episode: Episode, mean: jax.Array, cov: jax.Array, beta: jax.Array, estimator: str, beta_switch: float,
+    episode: Rollouts, mean: jax.Array, cov: jax.Array, beta: jax.Array, estimator: str, beta_switch: float,
     precision: jax.Array | None = None,
 ) -> jax.Array:
     """Prefix-score increments (T, d) of one episode under the chosen estimator
@@ -403,7 +403,7 @@ def episode_scores(
 
 
 def episode_scores_and_floor(
-    episode: Episode, mean: jax.Array, cov: jax.Array, beta: jax.Array, estimator: str, beta_switch: float,
+    episode: Rollouts, mean: jax.Array, cov: jax.Array, beta: jax.Array, estimator: str, beta_switch: float,
     precision: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """(:func:`episode_scores` (T, d), the fraction () of the episode's steps at which
@@ -420,7 +420,7 @@ def episode_scores_and_floor(
 
 
 def gradient(
-    episodes: Episode, mean: jax.Array, cov: jax.Array, beta: jax.Array,
+    episodes: Rollouts, mean: jax.Array, cov: jax.Array, beta: jax.Array,
     estimator: str = "action", beta_switch: float = 1e-6, precision: jax.Array | None = None,
 ) -> jax.Array:
     """The generalized policy gradient (Sec. 2.1) from a batch of episodes.
@@ -433,7 +433,7 @@ def gradient(
 
 
 def gradient_and_floor(
-    episodes: Episode, mean: jax.Array, cov: jax.Array, beta: jax.Array,
+    episodes: Rollouts, mean: jax.Array, cov: jax.Array, beta: jax.Array,
     estimator: str = "action", beta_switch: float = 1e-6, precision: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """(:func:`gradient` (d,), the fraction () of the batch's (episode, step) Kalman
@@ -452,7 +452,7 @@ def gradient_from_scores(scores: jax.Array, rewards: jax.Array) -> jax.Array:
 
 
 def scheme_gradient(
-    scheme: str, episodes: Episode, mean: jax.Array, cov: jax.Array, params,
+    scheme: str, episodes: Rollouts, mean: jax.Array, cov: jax.Array, params,
     estimator: str = "action", beta_switch: float = 1e-6,
 ) -> jax.Array:
     """The policy gradient (d,) of Sec. 2.1 for any scheme (``gradient`` for the chain)."""
