@@ -22,6 +22,7 @@ from gexplore import pg
 from gexplore import smooth_chain as sc
 from gexplore.envs.point_mass import PointMass
 from gexplore.exploration import beta_chain
+from gexplore.policies import identity
 from gexplore.rollout import rollout
 
 BETAS = (0.05, 0.1, 0.3, 0.5)
@@ -35,7 +36,7 @@ def estimates(scheme_name: str, beta: float, seed: int = 0):
                       else (sc.smooth_chain, sc.SmoothChainParams(jnp.float32(beta))))
 
     def batch(key):
-        eps = jax.vmap(lambda k: rollout(env, k, params, mean, cov, HORIZON, scheme=scheme))(
+        eps = jax.vmap(lambda k: rollout(env, k, identity(2, 1), params, mean, jnp.linalg.cholesky(cov), HORIZON, scheme))(
             jax.random.split(key, EPISODES))
         grad = pg.scheme_gradient(scheme_name, eps, mean, cov, params)
         return grad, jnp.mean(jnp.sum(eps.rewards, axis=-1))

@@ -25,6 +25,7 @@ import numpy as np  # noqa: E402
 from gexplore import smooth_chain as sc  # noqa: E402
 from gexplore.envs.point_mass import PointMass  # noqa: E402
 from gexplore.pg import prefix_scores_gaussian  # noqa: E402
+from gexplore.policies import identity  # noqa: E402
 from gexplore.rollout import rollout  # noqa: E402
 
 BETAS = (1e-1, 3e-2, 1e-2, 7e-3, 5e-3, 4e-3, 3e-3, 2e-3, 1e-3, 3e-4, 1e-4)
@@ -37,7 +38,8 @@ def relative_errors(beta: float, episodes: int = 20) -> np.ndarray:
     f32 = lambda x: jnp.asarray(x, jnp.float32)
     errors = []
     for seed in range(episodes):
-        ep = rollout(env, jax.random.PRNGKey(seed), params, mean, cov, 50, scheme=sc.smooth_chain)
+        ep = rollout(env, jax.random.PRNGKey(seed), identity(2, 1), params, mean, jnp.linalg.cholesky(cov), 50, sc.smooth_chain)
+        ep = ep._replace(actions=ep.actions[:, 0])  # one output
         cov_a = sc.action_covariance(ep.features, cov, beta)
         ref = np.cumsum(prefix_scores_gaussian(ep.features, ep.actions, mean, cov_a), axis=0)
         low = np.cumsum(sc.kalman_filter(f32(ep.features), f32(ep.actions), f32(mean), f32(cov), f32(beta))[0], axis=0)

@@ -436,8 +436,7 @@ register_task("custom", _given_env, GivenEnv, learner_configs={"reps": ANY_ENV_R
 register_learner(
     "pg", "gexplore.pg:make_experiment", "gexplore.pg:PGConfig",
     env_steps_per_iteration="gexplore.pg:env_steps_per_iteration",
-    summary_fields="gexplore.pg_analysis:summary_fields", analysis="gexplore.pg_analysis:analysis",
-    max_action_size=1)
+    summary_fields="gexplore.pg_analysis:summary_fields", analysis="gexplore.pg_analysis:analysis")
 register_learner(
     "reps", "gexplore.reps.learner:make_experiment", "gexplore.reps.learner:REPSConfig",
     unused_fields={
@@ -447,5 +446,4 @@ register_learner(
         "analysis": "the initial-policy analysis of Fig. 2 is run by the pg learner only",
     },
     env_steps_per_iteration="gexplore.reps.learner:env_steps_per_iteration",
-    summary_curves="gexplore.reps.learner:SUMMARY_CURVES",
-    max_action_size=1)
+    summary_curves="gexplore.reps.learner:SUMMARY_CURVES")

@@ -272,7 +272,8 @@ def episode_scores_and_floor(episode, mean: jax.Array, cov: jax.Array, params: S
                              estimator: str, beta_switch: float, precision: jax.Array | None = None,
                              ) -> tuple[jax.Array, jax.Array]:
     """(prefix-score increments (T, d), fraction () of floored Kalman innovations) of one
-    episode (:class:`gexplore.rollout.Episode`): the Kalman action form, or the
+    episode (:class:`gexplore.rollout.Rollouts`, actions (T,) or (T, A), one Kalman
+    filter per output as :func:`gexplore.pg_scores.filter_over_outputs`): the Kalman action form, or the
     parameter-path form where :func:`uses_parameter_scores` says so (the fraction is
     then 0), as for the first-order chain."""
     beta = jnp.asarray(params.beta, episode.features.dtype)
@@ -280,7 +281,9 @@ def episode_scores_and_floor(episode, mean: jax.Array, cov: jax.Array, params: S
     zero = jnp.zeros((), param.dtype)
     if estimator == "parameter":
         return param, zero
-    action, _, floored = kalman_filter(episode.features, episode.actions, mean, cov, beta)
+    from gexplore.pg_scores import filter_over_outputs  # (pg_scores imports this module)
+
+    action, _, floored = filter_over_outputs(kalman_filter, episode.features, episode.actions, mean, cov, beta)
     use_param = uses_parameter_scores(params, estimator, beta_switch)
     return (jnp.where(use_param, param, action),
             jnp.where(use_param, zero, jnp.mean(floored.astype(param.dtype))))

@@ -52,22 +52,19 @@ PG = dict(learner="pg", trials=2, iterations=2, episodes=3, horizon=10, beta=[0.
 REPS = dict(learner="reps", trials=1, iterations=1, beta=[0.0, 0.5], figures=[],
             reps=dict(initial_rollouts=4, new_rollouts=2, horizon=5, num_features=8, reset_samples=10))
 
-NEEDS_MULTI_ACTION = pytest.mark.xfail(reason="needs action_dim > 1 policies", strict=True, raises=ConfigError)
 
-
-@NEEDS_MULTI_ACTION
 def test_a_pg_grid_runs_on_a_users_own_env_with_two_actions():
     results, _ = run(make_config(**PG), env=Point(dims=2), progress=False)
     assert results["reward"].dims == ("beta", "alpha", "trial", "iteration")
     assert np.all(np.isfinite(results["reward"].values))
 
 
-@pytest.mark.slow  # as below, once it runs
-@NEEDS_MULTI_ACTION
+@pytest.mark.slow  # the REPS program compiles for about a minute on two cores
 def test_a_reps_grid_runs_on_a_users_own_env_with_two_actions():
     results, _ = run(make_config(**REPS), env=Point(dims=2), progress=False)
     assert results["reward"].dims == ("beta", "trial", "iteration")
     assert np.all(np.isfinite(results["reward"].values))
+    assert results["policy_mean"].shape[-1] == 4 * 2  # vec(Theta): 4 observation entries x 2 actions
 
 
 def test_a_pg_grid_on_a_users_own_env_takes_the_policy_size_from_the_env():

@@ -16,7 +16,7 @@ from gexplore import exploration as ex
 from gexplore import pg
 from gexplore import smooth_chain as sc
 from gexplore.config import ConfigError, make_config
-from gexplore.rollout import Episode
+from gexplore.rollout import Rollouts
 
 N = 20_000
 T = 12
@@ -222,7 +222,8 @@ def test_path_scores_at_beta_zero_are_pepg():
 def test_pg_scheme_scores_switch_to_the_path_form_below_beta_switch():
     with jax.enable_x64(True):
         features, actions, thetas, mean, cov = _small_case(0.3)
-        ep = jax.tree.map(lambda a: a[None], Episode(features, features, actions, actions, thetas))
+        ep = jax.tree.map(lambda a: a[None], Rollouts(obs=features, next_obs=features, features=features, actions=actions, applied=actions,
+                                                           rewards=actions, mask=jnp.ones_like(actions), thetas=thetas))
         params = sc.SmoothChainParams(jnp.float64(0.3))
         action = pg.scheme_scores("smooth_chain", ep, mean, cov, params)[0]
         path = pg.scheme_scores("smooth_chain", ep, mean, cov, params, estimator="parameter")[0]
@@ -306,3 +307,25 @@ def test_a_pg_condition_with_the_smooth_chain_builds_and_runs():
 def test_a_smooth_chain_condition_with_beta_outside_0_1_is_a_config_error(beta):
     with pytest.raises(ConfigError, match=r"pg\.conditions\[0\]\.beta must be \[0, 1\]"):
         make_config(figures=[], pg={"conditions": [{"scheme": "smooth_chain", "beta": beta}]})
+
+
+def test_pg_scores_of_two_action_outputs_are_the_gradient_of_their_joint_log_likelihood():
+    with jax.enable_x64(True):
+        features, _, _, _, cov = _small_case(0.3)
+        mean = jnp.asarray([0.4, -0.3, 1.1, 0.2], jnp.float64)        # vec(Theta), 2 features x 2 actions
+        big = jnp.kron(jnp.eye(2), cov)                                # block diagonal over outputs
+        path = jax.random.multivariate_normal(jax.random.PRNGKey(3), jnp.zeros(4), big, (TL,))
+        actions = jnp.stack([jnp.sum(features * (mean[2 * k:2 * k + 2] + path[:, 2 * k:2 * k + 2]), axis=1)
+                             for k in range(2)], axis=1)               # (T, 2): any actions will do
+        ep = jax.tree.map(lambda a: a[None], Rollouts(
+            obs=features, next_obs=features, features=features, actions=actions, applied=actions,
+            rewards=actions[:, 0], mask=jnp.ones(TL), thetas=mean + path))
+        params = sc.SmoothChainParams(jnp.float64(0.3))
+        scores = pg.scheme_scores("smooth_chain", ep, mean, big, params)[0]    # (T, 4) increments
+
+        def joint(mu):
+            cov_a = sc.action_covariance(features, cov, 0.3)
+            return sum(jax.scipy.stats.multivariate_normal.logpdf(actions[:, k], features @ mu[2 * k:2 * k + 2], cov_a)
+                       for k in range(2))
+
+        np.testing.assert_allclose(jnp.sum(scores, axis=0), jax.grad(joint)(mean), rtol=1e-8)
