@@ -9,7 +9,10 @@ For a pendulum config (Fig. 3a, 3b, 4) the phases of one ``iteration`` of
 * ``dual``: :func:`gexplore.reps.solve_dual` on the flattened replay
 * ``gls_mean``: one GLS mean (Eq. 18)
 * ``ml_grad``: one value and gradient of the D likelihood over log D (the Kalman form)
-* ``d_fit``: one L-BFGS fit of D (:func:`gexplore.reps.fit_covariance`)
+* ``d_fit``: one fit of D (:func:`gexplore.reps.fit_covariance`: projected BFGS,
+  :func:`gexplore.solvers.minimize_few`)
+* ``d_fit_lbfgs``: the same fit by jaxopt's L-BFGS with its zoom line search
+  (:func:`gexplore.solvers.minimize`), the D fit of earlier versions, for comparison
 * ``weighted_ml``: the whole ML step (GLS, ``ml_rounds`` x {D fit, GLS}, objective)
 * ``rollouts``: ``new_rollouts`` rollouts of the policy
 * ``replay``: pushing them into the replay
@@ -37,10 +40,11 @@ from gexplore import features as feats
 from gexplore.config import load_config, make_env
 from gexplore.reps import (
     fit_covariance, gls_mean, make_experiment, ml_objective, policy_feature_fn, replay_push, reset_aware_next_features,
-    sample_rollouts, solve_dual, weighted_ml,
+    noise_std, sample_rollouts, solve_dual, weighted_ml,
 )
+from gexplore.solvers import minimize
 
-PHASES = ("features", "dual", "gls_mean", "ml_grad", "d_fit", "weighted_ml", "rollouts", "replay", "iteration")
+PHASES = ("features", "dual", "gls_mean", "ml_grad", "d_fit", "d_fit_lbfgs", "weighted_ml", "rollouts", "replay", "iteration")
 
 
 def cell_inputs(cfg, width: int):
@@ -98,6 +102,22 @@ def phase_functions(cfg, env, experiment):
         return fit_covariance(f_policy(rp.obs), rp.actions, weights(state), rp.mask, state.mean, hyper["beta"],
                               state.d, settings)
 
+    def d_fit_lbfgs(state, hyper):
+        rp = state.replay
+        f = f_policy(rp.obs)
+
+        dim = state.d.shape[-1]
+        init = jnp.log(state.d) if settings.d_form == "diag" else jnp.log(jnp.mean(state.d))[None]
+
+        def objective(log_d):
+            d = jnp.broadcast_to(jnp.exp(log_d), (dim,))
+            return ml_objective(d, noise_std(d, settings), f, rp.actions, weights(state), rp.mask, state.mean,
+                                hyper["beta"], settings.likelihood, settings.method, settings.noise_floor)
+
+        lo, hi = (jnp.full(init.shape, b, init.dtype) for b in settings.log_d_bounds)
+        out = minimize(objective, init, lo, hi, settings.maxiter, settings.tol)
+        return jnp.exp(out.params), out.converged
+
     def ml(state, hyper):
         rp = state.replay
         return weighted_ml(f_policy(rp.obs), rp.actions, weights(state), rp.mask, hyper["beta"], state.mean,
@@ -117,6 +137,7 @@ def phase_functions(cfg, env, experiment):
         "gls_mean": gls,
         "ml_grad": ml_grad,
         "d_fit": d_fit,
+        "d_fit_lbfgs": d_fit_lbfgs,
         "weighted_ml": ml,
         "rollouts": rollouts,
         "replay": replay,

@@ -12,7 +12,7 @@ import scipy.optimize
 import gexplore  # noqa: F401
 from gexplore.envs.pendulum import PendulumBalance
 from gexplore import features as feats
-from gexplore import linalg, reps
+from gexplore import linalg, reps, solvers
 from gexplore.config import CONFIG_DIR, ConfigError, load_config
 from gexplore.experiment import run_trial
 from gexplore.exploration import sample_path
@@ -337,6 +337,28 @@ def test_fit_covariance_finds_the_likelihood_maximum():
         assert obj(d_star * jnp.asarray(scale)) > best
     # the fixed-point start (D = 1) was not already optimal
     assert obj(jnp.array([1.0, 1.0])) > best + 1e-3
+
+
+@pytest.mark.parametrize("beta", [0.0, 0.5, 1.0])
+def test_d_fit_reaches_the_objective_of_an_lbfgs_fit_with_a_zoom_line_search(beta):
+    # the jaxopt L-BFGS (gexplore.solvers.minimize) that fitted D before minimize_few
+    f, a, w, mask = ml_batch(m=12, h=10, seed=11)
+    mu = reps.gls_mean(f, a, w, mask, jnp.array([1.0, 1.0]), 1.0, beta, jnp.zeros(2))
+    settings = reps.MLSettings()
+    d_star = jax.jit(lambda: reps.fit_covariance(f, a, w, mask, mu, beta, jnp.array([1.0, 1.0]), settings))()
+    obj = lambda log_d: reps.ml_objective(jnp.exp(log_d), 1.0, f, a, w, mask, mu, beta)
+    ref = jax.jit(lambda: solvers.minimize(obj, jnp.zeros(2), jnp.full(2, -15.0), jnp.full(2, 15.0), 50, 1e-4))()
+    assert bool(ref.converged)
+    assert float(obj(jnp.log(d_star))) <= float(ref.value) + 1e-6 * abs(float(ref.value))
+    np.testing.assert_allclose(np.log(np.asarray(d_star)), np.asarray(ref.params), atol=1e-2)
+
+
+def test_kalman_and_dense_d_fits_agree():
+    f, a, w, mask = ml_batch(m=12, h=10, seed=12)
+    mu = reps.gls_mean(f, a, w, mask, jnp.array([1.0, 1.0]), 1.0, 0.3, jnp.zeros(2))
+    fits = [reps.fit_covariance(f, a, w, mask, mu, 0.3, jnp.array([1.0, 1.0]), reps.MLSettings(method=m))
+            for m in ("kalman", "dense")]
+    np.testing.assert_allclose(np.asarray(fits[0]), np.asarray(fits[1]), rtol=2e-3)
 
 
 def test_mean_and_covariance_alternation_does_not_decrease_the_likelihood():

@@ -215,7 +215,7 @@ class REPSConfig:
       paper's settings.
     log_d_bounds: bounds of log D (natural log, (-15, 15)): a D fit that runs to one is
       counted in ``health_d_at_bound``.
-    d_maxiter, d_tol: L-BFGS iteration cap (50) and gradient tolerance (1e-4) of each D
+    d_maxiter, d_tol: BFGS iteration cap (50) and gradient tolerance (1e-4) of each D
       fit; ``health_ml_unconverged`` counts fits that stopped above the tolerance.
     """
 

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 
 from gexplore.exploration import correlation_matrix
 from gexplore.linalg import cholesky, cholesky_clamped, full_precision, solve_lower, solve_spd_clamped
-from gexplore.solvers import minimize
+from gexplore.solvers import minimize_few
 
 D_FORMS = ("diag", "spherical")
 LIKELIHOODS = ("paper", "weighted")
@@ -322,13 +322,19 @@ def _fit_covariance(features, actions, weights, mask, mean, beta, d_init, settin
             settings.method, settings.noise_floor,
         )
 
-    out = minimize(objective, init, lo, hi, settings.maxiter, settings.tol)
+    # forward-mode gradients through the Kalman filter; the dense form's custom_vjp needs reverse mode
+    forward = _resolve_method(settings.method, dim) == "kalman"
+    out = minimize_few(objective, init, lo, hi, settings.maxiter, settings.tol, forward_mode=forward)
     return _expand_d(out.params, dim), out
 
 
 @full_precision
 def fit_covariance(features, actions, weights, mask, mean, beta, d_init, settings: MLSettings) -> jax.Array:
     """D* = argmax of the likelihood over log D (diag: d numbers; spherical: one), mean fixed.
+
+    By projected BFGS within ``log_d_bounds`` (:func:`gexplore.solvers.minimize_few`:
+    forward-mode gradients, no nested line-search loop, so a vmapped grid of fits costs
+    what its slowest fit costs; docs/PERFORMANCE.md).
 
     Shapes as :func:`gls_mean`; ``d_init`` (d,) is the start. Returns D* (d,).
     """
@@ -347,7 +353,7 @@ class MLFit(NamedTuple):
 
     mean (d,), d (d,) diagonal of D, sigma (), objective () at (mean, d), ok () 1 if
     finite (else the previous policy was kept: ``fallback`` = 1 - ok). converged () 1
-    when every L-BFGS fit of D met its tolerance; iterations () their total;
+    when every fit of D met its tolerance; iterations () their total;
     d_at_bound () fraction of log D entries at a ``log_d_bounds`` edge; clamped_pivots
     () pivots clamped in the GLS solves and in the final C factorisations.
     """
