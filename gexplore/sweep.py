@@ -40,6 +40,7 @@ import signal
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -249,30 +250,132 @@ def program_bytes(exe) -> int | None:
     return int(m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes)
 
 
-def plan_chunk_size(cfg: Config, num_cells: int, chunk_size: int | None, memory_limit: int | None,
-                    progress: bool = True) -> int:
-    """Cells per chunk: all of them, ``chunk_size``, or as many as ``memory_limit`` allows.
+class ChunkPlan(NamedTuple):
+    """Cells per chunk (``size``), how they were chosen (``how``, one line for the
+    summary and the progress log) and the seconds spent compiling probes for it
+    (``compile_s``; the probe is often the program that runs, then compiled once)."""
 
-    The memory estimate compiles the program for a probe width and scales its memory
-    analysis linearly in the cell count. The result is rounded up to a multiple of
-    the device count (sharding) and never exceeds the grid.
+    size: int
+    how: str
+    compile_s: float = 0.0
+
+
+# Share of the device's memory (an accelerator's allocator limit, the host's RAM on a
+# CPU) that the automatic chunk size lets one program take; the rest stays for the
+# runtime, the host copy of the results and the user's other work.
+AUTO_MEMORY_SHARE = 0.5
+# The automatic chunk size measures the program's memory at the whole grid's width if
+# the grid has at most this many cells (the compiled program is then the one that runs),
+# else at this width, and scales it linearly in the cells.
+AUTO_PROBE_CELLS = 4096
+
+
+def device_memory_bytes() -> tuple[int | None, str]:
+    """(bytes, where from): the first device's allocator limit, or the host's physical
+    memory for a CPU device; (None, reason) where neither is known."""
+    dev = jax.devices()[0]
+    try:
+        stats = dev.memory_stats()
+    except Exception:  # backends without memory statistics
+        stats = None
+    if stats and stats.get("bytes_limit"):
+        return int(stats["bytes_limit"]), f"{dev.device_kind} memory"
+    if dev.platform == "cpu":
+        try:
+            return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")), "host memory"
+        except (ValueError, OSError, AttributeError):
+            pass
+    return None, f"no memory size known for {dev.device_kind}"
+
+
+def balanced_chunk_size(num_cells: int, most: int, ndev: int = 1) -> int:
+    """The smallest chunk size <= ``most`` (>= 1) that needs no more chunks than chunks of
+    ``most`` would, rounded up to a multiple of ``ndev``: equal chunks, least padding.
+
+    (70, 64) -> 35 (two chunks of 35, not 64 + 6 padded to 64); (70, 100) -> 70.
+    """
+    most = max(1, min(int(most), num_cells))
+    chunks = -(-num_cells // most)
+    size = -(-num_cells // chunks)
+    return -(-size // ndev) * ndev
+
+
+def auto_chunk_size(num_cells: int, bytes_per_cell: float | None, budget_bytes: float | None,
+                    ndev: int = 1) -> ChunkPlan:
+    """The rule of the automatic chunk size, from numbers alone.
+
+    The whole grid is one program (one compilation, the widest vmap) unless its memory,
+    ``bytes_per_cell`` x cells, exceeds ``budget_bytes`` (the devices' memory times
+    :data:`AUTO_MEMORY_SHARE`); then the fewest equal chunks that fit
+    (:func:`balanced_chunk_size`, of a multiple of ``ndev`` cells, at least one per
+    device). Unknown memory (either None) keeps the whole grid.
+    """
+    whole = balanced_chunk_size(num_cells, num_cells, ndev)
+    if bytes_per_cell is None or budget_bytes is None:
+        return ChunkPlan(whole, "automatic: the whole grid (program memory unknown)")
+    fits = int(budget_bytes // max(bytes_per_cell, 1.0))
+    need = bytes_per_cell * num_cells
+    if fits >= num_cells:
+        return ChunkPlan(whole, f"automatic: the whole grid ({need / 2**20:.0f} MiB of a "
+                                f"{budget_bytes / 2**20:.0f} MiB budget)")
+    # a multiple of the device count that fits (at least one cell per device)
+    most = max(ndev, fits // ndev * ndev)
+    size = balanced_chunk_size(num_cells, most, ndev)
+    return ChunkPlan(size, f"automatic: {bytes_per_cell / 2**20:.1f} MiB per cell, "
+                           f"{budget_bytes / 2**20:.0f} MiB budget")
+
+
+def _bytes_per_cell(cfg: Config, num_cells: int, progress: bool) -> tuple[float | None, float]:
+    """(program bytes per cell at the probe width or None, compile seconds)."""
+    ndev = jax.device_count()
+    probe = -(-min(num_cells, AUTO_PROBE_CELLS) // ndev) * ndev
+    exe, _, seconds = compiled_program(cfg, probe, progress)
+    used = program_bytes(exe)
+    return (None if used is None else used / probe), seconds
+
+
+def chunk_plan(cfg: Config, num_cells: int, chunk_size: int | None, memory_limit: int | None,
+               progress: bool = True) -> ChunkPlan:
+    """Cells per chunk, and how chosen: ``chunk_size`` if given, else as many as
+    ``memory_limit`` bytes allow, else automatically (:func:`auto_chunk_size` with the
+    budget :data:`AUTO_MEMORY_SHARE` x :func:`device_memory_bytes` x devices).
+
+    The memory estimate compiles the program for a probe width (the whole grid up to
+    :data:`AUTO_PROBE_CELLS` cells, so that in the common case the probe is the program
+    that runs) and scales its memory analysis linearly in the cell count. The result is
+    rounded up to a multiple of the device count (sharding) and never exceeds the grid
+    (rounded so).
     """
     ndev = jax.device_count()
-    size = num_cells if chunk_size is None else int(chunk_size)
-    if size < 1:
-        raise ConfigError(f"chunk size must be >= 1, got {chunk_size}")
+    if chunk_size is not None:
+        size = int(chunk_size)
+        if size < 1:
+            raise ConfigError(f"chunk size must be >= 1, got {chunk_size}")
+        size = min(size, num_cells)
+        return ChunkPlan(-(-size // ndev) * ndev, "given (--chunk-size, or the manifest of a resumed run)")
     if memory_limit is not None:
-        probe = min(num_cells, 64)
-        probe = -(-probe // ndev) * ndev
-        exe, _, _ = compiled_program(cfg, probe, progress)
-        used = program_bytes(exe)
-        if used is not None:
-            fits = int(memory_limit // max(used / probe, 1))
-            if fits < 1:
-                raise ConfigError(f"memory limit {memory_limit} B is below one grid cell (~{used // probe} B)")
-            size = min(size, fits)
-    size = min(size, num_cells)
-    return -(-size // ndev) * ndev
+        per_cell, seconds = _bytes_per_cell(cfg, num_cells, progress)
+        if per_cell is None:
+            return ChunkPlan(balanced_chunk_size(num_cells, num_cells, ndev),
+                             "the whole grid (--memory-limit given, but the backend reports no program memory)",
+                             seconds)
+        fits = int(memory_limit // max(per_cell, 1))
+        if fits < 1:
+            raise ConfigError(f"memory limit {memory_limit} B is below one grid cell (~{int(per_cell)} B)")
+        size = min(num_cells, fits)
+        return ChunkPlan(-(-size // ndev) * ndev, f"--memory-limit {memory_limit} B at {per_cell / 2**20:.1f} MiB "
+                                                 f"per cell", seconds)
+    memory, source = device_memory_bytes()
+    per_cell, seconds = _bytes_per_cell(cfg, num_cells, progress)
+    budget = None if memory is None else AUTO_MEMORY_SHARE * memory * ndev
+    plan = auto_chunk_size(num_cells, per_cell, budget, ndev)
+    return plan._replace(how=f"{plan.how}; {source}", compile_s=seconds)
+
+
+def plan_chunk_size(cfg: Config, num_cells: int, chunk_size: int | None, memory_limit: int | None,
+                    progress: bool = True) -> int:
+    """The size of :func:`chunk_plan`."""
+    return chunk_plan(cfg, num_cells, chunk_size, memory_limit, progress).size
 
 
 def _chunk_path(folder: Path, index: int) -> Path:
@@ -358,15 +461,17 @@ def run(cfg: Config, progress: bool = True, log=None, *, chunk_size: int | None 
     keys_all = np.asarray(jax.vmap(lambda t: jax.random.fold_in(run_keys(cfg.seed)[0], t))(jnp.asarray(trial_idx)))
     hyper_all = {k: v.astype(dtype) for k, v in hyper_np.items()}
 
-    size = plan_chunk_size(cfg, grid.size, chunk_size, memory_limit, progress)
+    plan = chunk_plan(cfg, grid.size, chunk_size, memory_limit, progress)
+    size = plan.size
     num_chunks = -(-grid.size // size)
     if on_plan is not None:
         on_plan(size)
     if progress:
         log(f"[gexplore] {cfg.experiment}: {grid.size} cells ({' x '.join(map(str, grid.shape))}), "
-            f"{experiment.num_iterations} iterations, {num_chunks} chunk(s) of {size} on "
+            f"{experiment.num_iterations} iterations, {num_chunks} chunk(s) of {size} ({plan.how}) on "
             f"{jax.device_count()} device(s); compiling ...")
     exe, experiment, compile_s = compiled_program(cfg, size, progress)
+    compile_s += plan.compile_s  # the probe compiled for the plan (often this very program)
     mesh = grid_mesh()
     run_start = time.perf_counter()
     chunk_label = ""
@@ -423,7 +528,7 @@ def run(cfg: Config, progress: bool = True, log=None, *, chunk_size: int | None 
 
     wall_s = time.perf_counter() - t0
     summary = make_summary(cfg, results, grid, experiment, wall_s, compile_s, run_s, analysis_s)
-    summary.update(chunks=num_chunks, chunk_size=size, chunks_computed=computed,
+    summary.update(chunks=num_chunks, chunk_size=size, chunk_size_rule=plan.how, chunks_computed=computed,
                    devices=jax.device_count())
     return results, summary
 

@@ -75,6 +75,34 @@ def test_memory_limit_below_one_cell_is_an_error():
         sweep.plan_chunk_size(small(), 12, None, 10, progress=False)
 
 
+def test_without_a_chunk_size_the_whole_grid_runs_when_it_fits_and_the_summary_says_why():
+    _, summary = sweep.run(small(), progress=False)
+    assert summary["chunk_size"] == 12 and summary["chunks"] == 1
+    assert summary["chunk_size_rule"].startswith("automatic: the whole grid")
+
+
+def test_a_given_chunk_size_is_recorded_as_given():
+    _, summary = sweep.run(small(), progress=False, chunk_size=4)
+    assert summary["chunk_size_rule"].startswith("given")
+
+
+@pytest.mark.parametrize("per_cell, budget, expected", [
+    (1e6, 1e9, 70),         # 70 MB of 1 GB: one program
+    (1e8, 1e9, 10),         # 10 cells fit: 7 equal chunks of 10
+    (1.5e7, 1e9, 35),       # 66 cells fit: two chunks of 35, not 66 + 4 padded to 66
+    (1e10, 1e9, 1),         # not even one cell fits: one at a time
+    (None, 1e9, 70),        # memory unknown: one program
+    (1e6, None, 70),
+])
+def test_automatic_chunk_size_is_the_fewest_equal_chunks_that_fit_the_budget(per_cell, budget, expected):
+    assert sweep.auto_chunk_size(70, per_cell, budget).size == expected
+
+
+def test_automatic_chunks_are_a_multiple_of_the_device_count():
+    assert sweep.auto_chunk_size(18, 1e6, 1e9, ndev=4).size == 20
+    assert sweep.auto_chunk_size(70, 1e8, 1e9, ndev=4).size == 8      # 10 cells fit: 9 chunks of 8
+
+
 def test_memory_limit_text_is_parsed_and_bad_text_is_named():
     assert sweep.parse_bytes("2GiB") == 2 * 2**30
     assert sweep.parse_bytes("512MiB") == 512 * 2**20
