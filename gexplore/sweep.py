@@ -268,6 +268,12 @@ AUTO_MEMORY_SHARE = 0.5
 # the grid has at most this many cells (the compiled program is then the one that runs),
 # else at this width, and scales it linearly in the cells.
 AUTO_PROBE_CELLS = 4096
+# On a CPU a wider vmap gains little once the per-operation overhead is amortised, while
+# a program with per-cell solver loops (REPS: the dual's Newton steps, the D fit) waits
+# in every loop for its slowest cell; so on a CPU such learners run in chunks of about
+# this many cells per device (Fig. 3a on 2 cores, docs/PERFORMANCE.md: chunks of 7
+# beat 14 and the whole grid of 70). Learners not named run the whole grid.
+CPU_CHUNK_CELLS = {"reps": 7}
 
 
 def device_memory_bytes() -> tuple[int | None, str]:
@@ -301,15 +307,23 @@ def balanced_chunk_size(num_cells: int, most: int, ndev: int = 1) -> int:
 
 
 def auto_chunk_size(num_cells: int, bytes_per_cell: float | None, budget_bytes: float | None,
-                    ndev: int = 1) -> ChunkPlan:
+                    ndev: int = 1, cpu_cells: int | None = None) -> ChunkPlan:
     """The rule of the automatic chunk size, from numbers alone.
 
     The whole grid is one program (one compilation, the widest vmap) unless its memory,
     ``bytes_per_cell`` x cells, exceeds ``budget_bytes`` (the devices' memory times
     :data:`AUTO_MEMORY_SHARE`); then the fewest equal chunks that fit
     (:func:`balanced_chunk_size`, of a multiple of ``ndev`` cells, at least one per
-    device). Unknown memory (either None) keeps the whole grid.
+    device). Unknown memory (either None) keeps the whole grid. ``cpu_cells`` (a CPU
+    device and a learner in :data:`CPU_CHUNK_CELLS`) caps the chunk at about that many
+    cells per device, in equal chunks.
     """
+    if cpu_cells is not None and cpu_cells * ndev < num_cells:
+        capped = auto_chunk_size(num_cells, bytes_per_cell, budget_bytes, ndev)
+        size = min(capped.size, balanced_chunk_size(num_cells, cpu_cells * ndev, ndev))
+        memory = capped.how.removeprefix("automatic: ")
+        return ChunkPlan(size, f"automatic: about {cpu_cells} cells per chunk and device on a CPU "
+                               f"for this learner's solver loops (CPU_CHUNK_CELLS); memory: {memory}")
     whole = balanced_chunk_size(num_cells, num_cells, ndev)
     if bytes_per_cell is None or budget_bytes is None:
         return ChunkPlan(whole, "automatic: the whole grid (program memory unknown)")
@@ -338,7 +352,8 @@ def chunk_plan(cfg: Config, num_cells: int, chunk_size: int | None, memory_limit
                progress: bool = True) -> ChunkPlan:
     """Cells per chunk, and how chosen: ``chunk_size`` if given, else as many as
     ``memory_limit`` bytes allow, else automatically (:func:`auto_chunk_size` with the
-    budget :data:`AUTO_MEMORY_SHARE` x :func:`device_memory_bytes` x devices).
+    budget :data:`AUTO_MEMORY_SHARE` x :func:`device_memory_bytes` x devices, and on a
+    CPU the cap of :data:`CPU_CHUNK_CELLS` for the config's learner).
 
     The memory estimate compiles the program for a probe width (the whole grid up to
     :data:`AUTO_PROBE_CELLS` cells, so that in the common case the probe is the program
@@ -366,9 +381,15 @@ def chunk_plan(cfg: Config, num_cells: int, chunk_size: int | None, memory_limit
         return ChunkPlan(-(-size // ndev) * ndev, f"--memory-limit {memory_limit} B at {per_cell / 2**20:.1f} MiB "
                                                  f"per cell", seconds)
     memory, source = device_memory_bytes()
-    per_cell, seconds = _bytes_per_cell(cfg, num_cells, progress)
+    cpu_cells = CPU_CHUNK_CELLS.get(cfg.learner) if jax.devices()[0].platform == "cpu" else None
+    if cpu_cells is not None and cpu_cells * ndev < num_cells:
+        # probe at the chunk the CPU rule allows, the program that will most likely run
+        probe_cells = balanced_chunk_size(num_cells, cpu_cells * ndev, ndev)
+    else:
+        probe_cells = num_cells
+    per_cell, seconds = _bytes_per_cell(cfg, probe_cells, progress)
     budget = None if memory is None else AUTO_MEMORY_SHARE * memory * ndev
-    plan = auto_chunk_size(num_cells, per_cell, budget, ndev)
+    plan = auto_chunk_size(num_cells, per_cell, budget, ndev, cpu_cells)
     return plan._replace(how=f"{plan.how}; {source}", compile_s=seconds)
 
 

@@ -98,6 +98,13 @@ def test_automatic_chunk_size_is_the_fewest_equal_chunks_that_fit_the_budget(per
     assert sweep.auto_chunk_size(70, per_cell, budget).size == expected
 
 
+def test_a_cpu_cap_splits_the_grid_into_equal_chunks_of_about_that_many_cells():
+    assert sweep.auto_chunk_size(70, 1e6, 1e9, cpu_cells=7).size == 7
+    assert sweep.auto_chunk_size(72, 1e6, 1e9, cpu_cells=7).size == 7       # 11 chunks, 5 cells padded
+    assert sweep.auto_chunk_size(6, 1e6, 1e9, cpu_cells=7).size == 6        # the grid is smaller
+    assert sweep.auto_chunk_size(70, 1e8, 4e8, cpu_cells=7).size == 4       # memory allows fewer
+
+
 def test_automatic_chunks_are_a_multiple_of_the_device_count():
     assert sweep.auto_chunk_size(18, 1e6, 1e9, ndev=4).size == 20
     assert sweep.auto_chunk_size(70, 1e8, 1e9, ndev=4).size == 8      # 10 cells fit: 9 chunks of 8
