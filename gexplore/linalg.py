@@ -1,7 +1,7 @@
 """Small dense linear algebra for the REPS solvers: Cholesky, triangular and SPD solves.
 
-Matrices here are small (2..200 rows; the hand's 500 x 500 blocks are factorised in
-blocks on top of these, :mod:`gexplore.reps.hand`) and batched by vmap over a grid.
+Matrices here are small (2..200 rows; the tactile hand's 500 x 500 blocks are factorised
+by the blocked forms at the end, built on these) and batched by vmap over a grid.
 All functions take one matrix; vmap them for batches.
 """
 
@@ -197,3 +197,57 @@ def solve_spd(a: jax.Array, b: jax.Array) -> jax.Array:
     """a^{-1} b for symmetric positive semi-definite ``a``: :func:`solve_spd_clamped`
     without the count."""
     return solve_spd_clamped(a, b)[0]
+
+
+# Blocked forms, for the tactile hand's 500 x 500 blocks (gexplore.reps.hand_dual,
+# gexplore.reps.hand_fit).
+#
+# cholesky / solve_lower are column scans that read the whole matrix (and all
+# right-hand sides) at every step: for the 500 x 500 blocks here, batched over a grid,
+# that is memory-bound (a solve with 900 right-hand sides moved ~70 GB per update).
+# The blocked forms below do the same arithmetic with matrix products between small
+# scans: Python loops over static blocks of ``BLOCK`` rows, the diagonal blocks
+# factorised / solved by the scans above. Still no LAPACK call (see above).
+
+BLOCK = 64
+
+
+def blocked_cholesky_clamped(a: jax.Array, block: int = BLOCK) -> tuple[jax.Array, jax.Array]:
+    """(L, clamped pivots ()) of SPD ``a`` (n, n), right-looking by blocks; L equals
+    :func:`cholesky`."""
+    n = a.shape[-1]
+    chol = jnp.zeros_like(a)
+    clamped = jnp.zeros((), jnp.int32)
+    rest = a
+    for j0 in range(0, n, block):
+        j1 = min(j0 + block, n)
+        ljj, more = cholesky_clamped(rest[j0:j1, j0:j1])
+        clamped = clamped + more
+        chol = chol.at[j0:j1, j0:j1].set(ljj)
+        if j1 < n:
+            panel = solve_lower(ljj, rest[j1:, j0:j1].T).T          # A_ij L_jj^{-T}
+            chol = chol.at[j1:, j0:j1].set(panel)
+            rest = rest.at[j1:, j1:].add(-panel @ panel.T)
+    return chol, clamped
+
+
+def blocked_cholesky(a: jax.Array, block: int = BLOCK) -> jax.Array:
+    """Lower Cholesky factor of SPD ``a`` (n, n) by blocks: :func:`blocked_cholesky_clamped` without the count."""
+    return blocked_cholesky_clamped(a, block)[0]
+
+
+def blocked_solve_lower(chol: jax.Array, b: jax.Array, block: int = BLOCK) -> jax.Array:
+    """L^{-1} b for lower-triangular ``chol`` (n, n), ``b`` (n, m), by blocks; equals solve_lower."""
+    n = chol.shape[0]
+    x = jnp.zeros_like(b)
+    for i0 in range(0, n, block):
+        i1 = min(i0 + block, n)
+        rhs = b[i0:i1] - chol[i0:i1, :i0] @ x[:i0]
+        x = x.at[i0:i1].set(solve_lower(chol[i0:i1, i0:i1], rhs))
+    return x
+
+
+def blocked_solve_spd(a: jax.Array, b: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(a^{-1} b, clamped pivots ()) for SPD ``a`` (n, n) and a vector ``b`` (n,)."""
+    chol, clamped = blocked_cholesky_clamped(a)
+    return solve_lower(chol, solve_lower(chol, b), transpose=True), clamped

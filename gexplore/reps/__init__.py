@@ -9,7 +9,8 @@ One module per concept:
 * :mod:`gexplore.reps.learner`: :class:`REPSConfig`, the replay of rollouts
   (:mod:`gexplore.rollout`), one update (:func:`reps_update`) and :func:`make_experiment`.
 * :mod:`gexplore.reps.any_env`: the settings and features of REPS on any other env.
-* :mod:`gexplore.reps.hand`: the tactile hand's learner (block-structured dual and fit).
+* :mod:`gexplore.reps.hand`: the tactile hand's learner, with its block-structured dual
+  (:mod:`gexplore.reps.hand_dual`) and fit (:mod:`gexplore.reps.hand_fit`).
 
 The public names of the first three are re-exported here.
 """

@@ -223,7 +223,7 @@ def whiten_rows(x, mask, whiten_floor, factor=None, solve=None, clamped: bool = 
     the feature differences of a replay are nearly rank-deficient (S's condition
     number ~1e7), and a float32 Cholesky of S + f I loses pivots of size f to rounding
     (on a GPU it did, in 26 of 70 Fig. 3a cells; ``benchmarks/gpu_dual_failure.py``).
-    ``factor`` / ``solve`` (e.g. blocked forms, gexplore.reps.hand) instead factorise
+    ``factor`` / ``solve`` (e.g. the blocked forms of gexplore.linalg, gexplore.reps.hand_dual) instead factorise
     S + f I directly; ``factor`` returns (L, clamped pivots). Returns L (k, k), (n, k),
     and with ``clamped`` also the number () of clamped pivots.
     """
@@ -418,7 +418,7 @@ def log_eta_for_kl(delta, mask, epsilon, low, high, steps: int = 60):
     KL(eta) falls monotonically from its eta -> 0 value to 0, so bisection on
     [low, high] finds the root, or the bound when eps lies outside the attainable
     range. 60 halvings of an interval of width ~18 reach float64 resolution.
-    Also the eta step of the hand's block dual (gexplore.reps.hand).
+    Also the eta step of the hand's block dual (gexplore.reps.hand_dual).
 
     delta, mask: (n,); epsilon, low, high: () (low, high bound log eta) -> ().
     """

@@ -7,9 +7,9 @@ value function and for the policy a = f(s, g)^T theta (one column per PD target,
 on the beta chain around N(mu_k, lambda_k I), sigma_k = 0.05 lambda_k).
 
 Every sample lies in its target's block, so the GLS mean is three 500-dimensional
-problems per output (:func:`block_gls_mean`) and the dual's v is (3, 500), solved by
-L-BFGS (:func:`solve_block_dual`); rollouts are kept grouped by target, arrays
-(G = 3, M_g, H, ...). The end of a rollout is read as a reset by default
+problems per output (:func:`gexplore.reps.hand_fit.block_gls_mean`) and the dual's v is
+(3, 500), solved by L-BFGS (:func:`gexplore.reps.hand_dual.solve_block_dual`); rollouts
+are kept grouped by target, arrays (G = 3, M_g, H, ...). The end of a rollout is read as a reset by default
 (``reset_at_horizon``). Unstable rollouts get mask 0 and zeros in every number.
 
 Metrics per iteration: ``reward``, ``kl``, ``eta``, ``kept_fraction``,
@@ -17,6 +17,11 @@ Metrics per iteration: ``reward``, ``kl``, ``eta``, ``kept_fraction``,
 ``ml_objective`` (2,), ``initial_reward`` and the solver health of
 :func:`gexplore.reps.learner.health_metrics`. The design in full (block structure,
 dual, fit, the reset, the choices of defaults): ``docs/HAND_REPS.md``.
+
+This module holds the config, the features, the grouped rollouts, the update and the
+experiment; the block dual is in :mod:`gexplore.reps.hand_dual`, the ML fit in
+:mod:`gexplore.reps.hand_fit`, the blocked Cholesky and solves in :mod:`gexplore.linalg`.
+Their public names are re-exported here.
 """
 
 from __future__ import annotations
@@ -31,15 +36,17 @@ import jax.numpy as jnp
 from gexplore import features as feats
 from gexplore import policies
 from gexplore.experiment import Experiment, at_full_precision
-from gexplore.exploration import correlation_matrix
-from gexplore.linalg import cholesky_clamped, full_precision, solve_lower
-from gexplore.solvers import minimize
-from gexplore.reps.dual import (
-    DualHealth, DualSolution, finish_dual, log_eta_for_kl, masked_log_mean_exp, standardise_rewards, whiten_rows,
+from gexplore.linalg import full_precision
+from gexplore.linalg import (  # noqa: F401 (re-exported)
+    BLOCK, blocked_cholesky, blocked_cholesky_clamped, blocked_solve_lower, blocked_solve_spd,
 )
+from gexplore.reps.dual import DualSolution
+from gexplore.reps.hand_dual import solve_block_dual
+from gexplore.reps.hand_fit import HandFit, hand_ml, fit_health
+from gexplore.reps.hand_fit import block_gls_mean, spherical_objective  # noqa: F401 (re-exported)
 from gexplore.reps.learner import field_checks, health_metrics
 from gexplore.rollout import average_reward, replay_push, rms_action_diff, rollout, zero_masked
-from gexplore.reps.mlfit import LIKELIHOODS, NOISE_FLOOR, MLFit, dense_whiten, fraction_at_bounds, gaussian_terms, noise_floor_rel
+from gexplore.reps.mlfit import LIKELIHOODS
 
 NUM_GOALS = 3        # grips (envs.hand.grips.GRIP_NAMES)
 NUM_OUTPUTS = 2      # PD targets of index and middle
@@ -172,59 +179,6 @@ def hand_features(rff_params: feats.RFFParams, obs: jax.Array, goal: jax.Array) 
     return feats.one_hot_product(feats.rff(rff_params, obs), goal, NUM_GOALS)
 
 
-# ================================================================== blocked linear algebra
-#
-# cholesky / solve_lower are column scans that read the whole matrix (and all
-# right-hand sides) at every step: for the 500 x 500 blocks here, batched over a grid,
-# that is memory-bound (a solve with 900 right-hand sides moved ~70 GB per update).
-# The blocked forms below do the same arithmetic with matrix products between small
-# scans: Python loops over static blocks of ``BLOCK`` rows, the diagonal blocks
-# factorised / solved by the reps scans. Still no LAPACK call (see reps).
-
-BLOCK = 64
-
-
-def blocked_cholesky_clamped(a: jax.Array, block: int = BLOCK) -> tuple[jax.Array, jax.Array]:
-    """(L, clamped pivots ()) of SPD ``a`` (n, n), right-looking by blocks; L equals
-    :func:`gexplore.linalg.cholesky`."""
-    n = a.shape[-1]
-    chol = jnp.zeros_like(a)
-    clamped = jnp.zeros((), jnp.int32)
-    rest = a
-    for j0 in range(0, n, block):
-        j1 = min(j0 + block, n)
-        ljj, more = cholesky_clamped(rest[j0:j1, j0:j1])
-        clamped = clamped + more
-        chol = chol.at[j0:j1, j0:j1].set(ljj)
-        if j1 < n:
-            panel = solve_lower(ljj, rest[j1:, j0:j1].T).T          # A_ij L_jj^{-T}
-            chol = chol.at[j1:, j0:j1].set(panel)
-            rest = rest.at[j1:, j1:].add(-panel @ panel.T)
-    return chol, clamped
-
-
-def blocked_cholesky(a: jax.Array, block: int = BLOCK) -> jax.Array:
-    """Lower Cholesky factor of SPD ``a`` (n, n) by blocks: :func:`blocked_cholesky_clamped` without the count."""
-    return blocked_cholesky_clamped(a, block)[0]
-
-
-def blocked_solve_lower(chol: jax.Array, b: jax.Array, block: int = BLOCK) -> jax.Array:
-    """L^{-1} b for lower-triangular ``chol`` (n, n), ``b`` (n, m), by blocks; equals solve_lower."""
-    n = chol.shape[0]
-    x = jnp.zeros_like(b)
-    for i0 in range(0, n, block):
-        i1 = min(i0 + block, n)
-        rhs = b[i0:i1] - chol[i0:i1, :i0] @ x[:i0]
-        x = x.at[i0:i1].set(solve_lower(chol[i0:i1, i0:i1], rhs))
-    return x
-
-
-def blocked_solve_spd(a: jax.Array, b: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """(a^{-1} b, clamped pivots ()) for SPD ``a`` (n, n) and a vector ``b`` (n,)."""
-    chol, clamped = blocked_cholesky_clamped(a)
-    return solve_lower(chol, solve_lower(chol, b), transpose=True), clamped
-
-
 # ================================================================== rollouts
 
 
@@ -307,238 +261,7 @@ def sample_hand_rollouts(env, key, num: int, beta, mean, lam, horizon: int, rff_
     return jax.vmap(jax.vmap(one))(keys, start, target)
 
 
-# ================================================================== dual
-
-
-@full_precision
-def solve_block_dual(
-    rewards: jax.Array, dphi: jax.Array, epsilon, mask: jax.Array, *,
-    eta_bounds=(1e-4, 1e4), dual_ridge: float = 1e-3, whiten_floor: float = 1e-6, maxiter: int = 100,
-    reset: jax.Array | None = None, start_features: jax.Array | None = None, standardise: bool = True,
-    tol: float = 1e-5,
-) -> DualSolution:
-    """The REPS dual (Eq. 8-12) for features in goal blocks (docs/HAND_REPS.md).
-
-    Args:
-      rewards: (G, N) r of the N samples whose target is goal g.
-      dphi: (G, N, K) the feature difference in the sample's own block g (the full
-        3 K-dimensional difference is this row in block g, zeros elsewhere, plus the
-        reset term below).
-      epsilon: () KL bound. mask: (G, N) valid samples; masked entries may hold anything.
-      eta_bounds: eta in units of the rewards' std. dual_ridge, whiten_floor: see
-        docs/HAND_REPS.md. maxiter: L-BFGS iterations; tol: its gradient tolerance.
-      reset: (G, N) 1 at samples whose successor is a reset (the last step of a
-        rollout); None: none is. start_features: (G, K) with reset, the blocks of
-        E[phi(s0, g0)] over the start distribution (block h: P(g0 = h) E[rff(s0) | h]);
-        a reset sample's full difference gets this vector added in every block.
-      standardise: solve in units of the rewards' std (True) or in their own.
-
-    Returns:
-      :class:`DualSolution` with eta (), v (G, K) per goal block, weights (G, N)
-      (mean one over valid samples, 0 at masked ones), kl () and its
-      :class:`~gexplore.reps.dual.DualHealth`, whose residual and gradient are those of
-      the full (1 + G K)-dimensional dual. Jittable and vmappable; a non-finite result
-      gives uniform weights on the valid samples.
-    """
-    G, N, K = dphi.shape
-    dtype = jnp.result_type(rewards.dtype, dphi.dtype, jnp.float32)
-    m = (mask > 0).astype(dtype)
-    x = jnp.where(m[..., None] > 0, dphi.astype(dtype), 0.0)
-    z, scale = standardise_rewards(rewards.astype(dtype), m)
-    if not standardise:
-        z, scale = jnp.where(m > 0, rewards.astype(dtype), 0.0), jnp.ones((), dtype)
-
-    whiten = lambda xg, mg: whiten_rows(xg, mg, whiten_floor, blocked_cholesky_clamped, blocked_solve_lower, True)
-    chol, xw, clamped = jax.vmap(whiten)(x, m)                            # (G, K, K), (G, N, K), (G,)
-    if reset is None:
-        rs, cw = jnp.zeros((G, N), dtype), jnp.zeros((G, K), dtype)
-    else:
-        rs = jnp.where(m > 0, reset.astype(dtype), 0.0)
-        cw = jax.vmap(solve_lower)(chol, start_features.astype(dtype))    # (G, K) whitened start blocks
-    eps = jnp.asarray(epsilon, dtype)
-    log_lo, log_hi = (jnp.log(jnp.asarray(b, dtype)) for b in eta_bounds)
-    zf, mf = z.reshape(-1), m.reshape(-1)
-
-    def deltas(vw):
-        return (z + jnp.einsum("gnk,gk->gn", xw, vw) + rs * jnp.sum(cw * vw)).reshape(-1)
-
-    def dual(params):
-        log_eta, vw = params
-        eta = jnp.exp(log_eta)
-        delta = deltas(vw)
-        return eta * eps + eta * masked_log_mean_exp(delta / eta, mf) + 0.5 * dual_ridge * jnp.sum(vw**2)
-
-    inf = jnp.full((G, K), jnp.inf, dtype)
-    start = (log_eta_for_kl(zf, mf, eps, log_lo, log_hi), jnp.zeros((G, K), dtype))
-    out = minimize(dual, start, (log_lo, -inf), (log_hi, inf), maxiter, tol)
-    _, vw = out.params
-    delta = deltas(vw)
-    log_eta = log_eta_for_kl(delta, mf, eps, log_lo, log_hi)
-    v = scale * jax.vmap(lambda c, w: solve_lower(c, w, transpose=True))(chol, vw)
-    sol = finish_dual(delta, mf, log_eta, scale, v, eta_bounds[1])
-    weights = sol.weights.reshape(G, N)
-    # health at full size: the full gradient (eta entry projected onto its bounds) and
-    # the constraint residual over all G K whitened feature differences
-    g_eta, g_v = jax.grad(dual)((log_eta, vw))
-    lo_b, hi_b = math.log(eta_bounds[0]), math.log(eta_bounds[1])
-    at_bound = (log_eta <= lo_b + 1e-3) | (log_eta >= hi_b - 1e-3)
-    held = ((log_eta <= lo_b + 1e-3) & (g_eta > 0)) | ((log_eta >= hi_b - 1e-3) & (g_eta < 0))
-    grad_norm = jnp.sqrt(jnp.where(held, 0.0, g_eta) ** 2 + jnp.sum(g_v**2))
-    count = jnp.maximum(jnp.sum(m), 1.0)
-
-    def drift(w):
-        return (jnp.einsum("gn,gnk->gk", w * m, xw) + jnp.sum(w * m * rs) * cw) / count
-
-    residual = jnp.linalg.norm(drift(weights)) / (jnp.linalg.norm(drift(jnp.ones_like(m))) + jnp.finfo(dtype).tiny)
-    health = DualHealth(
-        residual=residual, grad_norm=grad_norm, iterations=out.iterations.astype(dtype),
-        converged=out.converged.astype(dtype), eta_at_bound=at_bound.astype(dtype),
-        fallback=sol.health.fallback, clamped_pivots=jnp.sum(clamped).astype(dtype),
-    )
-    return sol._replace(weights=weights, health=health)
-
-
-# ================================================================== weighted ML
-
-
-@full_precision
-def block_gls_mean(features, actions, weights, mask, lam, sigma, beta, prior_mean, ridge: float = 1e-6,
-                   noise_floor: float = NOISE_FLOOR):
-    """mu* of Eq. 18 (with the inverse) for D = lambda I and goal-block features.
-
-    Args:
-      features: (G, M, H, K) active-block features rff(s) of the M rollouts of each goal.
-      actions: (G, M, H) one output's actions. weights, mask: (G, M, H).
-      lam: () lambda. sigma: () noise std. beta: (). prior_mean: (G, K) the current mu.
-      ridge: rho / (tr(normal) / (G K)), rho from the trace of the full 3 K x 3 K normal
-        matrix, so the result equals ``gls_mean`` on the full features.
-
-    Returns:
-      ((G, K), ()): per block mu_g = (N_g + rho I)^{-1} (b_g + rho mu_old_g), and the
-      number of Cholesky pivots clamped in the block solves;
-      N_g = sum_{i in g} F_i^T W^{1/2} C_i^{-1} W^{1/2} F_i (the full normal matrix is
-      block diagonal: rollout i touches block g only).
-    """
-    G, M, H, K = features.shape
-    dtype = features.dtype
-    corr = correlation_matrix(beta, H).astype(dtype)
-    sw = jnp.sqrt(jnp.where(mask > 0, jnp.maximum(weights, 0.0), 0.0))
-    y = jnp.concatenate([sw[..., None] * features, (sw * actions)[..., None]], axis=-1)
-    d_diag = jnp.full((K,), lam, dtype)
-    whiten = lambda f, yy, mm: dense_whiten(f, yy, mm, d_diag, sigma, corr, noise_floor)[0]
-    zz = jax.vmap(jax.vmap(whiten))(features, y, mask)                     # (G, M, H, K+1)
-    wf, wa = zz[..., :-1], zz[..., -1]
-    normal = jnp.einsum("gmhd,gmhe->gde", wf, wf)
-    rhs = jnp.einsum("gmhd,gmh->gd", wf, wa)
-    rho = ridge * jnp.sum(jnp.trace(normal, axis1=1, axis2=2)) / (G * K) + jnp.finfo(dtype).tiny
-    eye = jnp.eye(K, dtype=dtype)
-    mu, clamped = jax.vmap(lambda n, b, p: blocked_solve_spd(n + rho * eye, b + rho * p))(normal, rhs, prior_mean)
-    return mu, jnp.sum(clamped)
-
-
-def spherical_objective(lam, sigma, gram, residuals, weights, mask, beta, likelihood: str = "paper",
-                        noise_floor: float = NOISE_FLOOR):
-    """``ml_objective`` for D = lambda I from the rollouts' Gram matrices.
-
-    Args:
-      lam: () lambda. sigma: () noise std (C adds the same floor as ``action_noise``).
-      gram: (M, H, H) F_i F_i^T of each rollout (active block). residuals: (M, H)
-        a - F_i mu. weights, mask: (M, H). beta: (). likelihood: "paper" | "weighted".
-        noise_floor: as in :func:`gexplore.reps.mlfit.action_noise`.
-
-    Returns:
-      () 1/(2 N) sum_i [log det C_i + u_i^T C_i^{-1} u_i], u = W^{1/2} residuals,
-      C_i = lambda gram_i o E + sigma_eff^2 I (identity rows on masked steps).
-    """
-    M, H, _ = gram.shape
-    dtype = gram.dtype
-    valid = mask > 0
-    corr = correlation_matrix(beta, H).astype(dtype)
-    eye = jnp.eye(H, dtype=dtype)
-
-    def cov(g, v):
-        diag = lam * jnp.diagonal(g)
-        tau = noise_floor_rel(dtype, noise_floor)
-        floor = tau * jnp.sum(jnp.where(v, diag, 0.0)) / jnp.maximum(jnp.sum(v), 1)
-        noise = jnp.maximum(sigma**2, floor)
-        both = v[:, None] & v[None, :]
-        return jnp.where(both, lam * g * corr + noise * eye, eye)
-
-    c_mat = jax.vmap(cov)(gram, valid)
-    u = jnp.sqrt(jnp.where(valid, jnp.maximum(weights, 0.0), 0.0)) * jnp.where(valid, residuals, 0.0)
-    vf = valid.astype(dtype)
-    c = vf if likelihood == "paper" else vf * weights
-    logdet, quad = jax.vmap(gaussian_terms)(c_mat, u, c)
-    return 0.5 * (jnp.sum(logdet) + jnp.sum(quad)) / jnp.maximum(jnp.sum(vf), 1.0)
-
-
-class HandFit(NamedTuple):
-    """One output's fit: mean (G, K), lam (), objective (), ok () 1 if finite; its health:
-    converged () 1 when every lambda fit met ``d_tol``, iterations () their total,
-    lam_at_bound () 1 when log lambda sits at a ``log_d_bounds`` edge, clamped_pivots ()
-    in the GLS block solves."""
-
-    mean: jax.Array
-    lam: jax.Array
-    objective: jax.Array
-    ok: jax.Array
-    converged: jax.Array
-    iterations: jax.Array
-    lam_at_bound: jax.Array
-    clamped_pivots: jax.Array
-
-
-@full_precision
-def hand_ml(features, gram, actions, weights, mask, beta, mean, lam, cfg: HandREPSConfig) -> HandFit:
-    """Generalized weighted ML (Eq. 13-18) of one output: GLS mean, lambda by L-BFGS, alternated.
-
-    Args:
-      features: (G, M, H, K); gram: (G, M, H, H); actions: (G, M, H) of this output;
-      weights, mask: (G, M, H); beta: (); mean: (G, K); lam: () the current policy.
-
-    Returns:
-      :class:`HandFit`; the previous (mean, lam) if the fit is not finite or no sample is valid.
-    """
-    G, M, H, K = features.shape
-    dtype = features.dtype
-    s = cfg.sigma_scale
-    gls = lambda l, mu: block_gls_mean(features, actions, weights, mask, l, s * l, beta, mu, cfg.mean_ridge,
-                                       cfg.noise_floor)
-    flat = lambda x: x.reshape((G * M,) + x.shape[2:])
-    resid = lambda mu: actions - jnp.einsum("gmhk,gk->gmh", features, mu)
-
-    def objective(l, mu):
-        return spherical_objective(l, s * l, flat(gram), flat(resid(mu)), flat(weights), flat(mask), beta,
-                                   cfg.likelihood, cfg.noise_floor)
-
-    lo, hi = (jnp.full((1,), b, dtype) for b in cfg.log_d_bounds)
-    mu, clamped = gls(lam, mean)
-    l = lam
-    converged, iterations = jnp.ones((), bool), jnp.zeros((), dtype)
-    for _ in range(cfg.ml_rounds):
-        fit = minimize(lambda y, mu=mu: objective(jnp.exp(y[0]), mu), jnp.log(l)[None], lo, hi,
-                       cfg.d_maxiter, cfg.d_tol)
-        converged, iterations = converged & fit.converged, iterations + fit.iterations
-        l = jnp.exp(fit.params[0])
-        mu, more = gls(l, mu)
-        clamped = clamped + more
-    obj = objective(l, mu)
-    ok = (jnp.all(jnp.isfinite(mu)) & jnp.isfinite(l) & jnp.isfinite(obj) & (jnp.sum(mask) > 0))
-    return HandFit(mean=jnp.where(ok, mu, mean), lam=jnp.where(ok, l, lam), objective=obj,
-                   ok=ok.astype(dtype), converged=converged.astype(dtype), iterations=iterations.astype(dtype),
-                   lam_at_bound=fraction_at_bounds(jnp.log(l)[None], cfg.log_d_bounds),
-                   clamped_pivots=clamped.astype(dtype))
-
-
-def fit_health(fit: HandFit) -> MLFit:
-    """Both outputs' fit health (leading axis 2) as one :class:`~gexplore.reps.mlfit.MLFit`
-    for :func:`~gexplore.reps.learner.health_metrics`: ok and converged only if both
-    are, iterations and clamped pivots summed, the fraction of lambdas at a bound."""
-    return MLFit(
-        mean=fit.mean, d=fit.lam, sigma=None, objective=fit.objective, ok=jnp.min(fit.ok),
-        converged=jnp.min(fit.converged), iterations=jnp.sum(fit.iterations), d_at_bound=jnp.mean(fit.lam_at_bound),
-        clamped_pivots=jnp.sum(fit.clamped_pivots),
-    )
+# ================================================================== update
 
 
 class HandUpdate(NamedTuple):
