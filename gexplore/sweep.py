@@ -41,14 +41,17 @@ import signal
 import sys
 import time
 from pathlib import Path
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-from gexplore import registry
+from gexplore import chunks, registry
+from gexplore.chunks import (  # noqa: F401 (re-exported)
+    AUTO_MEMORY_SHARE, AUTO_PROBE_CELLS, CPU_CHUNK_CELLS, ChunkPlan, auto_chunk_size, balanced_chunk_size, chunk_path,
+    device_memory_bytes, load_chunk, parse_bytes, program_bytes, save_chunk,
+)
 from gexplore.config import Config, ConfigError, load_config
 from gexplore.experiment import Experiment
 from gexplore.outputs import (  # noqa: F401 (re-exported)
@@ -221,200 +224,17 @@ def _x64(cfg: Config):
         jax.config.update("jax_enable_x64", True)
 
 
-def parse_bytes(text: str) -> int:
-    """``"512MiB"``, ``"4GiB"``, ``"2e9"`` -> bytes."""
-    units = {"kib": 2**10, "mib": 2**20, "gib": 2**30, "tib": 2**40, "kb": 10**3, "mb": 10**6, "gb": 10**9,
-             "tb": 10**12, "b": 1}
-    t = text.strip().lower().replace(" ", "")
-    for unit, factor in units.items():
-        if t.endswith(unit):
-            number = t[: -len(unit)]
-            break
-    else:
-        number, factor = t, 1
-    try:
-        value = float(number) * factor
-    except ValueError:
-        raise ConfigError(f"memory limit must look like 512MiB or 4GiB, got {text!r}") from None
-    if not value > 0:
-        raise ConfigError(f"memory limit must be > 0, got {text!r}")
-    return int(value)
-
-
-def program_bytes(exe) -> int | None:
-    """Device memory one call of a compiled program needs (arguments, outputs, temporaries)."""
-    try:
-        m = exe.memory_analysis()
-    except Exception:  # backends without memory analysis
-        return None
-    if m is None:
-        return None
-    return int(m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes)
-
-
-class ChunkPlan(NamedTuple):
-    """Cells per chunk (``size``), how they were chosen (``how``, one line for the
-    summary and the progress log) and the seconds spent compiling probes for it
-    (``compile_s``; the probe is often the program that runs, then compiled once)."""
-
-    size: int
-    how: str
-    compile_s: float = 0.0
-
-
-# Share of the device's memory (an accelerator's allocator limit, the host's RAM on a
-# CPU) that the automatic chunk size lets one program take; the rest stays for the
-# runtime, the host copy of the results and the user's other work.
-AUTO_MEMORY_SHARE = 0.5
-# The automatic chunk size measures the program's memory at the whole grid's width if
-# the grid has at most this many cells (the compiled program is then the one that runs),
-# else at this width, and scales it linearly in the cells.
-AUTO_PROBE_CELLS = 4096
-# On a CPU a wider vmap gains little once the per-operation overhead is amortised, while
-# a program with per-cell solver loops (REPS: the dual's Newton steps, the D fit) waits
-# in every loop for its slowest cell; so on a CPU such learners run in chunks of about
-# this many cells per device (Fig. 3a on 2 cores, docs/PERFORMANCE.md: chunks of 7
-# beat 14 and the whole grid of 70). Learners not named run the whole grid.
-CPU_CHUNK_CELLS = {"reps": 7}
-
-
-def device_memory_bytes() -> tuple[int | None, str]:
-    """(bytes, where from): the first device's allocator limit, or the host's physical
-    memory for a CPU device; (None, reason) where neither is known."""
-    dev = jax.devices()[0]
-    try:
-        stats = dev.memory_stats()
-    except Exception:  # backends without memory statistics
-        stats = None
-    if stats and stats.get("bytes_limit"):
-        return int(stats["bytes_limit"]), f"{dev.device_kind} memory"
-    if dev.platform == "cpu":
-        try:
-            return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")), "host memory"
-        except (ValueError, OSError, AttributeError):
-            pass
-    return None, f"no memory size known for {dev.device_kind}"
-
-
-def balanced_chunk_size(num_cells: int, most: int, ndev: int = 1) -> int:
-    """The smallest chunk size <= ``most`` (>= 1) that needs no more chunks than chunks of
-    ``most`` would, rounded up to a multiple of ``ndev``: equal chunks, least padding.
-
-    (70, 64) -> 35 (two chunks of 35, not 64 + 6 padded to 64); (70, 100) -> 70.
-    """
-    most = max(1, min(int(most), num_cells))
-    chunks = -(-num_cells // most)
-    size = -(-num_cells // chunks)
-    return -(-size // ndev) * ndev
-
-
-def auto_chunk_size(num_cells: int, bytes_per_cell: float | None, budget_bytes: float | None,
-                    ndev: int = 1, cpu_cells: int | None = None) -> ChunkPlan:
-    """The rule of the automatic chunk size, from numbers alone.
-
-    The whole grid is one program (one compilation, the widest vmap) unless its memory,
-    ``bytes_per_cell`` x cells, exceeds ``budget_bytes`` (the devices' memory times
-    :data:`AUTO_MEMORY_SHARE`); then the fewest equal chunks that fit
-    (:func:`balanced_chunk_size`, of a multiple of ``ndev`` cells, at least one per
-    device). Unknown memory (either None) keeps the whole grid. ``cpu_cells`` (a CPU
-    device and a learner in :data:`CPU_CHUNK_CELLS`) caps the chunk at about that many
-    cells per device, in equal chunks.
-    """
-    if cpu_cells is not None and cpu_cells * ndev < num_cells:
-        capped = auto_chunk_size(num_cells, bytes_per_cell, budget_bytes, ndev)
-        size = min(capped.size, balanced_chunk_size(num_cells, cpu_cells * ndev, ndev))
-        memory = capped.how.removeprefix("automatic: ")
-        return ChunkPlan(size, f"automatic: about {cpu_cells} cells per chunk and device on a CPU "
-                               f"for this learner's solver loops (CPU_CHUNK_CELLS); memory: {memory}")
-    whole = balanced_chunk_size(num_cells, num_cells, ndev)
-    if bytes_per_cell is None or budget_bytes is None:
-        return ChunkPlan(whole, "automatic: the whole grid (program memory unknown)")
-    fits = int(budget_bytes // max(bytes_per_cell, 1.0))
-    need = bytes_per_cell * num_cells
-    if fits >= num_cells:
-        return ChunkPlan(whole, f"automatic: the whole grid ({need / 2**20:.0f} MiB of a "
-                                f"{budget_bytes / 2**20:.0f} MiB budget)")
-    # a multiple of the device count that fits (at least one cell per device)
-    most = max(ndev, fits // ndev * ndev)
-    size = balanced_chunk_size(num_cells, most, ndev)
-    return ChunkPlan(size, f"automatic: {bytes_per_cell / 2**20:.1f} MiB per cell, "
-                           f"{budget_bytes / 2**20:.0f} MiB budget")
-
-
-def _bytes_per_cell(cfg: Config, num_cells: int, progress: bool) -> tuple[float | None, float]:
-    """(program bytes per cell at the probe width or None, compile seconds)."""
-    ndev = jax.device_count()
-    probe = -(-min(num_cells, AUTO_PROBE_CELLS) // ndev) * ndev
-    exe, _, seconds = compiled_program(cfg, probe, progress)
-    used = program_bytes(exe)
-    return (None if used is None else used / probe), seconds
-
-
 def chunk_plan(cfg: Config, num_cells: int, chunk_size: int | None, memory_limit: int | None,
                progress: bool = True) -> ChunkPlan:
-    """Cells per chunk, and how chosen: ``chunk_size`` if given, else as many as
-    ``memory_limit`` bytes allow, else automatically (:func:`auto_chunk_size` with the
-    budget :data:`AUTO_MEMORY_SHARE` x :func:`device_memory_bytes` x devices, and on a
-    CPU the cap of :data:`CPU_CHUNK_CELLS` for the config's learner).
-
-    The memory estimate compiles the program for a probe width (the whole grid up to
-    :data:`AUTO_PROBE_CELLS` cells, so that in the common case the probe is the program
-    that runs) and scales its memory analysis linearly in the cell count. The result is
-    rounded up to a multiple of the device count (sharding) and never exceeds the grid
-    (rounded so).
-    """
-    ndev = jax.device_count()
-    if chunk_size is not None:
-        size = int(chunk_size)
-        if size < 1:
-            raise ConfigError(f"chunk size must be >= 1, got {chunk_size}")
-        size = min(size, num_cells)
-        return ChunkPlan(-(-size // ndev) * ndev, "given (--chunk-size, or the manifest of a resumed run)")
-    if memory_limit is not None:
-        per_cell, seconds = _bytes_per_cell(cfg, num_cells, progress)
-        if per_cell is None:
-            return ChunkPlan(balanced_chunk_size(num_cells, num_cells, ndev),
-                             "the whole grid (--memory-limit given, but the backend reports no program memory)",
-                             seconds)
-        fits = int(memory_limit // max(per_cell, 1))
-        if fits < 1:
-            raise ConfigError(f"memory limit {memory_limit} B is below one grid cell (~{int(per_cell)} B)")
-        size = min(num_cells, fits)
-        return ChunkPlan(-(-size // ndev) * ndev, f"--memory-limit {memory_limit} B at {per_cell / 2**20:.1f} MiB "
-                                                 f"per cell", seconds)
-    memory, source = device_memory_bytes()
-    cpu_cells = CPU_CHUNK_CELLS.get(cfg.learner) if jax.devices()[0].platform == "cpu" else None
-    if cpu_cells is not None and cpu_cells * ndev < num_cells:
-        # probe at the chunk the CPU rule allows, the program that will most likely run
-        probe_cells = balanced_chunk_size(num_cells, cpu_cells * ndev, ndev)
-    else:
-        probe_cells = num_cells
-    per_cell, seconds = _bytes_per_cell(cfg, probe_cells, progress)
-    budget = None if memory is None else AUTO_MEMORY_SHARE * memory * ndev
-    plan = auto_chunk_size(num_cells, per_cell, budget, ndev, cpu_cells)
-    return plan._replace(how=f"{plan.how}; {source}", compile_s=seconds)
+    """:func:`gexplore.chunks.chunk_plan` for ``cfg``'s grid program."""
+    return chunks.chunk_plan(cfg.learner, num_cells, chunk_size, memory_limit,
+                             lambda cells: compiled_program(cfg, cells, progress)[::2])
 
 
 def plan_chunk_size(cfg: Config, num_cells: int, chunk_size: int | None, memory_limit: int | None,
                     progress: bool = True) -> int:
     """The size of :func:`chunk_plan`."""
     return chunk_plan(cfg, num_cells, chunk_size, memory_limit, progress).size
-
-
-def _chunk_path(folder: Path, index: int) -> Path:
-    return folder / "chunks" / f"chunk-{index:05d}.npz"
-
-
-def _save_chunk(path: Path, metrics: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, **metrics)
-    os.replace(tmp, path)  # a kill leaves a complete chunk or none
-
-
-def _load_chunk(path: Path) -> dict:
-    with np.load(path, allow_pickle=False) as data:
-        return {k: np.array(data[k]) for k in data.files}
 
 
 def _shard_cells(mesh, tree):
@@ -515,9 +335,9 @@ def run(cfg: Config, progress: bool = True, log=None, *, chunk_size: int | None 
     try:
         for c in range(num_chunks):
             lo, hi = c * size, min((c + 1) * size, grid.size)
-            path = _chunk_path(folder, c) if folder is not None else None
+            path = chunk_path(folder, c) if folder is not None else None
             if path is not None and path.exists():
-                parts.append({k: v[:, : hi - lo] for k, v in _load_chunk(path).items()})
+                parts.append({k: v[:, : hi - lo] for k, v in load_chunk(path).items()})
                 continue
             if should_stop is not None and should_stop():
                 raise Interrupted(f"stopped before chunk {c + 1}/{num_chunks}")
@@ -529,7 +349,7 @@ def run(cfg: Config, progress: bool = True, log=None, *, chunk_size: int | None 
             out = jax.block_until_ready(exe(keys, hyper))
             metrics = {k: _host(v)[:, : hi - lo] for k, v in out.items()}  # drop the padding
             if path is not None:
-                _save_chunk(path, metrics)
+                save_chunk(path, metrics)
             parts.append(metrics)
             computed += 1
     finally:
