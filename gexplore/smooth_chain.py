@@ -27,7 +27,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gexplore.exploration import ExplorationScheme, check_beta
+from gexplore.exploration import ExplorationScheme, beta_chain, check_beta
+
+PARAMETER_CHAINS = ("chain", "smooth_chain")
 
 
 class SmoothChainParams(NamedTuple):
@@ -140,6 +142,19 @@ def smooth_step(key: jax.Array, state: SmoothChainState, params: SmoothChainPara
 
 
 smooth_chain = ExplorationScheme(init=smooth_init, step=smooth_step)
+
+
+def parameter_chain(name: str, beta: jax.Array):
+    """(scheme, params) of a parameter chain at coherence ``beta`` ():
+    ``"chain"`` (Eq. 5) gives (``beta_chain``, beta), ``"smooth_chain"`` gives
+    (:data:`smooth_chain`, ``SmoothChainParams(beta)``), matched in correlation time.
+    The params are what :func:`gexplore.rollout.rollout` and the ML fit
+    (:mod:`gexplore.reps.mlfit`, its ``beta``) take."""
+    if name == "chain":
+        return beta_chain, beta
+    if name == "smooth_chain":
+        return smooth_chain, SmoothChainParams(beta)
+    raise ValueError(f"scheme must be one of {PARAMETER_CHAINS}, got {name!r}")
 
 
 # ---------------------------------------------------------------- likelihood

@@ -21,13 +21,13 @@ from gexplore.reps.dual import (  # noqa: F401 (re-exported)
 from gexplore.reps.learner import (  # noqa: F401 (re-exported)
     POLICIES, REPSConfig, REPSState, Rollouts, SUMMARY_CURVES, UpdateResult, average_reward,
     balancing_config, env_steps_per_iteration, field_checks, health_metrics, initial_d, make_experiment, make_policy,
-    policy_feature_fn, replay_push, reps_update, rms_action_diff, summary_fields, swing_up_config,
+    policy_feature_fn, policy_rollouts, replay_push, reps_update, rms_action_diff, summary_fields, swing_up_config,
     weighted_ml_outputs, zero_masked,
 )
 from gexplore.reps.any_env import AnyEnvREPSConfig, env_features  # noqa: F401 (re-exported)
 from gexplore.reps.mlfit import (  # noqa: F401 (re-exported)
     D_FORMS, KALMAN_MAX_DIM, LIKELIHOODS, METHODS, MLFit, MLSettings, action_covariance, action_noise,
     covariance_clamped_pivots, dense_whiten, fit_covariance, fraction_at_bounds, gaussian_terms, gls_mean,
-    gls_mean_clamped, kalman_whiten, ml_objective, noise_std, weighted_ml,
+    gls_mean_clamped, kalman_whiten, ml_objective, noise_std, temporal_correlation, weighted_ml,
 )
 

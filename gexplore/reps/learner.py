@@ -7,7 +7,9 @@ weighted ML fit (:func:`gexplore.reps.mlfit.weighted_ml`) gives the new policy, 
 ``new_rollouts`` fresh rollouts of it replace the oldest in the replay.
 
 Rollouts. Each rollout is one episode: a fresh parameter path of the beta chain (Eq. 5,
-started from its stationary distribution), run until the env's termination (done) or
+started from its stationary distribution; with ``scheme = "smooth_chain"`` the smooth
+chain of :mod:`gexplore.smooth_chain` at the same beta, which the ML fit's E then
+follows), run until the env's termination (done) or
 the horizon cap H. Rollouts are padded to H with a mask (1 up to and including the
 terminating step). The cap is a documented choice: 50 steps for balancing (p = 0.1, so
 0.9^50 = 0.5% of rollouts are cut) and 200 for the swing-up (p = 0.02: 0.98^200 = 1.8%
@@ -37,9 +39,10 @@ import jax.numpy as jnp
 
 from gexplore import features as feats
 from gexplore import policies
+from gexplore.smooth_chain import PARAMETER_CHAINS, parameter_chain
 from gexplore.experiment import Experiment, at_full_precision
 from gexplore.reps.dual import DualSolution, reset_aware_next_features, solve_dual
-from gexplore.reps.mlfit import D_FORMS, LIKELIHOODS, MLFit, MLSettings, weighted_ml
+from gexplore.reps.mlfit import D_FORMS, LIKELIHOODS, METHODS, MLFit, MLSettings, weighted_ml
 from gexplore.rollout import (  # noqa: F401 (re-exported)
     Rollouts, average_reward, replay_push, rms_action_diff, rollout, sample_rollouts, zero_masked,
 )
@@ -87,6 +90,14 @@ class REPSConfig:
     sigma_scale: if set, sigma = sigma_scale x mean(D) (0.05 on the swing-up).
     likelihood: ``"paper"`` (unweighted log det) or ``"weighted"`` (ordinary weighted ML).
     ml_rounds: mu/D alternation rounds (>= 1).
+    scheme: the process of theta: ``"chain"`` (Eq. 5, the paper's) or
+      ``"smooth_chain"`` (the second-order chain matched in correlation time,
+      :mod:`gexplore.smooth_chain`): the rollouts draw their parameter paths from it,
+      and the ML fit (GLS mean, D objective, pivot counts) uses its E_jk = rho(|j-k|).
+    method: how the ML fit evaluates the likelihood (the same numbers): ``"auto"``
+      (Kalman filter over the chain for <= 8 policy features, else the dense Cholesky
+      factor; always dense under the smooth chain), ``"kalman"`` (the chain only) or
+      ``"dense"``.
     reset_samples: draws of the initial state for E_{s0}[phi(s0)].
     Safeguards (each changes results; ``docs/REPRODUCTION.md`` lists them beside the
     paper's Eq. 12-18, and the per-update health metrics count when they act):
@@ -131,6 +142,8 @@ class REPSConfig:
     sigma_scale: float | None = None
     likelihood: str = "paper"
     ml_rounds: int = 1
+    scheme: str = "chain"
+    method: str = "auto"
     reset_samples: int = 1000
     dual_maxiter: int = 30
     d_maxiter: int = 50
@@ -170,6 +183,13 @@ class REPSConfig:
             fail("d_form", f"one of {D_FORMS}", self.d_form)
         if self.likelihood not in LIKELIHOODS:
             fail("likelihood", f"one of {LIKELIHOODS}", self.likelihood)
+        if self.scheme not in PARAMETER_CHAINS:
+            fail("scheme", f"one of {PARAMETER_CHAINS}", self.scheme)
+        if self.method not in METHODS:
+            fail("method", f"one of {METHODS}", self.method)
+        if self.scheme == "smooth_chain" and self.method == "kalman":
+            fail("method", "'auto' or 'dense' with scheme = 'smooth_chain' (the Kalman form filters the "
+                 "first-order chain)", self.method)
         allowed_len = (1,) if self.d_form == "spherical" else (1, self.policy_dim)
         if len(self.d_init) not in allowed_len or any(not (d > 0 and math.isfinite(d)) for d in self.d_init):
             fail("d_init", f"{' or '.join(map(str, allowed_len))} finite numbers > 0", self.d_init)
@@ -209,6 +229,7 @@ class REPSConfig:
             tol=self.d_tol,
             mean_ridge=self.mean_ridge,
             noise_floor=self.noise_floor,
+            method=self.method,
         )
 
 
@@ -288,6 +309,15 @@ def weighted_ml_outputs(features, actions, weights, mask, beta, mean, d_diag, se
     )
 
 
+def policy_rollouts(env, key, num: int, policy: policies.LinearPolicy, cfg: REPSConfig, beta, mean, d,
+                    keep_thetas: bool = False) -> Rollouts:
+    """``num`` rollouts of horizon ``cfg.horizon`` whose parameters follow ``cfg.scheme``
+    at coherence ``beta`` () around N(``mean`` (P,), diag(``d`` (P,))); features not kept."""
+    scheme, params = parameter_chain(cfg.scheme, beta)
+    return sample_rollouts(env, key, num, policy, params, mean, jnp.sqrt(d), cfg.horizon, scheme,
+                           keep_features=False, keep_thetas=keep_thetas)
+
+
 class UpdateResult(NamedTuple):
     """dual: :class:`DualSolution` over the R x H samples (weights (R, H)); ml: :class:`MLFit`."""
 
@@ -304,7 +334,9 @@ def reps_update(
     Args:
       value_features: (R, H, k) phi(s_t). next_value_features: (R, H, k) reset-aware.
       rewards: (R, H). policy_features: (R, H, F) f(s_t). actions: (R, H) or (R, H, A).
-      mask: (R, H). beta: (). mean, d_diag: (P,) the current policy over vec(Theta).
+      mask: (R, H). beta: () the chain's coherence, or the smooth chain's parameters
+        (:func:`gexplore.smooth_chain.parameter_chain`). mean, d_diag: (P,) the current
+        policy over vec(Theta).
       epsilon: () KL bound.
       cfg: static settings.
 
@@ -452,8 +484,7 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
     d_start = initial_d(cfg, policy, dtype)
 
     def sample(key, beta, mean, d, num):
-        return sample_rollouts(env, key, num, policy, beta, mean, jnp.sqrt(d), cfg.horizon,
-                               keep_features=False, keep_thetas=False)
+        return policy_rollouts(env, key, num, policy, cfg, beta, mean, d)
 
     def init(key, hyper):
         beta = jnp.asarray(hyper["beta"], dtype)
@@ -468,12 +499,13 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
 
     def iteration(state: REPSState, hyper):
         beta = jnp.asarray(hyper["beta"], dtype)
+        params = parameter_chain(cfg.scheme, beta)[1]
         rp = state.replay
         phi = value_features(state.rff, rp.obs)
         phi_next = reset_aware_next_features(value_features(state.rff, rp.next_obs), state.phi0, p)
         upd = reps_update(
             phi, phi_next, rp.rewards, f_policy(rp.obs),
-            rp.actions, rp.mask, beta, state.mean, state.d, cfg.epsilon, cfg,
+            rp.actions, rp.mask, params, state.mean, state.d, cfg.epsilon, cfg,
         )
         key, k_new = jax.random.split(state.key)
         new = sample(k_new, beta, upd.ml.mean, upd.ml.d, cfg.new_rollouts)

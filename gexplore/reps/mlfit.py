@@ -17,6 +17,11 @@ precision form Sigma~^{-1} = W^{1/2} C^{-1} W^{1/2} so that a weight of 0 is har
 * Two exact evaluations of the same likelihood: a Kalman filter over the chain
   (O(H d^2), for d <= 8 policy features) and the Cholesky factor of the dense H x H C
   (O(H^3)). Tests show they agree.
+* The process of theta: every ``beta`` argument below is the exploration scheme's
+  parameters, beta () for the chain (E_jk = (1 - beta)^|j-k|) or a
+  :class:`gexplore.smooth_chain.SmoothChainParams` for the smooth chain
+  (E_jk = rho(|j-k|), :func:`temporal_correlation`); the smooth chain is evaluated by
+  the dense path only (``method = "auto"`` picks it, ``"kalman"`` is an error).
 
 The safeguards (the noise floor, the mean ridge, the log D bounds) are listed with
 their defaults in ``docs/REPRODUCTION.md``.
@@ -30,6 +35,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from gexplore import smooth_chain
 from gexplore.exploration import correlation_matrix
 from gexplore.linalg import cholesky, cholesky_clamped, full_precision, solve_lower, solve_spd_clamped
 from gexplore.solvers import minimize
@@ -84,9 +90,23 @@ def action_covariance(features, d_diag, sigma, corr, mask, noise_floor: float = 
 
 
 
-def _resolve_method(method: str, dim: int) -> str:
+def temporal_correlation(beta, num_steps: int, dtype) -> jax.Array:
+    """E (H, H) of Eq. 17 for the process of theta: ``beta`` () the chain's coherence,
+    E_jk = (1 - beta)^|j-k|, or :class:`~gexplore.smooth_chain.SmoothChainParams`,
+    E_jk = rho(|j-k|) (:func:`gexplore.smooth_chain.correlation_matrix`)."""
+    if isinstance(beta, smooth_chain.SmoothChainParams):
+        return smooth_chain.correlation_matrix(beta.beta, num_steps).astype(dtype)
+    return correlation_matrix(beta, num_steps).astype(dtype)
+
+
+def _resolve_method(method: str, dim: int, beta=None) -> str:
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if isinstance(beta, smooth_chain.SmoothChainParams):
+        if method == "kalman":
+            raise ValueError("method 'kalman' filters the first-order chain; the smooth chain's likelihood "
+                             "needs method 'dense' (or 'auto')")
+        return "dense"
     if method == "auto":
         return "kalman" if dim <= KALMAN_MAX_DIM else "dense"
     return method
@@ -206,10 +226,12 @@ def gls_mean(
       actions: (M, H) policy actions a = f^T theta.
       weights: (M, H) REPS weights w (mean one over valid samples; 0 allowed).
       mask: (M, H) valid steps.
-      d_diag: (d,) diagonal of D. sigma: () noise std. beta: () coherence.
+      d_diag: (d,) diagonal of D. sigma: () noise std. beta: () coherence, or the
+        smooth chain's parameters (module docstring).
       prior_mean: (d,) the current mean, the target of the tiny ridge.
       ridge: rho / (tr(M) / d).
-      method: ``"kalman"``, ``"dense"`` or ``"auto"`` (Kalman for d <= 8); same result.
+      method: ``"kalman"``, ``"dense"`` or ``"auto"`` (Kalman for d <= 8 under the
+        chain, dense under the smooth chain); same result.
       noise_floor: tau of :func:`action_noise` in float eps.
 
     Returns:
@@ -217,8 +239,8 @@ def gls_mean(
                  (sum_i F_i^T W^{1/2} C_i^{-1} W^{1/2} a_i + rho mu_old).
     """
     dim = features.shape[-1]
-    method = _resolve_method(method, dim)
-    corr = correlation_matrix(beta, features.shape[1]).astype(features.dtype)
+    method = _resolve_method(method, dim, beta)
+    corr = temporal_correlation(beta, features.shape[1], features.dtype)
     sw = _sqrt_weights(weights, mask)
     y = jnp.concatenate([sw[..., None] * features, (sw * actions)[..., None]], axis=-1)
     z, _ = jax.vmap(functools.partial(_whiten, method, noise_floor), in_axes=(0, 0, 0, None, None, None, None))(
@@ -257,7 +279,7 @@ def ml_objective(
     """
     if likelihood not in LIKELIHOODS:
         raise ValueError(f"likelihood must be one of {LIKELIHOODS}, got {likelihood!r}")
-    method = _resolve_method(method, features.shape[-1])
+    method = _resolve_method(method, features.shape[-1], beta)
     valid = (mask > 0).astype(features.dtype)
     u = _sqrt_weights(weights, mask) * (actions - features @ mean)
     c = valid if likelihood == "paper" else valid * weights
@@ -268,7 +290,7 @@ def ml_objective(
         )
         logdet, quad = jnp.sum(c * log_pivots), jnp.sum(z**2)
     else:
-        corr = correlation_matrix(beta, features.shape[1]).astype(features.dtype)
+        corr = temporal_correlation(beta, features.shape[1], features.dtype)
         cov = jax.vmap(action_covariance, in_axes=(0, None, None, None, 0, None))(
             features, d_diag, sigma, corr, mask, noise_floor
         )
@@ -364,8 +386,9 @@ class MLFit(NamedTuple):
 
 
 def covariance_clamped_pivots(features, mask, d_diag, sigma, beta, noise_floor: float = NOISE_FLOOR) -> jax.Array:
-    """Pivots () clamped when factorising each rollout's C (Eq. 17); features (M, H, d), mask (M, H)."""
-    corr = correlation_matrix(beta, features.shape[1]).astype(features.dtype)
+    """Pivots () clamped when factorising each rollout's C (Eq. 17); features (M, H, d), mask (M, H);
+    ``beta`` the chain's coherence or the smooth chain's parameters (:func:`temporal_correlation`)."""
+    corr = temporal_correlation(beta, features.shape[1], features.dtype)
     cov = jax.vmap(action_covariance, in_axes=(0, None, None, None, 0, None))(
         features, d_diag, sigma, corr, mask, noise_floor
     )
@@ -378,7 +401,9 @@ def weighted_ml(features, actions, weights, mask, beta, mean, d_diag, settings: 
 
     Args:
       features: (M, H, d) policy features; actions: (M, H); weights: (M, H);
-      mask: (M, H); beta: () coherence; mean: (d,) and d_diag: (d,) the current policy.
+      mask: (M, H); beta: () coherence, or the smooth chain's
+      :class:`~gexplore.smooth_chain.SmoothChainParams` (module docstring);
+      mean: (d,) and d_diag: (d,) the current policy.
 
     Returns:
       :class:`MLFit`. Order: mu <- GLS(D_old); ``rounds`` times {D <- argmax; mu <- GLS(D)}.
@@ -404,7 +429,7 @@ def weighted_ml(features, actions, weights, mask, beta, mean, d_diag, settings: 
         clamped = clamped + more
     sigma = noise_std(d, s)
     obj = ml_objective(d, sigma, features, actions, weights, mask, mu, beta, s.likelihood, s.method, s.noise_floor)
-    if _resolve_method(s.method, features.shape[-1]) == "dense":
+    if _resolve_method(s.method, features.shape[-1], beta) == "dense":
         clamped = clamped + covariance_clamped_pivots(features, mask, d, sigma, beta, s.noise_floor)
     ok = jnp.all(jnp.isfinite(mu)) & jnp.all(jnp.isfinite(d)) & jnp.isfinite(obj)
     return MLFit(
