@@ -237,6 +237,8 @@ class PGConfig:
     beta_init_margin: in (0, 0.5); an initial (beta - beta_min) / (1 - beta_min) outside
       [m, 1 - m] (no finite u, e.g. beta = 1) is moved to it; metric ``beta_init_moved``.
     beta_per_parameter: one learned beta per parameter dimension (needs ``learn_beta``).
+    scheme: the process of the plain beta grid (no ``conditions``): ``"chain"`` (Eq. 5)
+      or ``"smooth_chain"`` (:mod:`gexplore.smooth_chain`, matched in correlation time).
     """
 
     estimator: str = "action"
@@ -250,6 +252,7 @@ class PGConfig:
     beta_alpha: tuple[float, ...] = (0.01,)
     beta_init_margin: float = 0.01
     beta_per_parameter: bool = False
+    scheme: str = "chain"
 
     def validate(self, prefix: str = "pg") -> None:
         if self.estimator not in ESTIMATORS:
@@ -261,6 +264,9 @@ class PGConfig:
         if not 0.0 < self.action_noise_std < float("inf"):
             raise ValueError(f"{prefix}.action_noise_std must be finite and > 0, got {self.action_noise_std}")
         _check_learned_beta(self, prefix)
+        if self.scheme not in smooth.PARAMETER_CHAINS or self.scheme != "chain" and (self.conditions or self.learn_beta):
+            raise ValueError(f"{prefix}.scheme must be one of {smooth.PARAMETER_CHAINS}, and 'chain' with conditions "
+                             f"or learn_beta (each condition names its scheme), got {self.scheme!r}")
         seen = {}
         for i, cond in enumerate(self.conditions):
             if not isinstance(cond, Condition):
@@ -504,7 +510,7 @@ def sample_episodes(env, key, policy, params, mean, scale_tril, horizon: int, nu
 
 
 def make_experiment(cfg, env=None) -> Experiment:
-    """The Fig. 1a experiment of one trial as an :class:`Experiment` (axes beta, alpha).
+    """The Fig. 1a experiment of one trial as an :class:`Experiment` (axes beta, alpha; ``pg.scheme``).
 
     With ``cfg.pg.conditions`` (Fig. 1b) the axes are ("condition", "alpha"):
     ``hyper["condition"]`` is the index of a condition, whose scheme and parameters are
@@ -549,11 +555,14 @@ def make_experiment(cfg, env=None) -> Experiment:
         return learned(cfg, env, cov, dtype, policy)
 
     def iteration(state: PGState, hyper):
-        beta = jnp.asarray(hyper["beta"], dtype)
+        scheme, params = smooth.parameter_chain(pg.scheme, jnp.asarray(hyper["beta"], dtype))
         key, sample_key = jax.random.split(state.key)
-        episodes = sample_episodes(env, sample_key, policy, beta, state.mean, scale_tril, cfg.horizon, cfg.episodes)
-        grad, floor = gradient_and_floor(episodes, state.mean, cov, beta, pg.estimator, pg.beta_switch, precision)
-        used = (pg.estimator == "parameter") | (beta < pg.beta_switch)
+        episodes = sample_episodes(env, sample_key, policy, params, state.mean, scale_tril, cfg.horizon, cfg.episodes,
+                                   scheme)
+        scores, floor = scheme_scores_and_floor(pg.scheme, episodes, state.mean, cov, params, pg.estimator,
+                                                pg.beta_switch, precision=precision)
+        grad = gradient_from_scores(scores, episodes.rewards)
+        used = uses_parameter_scores(pg.scheme, params, pg.estimator, pg.beta_switch)
         return update(state, key, episodes, grad, hyper["alpha"], used_parameter=used, innovation_floor=floor)
 
     return at_full_precision(

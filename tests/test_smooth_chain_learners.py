@@ -67,11 +67,12 @@ def test_the_gls_mean_under_the_smooth_chain_maximises_the_dense_gaussian_likeli
         features, actions, mask, mean, d_diag = _reps_case()
         mu = mlfit.gls_mean(features, actions, jnp.ones((M, H), jnp.float64), mask, d_diag, jnp.float64(SIGMA),
                             sc.SmoothChainParams(jnp.float64(0.3)), jnp.zeros(D, jnp.float64), ridge=0.0)
-        grad = jax.grad(lambda m: sum(
-            jax.scipy.stats.multivariate_normal.logpdf(
-                a[: int(n)], f[: int(n)] @ m,
-                (f[: int(n)] * d_diag) @ f[: int(n)].T * sc.correlation_matrix(0.3, int(n)) + SIGMA**2 * jnp.eye(int(n)))
-            for f, a, n in zip(features, actions, LENGTHS)))(mu)
+        def log_likelihood(m):   # the dense Gaussian of each rollout's valid steps
+            return sum(jax.scipy.stats.multivariate_normal.logpdf(
+                a[:n], f[:n] @ m, (f[:n] * d_diag) @ f[:n].T * sc.correlation_matrix(0.3, n) + SIGMA**2 * jnp.eye(n))
+                for f, a, n in zip(features, actions, LENGTHS))
+
+        grad = jax.grad(log_likelihood)(mu)
         np.testing.assert_allclose(np.asarray(grad), 0.0, atol=1e-9)
 
 
@@ -116,3 +117,30 @@ def test_reps_rollouts_have_the_schemes_lag_one_parameter_correlation(scheme):
     expected = float(sc.coefficients(beta).rho1) if scheme == "smooth_chain" else 1.0 - beta
     # SE of a correlation ~ (1 - rho^2) / sqrt(n) with n >= num x 2 independent pairs: 5 SE
     assert abs(lag1 - expected) < 5 * (1 - expected**2) / np.sqrt(2 * num)
+
+
+# ------------------------------------------------------------------ the PG's plain grid
+
+TINY_PG = dict(iterations=2, episodes=3, horizon=10, alpha=[0.1], beta=[0.3], figures=[])
+
+
+def _pg_trial(cfg, hyper):
+    exp = pg.make_experiment(cfg)
+    return jax.jit(lambda h: run_trial(exp, jax.random.PRNGKey(0), h))(hyper)
+
+
+def test_the_pg_beta_grid_under_pg_scheme_smooth_chain_is_the_smooth_chain_condition():
+    plain = _pg_trial(make_config(**TINY_PG, pg={"scheme": "smooth_chain"}), {"beta": 0.3, "alpha": 0.1})
+    cond = _pg_trial(make_config(**TINY_PG, pg={"conditions": [{"scheme": "smooth_chain", "beta": 0.3}]}),
+                     {"condition": 0.0, "alpha": 0.1})
+    chain = _pg_trial(make_config(**TINY_PG), {"beta": 0.3, "alpha": 0.1})
+    for name in ("reward", "grad_norm", "rms_action_diff"):
+        np.testing.assert_allclose(np.asarray(plain[name]), np.asarray(cond[name]), rtol=1e-5, err_msg=name)
+    assert not np.allclose(np.asarray(plain["rms_action_diff"]), np.asarray(chain["rms_action_diff"]))
+
+
+def test_pg_scheme_with_conditions_or_an_unknown_scheme_is_a_config_error_naming_it():
+    with pytest.raises(ConfigError, match=r"pg\.scheme"):
+        make_config(**TINY_PG, pg={"scheme": "smooth_chain", "conditions": [{"scheme": "chain", "beta": 0.3}]})
+    with pytest.raises(ConfigError, match=r"pg\.scheme"):
+        make_config(**TINY_PG, pg={"scheme": "ou"})
