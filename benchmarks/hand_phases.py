@@ -19,8 +19,6 @@ Prints one JSON line per width and a table.
 
 from __future__ import annotations
 
-import json
-
 from gexplore.sweep import add_cpu_scheduler_flag  # noqa: E402
 
 add_cpu_scheduler_flag()  # the MJX hand rollout needs it on the CPU (gexplore.sweep.cli_xla_flags)
@@ -28,9 +26,8 @@ add_cpu_scheduler_flag()  # the MJX hand rollout needs it on the CPU (gexplore.s
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from benchmarks.reps_phases import cell_inputs, cli, time_phase  # noqa: E402
+from benchmarks.reps_phases import cli, profile_phases  # noqa: E402
 from gexplore import features as feats  # noqa: E402
-from gexplore.config import make_env  # noqa: E402
 from gexplore.reps import hand  # noqa: E402
 
 PHASES = ("rollouts", "ml", "update", "iteration")
@@ -62,22 +59,7 @@ def phase_functions(cfg, env, experiment):
 
 
 def profile(cfg, widths, phases, repeats: int) -> list[dict]:
-    env = make_env(cfg)
-    experiment = hand.make_experiment(cfg, env=env)
-    fns = phase_functions(cfg, env, experiment)
-    rows = []
-    for width in widths:
-        keys, hyper = cell_inputs(cfg, width)
-        state = jax.block_until_ready(jax.jit(jax.vmap(experiment.init))(keys, hyper))
-        row = {"benchmark": "hand_phases", "experiment": cfg.experiment, "width": width,
-               "device": jax.devices()[0].device_kind, "phases": {}}
-        for name in phases:
-            compile_s, run_s = time_phase(fns[name], state, hyper, repeats)
-            row["phases"][name] = {"compile_s": round(compile_s, 3), "run_s": round(run_s, 5),
-                                   "per_cell_ms": round(1e3 * run_s / width, 3)}
-        print(json.dumps(row), flush=True)
-        rows.append(row)
-    return rows
+    return profile_phases(cfg, widths, phases, repeats, "hand_phases", hand.make_experiment, phase_functions)
 
 
 def main(argv=None) -> int:

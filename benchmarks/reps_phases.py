@@ -161,15 +161,17 @@ def time_phase(fn, state, hyper, repeats: int) -> tuple[float, float]:
     return compile_s, best
 
 
-def profile(cfg, widths, phases, repeats: int) -> list[dict]:
+def profile_phases(cfg, widths, phases, repeats: int, benchmark: str, build, phase_fns) -> list[dict]:
+    """One JSON row per width of the per-phase times: ``build(cfg, env=env)`` gives the
+    experiment, ``phase_fns(cfg, env, experiment)`` its {phase: f(state, hyper)}."""
     env = make_env(cfg)
-    experiment = make_experiment(cfg, env=env)
-    fns = phase_functions(cfg, env, experiment)
+    experiment = build(cfg, env=env)
+    fns = phase_fns(cfg, env, experiment)
     rows = []
     for width in widths:
         keys, hyper = cell_inputs(cfg, width)
         state = jax.block_until_ready(jax.jit(jax.vmap(experiment.init))(keys, hyper))
-        row = {"benchmark": "reps_phases", "experiment": cfg.experiment, "width": width,
+        row = {"benchmark": benchmark, "experiment": cfg.experiment, "width": width,
                "device": jax.devices()[0].device_kind, "phases": {}}
         for name in phases:
             compile_s, run_s = time_phase(fns[name], state, hyper, repeats)
@@ -178,6 +180,10 @@ def profile(cfg, widths, phases, repeats: int) -> list[dict]:
         print(json.dumps(row), flush=True)
         rows.append(row)
     return rows
+
+
+def profile(cfg, widths, phases, repeats: int) -> list[dict]:
+    return profile_phases(cfg, widths, phases, repeats, "reps_phases", make_experiment, phase_functions)
 
 
 def print_table(rows, phases) -> None:
