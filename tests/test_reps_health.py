@@ -88,3 +88,22 @@ def test_a_d_fit_cut_short_is_reported_as_unconverged():
     f, a, w, mask = _ml_batch()
     fit = reps.weighted_ml(f, a, w, mask, 0.5, jnp.zeros(2), jnp.full(2, 50.0), reps.MLSettings(sigma=0.5, maxiter=1))
     assert float(fit.converged) == 0.0
+
+
+def test_the_noise_floor_is_not_counted_where_sigma_dominates():
+    f, a, w, mask = _ml_batch()
+    fit = reps.weighted_ml(f, a, w, mask, 0.5, jnp.zeros(2), jnp.ones(2), reps.MLSettings(sigma=0.5))
+    assert float(fit.noise_floored) == 0.0
+    assert reps.health_metrics(reps.solve_dual(*_dual_batch(), 0.5), fit)["health_noise_floor"] == 0.0
+
+
+def test_the_noise_floor_is_counted_where_it_raises_the_action_noise():
+    # actions of spread 1e3 with sigma = 1e-3: D of order 1e6 puts tau f^T D f (tau = 100 eps
+    # = 1.2e-5 in float32) far above sigma^2 = 1e-6 in every rollout
+    f, a, w, mask = _ml_batch(actions_scale=1e3)
+    fit = reps.weighted_ml(f, a, w, mask, 0.5, jnp.zeros(2), jnp.full(2, 1e6), reps.MLSettings(sigma=1e-3))
+    assert float(fit.noise_floored) == 1.0
+    assert float(reps.health_metrics(reps.solve_dual(*_dual_batch(), 0.5), fit)["health_noise_floor"]) == 1.0
+    unfloored = reps.weighted_ml(f, a, w, mask, 0.5, jnp.zeros(2), jnp.full(2, 1e6),
+                                 reps.MLSettings(sigma=1e-3, noise_floor=0.0))
+    assert float(unfloored.noise_floored) == 0.0

@@ -28,6 +28,6 @@ from gexplore.reps.any_env import AnyEnvREPSConfig, env_features  # noqa: F401 (
 from gexplore.reps.mlfit import (  # noqa: F401 (re-exported)
     D_FORMS, KALMAN_MAX_DIM, LIKELIHOODS, METHODS, MLFit, MLSettings, action_covariance, action_noise,
     covariance_clamped_pivots, dense_whiten, fit_covariance, fraction_at_bounds, gaussian_terms, gls_mean,
-    gls_mean_clamped, kalman_whiten, ml_objective, noise_std, weighted_ml,
+    gls_mean_clamped, kalman_whiten, ml_objective, noise_floor_fraction, noise_std, weighted_ml,
 )
 

@@ -111,7 +111,8 @@ class REPSConfig:
       determine.
     noise_floor: the action-noise variance of C is at least noise_floor x float eps x
       the mean of f^T D f (100): keeps C factorisable for every D, inactive at the
-      paper's settings.
+      paper's settings; where it acts (D of order 1 / (noise_floor x eps) and above) it
+      changes the likelihood, and ``health_noise_floor`` counts it.
     log_d_bounds: bounds of log D (natural log, (-15, 15)): a D fit that runs to one is
       counted in ``health_d_at_bound``.
     d_maxiter, d_tol: BFGS iteration cap (50) and gradient tolerance (1e-4) of each D
@@ -272,7 +273,7 @@ def weighted_ml_outputs(features, actions, weights, mask, beta, mean, d_diag, se
     ``d_form = "spherical"`` that is D = lambda_k I per output, and sigma per output).
     Returns an :class:`MLFit` with mean, d (P,) in vec(Theta) order, sigma (A,),
     objective () the sum over outputs, ok / converged () 1 only if every output's is,
-    iterations and clamped pivots summed, d_at_bound averaged.
+    iterations and clamped pivots summed, d_at_bound and noise_floored averaged.
     """
     if actions.ndim == features.ndim and actions.shape[-1] == 1:
         actions = actions[..., 0]
@@ -285,6 +286,7 @@ def weighted_ml_outputs(features, actions, weights, mask, beta, mean, d_diag, se
         mean=fit.mean.reshape(-1), d=fit.d.reshape(-1), sigma=fit.sigma, objective=jnp.sum(fit.objective),
         ok=jnp.min(fit.ok), converged=jnp.min(fit.converged), iterations=jnp.sum(fit.iterations),
         d_at_bound=jnp.mean(fit.d_at_bound), clamped_pivots=jnp.sum(fit.clamped_pivots),
+        noise_floored=jnp.mean(fit.noise_floored),
     )
 
 
@@ -332,14 +334,17 @@ def health_metrics(dual: DualSolution, ml: MLFit) -> dict:
     used), ``health_dual_unconverged`` (gradient norm above ``dual_tol`` after the
     fixed Newton steps), ``health_eta_at_bound``, ``health_ml_fallback`` (non-finite fit,
     previous policy kept), ``health_ml_unconverged`` (a D fit stopped above ``d_tol``),
-    ``health_d_at_bound`` (fraction of log D entries at a ``log_d_bounds`` edge) and
-    ``health_clamped_pivots`` (1 if any Cholesky pivot was clamped). The continuous
+    ``health_d_at_bound`` (fraction of log D entries at a ``log_d_bounds`` edge),
+    ``health_noise_floor`` (fraction of the replay's rollouts whose action noise the
+    ``noise_floor`` raised above sigma^2 in the final fit; present where the fit
+    reports it) and ``health_clamped_pivots`` (1 if any Cholesky pivot was clamped). The continuous
     diagnostics ``dual_residual`` (the feature constraint, :class:`DualHealth`),
     ``dual_grad_norm``, ``dual_iterations``, ``ml_iterations`` and ``clamped_pivots``
     (their count) go beside them.
     """
     h = dual.health
     clamped = h.clamped_pivots + ml.clamped_pivots
+    floored = {} if ml.noise_floored is None else {"health_noise_floor": ml.noise_floored}
     return {
         "health_dual_fallback": h.fallback,
         "health_dual_unconverged": 1.0 - h.converged,
@@ -347,6 +352,7 @@ def health_metrics(dual: DualSolution, ml: MLFit) -> dict:
         "health_ml_fallback": 1.0 - ml.ok,
         "health_ml_unconverged": 1.0 - ml.converged,
         "health_d_at_bound": ml.d_at_bound,
+        **floored,
         "health_clamped_pivots": (clamped > 0).astype(clamped.dtype),
         "dual_residual": h.residual,
         "dual_grad_norm": h.grad_norm,

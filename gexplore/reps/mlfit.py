@@ -63,6 +63,13 @@ def action_noise(features, d_diag, sigma, mask, noise_floor: float = NOISE_FLOOR
     return jnp.maximum(sigma**2, floor)
 
 
+def noise_floor_fraction(features, mask, d_diag, sigma, noise_floor: float = NOISE_FLOOR) -> jax.Array:
+    """Fraction () of the rollouts whose :func:`action_noise` is raised by the floor
+    (sigma_eff^2 > sigma^2); ``features`` (M, H, d), ``mask`` (M, H), ``d_diag`` (d,)."""
+    noise = jax.vmap(action_noise, in_axes=(0, None, None, 0, None))(features, d_diag, sigma, mask, noise_floor)
+    return jnp.mean((noise > sigma**2).astype(features.dtype))
+
+
 def action_covariance(features, d_diag, sigma, corr, mask, noise_floor: float = NOISE_FLOOR) -> jax.Array:
     """C = (F D F^T) o E + sigma_eff^2 I on valid steps, identity on padded ones (Eq. 17).
 
@@ -355,7 +362,9 @@ class MLFit(NamedTuple):
     finite (else the previous policy was kept: ``fallback`` = 1 - ok). converged () 1
     when every fit of D met its tolerance; iterations () their total;
     d_at_bound () fraction of log D entries at a ``log_d_bounds`` edge; clamped_pivots
-    () pivots clamped in the GLS solves and in the final C factorisations.
+    () pivots clamped in the GLS solves and in the final C factorisations;
+    noise_floored () fraction of the rollouts whose action noise the ``noise_floor``
+    raised above sigma^2 at the final (mean, d) (:func:`noise_floor_fraction`).
     """
 
     mean: jax.Array
@@ -367,6 +376,7 @@ class MLFit(NamedTuple):
     iterations: jax.Array | None = None
     d_at_bound: jax.Array | None = None
     clamped_pivots: jax.Array | None = None
+    noise_floored: jax.Array | None = None
 
 
 def covariance_clamped_pivots(features, mask, d_diag, sigma, beta, noise_floor: float = NOISE_FLOOR) -> jax.Array:
@@ -423,4 +433,5 @@ def weighted_ml(features, actions, weights, mask, beta, mean, d_diag, settings: 
         iterations=iterations.astype(dtype),
         d_at_bound=fraction_at_bounds(jnp.log(d), s.log_d_bounds),
         clamped_pivots=clamped.astype(dtype),
+        noise_floored=noise_floor_fraction(features, mask, d, sigma, s.noise_floor),
     )
