@@ -38,6 +38,8 @@ import jax.numpy as jnp
 from gexplore import features as feats
 from gexplore import policies
 from gexplore.experiment import Experiment, at_full_precision
+from gexplore.coherence import beta_from_logit, logit_from_beta
+from gexplore.reps.beta_fit import CoherenceFit, weighted_ml_beta
 from gexplore.reps.dual import DualSolution, reset_aware_next_features, solve_dual
 from gexplore.reps.mlfit import D_FORMS, LIKELIHOODS, MLFit, MLSettings, weighted_ml
 from gexplore.rollout import (  # noqa: F401 (re-exported)
@@ -88,6 +90,15 @@ class REPSConfig:
     likelihood: ``"paper"`` (unweighted log det) or ``"weighted"`` (ordinary weighted ML).
     ml_rounds: mu/D alternation rounds (>= 1).
     reset_samples: draws of the initial state for E_{s0}[phi(s0)].
+    fit_beta: fit beta jointly with D in each ML step (:mod:`gexplore.reps.beta_fit`);
+      the next rollouts' chain draws with the fitted beta, recorded as ``learned_beta``,
+      and the grid's ``beta`` is the initial value (False).
+    beta_min: lower bound of the fitted beta, in [0, 1): beta = beta_min +
+      (1 - beta_min) sigmoid(u), u fitted (0.01).
+    beta_margin: in (0, 0.5); u is kept where p = (beta - beta_min) / (1 - beta_min)
+      lies in [beta_margin, 1 - beta_margin] (1e-3: beta in [0.011, 0.999]): an
+      initial beta outside is moved in (``beta_init_moved``), a fit that ends at an
+      edge is counted in ``health_beta_at_bound``.
     Safeguards (each changes results; ``docs/REPRODUCTION.md`` lists them beside the
     paper's Eq. 12-18, and the per-update health metrics count when they act):
 
@@ -144,6 +155,9 @@ class REPSConfig:
     noise_floor: float = 100.0
     log_d_bounds: tuple[float, float] = (-15.0, 15.0)
     d_tol: float = 1e-4
+    fit_beta: bool = False
+    beta_min: float = 0.01
+    beta_margin: float = 1e-3
 
     @property
     def policy_dim(self) -> int:
@@ -186,8 +200,13 @@ class REPSConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not (value > 0 and math.isfinite(value)):
                 fail(name, "a finite number > 0", value)
-        if not isinstance(self.standardise_rewards, bool):
-            fail("standardise_rewards", "true or false", self.standardise_rewards)
+        for name in ("standardise_rewards", "fit_beta"):
+            if not isinstance(getattr(self, name), bool):
+                fail(name, "true or false", getattr(self, name))
+        if isinstance(self.beta_min, bool) or not 0.0 <= self.beta_min < 1.0:
+            fail("beta_min", "a number in [0, 1)", self.beta_min)
+        if isinstance(self.beta_margin, bool) or not 0.0 < self.beta_margin < 0.5:
+            fail("beta_margin", "a number in (0, 0.5)", self.beta_margin)
         lo, hi = self.eta_bounds
         if not (0 < lo < 1 < hi < math.inf):
             fail("eta_bounds", "(low, high) with 0 < low < 1 < high < inf", self.eta_bounds)
@@ -291,15 +310,17 @@ def weighted_ml_outputs(features, actions, weights, mask, beta, mean, d_diag, se
 
 
 class UpdateResult(NamedTuple):
-    """dual: :class:`DualSolution` over the R x H samples (weights (R, H)); ml: :class:`MLFit`."""
+    """dual: :class:`DualSolution` over the R x H samples (weights (R, H)); ml: :class:`MLFit`;
+    coherence: the fitted beta (:class:`gexplore.reps.beta_fit.CoherenceFit`) with ``fit_beta``."""
 
     dual: DualSolution
     ml: MLFit
+    coherence: CoherenceFit | None = None
 
 
 def reps_update(
     value_features, next_value_features, rewards, policy_features, actions, mask,
-    beta, mean, d_diag, epsilon, cfg: REPSConfig,
+    beta, mean, d_diag, epsilon, cfg: REPSConfig, logit=None,
 ) -> UpdateResult:
     """One REPS policy update (dual, then generalized weighted ML) on a replay.
 
@@ -309,6 +330,8 @@ def reps_update(
       mask: (R, H). beta: (). mean, d_diag: (P,) the current policy over vec(Theta).
       epsilon: () KL bound.
       cfg: static settings.
+      logit: () the current u of beta; with ``cfg.fit_beta`` (then required) beta is
+        fitted with D from there (``beta`` is unused).
 
     Returns:
       :class:`UpdateResult`; ``dual.weights`` has shape (R, H).
@@ -322,6 +345,10 @@ def reps_update(
         tol=cfg.dual_tol,
     )
     weights = dual.weights.reshape(shape)
+    if cfg.fit_beta:
+        ml, coherence = weighted_ml_beta(policy_features, actions, weights, mask, logit, mean, d_diag,
+                                         cfg.ml_settings(), cfg.beta_min, cfg.beta_margin)
+        return UpdateResult(dual=dual._replace(weights=weights), ml=ml, coherence=coherence)
     ml = weighted_ml_outputs(policy_features, actions, weights, mask, beta, mean, d_diag, cfg.ml_settings())
     return UpdateResult(dual=dual._replace(weights=weights), ml=ml)
 
@@ -365,7 +392,9 @@ def health_metrics(dual: DualSolution, ml: MLFit) -> dict:
 class REPSState(NamedTuple):
     """Carry of one trial: ``key``; policy ``mean`` (P,), ``d`` (P,); value-feature
     ``rff`` params; ``phi0`` (k,) = E_{s0}[phi(s0)]; ``replay`` (:class:`Rollouts`, R
-    rollouts); ``initial_reward`` () of the initial rollouts."""
+    rollouts); ``initial_reward`` () of the initial rollouts; with ``fit_beta``,
+    ``logit`` () u of the beta in force and ``moved`` () 1 if the initial beta was
+    moved into the box of u."""
 
     key: jax.Array
     mean: jax.Array
@@ -374,6 +403,8 @@ class REPSState(NamedTuple):
     phi0: jax.Array
     replay: Rollouts
     initial_reward: jax.Array
+    logit: jax.Array | None = None
+    moved: jax.Array | None = None
 
 
 # per-iteration metrics that summary.json reports as curves (mean over trials per beta)
@@ -425,7 +456,13 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
       ``rms_action_diff`` (of the new rollouts), ``episode_length`` (mean valid steps of
       the new rollouts), ``policy_mean`` (P,), ``policy_var`` (P,) the new D,
       ``ml_objective``, ``ml_ok`` (1 if the fit was finite) and ``initial_reward``
-      (the same value every iteration: the initial rollouts' average reward).
+      (the same value every iteration: the initial rollouts' average reward). With
+      ``fit_beta``: the initial rollouts draw with the grid's beta (moved into the
+      box of ``beta_margin`` if outside), each update fits beta with D and the new
+      rollouts draw with it; ``learned_beta`` () is that fitted beta,
+      ``health_beta_at_bound`` (0/1) says whether its fit ended at an edge of the box,
+      ``beta_init_moved`` (0/1, the same every iteration) whether the initial beta
+      was moved.
     """
     if hasattr(cfg, "reps") and not isinstance(cfg, REPSConfig):
         full = cfg
@@ -469,8 +506,13 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
         phi0 = jnp.mean(value_features(rff_params, s0), axis=0)
         mean = jnp.zeros((dim,), dtype)
         d = d_start
+        logit = moved = None
+        if cfg.fit_beta:
+            logit, moved = logit_from_beta(beta, cfg.beta_min, cfg.beta_margin)
+            beta = beta_from_logit(logit, cfg.beta_min)
         replay = sample(k_roll, beta, mean, d, cfg.initial_rollouts)
-        return REPSState(key, mean, d, rff_params, phi0, replay, average_reward(replay.rewards, replay.mask))
+        return REPSState(key, mean, d, rff_params, phi0, replay, average_reward(replay.rewards, replay.mask),
+                         logit, None if moved is None else moved.astype(dtype))
 
     def iteration(state: REPSState, hyper):
         beta = jnp.asarray(hyper["beta"], dtype)
@@ -479,8 +521,14 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
         phi_next = reset_aware_next_features(value_features(state.rff, rp.next_obs), state.phi0, p)
         upd = reps_update(
             phi, phi_next, rp.rewards, f_policy(rp.obs),
-            rp.actions, rp.mask, beta, state.mean, state.d, cfg.epsilon, cfg,
+            rp.actions, rp.mask, beta, state.mean, state.d, cfg.epsilon, cfg, state.logit,
         )
+        fitted = {}
+        if cfg.fit_beta:
+            beta = upd.coherence.beta
+            fitted = {"learned_beta": beta, "health_beta_at_bound": upd.coherence.at_bound,
+                      "beta_init_moved": state.moved}
+            state = state._replace(logit=upd.coherence.logit)
         key, k_new = jax.random.split(state.key)
         new = sample(k_new, beta, upd.ml.mean, upd.ml.d, cfg.new_rollouts)
         metrics = {
@@ -495,6 +543,7 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
             "ml_ok": upd.ml.ok,
             "initial_reward": state.initial_reward,
             **health_metrics(upd.dual, upd.ml),
+            **fitted,
         }
         carry = state._replace(key=key, mean=upd.ml.mean, d=upd.ml.d, replay=replay_push(rp, new))
         return carry, metrics

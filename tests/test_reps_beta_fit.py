@@ -1,0 +1,63 @@
+"""REPS with the coherence fitted jointly with D (``reps.fit_beta``)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gexplore import reps
+from gexplore.config import CONFIG_DIR, load_config
+from gexplore.exploration import sample_path
+from gexplore.reps.beta_fit import logit_bounds, weighted_ml_beta
+
+BETA, D_TRUE, SIGMA = 0.3, jnp.array([4.0, 1.0]), 0.5
+
+
+def _chain_data(m=40, h=30, seed=0):
+    """Actions a_t = f_t^T theta_t + N(0, sigma^2) of m rollouts, theta the beta chain."""
+    k_f, k_theta, k_noise = jax.random.split(jax.random.PRNGKey(seed), 3)
+    f = jax.random.normal(k_f, (m, h, 2))
+    mean = jnp.array([1.0, -0.5])
+    thetas = jax.vmap(lambda k: sample_path(k, BETA, mean, None, h, scale_tril=jnp.sqrt(D_TRUE)))(
+        jax.random.split(k_theta, m))
+    a = jnp.sum(f * thetas, axis=-1) + SIGMA * jax.random.normal(k_noise, (m, h))
+    return f, a, jnp.ones((m, h)), jnp.ones((m, h)), mean
+
+
+def test_fit_recovers_the_chains_beta_within_its_sampling_error():
+    # standard error from the observed information: the inverse Hessian of the total
+    # negative log-likelihood over (log D, beta) at the fit, the mean held at its GLS
+    # value; the MLE is asymptotically normal with that spread, so 4 standard errors
+    # leave a chance of about 6e-5 of a false failure
+    f, a, w, mask, _ = _chain_data()
+    settings = reps.MLSettings(sigma=SIGMA, maxiter=100)
+    start = jnp.asarray(0.0)                              # beta of about 0.5
+    fit, coh = weighted_ml_beta(f, a, w, mask, start, jnp.zeros(2), jnp.ones(2), settings, 0.01, 1e-3)
+    assert float(fit.converged) == 1.0 and float(coh.at_bound) == 0.0
+
+    def total_nll(x):
+        return reps.ml_objective(jnp.exp(x[:2]), SIGMA, f, a, w, mask, fit.mean, x[2]) * mask.sum()
+
+    x = jnp.concatenate([jnp.log(fit.d), coh.beta[None]])
+    se = float(jnp.sqrt(jnp.linalg.inv(jax.hessian(total_nll)(x))[2, 2]))
+    assert se < 0.05                                      # the test can tell 0.3 from its neighbours
+    assert abs(float(coh.beta) - BETA) < 4 * se, (float(coh.beta), se)
+
+
+def test_fit_with_beta_gives_the_plain_fit_when_beta_cannot_move():
+    # a box of u of width ~0 pins beta: the joint fit is then the fit of D at that beta
+    f, a, w, mask, _ = _chain_data(m=10, h=20)
+    settings = reps.MLSettings(sigma=SIGMA)
+    margin = 0.5 - 1e-7
+    lo, _ = logit_bounds(0.01, margin)
+    fit, coh = weighted_ml_beta(f, a, w, mask, jnp.asarray(lo), jnp.zeros(2), jnp.ones(2), settings, 0.01, margin)
+    plain = reps.weighted_ml(f, a, w, mask, coh.beta, jnp.zeros(2), jnp.ones(2), settings)
+    np.testing.assert_allclose(fit.d, plain.d, rtol=1e-3)
+    np.testing.assert_allclose(fit.mean, plain.mean, rtol=1e-3, atol=1e-4)
+
+
+@pytest.mark.parametrize("kwargs, field", [({"fit_beta": 1}, "fit_beta"), ({"beta_min": 1.0}, "beta_min"),
+                                           ({"beta_margin": 0.5}, "beta_margin")])
+def test_fit_beta_settings_are_validated_naming_the_field(kwargs, field):
+    with pytest.raises(ValueError, match=f"reps.{field}"):
+        reps.balancing_config(**kwargs).validate()
