@@ -61,3 +61,34 @@ def test_fit_with_beta_gives_the_plain_fit_when_beta_cannot_move():
 def test_fit_beta_settings_are_validated_naming_the_field(kwargs, field):
     with pytest.raises(ValueError, match=f"reps.{field}"):
         reps.balancing_config(**kwargs).validate()
+
+
+TINY = ["trials=2", "iterations=2", "beta=[0.0, 0.3]", "reps.initial_rollouts=6", "reps.new_rollouts=3",
+        "reps.horizon=10", "reps.num_features=10", "reps.reset_samples=20"]
+
+
+@pytest.fixture(scope="module")
+def fitted_run():
+    from gexplore import sweep
+
+    cfg = load_config(CONFIG_DIR / "fig3a_balance.toml", [*TINY, "reps.fit_beta=true"])
+    return sweep.run(cfg, progress=False)
+
+
+def test_a_sweep_with_fit_beta_records_the_fitted_beta_per_iteration(fitted_run):
+    results, summary = fitted_run
+    lb = results["learned_beta"]
+    assert lb.dims == results["kl"].dims and lb.sizes["iteration"] == 2 and lb.sizes["trial"] == 2
+    assert np.all((lb.values >= 0.01) & (lb.values <= 1.0))
+    # the grid's beta is the initial value: 0 lies below beta_min and is moved inside
+    np.testing.assert_array_equal(results["beta_init_moved"].sel(beta=0.0).values, 1.0)
+    np.testing.assert_array_equal(results["beta_init_moved"].sel(beta=0.3).values, 0.0)
+    assert {"health_beta_at_bound", "health_noise_floor"} <= set(summary["health"]["metrics"])
+
+
+def test_without_fit_beta_the_sweep_records_no_fitted_beta():
+    from gexplore import sweep
+
+    results, summary = sweep.run(load_config(CONFIG_DIR / "fig3a_balance.toml", TINY), progress=False)
+    assert "learned_beta" not in results.data_vars and "health_beta_at_bound" not in results.data_vars
+    assert "health_noise_floor" in summary["health"]["metrics"]
