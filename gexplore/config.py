@@ -164,12 +164,15 @@ class Config:
         if conditions and {"fig2a", "fig2b", "fig1a", "landscape"} & set(self.figures):
             raise ConfigError("figures: fig1a, fig2a, fig2b and landscape need a beta grid; "
                               f"with {self.learner}.conditions use fig1b")
-        learns = getattr(getattr(self, self.learner), "learn_beta", False)
+        section = getattr(self, self.learner)
+        learns = getattr(section, "learn_beta", False)
         if "learned_beta" in self.figures and not learns:
             raise ConfigError(f"figures: learned_beta needs {self.learner}.learn_beta = true")
         if "landscape" in self.figures and learns:
             raise ConfigError(f"figures: landscape is the fixed-beta landscape; with {self.learner}.learn_beta "
                               "use fig1a or learned_beta")
+        if "landscape" in self.figures and getattr(section, "fit_beta", False):
+            raise ConfigError(f"figures: landscape is the fixed-beta landscape; leave {self.learner}.fit_beta false")
         missing = [b for b in self.analysis.examples(self.beta) if b not in self.beta]
         if missing and "fig2a" in self.figures:
             raise ConfigError(f"analysis.example_betas {missing} are not in beta {list(self.beta)}")

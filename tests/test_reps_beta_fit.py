@@ -44,14 +44,18 @@ def test_fit_recovers_the_chains_beta_within_its_sampling_error():
     assert abs(float(coh.beta) - BETA) < 4 * se, (float(coh.beta), se)
 
 
-def test_fit_with_beta_gives_the_plain_fit_when_beta_cannot_move():
-    # a box of u of width ~0 pins beta: the joint fit is then the fit of D at that beta
+@pytest.mark.parametrize("outputs", [1, 2])
+def test_fit_with_beta_gives_the_plain_fit_when_beta_cannot_move(outputs):
+    # a box of u of width ~0 pins beta: the joint fit is then the per-output fit of D at that beta
     f, a, w, mask, _ = _chain_data(m=10, h=20)
+    if outputs == 2:
+        a = jnp.stack([a, 0.5 * a + 0.1], axis=-1)
+    p = 2 * outputs
     settings = reps.MLSettings(sigma=SIGMA)
     margin = 0.5 - 1e-7
     lo, _ = logit_bounds(0.01, margin)
-    fit, coh = weighted_ml_beta(f, a, w, mask, jnp.asarray(lo), jnp.zeros(2), jnp.ones(2), settings, 0.01, margin)
-    plain = reps.weighted_ml(f, a, w, mask, coh.beta, jnp.zeros(2), jnp.ones(2), settings)
+    fit, coh = weighted_ml_beta(f, a, w, mask, jnp.asarray(lo), jnp.zeros(p), jnp.ones(p), settings, 0.01, margin)
+    plain = reps.weighted_ml_outputs(f, a, w, mask, coh.beta, jnp.zeros(p), jnp.ones(p), settings)
     np.testing.assert_allclose(fit.d, plain.d, rtol=1e-3)
     np.testing.assert_allclose(fit.mean, plain.mean, rtol=1e-3, atol=1e-4)
 
