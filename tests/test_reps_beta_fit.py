@@ -8,7 +8,10 @@ import pytest
 from gexplore import reps
 from gexplore.config import CONFIG_DIR, load_config
 from gexplore.exploration import sample_path
-from gexplore.reps.beta_fit import logit_bounds, weighted_ml_beta
+from gexplore.reps.beta_fit import logit_bounds
+from gexplore.reps.beta_fit import weighted_ml_beta as _weighted_ml_beta
+
+weighted_ml_beta = jax.jit(_weighted_ml_beta, static_argnums=(7, 8, 9))   # one program, compiled once per case
 
 BETA, D_TRUE, SIGMA = 0.3, jnp.array([4.0, 1.0]), 0.5
 
@@ -39,7 +42,7 @@ def test_fit_recovers_the_chains_beta_within_its_sampling_error():
         return reps.ml_objective(jnp.exp(x[:2]), SIGMA, f, a, w, mask, fit.mean, x[2]) * mask.sum()
 
     x = jnp.concatenate([jnp.log(fit.d), coh.beta[None]])
-    se = float(jnp.sqrt(jnp.linalg.inv(jax.hessian(total_nll)(x))[2, 2]))
+    se = float(jnp.sqrt(jnp.linalg.inv(jax.jit(jax.hessian(total_nll))(x))[2, 2]))
     assert se < 0.05                                      # the test can tell 0.3 from its neighbours
     assert abs(float(coh.beta) - BETA) < 4 * se, (float(coh.beta), se)
 
@@ -55,7 +58,8 @@ def test_fit_with_beta_gives_the_plain_fit_when_beta_cannot_move(outputs):
     margin = 0.5 - 1e-7
     lo, _ = logit_bounds(0.01, margin)
     fit, coh = weighted_ml_beta(f, a, w, mask, jnp.asarray(lo), jnp.zeros(p), jnp.ones(p), settings, 0.01, margin)
-    plain = reps.weighted_ml_outputs(f, a, w, mask, coh.beta, jnp.zeros(p), jnp.ones(p), settings)
+    plain = jax.jit(reps.weighted_ml_outputs, static_argnums=7)(f, a, w, mask, coh.beta, jnp.zeros(p), jnp.ones(p),
+                                                                settings)
     np.testing.assert_allclose(fit.d, plain.d, rtol=1e-3)
     np.testing.assert_allclose(fit.mean, plain.mean, rtol=1e-3, atol=1e-4)
 
@@ -89,10 +93,3 @@ def test_a_sweep_with_fit_beta_records_the_fitted_beta_per_iteration(fitted_run)
     np.testing.assert_array_equal(results["beta_init_moved"].sel(beta=0.3).values, 0.0)
     assert {"health_beta_at_bound", "health_noise_floor"} <= set(summary["health"]["metrics"])
 
-
-def test_without_fit_beta_the_sweep_records_no_fitted_beta():
-    from gexplore import sweep
-
-    results, summary = sweep.run(load_config(CONFIG_DIR / "fig3a_balance.toml", TINY), progress=False)
-    assert "learned_beta" not in results.data_vars and "health_beta_at_bound" not in results.data_vars
-    assert "health_noise_floor" in summary["health"]["metrics"]

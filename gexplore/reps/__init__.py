@@ -6,12 +6,14 @@ One module per concept:
   :func:`solve_dual`.
 * :mod:`gexplore.reps.mlfit`: the generalized weighted ML fit (Eq. 13-18),
   :func:`weighted_ml`.
+* :mod:`gexplore.reps.beta_fit`: the same fit with beta fitted jointly with D
+  (``reps.fit_beta``), :func:`weighted_ml_beta`.
 * :mod:`gexplore.reps.learner`: :class:`REPSConfig`, the replay of rollouts
   (:mod:`gexplore.rollout`), one update (:func:`reps_update`) and :func:`make_experiment`.
 * :mod:`gexplore.reps.any_env`: the settings and features of REPS on any other env.
 * :mod:`gexplore.reps.hand`: the tactile hand's learner (block-structured dual and fit).
 
-The public names of the first three are re-exported here.
+The public names of the first four are re-exported here.
 """
 
 from gexplore.reps.dual import (  # noqa: F401 (re-exported)
@@ -24,6 +26,7 @@ from gexplore.reps.learner import (  # noqa: F401 (re-exported)
     policy_feature_fn, replay_push, reps_update, rms_action_diff, summary_fields, swing_up_config,
     weighted_ml_outputs, zero_masked,
 )
+from gexplore.reps.beta_fit import CoherenceFit, logit_bounds, weighted_ml_beta  # noqa: F401 (re-exported)
 from gexplore.reps.any_env import AnyEnvREPSConfig, env_features  # noqa: F401 (re-exported)
 from gexplore.reps.mlfit import (  # noqa: F401 (re-exported)
     D_FORMS, KALMAN_MAX_DIM, LIKELIHOODS, METHODS, MLFit, MLSettings, action_covariance, action_noise,
