@@ -166,8 +166,9 @@ class Config:
                               f"with {self.learner}.conditions use fig1b")
         section = getattr(self, self.learner)
         learns = getattr(section, "learn_beta", False)
-        if "learned_beta" in self.figures and not learns:
-            raise ConfigError(f"figures: learned_beta needs {self.learner}.learn_beta = true")
+        if "learned_beta" in self.figures and not (learns or getattr(section, "fit_beta", False)):
+            flag = "fit_beta" if hasattr(section, "fit_beta") else "learn_beta"
+            raise ConfigError(f"figures: learned_beta needs {self.learner}.{flag} = true")
         if "landscape" in self.figures and learns:
             raise ConfigError(f"figures: landscape is the fixed-beta landscape; with {self.learner}.learn_beta "
                               "use fig1a or learned_beta")

@@ -180,15 +180,18 @@ def learned_beta(results: xr.Dataset, path: Path) -> None:
     reward for that (initial beta, beta step size); per-parameter coherences are drawn
     as one line style per parameter."""
     lb, reward = results["learned_beta"], results["reward"]
-    betas, rates = lb.coords["beta"], lb.coords["beta_alpha"]
+    betas = lb.coords["beta"]
+    # REPS's fitted beta (reps.fit_beta) has no beta step size and no alpha: one panel
+    rates = lb.coords["beta_alpha"].values if "beta_alpha" in lb.dims else [None]
     colors = _beta_colors(list(betas))
     styles = ("-", "--", ":", "-.")
     fig, axes = plt.subplots(1, len(rates), figsize=(4 * len(rates), 3.6), sharey=True, squeeze=False)
     for ax, rate in zip(axes[0], rates):
+        at_rate = {} if rate is None else {"beta_alpha": float(rate)}
         for beta in betas:
-            cell = reward.sel(beta=float(beta), beta_alpha=float(rate))
-            alpha = best_cell(cell, ("alpha",))["alpha"]
-            v = lb.sel(beta=float(beta), beta_alpha=float(rate), alpha=alpha).values  # (trial, iteration, [d])
+            cell = reward.sel(beta=float(beta), **at_rate)
+            best = best_cell(cell, ("alpha",)) if "alpha" in cell.dims else {}
+            v = lb.sel(beta=float(beta), **at_rate, **best).values  # (trial, iteration, [d])
             v = v if v.ndim == 3 else v[..., None]
             x = np.arange(1, v.shape[1] + 1)
             for i in range(v.shape[2]):
@@ -197,7 +200,7 @@ def learned_beta(results: xr.Dataset, path: Path) -> None:
                 label = f"beta0={float(beta):g}" + (f" theta[{i}]" if v.shape[2] > 1 else "")
                 ax.plot(x, mean, styles[i % len(styles)], color=colors[float(beta)], label=label, lw=1.5)
                 ax.fill_between(x, mean - se, mean + se, color=colors[float(beta)], alpha=0.2, lw=0)
-        ax.set_title(f"beta step size {float(rate):g}")
+        ax.set_title("beta fitted by the ML step" if rate is None else f"beta step size {float(rate):g}")
         ax.set_xlabel("iteration")
     axes[0][0].set_ylabel("learned beta (mean ± SE over trials)")
     axes[0][-1].legend(fontsize=7)

@@ -93,3 +93,18 @@ def test_a_sweep_with_fit_beta_records_the_fitted_beta_per_iteration(fitted_run)
     np.testing.assert_array_equal(results["beta_init_moved"].sel(beta=0.3).values, 0.0)
     assert {"health_beta_at_bound", "health_noise_floor"} <= set(summary["health"]["metrics"])
 
+
+
+def test_the_learned_beta_figure_needs_fit_beta_on_reps():
+    from gexplore.config import ConfigError
+
+    load_config(CONFIG_DIR / "fig3a_balance.toml", ["reps.fit_beta=true", 'figures=["learned_beta"]'])
+    with pytest.raises(ConfigError, match="reps.fit_beta"):
+        load_config(CONFIG_DIR / "fig3a_balance.toml", ['figures=["learned_beta"]'])
+
+
+def test_the_learned_beta_figure_draws_a_fitted_beta(fitted_run, tmp_path):
+    from gexplore import plots
+
+    plots.learned_beta(fitted_run[0], tmp_path / "learned_beta.png")
+    assert (tmp_path / "learned_beta.png").stat().st_size > 0
