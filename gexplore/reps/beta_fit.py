@@ -77,13 +77,14 @@ def weighted_ml_beta(features, actions, weights, mask, logit, mean, d_diag, sett
         return jax.vmap(fn)(acts, *args)
 
     def gls(d, mu, beta):
-        return per_output(lambda a, dk, mk: gls_mean_clamped(features, a, weights, mask, dk, noise_std(dk, s), beta,
-                                                             mk, s.mean_ridge, method, s.noise_floor), d, mu)
+        return per_output(lambda a, dk, mk: gls_mean_clamped(
+            features, a, weights, mask, dk, noise_std(dk, s), beta, mk, ridge=s.mean_ridge, method=method,
+            noise_floor=s.noise_floor), d, mu)
 
     def objective(d, mu, beta):
-        return jnp.sum(per_output(lambda a, dk, mk: ml_objective(dk, noise_std(dk, s), features, a, weights, mask,
-                                                                 mk, beta, s.likelihood, method, s.noise_floor),
-                                  d, mu))
+        return jnp.sum(per_output(lambda a, dk, mk: ml_objective(
+            dk, noise_std(dk, s), features, a, weights, mask, mk, beta, likelihood=s.likelihood, method=method,
+            noise_floor=s.noise_floor), d, mu))
 
     def unpack(x):
         return jnp.broadcast_to(jnp.exp(x[:-1].reshape(A, k)), (A, F)), x[-1]
@@ -119,9 +120,9 @@ def weighted_ml_beta(features, actions, weights, mask, logit, mean, d_diag, sett
     obj = objective(d, mu, beta)
     if method == "dense":
         clamped = clamped + jnp.sum(jax.vmap(lambda dk, sk: covariance_clamped_pivots(
-            features, mask, dk, sk, beta, s.noise_floor))(d, sigma))
+            features, mask, dk, sk, beta, noise_floor=s.noise_floor))(d, sigma))
     ok = jnp.all(jnp.isfinite(mu)) & jnp.all(jnp.isfinite(d)) & jnp.isfinite(obj) & jnp.isfinite(u)
-    floored = jnp.mean(jax.vmap(lambda dk, sk: noise_floor_fraction(features, mask, dk, sk, s.noise_floor))(d, sigma))
+    floored = jnp.mean(jax.vmap(lambda dk, sk: noise_floor_fraction(features, mask, dk, sk, noise_floor=s.noise_floor))(d, sigma))
     old_sigma = jax.vmap(lambda dk: noise_std(dk, s))(ds)
     fit = MLFit(
         mean=jnp.where(ok, mu, mus).reshape(-1),
