@@ -22,7 +22,7 @@ import jax.numpy as jnp
 from gexplore.coherence import beta_from_logit
 from gexplore.linalg import full_precision
 from gexplore.reps.mlfit import (
-    KALMAN_MAX_DIM, MLFit, MLSettings, covariance_clamped_pivots, fraction_at_bounds, gls_mean_clamped,
+    KALMAN_MAX_DIM, MLFit, MLSettings, covariance_clamped_pivots, finished_fit, fraction_at_bounds, gls_mean_clamped,
     ml_objective, noise_floor_fraction, noise_std,
 )
 from gexplore.solvers import minimize_few
@@ -124,17 +124,8 @@ def weighted_ml_beta(features, actions, weights, mask, logit, mean, d_diag, sett
     ok = jnp.all(jnp.isfinite(mu)) & jnp.all(jnp.isfinite(d)) & jnp.isfinite(obj) & jnp.isfinite(u)
     floored = jnp.mean(jax.vmap(lambda dk, sk: noise_floor_fraction(features, mask, dk, sk, noise_floor=s.noise_floor))(d, sigma))
     old_sigma = jax.vmap(lambda dk: noise_std(dk, s))(ds)
-    fit = MLFit(
-        mean=jnp.where(ok, mu, mus).reshape(-1),
-        d=jnp.where(ok, d, ds).reshape(-1),
-        sigma=jnp.where(ok, sigma, old_sigma) if A > 1 else jnp.where(ok, sigma, old_sigma)[0],
-        objective=obj,
-        ok=ok.astype(dtype),
-        converged=converged.astype(dtype),
-        iterations=iterations.astype(dtype),
-        d_at_bound=fraction_at_bounds(jnp.log(d), s.log_d_bounds),
-        clamped_pivots=clamped.astype(dtype),
-        noise_floored=floored,
-    )
+    fit = finished_fit(ok, (mu.reshape(-1), d.reshape(-1), sigma if A > 1 else sigma[0]),
+                       (mus.reshape(-1), ds.reshape(-1), old_sigma if A > 1 else old_sigma[0]),
+                       obj, converged, iterations, clamped, floored, s.log_d_bounds, dtype)
     u = jnp.where(ok, u, logit)
     return fit, CoherenceFit(logit=u, beta=beta_of(u), at_bound=fraction_at_bounds(u[None], (lo_u, hi_u)))

@@ -448,15 +448,19 @@ def weighted_ml(features, actions, weights, mask, beta, mean, d_diag, settings: 
     if _resolve_method(s.method, features.shape[-1], beta) == "dense":
         clamped = clamped + covariance_clamped_pivots(features, mask, d, sigma, beta, s.noise_floor)
     ok = jnp.all(jnp.isfinite(mu)) & jnp.all(jnp.isfinite(d)) & jnp.isfinite(obj)
+    return finished_fit(ok, (mu, d, sigma), (mean, d_diag, noise_std(d_diag, settings)), obj, converged, iterations,
+                        clamped, noise_floor_fraction(features, mask, d, sigma, s.noise_floor), s.log_d_bounds, dtype)
+
+
+def finished_fit(ok, fitted, previous, objective, converged, iterations, clamped, floored, log_d_bounds,
+                 dtype) -> MLFit:
+    """The :class:`MLFit` of an ML step: ``fitted`` (mean, d, sigma) where ``ok`` (every
+    number finite), else ``previous`` (the fallback, counted by ``ok`` = 0); D's share at
+    its ``log_d_bounds`` from the fitted d."""
+    mean, d, sigma = (jnp.where(ok, f, p) for f, p in zip(fitted, previous))
     return MLFit(
-        mean=jnp.where(ok, mu, mean),
-        d=jnp.where(ok, d, d_diag),
-        sigma=jnp.where(ok, sigma, noise_std(d_diag, settings)),
-        objective=obj,
-        ok=ok.astype(dtype),
-        converged=converged.astype(dtype),
-        iterations=iterations.astype(dtype),
-        d_at_bound=fraction_at_bounds(jnp.log(d), s.log_d_bounds),
-        clamped_pivots=clamped.astype(dtype),
-        noise_floored=noise_floor_fraction(features, mask, d, sigma, s.noise_floor),
+        mean=mean, d=d, sigma=sigma, objective=objective, ok=ok.astype(dtype),
+        converged=converged.astype(dtype), iterations=iterations.astype(dtype),
+        d_at_bound=fraction_at_bounds(jnp.log(fitted[1]), log_d_bounds),
+        clamped_pivots=clamped.astype(dtype), noise_floored=floored,
     )
