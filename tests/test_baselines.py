@@ -252,6 +252,7 @@ def _episodes(scheme, params, mean, key=jax.random.PRNGKey(11), num=7):
 MU = jnp.array([-0.3, -0.8])
 
 
+@pytest.mark.slow  # moved out of the default run to keep it under 15 minutes on 2 cores
 def test_piecewise_with_n_1_equals_the_chain_at_beta_1():
     pw, cov = _episodes(ex.piecewise_constant, ex.PiecewiseParams(jnp.asarray(1)), MU)
     ch, _ = _episodes(ex.beta_chain, jnp.asarray(1.0), MU)
@@ -262,6 +263,7 @@ def test_piecewise_with_n_1_equals_the_chain_at_beta_1():
     np.testing.assert_allclose(g_pw, g_ch, rtol=1e-4)
 
 
+@pytest.mark.slow  # moved out of the default run to keep it under 15 minutes on 2 cores
 def test_piecewise_with_n_T_equals_the_chain_at_beta_0():
     pw, cov = _episodes(ex.piecewise_constant, ex.PiecewiseParams(jnp.asarray(TP)), MU)
     ch, _ = _episodes(ex.beta_chain, jnp.asarray(0.0), MU)
@@ -271,6 +273,7 @@ def test_piecewise_with_n_T_equals_the_chain_at_beta_0():
     np.testing.assert_allclose(g_pw, g_ch, rtol=1e-5)
 
 
+@pytest.mark.slow  # moved out of the default run to keep it under 15 minutes on 2 cores
 def test_coherent_action_noise_with_beta_1_equals_white_noise():
     co, cov = _episodes(ex.coherent_noise, ex.CoherentNoiseParams(jnp.asarray(3.0), jnp.asarray(1.0)), MU)
     wh, _ = _episodes(ex.white_noise, ex.WhiteNoiseParams(jnp.asarray(3.0)), MU)

@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -42,6 +44,7 @@ def test_cli_bad_value_exits_with_an_error_naming_the_field(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.slow  # moved out of the default run to keep it under 15 minutes on 2 cores
 def test_cli_finds_the_shipped_configs_from_another_directory(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}  # this checkout's gexplore, run from elsewhere
     for args in ((), ("--config", "configs/fig3a_balance.toml")):

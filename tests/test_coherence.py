@@ -207,6 +207,7 @@ def _finite_differences(beta, delta=0.01, n=100_000):
     pytest.param(0.3, "parameter", marks=pytest.mark.slow),
     pytest.param((0.2, 0.6), "parameter", marks=pytest.mark.slow),
 ], ids=["scalar-action", "per_parameter-action", "scalar-parameter", "per_parameter-parameter"])
+@pytest.mark.slow  # moved out of the default run to keep it under 15 minutes on 2 cores
 def test_mean_beta_gradient_matches_finite_differences_of_the_expected_return(beta, estimator):
     beta = jnp.asarray(beta, jnp.float32)
     score = _beta_gradient_estimates(beta, estimator)

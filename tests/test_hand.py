@@ -157,6 +157,7 @@ def test_tactile_values_stay_in_zero_to_seven(batch):
     assert float(big.max()) == 7.0 and float(big.min()) >= 0.0
 
 
+@pytest.mark.slow  # moved out of the default run to keep it under 15 minutes on 2 cores
 def test_contact_readout_normal_force_matches_c_mujoco(env):
     """The one private-path function against C MuJoCo's mj_contactForce."""
     mj = env.mj_model

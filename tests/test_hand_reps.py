@@ -110,6 +110,7 @@ def _small_problem(G=3, M=4, H=5, K=3, seed=0):
     return f, a, w, mask, prior, full.reshape(G * M, H, G * K)
 
 
+@pytest.mark.slow  # moved out of the default run to keep it under 15 minutes on 2 cores
 @pytest.mark.parametrize("beta", [0.2, 1.0])
 def test_block_gls_equals_reps_gls_mean_on_the_full_features(beta):
     f, a, w, mask, prior, full = _small_problem()
@@ -135,6 +136,7 @@ def test_spherical_objective_equals_reps_ml_objective(likelihood):
     np.testing.assert_allclose(ours, ref, rtol=1e-5)
 
 
+@pytest.mark.slow  # moved out of the default run to keep it under 15 minutes on 2 cores
 def test_block_dual_reaches_the_kl_bound_and_matches_reps_solve_dual():
     G, N, K = 3, 40, 4
     k = jax.random.split(jax.random.PRNGKey(5), 3)
@@ -152,6 +154,7 @@ def test_block_dual_reaches_the_kl_bound_and_matches_reps_solve_dual():
     np.testing.assert_allclose(ours.weights.reshape(-1), ref.weights, rtol=0.05, atol=0.02)
 
 
+@pytest.mark.slow  # moved out of the default run to keep it under 15 minutes on 2 cores
 def test_block_dual_with_resets_matches_reps_solve_dual_on_the_full_features():
     # a reset sample's full feature difference is E[phi(s0, g0)] - phi(s_i): the start
     # distribution's blocks in every block, minus its own features in its own block
@@ -175,6 +178,7 @@ def test_block_dual_with_resets_matches_reps_solve_dual_on_the_full_features():
     assert float(ours.health.residual) < 0.2
 
 
+@pytest.mark.slow  # moved out of the default run to keep it under 15 minutes on 2 cores
 def test_unstable_rollout_is_masked_and_planted_nan_does_not_reach_the_update():
     cfg = TINY
     replay, rff, mean, lam = tiny_replay(jax.random.PRNGKey(0))

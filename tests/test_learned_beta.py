@@ -61,6 +61,7 @@ def test_a_larger_beta_step_size_moves_beta_further(scalar_run):
     assert drift(0.1) > 10 * drift(0.001) > 0.0
 
 
+@pytest.mark.slow  # moved out of the default run to keep it under 15 minutes on 2 cores
 def test_with_a_vanishing_beta_step_size_the_learner_is_the_fixed_beta_policy_gradient():
     ours = sweep.run(learned(beta=[0.3], pg={"beta_alpha": [1e-12]}), progress=False)[0]
     fixed = sweep.run(make_config(**{**SMALL, "beta": [0.3]}), progress=False)[0]

@@ -40,6 +40,7 @@ ANGLE_TOL = 2e-3
 VELOCITY_TOL = 2e-2
 
 
+@pytest.mark.slow  # moved out of the default run to keep it under 15 minutes on 2 cores
 def test_mjx_and_analytic_swing_up_agree_over_50_random_torque_steps():
     obs = {b: drive_batch(PendulumSwingUp(backend=b), 64, 50, 30.0) for b in ("analytic", "mjx")}
     angle_gap = wrap_angle(obs["analytic"][..., 0] - obs["mjx"][..., 0], -math.pi)

@@ -138,6 +138,7 @@ def test_dual_converges_in_every_update_of_a_fig3a_trial():
     assert np.all(np.asarray(metrics["health_dual_fallback"]) == 0)
 
 
+@pytest.mark.slow  # moved out of the default run to keep it under 15 minutes on 2 cores
 def test_dual_solution_minimises_the_dual():
     # few features: the dual is bounded without the ridge, so a reference optimiser
     # can find its minimum
@@ -159,6 +160,7 @@ def test_dual_solution_minimises_the_dual():
             assert g(sol.eta * factor, sol.v) > best
 
 
+@pytest.mark.slow  # moved out of the default run to keep it under 15 minutes on 2 cores
 def test_masked_samples_do_not_change_the_dual_solution_even_if_they_hold_nan():
     # float64: with 100 features the float32 solution moves by ~0.3% under any
     # change of summation order, which would hide what masking does
@@ -230,6 +232,7 @@ def test_solve_dual_runs_under_jit_and_vmap_over_epsilon():
 # ------------------------------------------------------------------ weighted maximum likelihood
 
 
+@pytest.mark.slow  # moved out of the default run to keep it under 15 minutes on 2 cores
 def test_gls_mean_is_weighted_least_squares_at_beta_one():
     with jax.enable_x64(True):
         f, a, w, mask = ml_batch(dtype=jnp.float64)
@@ -311,6 +314,7 @@ def test_weighted_switch_is_ordinary_weighted_ml_at_beta_one():
         assert float(got) == pytest.approx(want, rel=1e-10)
 
 
+@pytest.mark.slow  # moved out of the default run to keep it under 15 minutes on 2 cores
 def test_kalman_and_dense_evaluations_of_the_likelihood_agree():
     with jax.enable_x64(True):
         f, a, w, mask = ml_batch(seed=8, dtype=jnp.float64)
@@ -327,6 +331,7 @@ def test_kalman_and_dense_evaluations_of_the_likelihood_agree():
             np.testing.assert_allclose(np.asarray(gls[0]), np.asarray(gls[1]), rtol=1e-9)
 
 
+@pytest.mark.slow  # moved out of the default run to keep it under 15 minutes on 2 cores
 def test_fit_covariance_finds_the_likelihood_maximum():
     f, a, w, mask = ml_batch(m=12, h=10, seed=9)
     mu = reps.gls_mean(f, a, w, mask, jnp.array([1.0, 1.0]), 1.0, 0.5, jnp.zeros(2))
@@ -354,6 +359,7 @@ def test_d_fit_reaches_the_objective_of_an_lbfgs_fit_with_a_zoom_line_search(bet
     np.testing.assert_allclose(np.log(np.asarray(d_star)), np.asarray(ref.params), atol=1e-2)
 
 
+@pytest.mark.slow  # moved out of the default run to keep it under 15 minutes on 2 cores
 def test_kalman_and_dense_d_fits_agree():
     f, a, w, mask = ml_batch(m=12, h=10, seed=12)
     mu = reps.gls_mean(f, a, w, mask, jnp.array([1.0, 1.0]), 1.0, 0.3, jnp.zeros(2))
@@ -372,6 +378,7 @@ def test_mean_and_covariance_alternation_does_not_decrease_the_likelihood():
     assert before >= after_mean >= objectives[0] - 1e-6 >= objectives[1] - 2e-6
 
 
+@pytest.mark.slow  # moved out of the default run to keep it under 15 minutes on 2 cores
 def test_padded_steps_do_not_change_the_fit():
     f, a, w, mask = ml_batch(m=5, h=8, seed=11)
     pad = 6
@@ -391,6 +398,7 @@ def test_padded_steps_do_not_change_the_fit():
         )
 
 
+@pytest.mark.slow  # moved out of the default run to keep it under 15 minutes on 2 cores
 def test_single_rollout_carrying_all_the_weight_fits_that_rollout():
     f, a, w, mask = ml_batch(m=8, h=10, seed=12)
     only = w * (jnp.arange(8) == 0)[:, None]

@@ -4,6 +4,7 @@ quiet on a well-posed one."""
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from gexplore import linalg, reps
 
@@ -16,6 +17,7 @@ def _dual_batch(n=200, k=3, seed=0):
     return r, phi, nxt
 
 
+@pytest.mark.slow  # moved out of the default run to keep it under 15 minutes on 2 cores
 def test_a_well_posed_dual_is_healthy():
     r, phi, nxt = _dual_batch()
     h = reps.solve_dual(r, phi, nxt, 0.5).health

@@ -87,6 +87,7 @@ SMALL_FIG4 = ["trials=1", "iterations=2", "beta=[0.3]", "reps.initial_rollouts=6
               "reps.horizon=20", "reps.num_features=10", "reps.reset_samples=10"]
 
 
+@pytest.mark.slow  # moved out of the default run to keep it under 15 minutes on 2 cores
 def test_reps_with_the_smooth_chain_runs_fig4_and_gives_finite_metrics():
     cfg = load_config(CONFIG_DIR / "fig4_swingup.toml", SMALL_FIG4 + ["reps.scheme=smooth_chain"])
     exp = reps.make_experiment(cfg)
