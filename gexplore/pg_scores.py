@@ -174,6 +174,27 @@ def filter_over_outputs(filter_one, features, actions, mean, cov, beta):
     return join_outputs(g), jnp.sum(logp, axis=0), jnp.any(floored, axis=0)
 
 
+def kalman_observe(h, a, m, P, M):
+    """The measurement update of an exact scalar observation a = h^T x of x ~ N(m, P)
+    whose mean depends on mu through M = d m / d mu: returns (g = e / S h^T M, the
+    prefix-score increment; log N(e; 0, S); floored (S below the dtype's smallest
+    normal float, then floored there); m, M and P (Joseph form, symmetrised) after the
+    update), with e = a - h^T m and S = h^T P h. ``h`` (n,), ``P`` (n, n), ``M`` (n, d).
+    The filters of the chain (:func:`kalman_filter`) and of the smooth chain share it."""
+    tiny = jnp.finfo(P.dtype).tiny
+    Ph = P @ h
+    S_raw = h @ Ph
+    S = jnp.maximum(S_raw, tiny)
+    e = a - h @ m
+    hM = h @ M
+    g = (e / S) * hM
+    logp = -0.5 * (jnp.log(2.0 * jnp.pi * S) + e * e / S)
+    K = Ph / S
+    A = jnp.eye(h.shape[0], dtype=P.dtype) - jnp.outer(K, h)
+    P_post = A @ P @ A.T
+    return g, logp, S_raw < tiny, m + K * e, M - jnp.outer(K, hM), 0.5 * (P_post + P_post.T)
+
+
 def _kalman_one(features, actions, mean, cov, beta):
     """:func:`kalman_filter` of one output: (g (T, F), logp (T,), floored (T,))."""
     beta = jnp.asarray(beta, features.dtype)
@@ -181,29 +202,16 @@ def _kalman_one(features, actions, mean, cov, beta):
     eye = jnp.eye(d, dtype=features.dtype)
     keep = 1.0 - beta
     fresh = 2.0 * beta - beta**2
-    tiny = jnp.finfo(features.dtype).tiny
 
     def body(c: _KalmanCarry, inputs):
         s, a = inputs
-        Ps = c.P @ s
-        S_raw = s @ Ps
-        S = jnp.maximum(S_raw, tiny)
-        e = a - s @ c.m
-        sM = s @ c.M
-        g = (e / S) * sM
-        logp = -0.5 * (jnp.log(2.0 * jnp.pi * S) + e * e / S)
-        K = Ps / S
-        A = eye - jnp.outer(K, s)
-        m_post = c.m + K * e
-        M_post = c.M - jnp.outer(K, sM)
-        P_post = A @ c.P @ A.T
-        P_post = 0.5 * (P_post + P_post.T)
+        g, logp, floored, m_post, M_post, P_post = kalman_observe(s, a, c.m, c.P, c.M)
         nxt = _KalmanCarry(
             m=keep * m_post + beta * mean,
             P=keep**2 * P_post + fresh * cov,
             M=keep * M_post + beta * eye,
         )
-        return nxt, (g, logp, S_raw < tiny)
+        return nxt, (g, logp, floored)
 
     init = _KalmanCarry(m=mean, P=cov, M=eye)
     _, (g, logp, floored) = jax.lax.scan(body, init, (features, actions))

@@ -195,25 +195,16 @@ def kalman_filter(features: jax.Array, actions: jax.Array, mean: jax.Array, cov:
     F = jnp.block([[2.0 * co.r * eye, -(co.r**2) * eye], [eye, zero]])
     B = jnp.concatenate([(1.0 - co.r) ** 2 * eye, zero], axis=0)
     Q = jnp.block([[co.c2 * cov, zero], [zero, zero]])
-    tiny = jnp.finfo(dtype).tiny
+
+    from gexplore.pg_scores import kalman_observe  # (pg_scores imports this module)
 
     def body(c: _Carry, inputs):
         s, a = inputs
         h = jnp.concatenate([s, jnp.zeros_like(s)])
-        Ph = c.P @ h
-        S_raw = h @ Ph
-        S = jnp.maximum(S_raw, tiny)
-        e = a - h @ c.m
-        hM = h @ c.M
-        g = (e / S) * hM
-        logp = -0.5 * (jnp.log(2.0 * jnp.pi * S) + e * e / S)
-        K = Ph / S
-        A = jnp.eye(2 * d, dtype=dtype) - jnp.outer(K, h)
-        P_post = A @ c.P @ A.T
-        P_next = F @ (0.5 * (P_post + P_post.T)) @ F.T + Q
-        nxt = _Carry(m=F @ (c.m + K * e) + B @ mean, P=0.5 * (P_next + P_next.T),
-                     M=F @ (c.M - jnp.outer(K, hM)) + B)
-        return nxt, (g, logp, S_raw < tiny)
+        g, logp, floored, m_post, M_post, P_post = kalman_observe(h, a, c.m, c.P, c.M)
+        P_next = F @ P_post @ F.T + Q
+        nxt = _Carry(m=F @ m_post + B @ mean, P=0.5 * (P_next + P_next.T), M=F @ M_post + B)
+        return nxt, (g, logp, floored)
 
     P0 = jnp.block([[cov, co.rho1 * cov], [co.rho1 * cov, cov]])
     init = _Carry(m=jnp.concatenate([mean, mean]), P=P0, M=jnp.concatenate([eye, eye], axis=0))
