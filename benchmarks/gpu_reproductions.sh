@@ -36,3 +36,14 @@ fi
 if [[ $part == landscapes || $part == all ]]; then
     for fig in fig3a fig3b fig4 fig6; do sweep "landscape_$fig" "landscape_$fig"; done
 fi
+if [[ $part == reruns || $part == all ]]; then
+    sweep fig3a_balance fig3a_30 --set trials=30
+    sweep fig3b_balance_delay fig3b_30 --set trials=30
+    sweep fig4_swingup fig4_30 --set trials=30
+    sweep fig6_hand fig6_20 --set trials=20
+fi
+if [[ $part == beyond || $part == all ]]; then
+    sweep fig4_smooth_chain fig4_smooth_chain
+    sweep fig4_swingup fig4_chain
+    sweep fig3a_balance fig3a_fit_beta_30 --set trials=30 --set reps.fit_beta=true
+fi
