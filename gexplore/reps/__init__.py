@@ -24,7 +24,7 @@ from gexplore.reps.dual import (  # noqa: F401 (re-exported)
 from gexplore.reps.learner import (  # noqa: F401 (re-exported)
     POLICIES, REPSConfig, REPSState, Rollouts, SUMMARY_CURVES, UpdateResult, average_reward,
     balancing_config, env_steps_per_iteration, field_checks, health_metrics, initial_d, make_experiment, make_policy,
-    policy_feature_fn, policy_rollouts, replay_push, reps_update, rms_action_diff, summary_fields, swing_up_config,
+    policy_feature_fn, policy_rollouts, replay_push, reps_update, rms_action_diff, swing_up_config,
     weighted_ml_outputs, zero_masked,
 )
 from gexplore.reps.beta_fit import CoherenceFit, logit_bounds, weighted_ml_beta  # noqa: F401 (re-exported)

@@ -451,24 +451,6 @@ def env_steps_per_iteration(cfg) -> int:
     return cfg.reps.new_rollouts * cfg.reps.horizon
 
 
-def summary_fields(cfg, results) -> dict:
-    """``per_iteration``: for each metric of :data:`SUMMARY_CURVES` that the run has,
-    its mean over trials per beta and iteration (``{metric: {beta: [..]}}``), so the KL
-    of every update can be read from summary.json."""
-    import numpy as np
-
-    curves = {}
-    for name in SUMMARY_CURVES:
-        if name not in results.data_vars:
-            continue
-        arr = results[name]
-        values = np.moveaxis(arr.values, arr.dims.index("trial"), -2)  # (beta, trial, iteration)
-        curves[name] = {
-            f"{b:g}": [float(x) for x in np.mean(values[i], axis=0)] for i, b in enumerate(arr["beta"].values)
-        }
-    return {"per_iteration": curves}
-
-
 def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experiment:
     """Generalized REPS on a pendulum task as an :class:`~gexplore.experiment.Experiment`.
 
