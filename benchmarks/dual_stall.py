@@ -84,7 +84,7 @@ def main(argv=None) -> int:
     eps, (lo, hi), ridge = jnp.float32(r.epsilon), (jnp.float32(b) for b in r.eta_bounds), r.dual_ridge
     out = {"benchmark": "dual_stall", "beta": args.beta, "iterations": args.iterations, "steps": args.steps}
     eta, v = jax.jit(joint_newton, static_argnums=(7,))(z, x, mask, eps, lo, hi, ridge, args.steps)
-    v2, eta2, used, _ = jax.jit(D._newton_dual, static_argnums=(7, 8))(z, x, mask, eps, lo, hi, ridge, args.steps,
+    v2, eta2, used, *_ = jax.jit(D._newton_dual, static_argnums=(7, 8))(z, x, mask, eps, lo, hi, ridge, args.steps,
                                                                         r.dual_tol)
     for name, (e, vv) in (("joint", (eta, v)), ("eliminated", (eta2, v2))):
         value = D._dual_value(z, x, mask, e, vv, eps, ridge)

@@ -77,7 +77,8 @@ def phase_functions(cfg, env, experiment):
         return solve_dual(rp.rewards.reshape(-1), phi.reshape(-1, k), nxt.reshape(-1, k), r.epsilon,
                           rp.mask.reshape(-1), eta_bounds=r.eta_bounds, dual_ridge=r.dual_ridge,
                           whiten_floor=r.whiten_floor, maxiter=r.dual_maxiter,
-                          standardise=r.standardise_rewards, tol=r.dual_tol)
+                          standardise=r.standardise_rewards, tol=r.dual_tol,
+                          eta_steps=r.dual_eta_steps)
 
     def weights(state):
         rp = state.replay

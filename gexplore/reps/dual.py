@@ -16,8 +16,9 @@ The solver works in standardised units (rewards centred and divided by their std
 feature differences whitened by the Cholesky factor of their covariance plus
 ``whiten_floor`` x its largest diagonal entry), runs damped Newton steps on (eta', v')
 with a ridge ``dual_ridge`` |v'|^2 / 2: Newton steps on v with eta eliminated
-(eta(v) makes KL = eps, found by bisection), at most ``maxiter`` of them, stopping once
-the gradient is ten times below ``tol``. The safeguards and their defaults are listed in
+(eta(v) makes KL = eps: by safeguarded Newton steps from the current eta for each
+line-search candidate, by bisection for the result), at most ``maxiter`` of them,
+stopping once the gradient is ten times below ``tol`` or no step length lowers g. The safeguards and their defaults are listed in
 ``docs/REPRODUCTION.md`` (deviations from the paper); the derivation of the Newton
 system is in :func:`_dual_terms`.
 """
@@ -49,6 +50,14 @@ class DualHealth(NamedTuple):
     eta_at_bound: 1.0 when eta sits at an ``eta_bounds`` edge (within 1e-3 in log).
     fallback: 1.0 when the result was not finite and uniform weights were returned.
     clamped_pivots: pivots clamped in the whitening and the Newton factorisations.
+    stalled: 1.0 when the Newton steps ended early, above the stop ``tol`` / 10, because
+      no step length lowered the dual (in float32, a point at the dual's numerical
+      floor); the result is the one further steps would give. None where the solver
+      does not report it.
+    eta_unsettled: accepted Newton steps whose line-search eta solve
+      (:func:`log_eta_newton`, ``eta_steps`` steps) still moved log eta by more than
+      1e-4 in its last step (the returned eta is re-solved by bisection). None where
+      the solver does not report it.
     """
 
     residual: jax.Array
@@ -58,6 +67,8 @@ class DualHealth(NamedTuple):
     eta_at_bound: jax.Array
     fallback: jax.Array
     clamped_pivots: jax.Array
+    stalled: jax.Array | None = None
+    eta_unsettled: jax.Array | None = None
 
 
 class DualSolution(NamedTuple):
@@ -124,6 +135,7 @@ def solve_dual(
     maxiter: int = 30,
     standardise: bool = True,
     tol: float = 1e-3,
+    eta_steps: int = 5,
 ) -> DualSolution:
     """Solves the REPS dual (Sec. 2.2, notes §4) and returns the sample reweighting.
 
@@ -144,6 +156,10 @@ def solve_dual(
         ridge are then in those units); False works in the rewards' own units.
       tol: gradient norm below which the dual counts as converged (health; the
         Newton steps stop ten times below it).
+      eta_steps: safeguarded Newton steps (:func:`log_eta_newton`) that re-solve eta
+        for each line-search candidate, from the current eta; the eta returned is
+        re-solved by bisection (``health.eta_unsettled`` counts the steps whose eta
+        was still moving).
 
     Returns:
       :class:`DualSolution` with eta (), v (k,), weights (n,), kl () and its
@@ -165,14 +181,15 @@ def solve_dual(
     chol, dphi, white_clamped = whiten_rows(dphi, m, whiten_floor, clamped=True)   # rows: L^{-1} (phi'_i - phi_i)
     eps = jnp.asarray(epsilon, dtype)
     lo, hi = (jnp.asarray(b, dtype) for b in eta_bounds)
-    v, eta, used, newton_clamped = _newton_dual(z, dphi, m, eps, lo, hi, dual_ridge, maxiter, tol)
+    v, eta, used, newton_clamped, stalled, unsettled = _newton_dual(z, dphi, m, eps, lo, hi, dual_ridge, maxiter, tol,
+                                                                   eta_steps=eta_steps)
     delta = z + dphi @ v
     log_eta = log_eta_for_kl(delta, m, eps, jnp.log(lo), jnp.log(hi))
     grad_norm = _projected_grad_norm(z, dphi, m, jnp.exp(log_eta), v, eps, dual_ridge, lo, hi)
     v = scale * solve_lower(chol, v, transpose=True)
     sol = finish_dual(delta, m, log_eta, scale, v, eta_bounds[1])
     health = dual_health(sol, dphi, m, log_eta, eta_bounds, grad_norm, used, tol, white_clamped + newton_clamped)
-    return sol._replace(health=health)
+    return sol._replace(health=health._replace(stalled=stalled.astype(dtype), eta_unsettled=unsettled.astype(dtype)))
 
 
 def dual_health(sol: DualSolution, x, mask, log_eta, eta_bounds, grad_norm, iterations, tol, clamped) -> DualHealth:
@@ -330,29 +347,47 @@ def _dual_value(z, x, mask, eta, v, eps, ridge):
     return eta * eps + eta * masked_log_mean_exp(u, mask) + 0.5 * ridge * jnp.sum(v**2)
 
 
-def _backtrack(z, x, mask, eps, ridge, eta_of, eta, v, value, step, steps: int):
-    """(eta, v) at the first of v - step, v - step / 2, ..., v - step / 2^(steps-1) (eta
-    re-solved by ``eta_of``) whose dual value is finite and <= ``value``; (eta, v) if none.
-    Tried one at a time, so a full step costs one evaluation."""
+def _backtrack(z, x, mask, eps, ridge, eta_of, eta, v, value, step, steps: int, group: int):
+    """The first of v - step, v - step / 2, ..., v - step / 2^(steps-1) whose dual value
+    (eta re-solved by ``eta_of(delta, log eta) -> (log eta, last step)``) is finite and
+    <= ``value``: (eta, v, True, its eta solve's last step), or (eta, v, False, 0) if
+    none. delta is linear in the step length, delta = (z + x v) - a (x step), so x is
+    read once per call; the candidates are tried ``group`` at a time (their eta solves
+    side by side), in rounds until one is accepted; the choice is the one of trying
+    them one by one."""
+    dtype = x.dtype
+    rounds = -(-steps // group)
+    lengths = 0.5 ** jnp.arange(rounds * group, dtype=dtype).reshape(rounds, group)
+    in_range = (jnp.arange(rounds * group) < steps).reshape(rounds, group)
+    log_eta = jnp.log(eta)
+    here, down = z + x @ v, x @ step                                          # (n,), (n,)
 
     def cond(carry):
-        j, _, _, done = carry
-        return (j < steps) & ~done
+        r, _, _, done, _ = carry
+        return (r < rounds) & ~done
 
     def body(carry):
-        j, best_eta, best_v, _ = carry
-        cand = v - (0.5 ** j.astype(x.dtype)) * step
-        cand_eta = eta_of(cand)
-        new = _dual_value(z, x, mask, cand_eta, cand, eps, ridge)
-        ok = jnp.isfinite(new) & (new <= value)
-        return j + 1, jnp.where(ok, cand_eta, best_eta), jnp.where(ok, cand, best_v), ok
+        r, best_eta, best_v, _, best_last = carry
+        a = lengths[r]
+        cands = v[None, :] - a[:, None] * step[None, :]                      # (group, k)
+        deltas = here[None, :] - a[:, None] * down[None, :]                  # (group, n)
+        cand_log_eta, last = jax.vmap(lambda d: eta_of(d, log_eta))(deltas)
+        cand_eta = jnp.exp(cand_log_eta)
+        lme = jax.vmap(lambda d, e: masked_log_mean_exp(d / e, mask))(deltas, cand_eta)
+        new = cand_eta * eps + cand_eta * lme + 0.5 * ridge * jnp.sum(cands**2, axis=1)
+        ok = jnp.isfinite(new) & (new <= value) & in_range[r]
+        pick = jnp.argmax(ok)
+        hit = jnp.any(ok)
+        return (r + 1, jnp.where(hit, cand_eta[pick], best_eta), jnp.where(hit, cands[pick], best_v), hit,
+                jnp.where(hit, last[pick], best_last))
 
-    _, eta, v, _ = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), eta, v, jnp.zeros((), bool)))
-    return eta, v
+    init = (jnp.zeros((), jnp.int32), eta, v, jnp.zeros((), bool), jnp.zeros((), dtype))
+    _, eta, v, ok, last = jax.lax.while_loop(cond, body, init)
+    return eta, v, ok, last
 
 
 def _newton_dual(z, x, mask, eps, lo, hi, ridge, iterations: int, tol: float, steps: int = 16,
-                 bisection: int = 40):
+                 bisection: int = 40, eta_steps: int = 5, group: int = 4):
     """Minimises the standardised dual over eta in [lo, hi] and v: Newton on v, eta eliminated.
 
     For fixed v the dual is convex in eta and minimal where KL(p) = eps (or at a bound),
@@ -360,28 +395,34 @@ def _newton_dual(z, x, mask, eps, lo, hi, ridge, iterations: int, tol: float, st
     part of g's gradient at eta(v), its Hessian the Schur complement
     H_vv - h_ve h_ev / h_ee (H_vv where eta sits at a bound). Each step solves that
     k-dimensional system (with a relative jitter), then backtracks over the step
-    lengths 1, 1/2, ..., 2^-(steps-1), with eta re-solved (``bisection`` halvings of
-    [log lo, log hi]) for every candidate, and takes the first that does not increase
-    g (none: stay; :func:`_backtrack`). Joint Newton steps in (eta, v), which this replaces, overshoot in
-    eta wherever eta is small (late updates): the quadratic model of g in eta is poor
-    there, and they stall far from the optimum. At most ``iterations`` steps; the loop
-    ends once the projected gradient norm is <= ``tol`` / 10 (a vmapped loop runs until
+    lengths 1, 1/2, ..., 2^-(steps-1), ``group`` at a time, with eta re-solved for every
+    candidate (``eta_steps`` safeguarded Newton steps from the current eta,
+    :func:`log_eta_newton`; the start at v = 0 by ``bisection`` halvings of
+    [log lo, log hi]), and takes the first that does not increase g
+    (:func:`_backtrack`). Where none does, the next step would repeat this one from
+    the same point, so the loop stops there for that cell (``stalled``). Joint Newton
+    steps in (eta, v), which this replaces, overshoot in eta wherever eta is small
+    (late updates): the quadratic model of g in eta is poor there, and they stall far
+    from the optimum. At most ``iterations`` steps; the loop ends once the projected
+    gradient norm is <= ``tol`` / 10 or the cell stalled (a vmapped loop runs until
     every cell is there). Returns (v (k,), eta (), steps taken while the gradient norm
-    was above ``tol`` (), clamped pivots of the Newton systems ()).
+    was above ``tol`` (), clamped pivots of the Newton systems (), stalled () bool,
+    accepted steps whose eta solve still moved log eta by more than 1e-4 in its last
+    step ()).
     """
     dtype = x.dtype
     k = x.shape[1]
     log_lo, log_hi = jnp.log(lo), jnp.log(hi)
-    eta_of = lambda vv: jnp.exp(log_eta_for_kl(z + x @ vv, mask, eps, log_lo, log_hi, bisection))
+    eta_of = lambda delta, start: log_eta_newton(delta, mask, eps, log_lo, log_hi, start, eta_steps)
     v0 = jnp.zeros((k,), dtype)
     stop = tol / 10.0
 
     def cond(carry):
-        i, _, _, _, _, gnorm = carry
-        return (i < iterations) & (gnorm > stop)
+        i, _, _, _, _, gnorm, stalled, _ = carry
+        return (i < iterations) & (gnorm > stop) & ~stalled
 
     def body(carry):
-        i, eta, v, used, clamped, _ = carry
+        i, eta, v, used, clamped, _, _, unsettled = carry
         value, grad, hess = _dual_terms(z, x, mask, eta, v, eps, ridge)
         gnorm = _projected_norm(grad, eta, lo, hi)
         h_ee, h_ve, h_vv = hess[0, 0], hess[1:, 0], hess[1:, 1:]
@@ -390,16 +431,21 @@ def _newton_dual(z, x, mask, eps, lo, hi, ridge, iterations: int, tol: float, st
         jitter = 1e-7 * jnp.maximum(jnp.max(jnp.diagonal(h_vv)), jnp.finfo(dtype).tiny)
         step, n_clamped = solve_spd_clamped(schur + jitter * jnp.eye(k, dtype=dtype), grad[1:])
         step = jnp.where(jnp.all(jnp.isfinite(step)), step, 0.0)
-        eta, v = _backtrack(z, x, mask, eps, ridge, eta_of, eta, v, value, step, steps)
+        eta, v, moved, last = _backtrack(z, x, mask, eps, ridge, eta_of, eta, v, value, step, steps, group)
         used = used + (jnp.linalg.norm(grad) > tol).astype(jnp.int32)
+        unsettled = unsettled + (last > 1e-4).astype(jnp.int32)
+        # no step length lowered g: the next step would start from the same point, take
+        # the same Newton direction and be rejected again, so the cell stops here
+        stalled = ~moved & (gnorm > stop)
         # a point whose gradient is already below the stop needs no further step
         gnorm = jnp.where(gnorm > stop, jnp.asarray(jnp.inf, dtype), gnorm)
-        return i + 1, eta, v, used, clamped + n_clamped, gnorm
+        return i + 1, eta, v, used, clamped + n_clamped, gnorm, stalled, unsettled
 
     zero = jnp.zeros((), jnp.int32)
-    init = (zero, eta_of(v0), v0, zero, zero, jnp.asarray(jnp.inf, dtype))
-    _, eta, v, used, clamped, _ = jax.lax.while_loop(cond, body, init)
-    return v, eta, used, clamped
+    eta0 = jnp.exp(log_eta_for_kl(z, mask, eps, log_lo, log_hi, bisection))
+    init = (zero, eta0, v0, zero, zero, jnp.asarray(jnp.inf, dtype), jnp.zeros((), bool), zero)
+    _, eta, v, used, clamped, _, stalled, unsettled = jax.lax.while_loop(cond, body, init)
+    return v, eta, used, clamped, stalled, unsettled
 
 
 def reweighting_kl(delta, mask, log_eta):
@@ -431,6 +477,57 @@ def log_eta_for_kl(delta, mask, epsilon, low, high, steps: int = 60):
 
     lo, hi = jax.lax.fori_loop(0, steps, body, (low, high))
     return 0.5 * (lo + hi)
+
+
+_MAX_MOVE = 2.0   # the longest step of log_eta_newton in log eta
+
+
+def log_eta_newton(delta, mask, epsilon, low, high, start, steps: int = 5):
+    """log eta with KL(eta) = eps by safeguarded Newton steps from ``start``: (log eta, last step).
+
+    The root that :func:`log_eta_for_kl` brackets, found from a nearby start. With
+    t = log eta, u_i = delta_i / eta and p the normalised weights, KL(t) = E_p[u] -
+    log mean_i exp(u_i) falls monotonically with dKL/dt = -Var_p(u); each step is a
+    Newton step on log KL(t) - log eps (nearly linear in t where KL is small, where KL
+    itself is not), inside the bracket [low, high] that the signs of KL - eps narrow.
+    A step that leaves the bracket goes to its unevaluated end (a bound) or else to its
+    midpoint. ``steps`` evaluations of KL and Var_p(u) over the n samples, against
+    40-60 KL evaluations for the bisection; from a start within ~1 of the root in log
+    eta, 4-5 steps reach float32 resolution.
+
+    delta, mask: (n,); epsilon, low, high, start: () (low, high bound log eta).
+    Returns (log eta (), |the last step| () in log eta: the distance still moved by the
+    last evaluation, ~0 once converged).
+    """
+    valid = mask > 0
+    count = jnp.maximum(jnp.sum(mask), 1.0)
+    top = jnp.max(jnp.where(valid, delta, -jnp.inf))
+    centred = jnp.where(valid, delta - jnp.where(jnp.isfinite(top), top, 0.0), 0.0)
+    log_eps = jnp.log(epsilon)
+
+    def body(_, carry):
+        t, lo, hi, lo_seen, hi_seen, _ = carry
+        a = jnp.where(valid, centred * jnp.exp(-t), -jnp.inf)
+        log_w = jnp.where(valid, a - masked_log_mean_exp(a, mask), 0.0)
+        p = jnp.where(valid, jnp.exp(log_w), 0.0) / count
+        kl = jnp.sum(p * log_w)
+        a = jnp.where(valid, a, 0.0)
+        var = p @ (a - p @ a) ** 2
+        peaked = kl > epsilon                    # the root lies above t
+        lo, lo_seen = jnp.where(peaked, t, lo), lo_seen | peaked
+        hi, hi_seen = jnp.where(peaked, hi, t), hi_seen | ~peaked
+        newton = t + jnp.clip((jnp.log(kl) - log_eps) * kl / var, -_MAX_MOVE, _MAX_MOVE)
+        inside = jnp.isfinite(newton) & (newton >= lo) & (newton <= hi)
+        mid = 0.5 * (lo + hi)
+        out = jnp.where(peaked, jnp.where(hi_seen, mid, hi), jnp.where(lo_seen, mid, lo))
+        nxt = jnp.where(inside, newton, out)
+        return nxt, lo, hi, lo_seen, hi_seen, jnp.abs(nxt - t)
+
+    start = jnp.clip(start, low, high)
+    false = jnp.zeros((), bool)
+    init = (start, low, high, false, false, jnp.zeros((), start.dtype))
+    t, _, _, _, _, last = jax.lax.fori_loop(0, steps, body, init)
+    return t, last
 
 
 def reset_aware_next_features(next_phi: jax.Array, initial_phi_mean: jax.Array, termination_prob) -> jax.Array:

@@ -128,6 +128,10 @@ class REPSConfig:
     dual_tol: gradient norm of the standardised dual below which it counts as
       converged (1e-3); the Newton steps stop once it is ten times below (quadratic
       convergence makes that one step more).
+    dual_eta_steps: safeguarded Newton steps that re-solve eta (KL = epsilon) for each
+      line-search candidate of the dual, from the current eta (5; 3 reach float32
+      resolution on the Fig. 3a replays); the returned eta is re-solved by bisection.
+      ``dual_eta_unsettled`` counts accepted steps whose eta was still moving.
     mean_ridge: relative ridge of the GLS mean towards the current mean (1e-6):
       negligible for a well-posed fit, it fixes directions the weighted data do not
       determine.
@@ -164,6 +168,7 @@ class REPSConfig:
     standardise_rewards: bool = True
     whiten_floor: float = 1e-6
     dual_tol: float = 1e-3
+    dual_eta_steps: int = 5
     mean_ridge: float = 1e-6
     noise_floor: float = 100.0
     log_d_bounds: tuple[float, float] = (-15.0, 15.0)
@@ -186,7 +191,7 @@ class REPSConfig:
             fail("epsilon", "a finite number > 0", self.epsilon)
         for name, low in (("initial_rollouts", 1), ("new_rollouts", 1), ("horizon", 2), ("num_features", 1),
                           ("ml_rounds", 1), ("reset_samples", 1), ("dual_maxiter", 1),
-                          ("d_maxiter", 1)):
+                          ("dual_eta_steps", 1), ("d_maxiter", 1)):
             integer(name, low)
         if self.new_rollouts > self.initial_rollouts:
             fail("new_rollouts", f"<= initial_rollouts ({self.initial_rollouts})", self.new_rollouts)
@@ -377,7 +382,7 @@ def reps_update(
         rewards.reshape(-1), value_features.reshape(-1, k), next_value_features.reshape(-1, k),
         epsilon, mask.reshape(-1), eta_bounds=cfg.eta_bounds, dual_ridge=cfg.dual_ridge,
         whiten_floor=cfg.whiten_floor, maxiter=cfg.dual_maxiter, standardise=cfg.standardise_rewards,
-        tol=cfg.dual_tol,
+        tol=cfg.dual_tol, eta_steps=cfg.dual_eta_steps,
     )
     weights = dual.weights.reshape(shape)
     if cfg.fit_beta:
@@ -401,12 +406,15 @@ def health_metrics(dual: DualSolution, ml: MLFit) -> dict:
     ``noise_floor`` raised above sigma^2 in the final fit; present where the fit
     reports it) and ``health_clamped_pivots`` (1 if any Cholesky pivot was clamped). The continuous
     diagnostics ``dual_residual`` (the feature constraint, :class:`DualHealth`),
-    ``dual_grad_norm``, ``dual_iterations``, ``ml_iterations`` and ``clamped_pivots``
-    (their count) go beside them.
+    ``dual_grad_norm``, ``dual_iterations``, ``dual_stalled`` (1 where the dual's Newton
+    steps stopped because no step length lowered it) and ``dual_eta_unsettled`` (its
+    steps whose eta solve had not settled; both where reported), ``ml_iterations``
+    and ``clamped_pivots`` (their count) go beside them.
     """
     h = dual.health
     clamped = h.clamped_pivots + ml.clamped_pivots
     floored = {} if ml.noise_floored is None else {"health_noise_floor": ml.noise_floored}
+    stalled = {} if h.stalled is None else {"dual_stalled": h.stalled, "dual_eta_unsettled": h.eta_unsettled}
     return {
         "health_dual_fallback": h.fallback,
         "health_dual_unconverged": 1.0 - h.converged,
@@ -419,6 +427,7 @@ def health_metrics(dual: DualSolution, ml: MLFit) -> dict:
         "dual_residual": h.residual,
         "dual_grad_norm": h.grad_norm,
         "dual_iterations": h.iterations,
+        **stalled,
         "ml_iterations": ml.iterations,
         "clamped_pivots": clamped,
     }
