@@ -116,6 +116,27 @@ def test_dual_kl_of_the_reweighting_equals_epsilon():
         assert float(np.mean(w * np.log(w))) == pytest.approx(eps, abs=1e-4)
 
 
+@pytest.mark.parametrize("scale", [0.1, 3.0, 100.0])
+def test_eta_by_newton_steps_from_a_nearby_start_matches_bisection(scale):
+    # the line search's eta solve: from a start 1.5 away in log eta, the same root as
+    # 60 bisection halvings, to float32 resolution
+    delta = scale * jax.random.gumbel(jax.random.PRNGKey(1), (500,))
+    mask = jnp.ones(500)
+    lo, hi = jnp.log(1e-4), jnp.log(1e4)
+    root = float(reps.log_eta_for_kl(delta, mask, 0.5, lo, hi))
+    for start in (root - 1.5, root + 1.5):
+        got, last = reps.log_eta_newton(delta, mask, 0.5, lo, hi, jnp.float32(start))
+        assert float(got) == pytest.approx(root, abs=1e-5 * max(1.0, abs(root)))
+        assert float(last) < 1e-4
+
+
+def test_eta_by_newton_steps_stops_at_the_bound_of_an_unattainable_kl():
+    delta = jax.random.normal(jax.random.PRNGKey(2), (20,))
+    lo, hi = jnp.log(1e-4), jnp.log(1e4)
+    got, _ = reps.log_eta_newton(delta, jnp.ones(20), 10.0, lo, hi, jnp.float32(0.0))   # eps > log 20
+    assert float(got) == pytest.approx(float(lo))
+
+
 def test_dual_weights_have_mean_one_over_valid_samples_and_zero_on_masked():
     rewards, phi, phi_next = dual_batch()
     mask = (jnp.arange(rewards.shape[0]) % 3 != 0).astype(jnp.float32)

@@ -109,3 +109,12 @@ def test_the_noise_floor_is_counted_where_it_raises_the_action_noise():
     unfloored = reps.weighted_ml(f, a, w, mask, 0.5, jnp.zeros(2), jnp.full(2, 1e6),
                                  reps.MLSettings(sigma=1e-3, noise_floor=0.0))
     assert float(unfloored.noise_floored) == 0.0
+
+
+def test_a_dual_at_its_float32_floor_stops_early_and_says_it_stalled():
+    # a gradient tolerance float32 cannot reach: the steps go on until no step length
+    # lowers the dual, and stop there rather than run to maxiter
+    r, phi, nxt = _dual_batch()
+    h = reps.solve_dual(r, phi, nxt, 0.5, tol=1e-12, maxiter=200).health
+    assert float(h.stalled) == 1.0 and float(h.iterations) < 200
+    assert float(reps.solve_dual(r, phi, nxt, 0.5).health.stalled) == 0.0

@@ -18,8 +18,8 @@ The public names of the first four are re-exported here.
 """
 
 from gexplore.reps.dual import (  # noqa: F401 (re-exported)
-    DualHealth, DualSolution, dual_health, dual_objective, finish_dual, log_eta_for_kl, masked_log_mean_exp, reset_aware_next_features,
-    reweighting_kl, solve_dual, standardise_rewards, whiten_rows,
+    DualHealth, DualSolution, dual_health, dual_objective, finish_dual, log_eta_for_kl, log_eta_newton,
+    masked_log_mean_exp, reset_aware_next_features, reweighting_kl, solve_dual, standardise_rewards, whiten_rows,
 )
 from gexplore.reps.learner import (  # noqa: F401 (re-exported)
     POLICIES, REPSConfig, REPSState, Rollouts, SUMMARY_CURVES, UpdateResult, average_reward,
