@@ -159,6 +159,132 @@ def sample_path(
     return sample_scheme(key, beta_chain, beta, mean, cov, num_steps, scale_tril=scale_tril)[0]
 
 
+class PathDriver(NamedTuple):
+    """An exploration path generated inside a time loop from per-step inputs.
+
+    ``init``: the carry before step 0; ``step(carry, x) -> (carry, theta (d,), noise)``
+    gives step t's parameters and additive action noise from the carry and ``xs[t]``;
+    ``xs``: the per-step inputs (leading axis T). :func:`gexplore.rollout.rollout`
+    runs it in its own time loop (its ``path`` argument).
+    """
+
+    init: object
+    step: Callable
+    xs: object
+
+
+def chain_driver(eps: jax.Array, beta: jax.Array, mean: jax.Array, scale_tril: jax.Array) -> PathDriver:
+    """The chain of Eq. 5 driven by given standard normals ``eps`` (T, d), in whitened
+    form: z_0 = eps_0, z_t = (1 - beta) z_{t-1} + sqrt(2 beta - beta^2) eps_t,
+    theta_t = mu + L z_t (in exact arithmetic :func:`chain_step`'s recursion on the
+    same normals), as a :class:`PathDriver` (noise 0).
+
+    ``beta`` () or (d,) (one coherence per whitened dimension, as
+    :data:`gexplore.coherence.diagonal_chain`), each in [0, 1]; ``mean`` (d,);
+    ``scale_tril`` L (d, d) or its diagonal (d,).
+    """
+    b = jnp.broadcast_to(jnp.asarray(beta, mean.dtype), mean.shape)
+    first = (jnp.arange(eps.shape[0]) == 0)[:, None]
+    keep = jnp.where(first, 0.0, 1.0 - b).astype(mean.dtype)                   # (T, d)
+    scale = jnp.where(first, 1.0, jnp.sqrt(jnp.maximum(2.0 * b - b * b, 0.0))).astype(mean.dtype)
+    small = scale_tril.ndim == 2 and scale_tril.shape[0] <= 4
+
+    def times_factor(z):
+        if scale_tril.ndim == 1:
+            return scale_tril * z
+        if small:   # written out: a tiny product per episode is slow as a batched dot
+            return sum(scale_tril[:, j] * z[j] for j in range(1, z.shape[0])) + scale_tril[:, 0] * z[0]
+        return scale_tril @ z
+
+    def step(z, x):
+        e, k, c = x
+        z = k * z + c * e
+        return z, mean + times_factor(z), jnp.zeros((), mean.dtype)
+
+    return PathDriver(jnp.zeros_like(mean), step, (eps, keep, scale))
+
+
+def chain_path_from_normals(eps: jax.Array, beta: jax.Array, mean: jax.Array, scale_tril: jax.Array) -> jax.Array:
+    """The path theta_0..theta_{T-1} (T, d) of :func:`chain_driver` on ``eps`` (T, d)."""
+    driver = chain_driver(eps, beta, mean, scale_tril)
+
+    def body(z, x):
+        z, theta, _ = driver.step(z, x)
+        return z, theta
+
+    return jax.lax.scan(body, driver.init, driver.xs)[1]
+
+
+def chain_normals(key: jax.Array, mean: jax.Array, num_steps: int, num: int) -> jax.Array:
+    """The standard normals (num, T, d) that drive ``num`` chain paths: one random call
+    for the whole batch, ``jax.random.normal(key, (num, T, d))`` (:func:`standard_normal`)."""
+    return standard_normal(key, (num, num_steps) + mean.shape, mean.dtype)
+
+
+_THREEFRY_ROTATIONS = ((13, 15, 26, 6), (17, 29, 16, 24))
+
+
+def _threefry2x32(k0, k1, x0, x1):
+    """The Threefry-2x32 block cipher (20 rounds) of counters (x0, x1) under key
+    (k0, k1), written out round by round (uint32 arrays)."""
+    ks = (k0, k1, k0 ^ k1 ^ jnp.uint32(0x1BD11BDA))
+    x0, x1 = x0 + ks[0], x1 + ks[1]
+    for i in range(5):
+        for r in _THREEFRY_ROTATIONS[i % 2]:
+            x0 = x0 + x1
+            x1 = (x1 << jnp.uint32(r)) | (x1 >> jnp.uint32(32 - r))
+            x1 = x1 ^ x0
+        x0, x1 = x0 + ks[(i + 1) % 3], x1 + ks[(i + 2) % 3] + jnp.uint32(i + 1)
+    return x0, x1
+
+
+def _raw_threefry_key(key):
+    """The (2,) uint32 data of a default (threefry) key, or None for another kind."""
+    if jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
+        if "threefry" not in str(jax.random.key_impl(key)):
+            return None
+        key = jax.random.key_data(key)
+    return key if key.shape == (2,) and key.dtype == jnp.uint32 else None
+
+
+def standard_normal(key: jax.Array, shape: tuple[int, ...], dtype=jnp.float32) -> jax.Array:
+    """``jax.random.normal(key, shape, dtype)``, the same numbers, faster on the CPU.
+
+    For a threefry key (the default) in jax's partitionable mode (the default since
+    jax 0.5) and float32, the Threefry-2x32 hash of each element's index is evaluated
+    here with its 20 rounds written out: XLA's CPU lowering of jax's own runs them as a
+    five-trip loop, whose per-trip copies of the whole counter array make it several
+    times slower. The uniform-to-normal map is jax's (sqrt(2) erfinv(u), u uniform on
+    (-1, 1)). Any other key, mode or dtype calls ``jax.random.normal``.
+    """
+    raw = _raw_threefry_key(key)
+    size = int(np.prod(shape))
+    if raw is None or not jax.config.jax_threefry_partitionable or jnp.dtype(dtype) != jnp.float32 \
+            or size >= 2**32:
+        return jax.random.normal(key, shape, dtype)
+    lo = jnp.arange(size, dtype=jnp.uint32)
+    b0, b1 = _threefry2x32(raw[0], raw[1], jnp.zeros_like(lo), lo)
+    bits = (b0 ^ b1).reshape(shape)
+    unit = jax.lax.bitcast_convert_type((bits >> jnp.uint32(9)) | jnp.uint32(0x3F800000), jnp.float32) - 1.0
+    low = np.nextafter(np.float32(-1.0), np.float32(0.0))
+    u = jnp.maximum(low, unit * (np.float32(1.0) - low) + low)
+    return np.float32(np.sqrt(2.0)) * jax.lax.erf_inv(u)
+
+
+def chain_paths(key: jax.Array, beta: jax.Array, mean: jax.Array, scale_tril: jax.Array, num_steps: int,
+                num: int) -> jax.Array:
+    """``num`` independent paths (num, T, d) of the chain of Eq. 5 from one draw of
+    num x T x d standard normals (:func:`chain_path_from_normals`).
+
+    The same law as ``num`` calls of :func:`sample_path`, but another random stream:
+    one random call for the whole batch instead of one key per step, which keeps the
+    random-number generation out of the time loop (the policy gradient's episodes).
+    """
+    check_beta(beta)
+    eps = chain_normals(key, mean, num_steps, num)
+    return jax.vmap(lambda e: chain_path_from_normals(e, beta, mean, scale_tril))(eps)
+
+
 def correlation_matrix(beta: jax.Array, num_steps: int) -> jax.Array:
     """The temporal correlation E of the chain: E_jk = (1 - beta)^|j-k| (Eq. 16).
 

@@ -28,7 +28,7 @@ from gexplore import exploration as ex
 from gexplore import smooth_chain as smooth
 from gexplore.exploration import correlation_matrix
 from gexplore.policies import output_blocks
-from gexplore.rollout import Rollouts
+from gexplore.rollout import Observer, Rollouts
 
 # scheme name -> the fields of a condition it takes (noise_std may fall back to
 # pg.action_noise_std); the order is that of the summary entries.
@@ -182,28 +182,60 @@ def kalman_observe(h, a, m, P, M):
     update), with e = a - h^T m and S = h^T P h. ``h`` (n,), ``P`` (n, n), ``M`` (n, d).
     The filters of the chain (:func:`kalman_filter`) and of the smooth chain share it."""
     tiny = jnp.finfo(P.dtype).tiny
-    Ph = P @ h
-    S_raw = h @ Ph
+    Ph = _matvec(P, h)
+    S_raw = _vecmat(h, Ph)
     S = jnp.maximum(S_raw, tiny)
-    e = a - h @ m
-    hM = h @ M
+    e = a - _vecmat(h, m)
+    hM = _vecmat(h, M)
     g = (e / S) * hM
     logp = -0.5 * (jnp.log(2.0 * jnp.pi * S) + e * e / S)
     K = Ph / S
-    A = jnp.eye(h.shape[0], dtype=P.dtype) - jnp.outer(K, h)
-    P_post = A @ P @ A.T
-    return g, logp, S_raw < tiny, m + K * e, M - jnp.outer(K, hM), 0.5 * (P_post + P_post.T)
+    A = jnp.eye(h.shape[0], dtype=P.dtype) - K[:, None] * h[None, :]
+    P_post = _matmul(_matmul(A, P), A.T)
+    return g, logp, S_raw < tiny, m + K * e, M - K[:, None] * hM[None, :], 0.5 * (P_post + P_post.T)
 
 
-def _kalman_one(features, actions, mean, cov, beta):
-    """:func:`kalman_filter` of one output: (g (T, F), logp (T,), floored (T,))."""
-    beta = jnp.asarray(beta, features.dtype)
-    d = mean.shape[0]
-    eye = jnp.eye(d, dtype=features.dtype)
+# Up to this many states the filter's products are written out as sums of
+# elementwise products: under vmap over episodes and cells XLA then fuses a whole
+# filter step into a few loops, where batched dots of 2 x 2 blocks run one tiny matrix
+# product per episode (docs/PERFORMANCE.md, "Fig. 1a: where the time goes").
+SMALL_STATE = 4
+
+
+def _vecmat(x, A):
+    """x^T A for x (k,), A (k,) or (k, n), summed term by term for k <= SMALL_STATE."""
+    k = x.shape[0]
+    if k > SMALL_STATE:
+        return x @ A
+    return sum(x[j] * A[j] for j in range(1, k)) + x[0] * A[0]
+
+
+def _matvec(A, x):
+    """A x for A (n, k), x (k,) (see :func:`_vecmat`)."""
+    k = x.shape[0]
+    if k > SMALL_STATE:
+        return A @ x
+    return sum(A[:, j] * x[j] for j in range(1, k)) + A[:, 0] * x[0]
+
+
+def _matmul(A, B):
+    """A B for A (n, k), B (k, m) (see :func:`_vecmat`)."""
+    k = B.shape[0]
+    if k > SMALL_STATE:
+        return A @ B
+    return sum(A[:, j, None] * B[None, j] for j in range(1, k)) + A[:, 0, None] * B[None, 0]
+
+
+def _kalman_step(mean, cov, beta):
+    """(init carry, step(carry, (s (F,), a ())) -> (carry, (g (F,), logp (), floored ())))
+    of the chain's filter of one output: the update of :func:`kalman_observe`, then the
+    prediction theta_{t+1} = (1-beta) theta_t + beta mu + w_t."""
+    beta = jnp.asarray(beta, mean.dtype)
+    eye = jnp.eye(mean.shape[0], dtype=mean.dtype)
     keep = 1.0 - beta
     fresh = 2.0 * beta - beta**2
 
-    def body(c: _KalmanCarry, inputs):
+    def step(c: _KalmanCarry, inputs):
         s, a = inputs
         g, logp, floored, m_post, M_post, P_post = kalman_observe(s, a, c.m, c.P, c.M)
         nxt = _KalmanCarry(
@@ -213,9 +245,42 @@ def _kalman_one(features, actions, mean, cov, beta):
         )
         return nxt, (g, logp, floored)
 
-    init = _KalmanCarry(m=mean, P=cov, M=eye)
-    _, (g, logp, floored) = jax.lax.scan(body, init, (features, actions))
+    return _KalmanCarry(m=mean, P=cov, M=eye), step
+
+
+def _kalman_one(features, actions, mean, cov, beta):
+    """:func:`kalman_filter` of one output: (g (T, F), logp (T,), floored (T,))."""
+    init, step = _kalman_step(mean, cov.astype(mean.dtype), jnp.asarray(beta, features.dtype))
+    _, (g, logp, floored) = jax.lax.scan(step, init, (features, actions))
     return g, logp, floored
+
+
+def kalman_observer(mean: jax.Array, cov: jax.Array, beta: jax.Array, action_size: int = 1) -> Observer:
+    """:func:`kalman_filter` as a :class:`gexplore.rollout.Observer`: the filter runs in
+    the rollout's own time loop. Per step it outputs (g (P,), floored () bool), the
+    prefix-score increment and the floor flag of :func:`kalman_filter` (which gives the
+    same numbers from the finished episode). ``mean`` (P,), ``cov`` (P, P) block
+    diagonal over the ``action_size`` outputs (one filter per output, module docstring).
+    """
+    if action_size == 1:
+        init, step = _kalman_step(mean, cov, beta)
+
+        def observe(c, row):
+            c, (g, _, floored) = step(c, (row.features, jnp.reshape(row.actions, ())))
+            return c, (g, floored)
+
+        return Observer(init, observe)
+    means, covs = mean.reshape(action_size, -1), output_blocks(cov, action_size)
+    init = jax.vmap(lambda m, c: _kalman_step(m, c, beta)[0])(means, covs)
+
+    def observe(c, row):
+        def one(ci, m, cv, a):
+            return _kalman_step(m, cv, beta)[1](ci, (row.features, a))
+
+        c, (g, _, floored) = jax.vmap(one)(c, means, covs, row.actions)
+        return c, (g.reshape(-1), jnp.any(floored))
+
+    return Observer(init, observe)
 
 
 def prefix_scores_kalman(features, actions, mean, cov, beta) -> jax.Array:
@@ -475,7 +540,7 @@ def gradient_from_scores(scores: jax.Array, rewards: jax.Array) -> jax.Array:
     per-step baseline b_t = mean_e r_et and R_ej = sum_{t>=j} (r_et - b_t)."""
     baseline = jnp.mean(rewards, axis=0)
     R = returns_to_go(rewards, baseline)
-    return jnp.mean(jnp.einsum("etd,et->ed", scores, R), axis=0)
+    return jnp.mean(jnp.sum(scores * R[..., None], axis=-2), axis=0)
 
 
 def scheme_gradient(

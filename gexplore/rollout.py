@@ -21,7 +21,7 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gexplore.exploration import ExplorationScheme, beta_chain, sample_scheme
+from gexplore.exploration import ExplorationScheme, PathDriver, beta_chain, sample_scheme
 from gexplore.policies import LinearPolicy
 
 
@@ -48,6 +48,20 @@ class Rollouts(NamedTuple):
     thetas: jax.Array | None
 
 
+class Observer(NamedTuple):
+    """A computation that follows an episode inside the rollout's time loop.
+
+    ``init``: its carry before step 0 (any pytree); ``step(carry, row) -> (carry,
+    out)`` with ``row`` the :class:`Rollouts` record of one step (leaves without the H
+    axis; ``features`` and ``thetas`` always filled). The outputs are stacked over H.
+    Fusing such a pass (e.g. the policy gradient's Kalman filter over the actions)
+    into the rollout saves a second sequential loop over the same steps.
+    """
+
+    init: object
+    step: Callable
+
+
 def _check_noise_shape(scheme, key, params, mean, scale_tril, action_size: int) -> None:
     state = jax.eval_shape(scheme.init, key, params, mean, scale_tril)
     noise = getattr(state, "noise", None)
@@ -61,6 +75,7 @@ def rollout(
     env, key: jax.Array, policy: LinearPolicy, params, mean: jax.Array, scale_tril: jax.Array, horizon: int,
     scheme: ExplorationScheme = beta_chain, *, reset: Callable | None = None, applied_key: str = "action",
     keep_features: bool = True, keep_thetas: bool = True, return_final_state: bool = False,
+    path: PathDriver | tuple[jax.Array, jax.Array] | None = None, observer: Observer | None = None,
 ) -> Rollouts:
     """One episode of ``horizon`` steps; pure, so ``jax.vmap`` over keys gives a batch.
 
@@ -83,10 +98,18 @@ def rollout(
         recomputes features need not hold them).
       return_final_state: static; True also returns the env's state after the last
         step (e.g. flags the env latches in its ``info``).
+      path: optional exploration path from the caller: (thetas (H, P), noise (H,) or
+        (H, A)), or a :class:`~gexplore.exploration.PathDriver` run inside the time
+        loop (e.g. :func:`gexplore.exploration.chain_driver`); then ``scheme`` and
+        ``params`` are not used and the key serves the reset only (the reset draws are
+        those of the same key without ``path``).
+      observer: optional :class:`Observer` run inside the same time loop on each
+        step's record (e.g. a filter over the actions).
 
     Returns:
-      :class:`Rollouts` of one episode (leaves (H, ...)); with ``return_final_state``,
-      ``(rollouts, final_state)``.
+      :class:`Rollouts` of one episode (leaves (H, ...)); with ``observer``,
+      ``(rollouts, observer's final carry, its outputs stacked over H)``; with
+      ``return_final_state``, the env's final state appended to the tuple.
     """
     reset_key, path_key = jax.random.split(key)
     state = (env.reset if reset is None else reset)(reset_key)
@@ -94,13 +117,19 @@ def rollout(
     mean = jnp.asarray(mean, dtype)
     scale_tril = jnp.asarray(scale_tril, dtype)
     A = policy.action_size
-    _check_noise_shape(scheme, path_key, params, mean, scale_tril, A)
-    thetas, noise = sample_scheme(path_key, scheme, params, mean, None, horizon, scale_tril=scale_tril)
-    noise = noise.reshape((horizon, -1)) if noise.ndim > 1 else noise[:, None]   # (H, 1) or (H, A)
+    if path is None:
+        _check_noise_shape(scheme, path_key, params, mean, scale_tril, A)
+        path = sample_scheme(path_key, scheme, params, mean, None, horizon, scale_tril=scale_tril)
+    if not isinstance(path, PathDriver):
+        thetas, noise = path
+        noise = noise.reshape((horizon, -1)) if noise.ndim > 1 else noise[:, None]   # (H, 1) or (H, A)
+        path = PathDriver(None, lambda c, x: (c, x[0], x[1]), (thetas.astype(dtype), noise.astype(dtype)))
+    observe = (lambda c, row: (c, None)) if observer is None else observer.step
 
-    def body(carry, inputs):
-        state, alive = carry
-        theta, n = inputs
+    def body(carry, x):
+        (state, alive), drive, seen = carry
+        drive, theta, n = path.step(drive, x)
+        n = jnp.reshape(n, (-1,)) if jnp.ndim(n) else n
         phi = policy.features(state.obs)
         action = policy.act(theta, phi) + n
         nxt = env.step(state, action)
@@ -109,10 +138,14 @@ def rollout(
         out = Rollouts(state.obs, nxt.obs, phi if keep_features else None, action, applied,
                        jnp.asarray(nxt.reward, dtype), alive, theta if keep_thetas else None)
         done = jnp.asarray(getattr(nxt, "done", 0.0), dtype)      # a state without done never ends
-        return (nxt, alive * (1.0 - done)), out
+        seen, extra = observe(seen, out._replace(features=phi, thetas=theta))
+        return ((nxt, alive * (1.0 - done)), drive, seen), (out, extra)
 
-    (final, _), out = jax.lax.scan(body, (state, jnp.ones((), dtype)), (thetas.astype(dtype), noise.astype(dtype)))
-    return (out, final) if return_final_state else out
+    init = ((state, jnp.ones((), dtype)), path.init, None if observer is None else observer.init)
+    ((final, _), _, seen), (out, extra) = jax.lax.scan(body, init, path.xs)
+    result = (out,) if observer is None else (out, seen, extra)
+    result = result + ((final,) if return_final_state else ())
+    return result[0] if len(result) == 1 else result
 
 
 def sample_rollouts(env, key: jax.Array, num: int, policy: LinearPolicy, params, mean, scale_tril, horizon: int,
@@ -157,7 +190,9 @@ def rms_action_diff(applied: jax.Array, mask: jax.Array) -> jax.Array:
     applied = zero_masked(applied, mask)
     if applied.ndim == mask.ndim:
         applied = applied[..., None]
-    diff = jnp.diff(applied, axis=-2)                             # (..., H-1, A)
-    both = (mask[..., 1:] * mask[..., :-1])[..., None]
-    count = jnp.maximum(jnp.sum(both) * diff.shape[-1], 1.0)
-    return jnp.sqrt(jnp.sum(both * diff**2) / count)
+    A = applied.shape[-1]
+    diff = applied[..., 1:, :] - applied[..., :-1, :]             # (..., H-1, A)
+    sq = diff[..., 0] ** 2 if A == 1 else jnp.sum(diff**2, axis=-1)   # (..., H-1)
+    both = mask[..., 1:] * mask[..., :-1]
+    count = jnp.maximum(jnp.sum(both) * A, 1.0)
+    return jnp.sqrt(jnp.sum(both * sq) / count)
