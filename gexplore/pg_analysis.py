@@ -96,7 +96,7 @@ def _condition_analysis(cfg, key: jax.Array) -> dict:
     def per(c, k):
         params = conds.params(c)
         eps = _pg().sample_episodes(env, k, policy, params, mean, scale_tril, cfg.horizon, cfg.analysis.episodes,
-                                    conds.scheme, chain_kind=conds.chain_kind)
+                                    conds.scheme)
         return jnp.std(eps.obs[..., 0], axis=0)
 
     spread = jax.jit(jax.vmap(lambda c: jax.vmap(lambda k: per(c, k))(trial_keys)))(
