@@ -92,3 +92,32 @@ def test_beta_outside_unit_interval_is_an_error_naming_beta(beta):
         sample_path(jax.random.PRNGKey(0), beta, jnp.zeros(2), jnp.eye(2), 3)
     with pytest.raises(ValueError, match="beta"):
         correlation_matrix(beta, 3)
+
+
+# ------------------------------------------------- the batch draw of the PG's episodes
+
+
+@pytest.mark.parametrize("shape", [(7, 50, 2), (3,), (5, 1)])
+def test_standard_normal_gives_jax_random_normals_numbers(shape):
+    from gexplore.exploration import standard_normal
+
+    for key in (jax.random.PRNGKey(0), jax.random.PRNGKey(2**31 + 5), jax.random.key(9)):
+        np.testing.assert_array_equal(standard_normal(key, shape), jax.random.normal(key, shape))
+    keys = jax.random.split(jax.random.PRNGKey(1), 3)     # under vmap and jit too
+    ours = jax.jit(jax.vmap(lambda k: standard_normal(k, shape)))(keys)
+    np.testing.assert_array_equal(ours, jax.vmap(lambda k: jax.random.normal(k, shape))(keys))
+
+
+@pytest.mark.parametrize("beta", [0.0, 0.3, 1.0])
+def test_the_chain_driven_by_given_normals_is_the_chain_step_recursion_on_them(beta):
+    from gexplore.exploration import chain_path_from_normals
+
+    L = jnp.linalg.cholesky(jnp.asarray(COV, jnp.float32))
+    mean = jnp.asarray(MEAN, jnp.float32)
+    eps = jax.random.normal(jax.random.PRNGKey(4), (T, 2))
+    want = [mean + L @ eps[0]]
+    for t in range(1, T):
+        k = (1 - beta) * (want[-1] - mean)
+        want.append(mean + k + np.sqrt(2 * beta - beta**2) * (L @ eps[t]))
+    np.testing.assert_allclose(chain_path_from_normals(eps, jnp.float32(beta), mean, L), np.stack(want),
+                               rtol=1e-5, atol=1e-5)

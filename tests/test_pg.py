@@ -219,3 +219,24 @@ def test_no_kalman_innovation_is_floored_for_a_well_conditioned_chain():
 def test_below_beta_switch_the_unused_kalman_form_counts_no_floored_innovation():
     _, floor = pg.gradient_and_floor(_batch(beta=0.0, T=50), MEAN, COV, jnp.float32(0.0), "action", 1e-6)
     assert float(floor) == 0.0
+
+
+# ------------------------------------------- the estimate inside the rollouts' time loop
+
+
+@pytest.mark.parametrize("beta", [0.0, 0.3, 1.0])
+def test_the_fused_chain_iteration_gives_the_gradient_and_metrics_of_its_episodes(beta):
+    env = PointMass()
+    policy = pg.linear_policy(env)
+    cfg = pg.PGConfig()
+    mean, b, key = jnp.array([0.3, -0.2]), jnp.float32(beta), jax.random.PRNGKey(3)
+    eps, grad, stats = jax.jit(lambda k: pg.chain_iteration_gradient(
+        env, k, policy, b, mean, COV, jnp.linalg.cholesky(COV), 20, 5, cfg))(key)
+    alone = pg.sample_episodes(env, key, policy, b, mean, jnp.linalg.cholesky(COV), 20, 5)
+    np.testing.assert_allclose(eps.thetas, alone.thetas, rtol=1e-6, atol=1e-6)
+    want, floor = pg.gradient_and_floor(alone, mean, COV, b, cfg.estimator, cfg.beta_switch)
+    np.testing.assert_allclose(grad, want, rtol=1e-4, atol=1e-4 * float(jnp.max(jnp.abs(want))))
+    _, metrics = pg.update(pg.init_state(key, mean, 0.1), key, alone, want, 0.1)
+    for name in ("reward", "return", "rms_action_diff"):
+        np.testing.assert_allclose(stats[name], metrics[name], rtol=1e-5, err_msg=name)
+    np.testing.assert_allclose(stats["health_innovation_floor"], floor)

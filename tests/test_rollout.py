@@ -291,3 +291,41 @@ def test_reps_d_init_is_one_entry_one_per_feature_or_one_per_parameter_of_the_en
     np.testing.assert_array_equal(d(tuple(range(1, P + 1))), np.arange(1, P + 1))
     with pytest.raises(ValueError, match=r"reps.d_init must have 1 or 4 or 8 entries"):
         d((1.0, 2.0))
+
+
+def test_a_path_given_to_the_rollout_and_an_observer_in_its_loop_change_nothing_else():
+    key, beta, L = jax.random.PRNGKey(5), 0.3, 0.5 * jnp.eye(P)
+    plain = rollout(ENV, key, POLICY, beta, MEAN, L, 12)
+    path = ex.sample_scheme(jax.random.split(key)[1], ex.beta_chain, beta, MEAN, None, 12, scale_tril=L)
+    count = _ro_observer()
+    given, seen, out = rollout(ENV, key, POLICY, beta, MEAN, L, 12, path=path, observer=count)
+    for name in ("obs", "actions", "applied", "rewards", "mask", "thetas"):
+        np.testing.assert_array_equal(getattr(given, name), getattr(plain, name), err_msg=name)
+    np.testing.assert_allclose(out, jnp.cumsum(plain.rewards))          # the observer saw every step's record
+    np.testing.assert_allclose(seen, jnp.sum(plain.rewards))
+
+
+def _ro_observer():
+    from gexplore.rollout import Observer
+
+    def step(total, row):
+        total = total + row.rewards
+        return total, total
+
+    return Observer(jnp.zeros(()), step)
+
+
+def test_the_fused_chain_iteration_on_two_actions_and_ending_episodes_gives_the_gradient_of_its_episodes():
+    cfg = pg.PGConfig()
+    key, beta, cov = jax.random.PRNGKey(2), jnp.float32(0.4), 9.0 * COV
+    L = jnp.linalg.cholesky(cov)
+    eps, grad, stats = jax.jit(lambda k: pg.chain_iteration_gradient(ENV, k, POLICY, beta, MEAN, cov, L, 40, 16,
+                                                                      cfg))(key)
+    alone = pg.sample_episodes(ENV, key, POLICY, beta, MEAN, L, 40, 16)
+    assert 0 < float(alone.mask.mean()) < 1                              # some episodes end
+    want, floor = pg.gradient_and_floor(alone, MEAN, cov, beta, cfg.estimator, cfg.beta_switch)
+    np.testing.assert_allclose(grad, want, rtol=1e-4, atol=1e-4 * float(jnp.max(jnp.abs(want))))
+    _, metrics = pg.update(pg.init_state(key, MEAN, 0.1), key, alone, want, 0.1)
+    for name in ("reward", "return", "rms_action_diff"):
+        np.testing.assert_allclose(stats[name], metrics[name], rtol=1e-5, err_msg=name)
+    np.testing.assert_allclose(stats["health_innovation_floor"], floor)
