@@ -184,9 +184,7 @@ def chain_driver(eps: jax.Array, beta: jax.Array, mean: jax.Array, scale_tril: j
     ``scale_tril`` L (d, d) or its diagonal (d,).
     """
     b = jnp.broadcast_to(jnp.asarray(beta, mean.dtype), mean.shape)
-    first = (jnp.arange(eps.shape[0]) == 0)[:, None]
-    keep = jnp.where(first, 0.0, 1.0 - b).astype(mean.dtype)                   # (T, d)
-    scale = jnp.where(first, 1.0, jnp.sqrt(jnp.maximum(2.0 * b - b * b, 0.0))).astype(mean.dtype)
+    keep, scale = 1.0 - b, jnp.sqrt(jnp.maximum(2.0 * b - b * b, 0.0))
     small = scale_tril.ndim == 2 and scale_tril.shape[0] <= 4
 
     def times_factor(z):
@@ -196,12 +194,15 @@ def chain_driver(eps: jax.Array, beta: jax.Array, mean: jax.Array, scale_tril: j
             return sum(scale_tril[:, j] * z[j] for j in range(1, z.shape[0])) + scale_tril[:, 0] * z[0]
         return scale_tril @ z
 
-    def step(z, x):
-        e, k, c = x
-        z = k * z + c * e
+    def step(z, t):
+        # eps is indexed here, not scanned over: under vmap its time axis is not the
+        # leading one, and a scan over it would first transpose the whole batch
+        e = jax.lax.dynamic_index_in_dim(eps, t, 0, keepdims=False)
+        first = t == 0
+        z = jnp.where(first, 0.0, keep) * z + jnp.where(first, 1.0, scale) * e
         return z, mean + times_factor(z), jnp.zeros((), mean.dtype)
 
-    return PathDriver(jnp.zeros_like(mean), step, (eps, keep, scale))
+    return PathDriver(jnp.zeros_like(mean), step, jnp.arange(eps.shape[0]))
 
 
 def chain_path_from_normals(eps: jax.Array, beta: jax.Array, mean: jax.Array, scale_tril: jax.Array) -> jax.Array:

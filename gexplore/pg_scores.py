@@ -190,8 +190,10 @@ def kalman_observe(h, a, m, P, M):
     g = (e / S) * hM
     logp = -0.5 * (jnp.log(2.0 * jnp.pi * S) + e * e / S)
     K = Ph / S
-    A = jnp.eye(h.shape[0], dtype=P.dtype) - K[:, None] * h[None, :]
-    P_post = _matmul(_matmul(A, P), A.T)
+    # Joseph form A P A^T with A = I - K h^T, the products by A written out:
+    # A P = P - K (h^T P) and (A P) A^T = A P - (A P h) K^T
+    AP = P - K[:, None] * _vecmat(h, P)[None, :]
+    P_post = AP - _matvec(AP, h)[:, None] * K[None, :]
     return g, logp, S_raw < tiny, m + K * e, M - K[:, None] * hM[None, :], 0.5 * (P_post + P_post.T)
 
 
@@ -216,14 +218,6 @@ def _matvec(A, x):
     if k > SMALL_STATE:
         return A @ x
     return sum(A[:, j] * x[j] for j in range(1, k)) + A[:, 0] * x[0]
-
-
-def _matmul(A, B):
-    """A B for A (n, k), B (k, m) (see :func:`_vecmat`)."""
-    k = B.shape[0]
-    if k > SMALL_STATE:
-        return A @ B
-    return sum(A[:, j, None] * B[None, j] for j in range(1, k)) + A[:, 0, None] * B[None, 0]
 
 
 def _kalman_step(mean, cov, beta):
