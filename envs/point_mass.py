@@ -21,6 +21,8 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State
 
+from gexplore.exploration import standard_normal
+
 
 @dataclasses.dataclass(frozen=True)
 class PointMassConfig:
@@ -65,10 +67,8 @@ class PointMass(Env):
 
     def reset(self, rng: jax.Array) -> State:
         c = self.config
-        kx, kv = jax.random.split(rng)
-        x = c.x0_mean + c.x0_std * jax.random.normal(kx, ())
-        v = c.v0_mean + c.v0_std * jax.random.normal(kv, ())
-        obs = jnp.stack([x, v])
+        z = standard_normal(rng, (2,))          # jax.random.normal(rng, (2,)), one call
+        obs = jnp.asarray([c.x0_mean, c.v0_mean], z.dtype) + jnp.asarray([c.x0_std, c.v0_std], z.dtype) * z
         zero = jnp.zeros((), obs.dtype)
         return State(pipeline_state=None, obs=obs, reward=zero, done=zero)
 
