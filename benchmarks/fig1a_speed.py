@@ -31,6 +31,12 @@ side uses the default device; NumPy always runs on the host CPU).
 
     python -m benchmarks.fig1a_speed [--repeats 3] [--numpy-repeats 1] [--vectorised-repeats 3]
                                      [--trials 20]
+
+``--phases`` prints instead one JSON line of the time of one iteration's phases over
+the whole grid (each a jitted sub-program, min and median of ``--repeats`` runs, ms):
+the chain's normals, the resets and key splits, the fused episodes + filter +
+gradient loop, the update, the whole iteration (docs/PERFORMANCE.md, "Fig. 1a: where
+the time goes").
 """
 
 from __future__ import annotations
@@ -65,15 +71,64 @@ def _timed(fn, repeats: int):
     return statistics.median(times), out
 
 
+def phases(cfg, repeats: int) -> dict:
+    """{phase: (min ms, median ms)} of one iteration over the whole grid."""
+    import jax.numpy as jnp
+
+    from gexplore import exploration as ex
+    from gexplore import pg, registry
+    from gexplore.sweep import make_grid, run_keys
+
+    env, exp = registry.make_env(cfg), registry.make_experiment(cfg)
+    hyper_np, trial = make_grid(cfg, exp).flat()
+    keys = jax.vmap(lambda t: jax.random.fold_in(run_keys(cfg.seed)[0], t))(jnp.asarray(trial))
+    hyper = {k: jnp.asarray(v, jnp.float32) for k, v in hyper_np.items()}
+    policy = pg.linear_policy(env)
+    cov, tril, prec = pg.parameter_covariance(cfg.pg, policy.num_params, jnp.float32)
+    carry = jax.vmap(exp.init)(keys, hyper)
+    T, E = cfg.horizon, cfg.episodes
+
+    def fused(s, h):
+        return pg.chain_iteration_gradient(env, s.key, policy, h["beta"], s.mean, cov, tril, T, E, cfg.pg, prec)
+
+    _, grad, stats = jax.jit(jax.vmap(fused))(carry, hyper)
+    stats = {k: v for k, v in stats.items() if k != "health_innovation_floor"}
+    parts = {
+        "normals": (lambda c: ex.chain_normals(c.key, c.mean, T, E), (carry,)),
+        "resets_and_key_splits": (lambda c: jax.vmap(env.reset)(jax.random.split(jax.random.split(
+            jax.random.split(c.key)[1])[0], E)).obs, (carry,)),
+        "episodes_filter_gradient": (lambda c, h: fused(c, h)[1:], (carry, hyper)),
+        "update": (lambda c, g, h, st: pg.update(c, c.key, None, g, h["alpha"], episode_metrics=st),
+                   (carry, grad, hyper, stats)),
+        "iteration": (exp.iteration, (carry, hyper)),
+    }
+    out = {}
+    for name, (fn, args) in parts.items():
+        f = jax.jit(jax.vmap(fn))
+        jax.block_until_ready(f(*args))
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            jax.block_until_ready(f(*args))
+            times.append(1e3 * (time.perf_counter() - start))
+        out[name] = (min(times), statistics.median(times))
+    return out
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--numpy-repeats", type=int, default=1)
     p.add_argument("--vectorised-repeats", type=int, default=3)
     p.add_argument("--trials", type=int, default=20)
+    p.add_argument("--phases", action="store_true")
     args = p.parse_args(argv)
 
     cfg = load_config(None, [f"trials={args.trials}", "figures=[]"])
+    if args.phases:
+        out = {"benchmark": "fig1a_phases", "ms_min_median": phases(cfg, args.repeats)}
+        print(json.dumps(out))
+        return out
     runs = []
     results, first = run(cfg, progress=False)
     runs.append(first["run_s"])
