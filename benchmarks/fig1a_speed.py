@@ -75,7 +75,7 @@ def phases(cfg, repeats: int) -> dict:
     """{phase: (min ms, median ms)} of one iteration over the whole grid."""
     import jax.numpy as jnp
 
-    from gexplore import exploration as ex
+    from gexplore import batch_chain as bc
     from gexplore import pg, registry
     from gexplore.sweep import make_grid, run_keys
 
@@ -94,7 +94,7 @@ def phases(cfg, repeats: int) -> dict:
     _, grad, stats = jax.jit(jax.vmap(fused))(carry, hyper)
     stats = {k: v for k, v in stats.items() if k != "health_innovation_floor"}
     parts = {
-        "normals": (lambda c: ex.chain_normals(c.key, c.mean, T, E), (carry,)),
+        "normals": (lambda c: bc.chain_normals(c.key, c.mean, T, E), (carry,)),
         "resets_and_key_splits": (lambda c: jax.vmap(env.reset)(jax.random.split(jax.random.split(
             jax.random.split(c.key)[1])[0], E)).obs, (carry,)),
         "episodes_filter_gradient": (lambda c, h: fused(c, h)[1:], (carry, hyper)),

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State
 
-from gexplore.exploration import standard_normal
+from gexplore.normals import standard_normal
 
 
 @dataclasses.dataclass(frozen=True)

@@ -21,7 +21,8 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gexplore.exploration import ExplorationScheme, PathDriver, beta_chain, sample_scheme
+from gexplore.batch_chain import PathDriver
+from gexplore.exploration import ExplorationScheme, beta_chain, sample_scheme
 from gexplore.policies import LinearPolicy
 
 
@@ -99,8 +100,8 @@ def rollout(
       return_final_state: static; True also returns the env's state after the last
         step (e.g. flags the env latches in its ``info``).
       path: optional exploration path from the caller: (thetas (H, P), noise (H,) or
-        (H, A)), or a :class:`~gexplore.exploration.PathDriver` run inside the time
-        loop (e.g. :func:`gexplore.exploration.chain_driver`); then ``scheme`` and
+        (H, A)), or a :class:`~gexplore.batch_chain.PathDriver` run inside the time
+        loop (e.g. :func:`gexplore.batch_chain.chain_driver`); then ``scheme`` and
         ``params`` are not used and the key serves the reset only (the reset draws are
         those of the same key without ``path``).
       observer: optional :class:`Observer` run inside the same time loop on each
