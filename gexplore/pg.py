@@ -117,7 +117,8 @@ from gexplore import exploration as ex
 from gexplore import smooth_chain as smooth
 from gexplore import policies
 from gexplore.experiment import Experiment, at_full_precision
-from gexplore.rollout import Rollouts, rms_action_diff, rollout
+from gexplore.pg_fused import EPISODE_AXIS, chain_iteration_gradient, sample_episodes  # noqa: F401 (re-exported)
+from gexplore.rollout import Rollouts, rms_action_diff
 from gexplore.pg_scores import (  # noqa: F401 (re-exported: the scores and the estimator)
     SCHEMES, SCHEME_FIELDS, action_covariance,
     episode_scores, episode_scores_and_floor, gpomdp_scores, gradient, gradient_and_floor, gradient_from_scores,
@@ -379,7 +380,8 @@ class ConditionSet(NamedTuple):
     Sigma_theta given to :func:`condition_set`; scores_and_floor(episodes, mean, c):
     those scores and the floored-innovation fraction of
     :func:`scheme_scores_and_floor`. used_parameter(c): () bool, as
-    :func:`uses_parameter_scores`. The constant linear algebra (Sigma_theta^{-1}, the
+    :func:`uses_parameter_scores`. chain_kind: the index in ``kinds`` of the chain, or None
+    (its episodes take the chain's paths, :func:`sample_episodes`). The constant linear algebra (Sigma_theta^{-1}, the
     colored noise's whitening factors) is done on the host when the set is built.
     """
 
@@ -390,6 +392,7 @@ class ConditionSet(NamedTuple):
     scores: Callable
     used_parameter: Callable
     scores_and_floor: Callable
+    chain_kind: int | None = None
 
 
 def condition_set(cfg, cov: jax.Array, dtype=jnp.float32, dt: float | None = None,
@@ -439,7 +442,8 @@ def condition_set(cfg, cov: jax.Array, dtype=jnp.float32, dt: float | None = Non
 
     union = ex.switch_scheme(tuple(scheme_sampler(k, cfg.horizon) for k in kinds))
     return ConditionSet(labels=tuple(c.name() for c in conditions), kinds=kinds, scheme=union, params=params,
-                        scores=scores, used_parameter=used_parameter, scores_and_floor=scores_and_floor)
+                        scores=scores, used_parameter=used_parameter, scores_and_floor=scores_and_floor,
+                        chain_kind=kinds.index("chain") if "chain" in kinds else None)
 
 
 def init_state(key: jax.Array, mean: jax.Array, alpha) -> PGState:
@@ -448,7 +452,7 @@ def init_state(key: jax.Array, mean: jax.Array, alpha) -> PGState:
 
 
 def update(state: PGState, key: jax.Array, episodes: Rollouts, grad: jax.Array, alpha, *,
-           used_parameter=False, innovation_floor=0.0) -> tuple[PGState, dict]:
+           used_parameter=False, innovation_floor=0.0, episode_metrics: dict | None = None) -> tuple[PGState, dict]:
     """One gradient-ascent step mu <- mu + alpha ``grad`` and the iteration's metrics.
 
     ``episodes`` (leading (E,) axis) are the iteration's episodes, ``grad`` (P,) their
@@ -459,6 +463,8 @@ def update(state: PGState, key: jax.Array, episodes: Rollouts, grad: jax.Array, 
     the finite entries. Metrics (each a scalar): ``reward``, ``return``,
     ``grad_norm``, ``rms_action_diff``, ``used_parameter_scores``,
     ``health_nonfinite_grad``, ``health_innovation_floor`` (module docstring).
+    ``episode_metrics``: ``reward``, ``return`` and ``rms_action_diff`` already
+    computed from ``episodes`` (e.g. inside the rollouts' loop), used as given.
     """
     dtype = state.mean.dtype
     finite_entries = jnp.isfinite(grad)
@@ -466,11 +472,15 @@ def update(state: PGState, key: jax.Array, episodes: Rollouts, grad: jax.Array, 
     step = jnp.where(finite, grad, 0.0)
     updates, opt_state = optimizer(alpha).update(-step, state.opt_state, state.mean)
     mean = optax.apply_updates(state.mean, updates)
+    if episode_metrics is None:
+        episode_metrics = {"reward": jnp.mean(episodes.rewards),
+                           "return": jnp.mean(jnp.sum(episodes.rewards, axis=-1)),
+                           "rms_action_diff": rms_action_diff(episodes.actions, episodes.mask)}
     metrics = {
-        "reward": jnp.mean(episodes.rewards),
-        "return": jnp.mean(jnp.sum(episodes.rewards, axis=-1)),
+        "reward": episode_metrics["reward"],
+        "return": episode_metrics["return"],
         "grad_norm": jnp.linalg.norm(jnp.where(finite_entries, grad, 0.0)),
-        "rms_action_diff": rms_action_diff(episodes.actions, episodes.mask),
+        "rms_action_diff": episode_metrics["rms_action_diff"],
         "used_parameter_scores": jnp.asarray(used_parameter, dtype),
         "health_nonfinite_grad": 1.0 - finite.astype(dtype),
         "health_innovation_floor": jnp.asarray(innovation_floor, dtype),
@@ -497,16 +507,6 @@ def parameter_covariance(pg: PGConfig, d: int, dtype):
 def linear_policy(env) -> policies.LinearPolicy:
     """The PG's policy on ``env``: a = s^T Theta, Theta (observation size, action size)."""
     return policies.identity(*policies.env_sizes(env))
-
-
-def sample_episodes(env, key, policy, params, mean, scale_tril, horizon: int, num: int,
-                    scheme: ex.ExplorationScheme = ex.beta_chain) -> Rollouts:
-    """``num`` episodes of the one rollout (leaves (num, T, ...)), rewards after an
-    episode's end (the rollout's mask) set to 0 (a no-op on envs that never end)."""
-    keys = jax.random.split(key, num)
-    eps = jax.vmap(lambda k: rollout(env, k, policy, params, mean, scale_tril, horizon, scheme,
-                                     keep_features=True, keep_thetas=True))(keys)
-    return eps._replace(rewards=eps.rewards * eps.mask)
 
 
 def make_experiment(cfg, env=None) -> Experiment:
@@ -557,12 +557,17 @@ def make_experiment(cfg, env=None) -> Experiment:
     def iteration(state: PGState, hyper):
         scheme, params = smooth.parameter_chain(pg.scheme, jnp.asarray(hyper["beta"], dtype))
         key, sample_key = jax.random.split(state.key)
-        episodes = sample_episodes(env, sample_key, policy, params, state.mean, scale_tril, cfg.horizon, cfg.episodes,
-                                   scheme)
+        used = uses_parameter_scores(pg.scheme, params, pg.estimator, pg.beta_switch)
+        if pg.scheme == "chain":   # the estimate is computed inside the rollouts' time loop
+            episodes, grad, stats = chain_iteration_gradient(env, sample_key, policy, params, state.mean, cov,
+                                                             scale_tril, cfg.horizon, cfg.episodes, pg, precision)
+            return update(state, key, episodes, grad, hyper["alpha"], used_parameter=used,
+                          innovation_floor=stats.pop("health_innovation_floor"), episode_metrics=stats)
+        episodes = sample_episodes(env, sample_key, policy, params, state.mean, scale_tril, cfg.horizon,
+                                   cfg.episodes, scheme)
         scores, floor = scheme_scores_and_floor(pg.scheme, episodes, state.mean, cov, params, pg.estimator,
                                                 pg.beta_switch, precision=precision)
         grad = gradient_from_scores(scores, episodes.rewards)
-        used = uses_parameter_scores(pg.scheme, params, pg.estimator, pg.beta_switch)
         return update(state, key, episodes, grad, hyper["alpha"], used_parameter=used, innovation_floor=floor)
 
     return at_full_precision(
@@ -579,7 +584,7 @@ def _condition_experiment(cfg, env, policy, init, cov, dtype) -> Experiment:
         params = conds.params(c)
         key, sample_key = jax.random.split(state.key)
         episodes = sample_episodes(env, sample_key, policy, params, state.mean, scale_tril, cfg.horizon,
-                                   cfg.episodes, conds.scheme)
+                                   cfg.episodes, conds.scheme, chain_kind=conds.chain_kind)
         scores, floor = conds.scores_and_floor(episodes, state.mean, c)
         grad = gradient_from_scores(scores, episodes.rewards)
         return update(state, key, episodes, grad, hyper["alpha"], used_parameter=conds.used_parameter(c),
