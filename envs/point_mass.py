@@ -21,7 +21,6 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State
 
-from gexplore.normals import standard_normal
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,7 +66,7 @@ class PointMass(Env):
 
     def reset(self, rng: jax.Array) -> State:
         c = self.config
-        z = standard_normal(rng, (2,))          # jax.random.normal(rng, (2,)), one call
+        z = jax.random.normal(rng, (2,))          # x0 and xdot0 in one call
         obs = jnp.asarray([c.x0_mean, c.v0_mean], z.dtype) + jnp.asarray([c.x0_std, c.v0_std], z.dtype) * z
         zero = jnp.zeros((), obs.dtype)
         return State(pipeline_state=None, obs=obs, reward=zero, done=zero)

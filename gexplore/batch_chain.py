@@ -15,7 +15,6 @@ import jax
 import jax.numpy as jnp
 
 from gexplore import exploration as ex
-from gexplore.normals import standard_normal
 
 
 class PathDriver(NamedTuple):
@@ -77,8 +76,8 @@ def chain_path_from_normals(eps: jax.Array, beta: jax.Array, mean: jax.Array, sc
 
 def chain_normals(key: jax.Array, mean: jax.Array, num_steps: int, num: int) -> jax.Array:
     """The standard normals (num, T, d) that drive ``num`` chain paths: one random call
-    for the whole batch, ``jax.random.normal(key, (num, T, d))`` (:func:`gexplore.normals.standard_normal`)."""
-    return standard_normal(key, (num, num_steps) + mean.shape, mean.dtype)
+    for the whole batch, ``jax.random.normal(key, (num, T, d))``."""
+    return jax.random.normal(key, (num, num_steps) + mean.shape, mean.dtype)
 
 
 def chain_paths(key: jax.Array, beta: jax.Array, mean: jax.Array, scale_tril: jax.Array, num_steps: int,

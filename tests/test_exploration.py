@@ -97,17 +97,6 @@ def test_beta_outside_unit_interval_is_an_error_naming_beta(beta):
 # ------------------------------------------------- the batch draw of the PG's episodes
 
 
-@pytest.mark.parametrize("shape", [(7, 50, 2), (3,), (5, 1)])
-def test_standard_normal_gives_jax_random_normals_numbers(shape):
-    from gexplore.normals import standard_normal
-
-    for key in (jax.random.PRNGKey(0), jax.random.PRNGKey(2**31 + 5), jax.random.key(9)):
-        np.testing.assert_array_equal(standard_normal(key, shape), jax.random.normal(key, shape))
-    keys = jax.random.split(jax.random.PRNGKey(1), 3)     # under vmap and jit too
-    ours = jax.jit(jax.vmap(lambda k: standard_normal(k, shape)))(keys)
-    np.testing.assert_array_equal(ours, jax.vmap(lambda k: jax.random.normal(k, shape))(keys))
-
-
 @pytest.mark.parametrize("beta", [0.0, 0.3, 1.0])
 def test_the_chain_driven_by_given_normals_is_the_chain_step_recursion_on_them(beta):
     from gexplore.batch_chain import chain_path_from_normals
