@@ -5,10 +5,17 @@ timed as its own ``jax.jit(jax.vmap(...))`` over C cells on the state after the
 experiment's ``init`` (the grouped replay of R rollouts):
 
 * ``rollouts``: ``new_rollouts`` MJX rollouts of the policy (grouped grip pairs)
+* ``features``: :func:`gexplore.reps.hand.update_inputs` (features, differences, Gram
+  matrices); every phase below includes it
+* ``dual``: the block dual (:func:`gexplore.reps.hand.hand_dual`)
+* ``gls``: one GLS mean of both outputs (:func:`gexplore.reps.hand.block_gls_mean`),
+  uniform weights
+* ``lam_fit``: one lambda fit of both outputs (:func:`gexplore.reps.hand_fit.fit_lambda`)
+  at the current mean, uniform weights
 * ``ml``: the ML fit of both outputs (:func:`gexplore.reps.hand.hand_ml`, vmapped over
   the two outputs) with uniform weights
-* ``update``: :func:`gexplore.reps.hand.hand_update`, features + block dual + ML fit;
-  ``update - ml`` is the features and the dual
+* ``update``: :func:`gexplore.reps.hand.hand_update`, features + block dual + ML fit
+  on the dual's weights
 * ``iteration``: the whole iteration (update, rollouts, replay push)
 
 Compile seconds apart from the best of ``--repeats`` calls; ``per_cell_ms`` = time / C.
@@ -27,10 +34,9 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 from benchmarks.reps_phases import cli, profile_phases  # noqa: E402
-from gexplore import features as feats  # noqa: E402
-from gexplore.reps import hand  # noqa: E402
+from gexplore.reps import hand, hand_fit  # noqa: E402
 
-PHASES = ("rollouts", "ml", "update", "iteration")
+PHASES = ("rollouts", "features", "dual", "gls", "lam_fit", "ml", "update", "iteration")
 
 
 def phase_functions(cfg, env, experiment):
@@ -41,21 +47,42 @@ def phase_functions(cfg, env, experiment):
         return hand.sample_hand_rollouts(env, state.key, r.new_rollouts, hyper["beta"], state.mean, state.lam,
                                          r.horizon, state.rff)
 
+    def inputs(state):
+        return hand.update_inputs(state.replay, state.rff, r)
+
+    def uniform(inp):
+        return inp.mask / jnp.maximum(jnp.mean(inp.mask), 1e-9)
+
+    def features(state, hyper):
+        return inputs(state)
+
+    def dual(state, hyper):
+        return hand.hand_dual(inputs(state), r)
+
+    def gls(state, hyper):
+        inp = inputs(state)
+        w = uniform(inp)
+        return jax.vmap(lambda a, mu, lam: hand.block_gls_mean(
+            inp.phi, a, w, inp.mask, lam, r.sigma_scale * lam, hyper["beta"], mu, r.mean_ridge, r.noise_floor))(
+            inp.actions, state.mean, state.lam)
+
+    def lam_fit(state, hyper):
+        inp = inputs(state)
+        w = uniform(inp)
+        return jax.vmap(lambda a, mu, lam: hand_fit.fit_lambda(hand_fit.lambda_objective(
+            inp.phi, inp.gram, a, w, inp.mask, hyper["beta"], mu, r), lam, r))(inp.actions, state.mean, state.lam)
+
     def ml(state, hyper):
-        rp = state.replay
-        mask = (rp.mask > 0).astype(rp.rewards.dtype)
-        phi = feats.rff(state.rff, rp.obs) * mask[..., None]
-        gram = jnp.einsum("gmhk,gmjk->gmhj", phi, phi)
-        weights = mask / jnp.maximum(jnp.mean(mask), 1e-9)
-        actions = jnp.moveaxis(rp.actions * mask[..., None], -1, 0)
-        return jax.vmap(lambda a, mu, lam: hand.hand_ml(phi, gram, a, weights, mask, hyper["beta"], mu, lam, r))(
-            actions, state.mean, state.lam)
+        inp = inputs(state)
+        w = uniform(inp)
+        return jax.vmap(lambda a, mu, lam: hand.hand_ml(inp.phi, inp.gram, a, w, inp.mask, hyper["beta"], mu, lam,
+                                                        r))(inp.actions, state.mean, state.lam)
 
     def update(state, hyper):
         return hand.hand_update(state.replay, state.rff, hyper["beta"], state.mean, state.lam, r)
 
-    return {"rollouts": rollouts, "ml": ml, "update": update,
-            "iteration": lambda state, hyper: experiment.iteration(state, hyper)}
+    return {"rollouts": rollouts, "features": features, "dual": dual, "gls": gls, "lam_fit": lam_fit, "ml": ml,
+            "update": update, "iteration": lambda state, hyper: experiment.iteration(state, hyper)}
 
 
 def profile(cfg, widths, phases, repeats: int) -> list[dict]:

@@ -272,13 +272,28 @@ class HandUpdate(NamedTuple):
     fit: HandFit
 
 
-@full_precision
-def hand_update(replay: HandRollouts, rff_params, beta, mean, lam, cfg: HandREPSConfig) -> HandUpdate:
-    """One REPS update on the grouped replay: dual, then the ML fit of both outputs.
+class UpdateInputs(NamedTuple):
+    """The arrays of one update, from the grouped replay (G, M, H, ...).
 
-    Args:
-      replay: (G, M, H, ...) rollouts. rff_params: the K features. beta: ().
-      mean: (2, G, K) mu per output. lam: (2,) lambda per output.
+    mask: (G, M, H) 1 on valid samples. phi: (G, M, H, K) rff(s) (0 at masked samples).
+    gram: (G, M, H, H) phi phi^T per rollout. actions: (2, G, M, H) per output.
+    rewards: (G, M H). dphi: (G, M H, K) the feature differences in the own block.
+    reset: (G, M H) or None; start_features: (G, K) or None (``solve_block_dual``).
+    """
+
+    mask: jax.Array
+    phi: jax.Array
+    gram: jax.Array
+    actions: jax.Array
+    rewards: jax.Array
+    dphi: jax.Array
+    reset: jax.Array | None
+    start_features: jax.Array | None
+
+
+@full_precision
+def update_inputs(replay: HandRollouts, rff_params, cfg: HandREPSConfig) -> UpdateInputs:
+    """Features, feature differences and Gram matrices of the replay (:class:`UpdateInputs`).
 
     Masked samples (unstable rollouts) are zeroed before use: NaN there cannot leak.
     """
@@ -300,16 +315,39 @@ def hand_update(replay: HandRollouts, rff_params, beta, mean, lam, cfg: HandREPS
         nxt = zero_masked(feats.rff(rff_params, next_obs), mask)                # phi' = phi(s')
         reset_flat, start_features = None, None
     dphi = nxt - phi
-    dual = solve_block_dual(
-        zero_masked(replay.rewards, mask).reshape(G, M * H), dphi.reshape(G, M * H, K), cfg.epsilon,
-        mask.reshape(G, M * H), eta_bounds=cfg.eta_bounds, dual_ridge=cfg.dual_ridge,
-        whiten_floor=cfg.whiten_floor, maxiter=cfg.dual_maxiter, reset=reset_flat, start_features=start_features,
-        standardise=cfg.standardise_rewards, tol=cfg.dual_tol,
-    )
-    weights = dual.weights.reshape(G, M, H)
     gram = jnp.einsum("gmhk,gmjk->gmhj", phi, phi)
     actions = jnp.moveaxis(zero_masked(replay.actions, mask), -1, 0)            # (2, G, M, H)
-    fit = jax.vmap(lambda a, mu, l: hand_ml(phi, gram, a, weights, mask, beta, mu, l, cfg))(actions, mean, lam)
+    return UpdateInputs(mask=mask, phi=phi, gram=gram, actions=actions,
+                        rewards=zero_masked(replay.rewards, mask).reshape(G, M * H),
+                        dphi=dphi.reshape(G, M * H, K), reset=reset_flat, start_features=start_features)
+
+
+@full_precision
+def hand_dual(inputs: UpdateInputs, cfg: HandREPSConfig) -> DualSolution:
+    """The block dual on the update's inputs: :func:`solve_block_dual`, weights (G, M H)."""
+    G = inputs.mask.shape[0]
+    return solve_block_dual(
+        inputs.rewards, inputs.dphi, cfg.epsilon, inputs.mask.reshape(G, -1), eta_bounds=cfg.eta_bounds,
+        dual_ridge=cfg.dual_ridge, whiten_floor=cfg.whiten_floor, maxiter=cfg.dual_maxiter, reset=inputs.reset,
+        start_features=inputs.start_features, standardise=cfg.standardise_rewards, tol=cfg.dual_tol,
+    )
+
+
+@full_precision
+def hand_update(replay: HandRollouts, rff_params, beta, mean, lam, cfg: HandREPSConfig) -> HandUpdate:
+    """One REPS update on the grouped replay: dual, then the ML fit of both outputs.
+
+    Args:
+      replay: (G, M, H, ...) rollouts. rff_params: the K features. beta: ().
+      mean: (2, G, K) mu per output. lam: (2,) lambda per output.
+
+    Masked samples (unstable rollouts) are zeroed before use: NaN there cannot leak.
+    """
+    inp = update_inputs(replay, rff_params, cfg)
+    dual = hand_dual(inp, cfg)
+    weights = dual.weights.reshape(inp.mask.shape)
+    fit = jax.vmap(lambda a, mu, l: hand_ml(inp.phi, inp.gram, a, weights, inp.mask, beta, mu, l, cfg))(
+        inp.actions, mean, lam)
     return HandUpdate(dual=dual._replace(weights=weights), fit=fit)
 
 

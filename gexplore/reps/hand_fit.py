@@ -109,9 +109,30 @@ class HandFit(NamedTuple):
     clamped_pivots: jax.Array
 
 
+def lambda_objective(features, gram, actions, weights, mask, beta, mu, cfg: HandREPSConfig):
+    """lam () -> the :func:`spherical_objective` of one output at mean mu (G, K).
+
+    features: (G, M, H, K); gram: (G, M, H, H); actions, weights, mask: (G, M, H).
+    """
+    G, M = features.shape[:2]
+    flat = lambda x: x.reshape((G * M,) + x.shape[2:])
+    resid = actions - jnp.einsum("gmhk,gk->gmh", features, mu)
+    args = flat(gram), flat(resid), flat(weights), flat(mask)
+    return lambda l: spherical_objective(l, cfg.sigma_scale * l, *args, beta, cfg.likelihood, cfg.noise_floor)
+
+
+def fit_lambda(objective, lam, cfg: HandREPSConfig):
+    """argmin over log lambda in ``log_d_bounds`` of ``objective(lambda)`` from ``lam`` ();
+    returns (lambda (), converged () bool, iterations ())."""
+    dtype = jnp.result_type(lam)
+    lo, hi = (jnp.full((1,), b, dtype) for b in cfg.log_d_bounds)
+    fit = minimize(lambda y: objective(jnp.exp(y[0])), jnp.log(lam)[None], lo, hi, cfg.d_maxiter, cfg.d_tol)
+    return jnp.exp(fit.params[0]), fit.converged, fit.iterations
+
+
 @full_precision
 def hand_ml(features, gram, actions, weights, mask, beta, mean, lam, cfg: HandREPSConfig) -> HandFit:
-    """Generalized weighted ML (Eq. 13-18) of one output: GLS mean, lambda by L-BFGS, alternated.
+    """Generalized weighted ML (Eq. 13-18) of one output: GLS mean, lambda fit, alternated.
 
     Args:
       features: (G, M, H, K); gram: (G, M, H, H); actions: (G, M, H) of this output;
@@ -120,30 +141,20 @@ def hand_ml(features, gram, actions, weights, mask, beta, mean, lam, cfg: HandRE
     Returns:
       :class:`HandFit`; the previous (mean, lam) if the fit is not finite or no sample is valid.
     """
-    G, M, H, K = features.shape
     dtype = features.dtype
     s = cfg.sigma_scale
     gls = lambda l, mu: block_gls_mean(features, actions, weights, mask, l, s * l, beta, mu, cfg.mean_ridge,
                                        cfg.noise_floor)
-    flat = lambda x: x.reshape((G * M,) + x.shape[2:])
-    resid = lambda mu: actions - jnp.einsum("gmhk,gk->gmh", features, mu)
-
-    def objective(l, mu):
-        return spherical_objective(l, s * l, flat(gram), flat(resid(mu)), flat(weights), flat(mask), beta,
-                                   cfg.likelihood, cfg.noise_floor)
-
-    lo, hi = (jnp.full((1,), b, dtype) for b in cfg.log_d_bounds)
+    objective = lambda mu: lambda_objective(features, gram, actions, weights, mask, beta, mu, cfg)
     mu, clamped = gls(lam, mean)
     l = lam
     converged, iterations = jnp.ones((), bool), jnp.zeros((), dtype)
     for _ in range(cfg.ml_rounds):
-        fit = minimize(lambda y, mu=mu: objective(jnp.exp(y[0]), mu), jnp.log(l)[None], lo, hi,
-                       cfg.d_maxiter, cfg.d_tol)
-        converged, iterations = converged & fit.converged, iterations + fit.iterations
-        l = jnp.exp(fit.params[0])
+        l, conv, used = fit_lambda(objective(mu), l, cfg)
+        converged, iterations = converged & conv, iterations + used
         mu, more = gls(l, mu)
         clamped = clamped + more
-    obj = objective(l, mu)
+    obj = objective(mu)(l)
     ok = (jnp.all(jnp.isfinite(mu)) & jnp.isfinite(l) & jnp.isfinite(obj) & (jnp.sum(mask) > 0))
     return HandFit(mean=jnp.where(ok, mu, mean), lam=jnp.where(ok, l, lam), objective=obj,
                    ok=ok.astype(dtype), converged=converged.astype(dtype), iterations=iterations.astype(dtype),
