@@ -70,3 +70,9 @@ def test_hand_solvers_reach_the_objectives_of_lbfgs_on_fig6_replays():
     # the objective is ~-1.5 per valid step; 1e-5 is its float32 rounding over 2700 steps
     assert np.all(np.asarray(new_obj) <= np.asarray(old_obj) + 1e-5 * np.abs(np.asarray(old_obj))), (new_obj, old_obj)
     np.testing.assert_allclose(kl, r.epsilon, rtol=1e-3)
+
+
+@pytest.mark.parametrize("field, value", [("d_max_rejections", 0), ("d_min_step", 0.0)])
+def test_lambda_fit_stopping_rules_are_validated_by_name(field, value):
+    with pytest.raises(ValueError, match=rf"reps\.{field}"):
+        hand.HandREPSConfig(**{field: value}).validate()

@@ -74,7 +74,13 @@ class HandREPSConfig:
     sigma_scale: sigma = sigma_scale x lambda (0.05, as for the swing-up).
     likelihood: ``"paper"`` (unweighted log det) or ``"weighted"`` (``reps`` docstring).
     ml_rounds: mu / lambda alternation rounds (1).
-    dual_maxiter: L-BFGS iterations of the dual (100); d_maxiter: of the lambda fit (20).
+    dual_maxiter: L-BFGS iterations of the dual (100); d_maxiter: accepted steps of the
+      lambda fit (20; projected BFGS in log lambda, :func:`gexplore.reps.hand_fit.fit_lambda`).
+    d_max_rejections: the lambda fit stops after this many rejected trial steps in all
+      (10); d_min_step: ... or after an accepted step shorter than this in log lambda
+      (1e-6). Both act where rounding makes the objective's values disagree with its
+      derivative; a fit stopped by them above ``d_tol`` is counted unconverged
+      (``health_ml_unconverged``).
     eta_bounds: eta in units of the rewards' std; dual_ridge: ridge on v' (1e-3);
     whiten_floor: relative floor of the dual's whitening (1e-4);
     mean_ridge: rho / (tr(M) / d) of the GLS mean (1e-4); log_d_bounds: bounds of log lambda.
@@ -84,7 +90,8 @@ class HandREPSConfig:
       underflowed and every fit fell back (ml_ok = 0) in a first grid run.
     standardise_rewards: solve the dual in units of the rewards' std (True).
     noise_floor: relative floor of C's noise variance in float eps (100, as the pendulums).
-    dual_tol: L-BFGS gradient tolerance of the dual (1e-5); d_tol: of the lambda fit (1e-4).
+    dual_tol: L-BFGS gradient tolerance of the dual (1e-5); d_tol: of the lambda fit (1e-4,
+      |d objective / d log lambda|).
       A fit that stops above its tolerance is counted (``health_*_unconverged``).
     reset_at_horizon: treat the end of a rollout (the horizon) as a reset (True): the
       expected next features of the last step are those of the start distribution,
@@ -105,6 +112,8 @@ class HandREPSConfig:
     ml_rounds: int = 1
     dual_maxiter: int = 100
     d_maxiter: int = 20
+    d_max_rejections: int = 10
+    d_min_step: float = 1e-6
     eta_bounds: tuple[float, float] = (1e-4, 1e4)
     dual_ridge: float = 1e-3
     whiten_floor: float = 1e-4
@@ -133,7 +142,8 @@ class HandREPSConfig:
 
         positive("epsilon")
         for name, low in (("initial_rollouts", 3), ("new_rollouts", 3), ("horizon", 2), ("num_features", 1),
-                          ("ml_rounds", 1), ("dual_maxiter", 1), ("d_maxiter", 1)):
+                          ("ml_rounds", 1), ("dual_maxiter", 1), ("d_maxiter", 1),
+                          ("d_max_rejections", 1)):
             integer(name, low)
         for name in ("initial_rollouts", "new_rollouts"):
             if getattr(self, name) % NUM_GOALS:
@@ -157,6 +167,7 @@ class HandREPSConfig:
                 fail(name, "a finite number >= 0", value)
         positive("dual_tol")
         positive("d_tol")
+        positive("d_min_step")
         for name in ("standardise_rewards", "reset_at_horizon"):
             if not isinstance(getattr(self, name), bool):
                 fail(name, "true or false", getattr(self, name))

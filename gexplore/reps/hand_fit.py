@@ -217,13 +217,15 @@ def fit_lambda(objective, lam, cfg: HandREPSConfig):
     returns (lambda (), converged () bool, iterations ()).
 
     Projected BFGS in one variable (:func:`gexplore.solvers.minimize_few`: one value and
-    gradient per loop iteration, at most ``d_maxiter`` accepted steps, converged when
-    |d objective / d log lambda| <= ``d_tol``); forward-mode derivatives for the paper
+    gradient per loop iteration, at most ``d_maxiter`` accepted steps, stopped after
+    ``d_max_rejections`` rejected trials or an accepted step below ``d_min_step``,
+    converged when |d objective / d log lambda| <= ``d_tol``); forward-mode derivatives for the paper
     likelihood, reverse mode for the weighted one (its Cholesky terms define only a VJP).
     """
     dtype = jnp.result_type(lam)
     lo, hi = (jnp.full((1,), b, dtype) for b in cfg.log_d_bounds)
     fit = minimize_few(lambda y: objective(jnp.exp(y[0])), jnp.log(lam)[None], lo, hi, cfg.d_maxiter, cfg.d_tol,
+                       max_rejections=cfg.d_max_rejections, min_step=cfg.d_min_step,
                        forward_mode=cfg.likelihood == "paper")
     return jnp.exp(fit.params[0]), fit.converged, fit.iterations
 
