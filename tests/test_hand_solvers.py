@@ -67,7 +67,7 @@ def test_hand_solvers_reach_the_objectives_of_lbfgs_on_fig6_replays():
         return chol(lam_new), chol(jnp.exp(old.params[0])), dual.kl
 
     new_obj, old_obj, kl = jax.jit(jax.vmap(one))(inputs, jnp.asarray(betas), state.mean, state.lam)
-    # the objective is ~-1.5 per valid step; 1e-5 is its float32 rounding over 2700 steps
+    # 1e-5 relative: about the float32 rounding of the objective, a mean over 2700 steps
     assert np.all(np.asarray(new_obj) <= np.asarray(old_obj) + 1e-5 * np.abs(np.asarray(old_obj))), (new_obj, old_obj)
     np.testing.assert_allclose(kl, r.epsilon, rtol=1e-3)
 
