@@ -109,7 +109,8 @@ def weighted_ml_beta(features, actions, weights, mask, logit, mean, d_diag, sett
             return objective(dx, mu, beta_of(ux))
 
         # forward-mode gradients through the Kalman filter; the dense form's custom_vjp needs reverse mode
-        out = minimize_few(fun, pack(d, u), lo, hi, s.maxiter, s.tol, forward_mode=None if method == "kalman" else False)
+        out = minimize_few(fun, pack(d, u), lo, hi, s.maxiter, s.tol, s.max_rejections, s.min_step,
+                           forward_mode=None if method == "kalman" else False)
         d, u = unpack(out.params)
         converged = converged & out.converged
         iterations = iterations + out.iterations

@@ -143,6 +143,10 @@ class REPSConfig:
       counted in ``health_d_at_bound``.
     d_maxiter, d_tol: BFGS iteration cap (50) and gradient tolerance (1e-4) of each D
       fit; ``health_ml_unconverged`` counts fits that stopped above the tolerance.
+    d_max_rejections, d_min_step: the D fit also stops after this many rejected trial
+      steps in all (10), or after an accepted step that moves no coordinate of log D
+      by more than this (1e-6) (:func:`gexplore.solvers.minimize_few`); a fit stopped
+      so above ``d_tol`` is counted in ``health_ml_unconverged`` too.
     """
 
     epsilon: float = 0.5
@@ -173,6 +177,8 @@ class REPSConfig:
     noise_floor: float = 100.0
     log_d_bounds: tuple[float, float] = (-15.0, 15.0)
     d_tol: float = 1e-4
+    d_max_rejections: int = 10
+    d_min_step: float = 1e-6
     fit_beta: bool = False
     beta_min: float = 0.01
     beta_margin: float = 1e-3
@@ -191,7 +197,7 @@ class REPSConfig:
             fail("epsilon", "a finite number > 0", self.epsilon)
         for name, low in (("initial_rollouts", 1), ("new_rollouts", 1), ("horizon", 2), ("num_features", 1),
                           ("ml_rounds", 1), ("reset_samples", 1), ("dual_maxiter", 1),
-                          ("dual_eta_steps", 1), ("d_maxiter", 1)):
+                          ("dual_eta_steps", 1), ("d_maxiter", 1), ("d_max_rejections", 1)):
             integer(name, low)
         if self.new_rollouts > self.initial_rollouts:
             fail("new_rollouts", f"<= initial_rollouts ({self.initial_rollouts})", self.new_rollouts)
@@ -224,7 +230,7 @@ class REPSConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not (value >= 0 and math.isfinite(value)):
                 fail(name, "a finite number >= 0", value)
-        for name in ("dual_tol", "d_tol"):
+        for name in ("dual_tol", "d_tol", "d_min_step"):
             value = getattr(self, name)
             if isinstance(value, bool) or not (value > 0 and math.isfinite(value)):
                 fail(name, "a finite number > 0", value)
@@ -255,6 +261,8 @@ class REPSConfig:
             log_d_bounds=self.log_d_bounds,
             maxiter=self.d_maxiter,
             tol=self.d_tol,
+            max_rejections=self.d_max_rejections,
+            min_step=self.d_min_step,
             mean_ridge=self.mean_ridge,
             noise_floor=self.noise_floor,
             method=self.method,

@@ -318,6 +318,8 @@ class MLSettings(NamedTuple):
     log_d_bounds: tuple[float, float] = (-15.0, 15.0)
     maxiter: int = 50
     tol: float = 1e-4
+    max_rejections: int = 10
+    min_step: float = 1e-6
     mean_ridge: float = 1e-6
     method: str = "auto"
     noise_floor: float = NOISE_FLOOR
@@ -353,7 +355,8 @@ def _fit_covariance(features, actions, weights, mask, mean, beta, d_init, settin
 
     # forward-mode gradients through the Kalman filter; the dense form's custom_vjp needs reverse mode
     forward = _resolve_method(settings.method, dim) == "kalman"
-    out = minimize_few(objective, init, lo, hi, settings.maxiter, settings.tol, forward_mode=forward)
+    out = minimize_few(objective, init, lo, hi, settings.maxiter, settings.tol, settings.max_rejections,
+                       settings.min_step, forward_mode=forward)
     return _expand_d(out.params, dim), out
 
 
