@@ -89,3 +89,13 @@ def test_a_config_that_is_neither_a_file_nor_shipped_is_a_named_error(tmp_path, 
     monkeypatch.chdir(tmp_path)
     with pytest.raises(ConfigError, match="config file not found: configs/fig9.toml"):
         load_config("configs/fig9.toml")
+
+
+@pytest.mark.parametrize("override,message", [
+    ("reps.d_max_rejections=0", r"^reps.d_max_rejections must be an integer >= 1, got 0"),
+    ("reps.d_min_step=0.0", r"^reps.d_min_step must be a finite number > 0, got 0.0"),
+    ("reps.dual_eta_steps=0", r"^reps.dual_eta_steps must be an integer >= 1, got 0"),
+])
+def test_the_reps_solvers_stopping_rules_are_validated_config_fields(override, message):
+    with pytest.raises(ConfigError, match=message):
+        load_config(CONFIG_DIR / "fig3a_balance.toml", [override])
