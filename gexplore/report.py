@@ -13,7 +13,9 @@ with standard errors and z-scores. Two runs with the same seed and number of tri
 the same random numbers in trial k (keys, features, initial states), so the difference
 is taken trial by trial (``pairing: "paired"``: mean and standard error over trials of
 run minus other run); otherwise the two runs' standard errors are combined
-(``pairing: "unpaired"``, with ``pairing_reason``).
+(``pairing: "unpaired"``, with ``pairing_reason``). ``--pairs`` adds, within the run,
+every coordinate minus the one with the highest mean over iterations, trial by trial
+(trial k of every cell of a run draws the same keys).
 """
 
 from __future__ import annotations
@@ -166,6 +168,24 @@ def paired_rows(results, other) -> list[dict]:
     return out
 
 
+def within_run_pairs(results) -> list[dict]:
+    """Per leading coordinate, at each one's best step size, the mean and standard error
+    over trials of (its trial k) minus (trial k of the coordinate with the highest mean
+    over iterations, ``reference``), for the final reward and the mean over iterations,
+    with z-scores; the reference's own row is all zeros."""
+    cells = best_cells(results)
+    lead = results["reward"].dims[0]
+    ref_label, _, ref, _ = max(cells, key=lambda c: float(c[2].mean()))
+    out = []
+    for label, alpha, v, _ in cells:
+        row = {lead: label, "alpha": alpha, "reference": ref_label, "pairing": "paired", "trials": int(v.shape[0])}
+        for key, d in (("final", v[:, -1] - ref[:, -1]), ("mean_over_iterations", v.mean(-1) - ref.mean(-1))):
+            diff, se = float(d.mean()), float(standard_error(d, 0))
+            row[key + "_diff"], row[key + "_diff_se"], row[key + "_z"] = diff, se, _z(diff, se)
+        out.append(row)
+    return out
+
+
 def compare_runs(results, other) -> list[dict]:
     """Differences of ``results`` minus ``other`` per leading coordinate: paired trial by
     trial where the runs share seed and trials (``unpaired_reason``), else unpaired.
@@ -184,6 +204,8 @@ def main(argv=None) -> int:
     p.add_argument("--json", action="store_true", help="print JSON lines instead of a table")
     p.add_argument("--compare", metavar="RUN", help="also print the differences to another run of the same grid "
                    "(paired trial by trial when both runs share seed and trials)")
+    p.add_argument("--pairs", action="store_true", help="also print, trial by trial, every beta (or condition) "
+                   "minus the one with the highest mean over iterations")
     args = p.parse_args(argv)
     results = load_results(args.run)
     rows, spread = best_rows(results, args.metric), spread_rows(results)
@@ -191,8 +213,9 @@ def main(argv=None) -> int:
         diffs = compare_runs(results, load_results(args.compare)) if args.compare else []
     except ValueError as err:
         p.error(f"--compare {args.compare}: {err}")
+    pairs = within_run_pairs(results) if args.pairs else []
     if args.json:
-        for row in rows + spread + diffs:
+        for row in rows + spread + diffs + pairs:
             print(json.dumps(row))
         return 0
     for row in rows:
@@ -215,6 +238,12 @@ def main(argv=None) -> int:
         alphas = (f" alpha={row['alpha']:g} vs {row['other_alpha']:g}"
                   if row["alpha"] is not None and row["other_alpha"] is not None else "")
         print(f"{lead}={row[lead]}{alphas}: minus {args.compare} ({kind}): "
+              f"final {row['final_diff']:+.3f} ± {row['final_diff_se']:.3f} (z {row['final_z']:+.2f}), "
+              f"mean over iterations {row['mean_over_iterations_diff']:+.3f} ± {row['mean_over_iterations_diff_se']:.3f} "
+              f"(z {row['mean_over_iterations_z']:+.2f})")
+    for row in pairs:
+        lead = next(iter(row))
+        print(f"{lead}={row[lead]}: minus {lead}={row['reference']} (paired over {row['trials']} trials): "
               f"final {row['final_diff']:+.3f} ± {row['final_diff_se']:.3f} (z {row['final_z']:+.2f}), "
               f"mean over iterations {row['mean_over_iterations_diff']:+.3f} ± {row['mean_over_iterations_diff_se']:.3f} "
               f"(z {row['mean_over_iterations_z']:+.2f})")

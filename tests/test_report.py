@@ -97,3 +97,17 @@ def test_runs_of_different_grids_are_an_error_naming_the_axis(runs, capsys):
         report.main([str(runs["b"]), "--compare", str(runs["other_beta"])])
     assert stop.value.code == 2
     assert "beta grids differ" in capsys.readouterr().err
+
+
+def test_pairs_give_every_beta_minus_the_fastest_learner_trial_by_trial(runs, capsys):
+    assert report.main([str(runs["a"]), "--pairs", "--json"]) == 0
+    rows = [r for r in map(json.loads, capsys.readouterr().out.splitlines()) if "reference" in r]
+    v = _at_best_alpha(runs["a"])                      # (beta, trial, iteration)
+    ref = int(v.mean(axis=(1, 2)).argmax())
+    assert [r["beta"] for r in rows] == [0.0, 1.0] and {r["reference"] for r in rows} == {[0.0, 1.0][ref]}
+    for i, row in enumerate(rows):
+        d = v[i].mean(-1) - v[ref].mean(-1)
+        assert row["mean_over_iterations_diff"] == pytest.approx(d.mean(), rel=1e-5, abs=1e-6)
+        assert row["final_diff"] == pytest.approx((v[i, :, -1] - v[ref, :, -1]).mean(), rel=1e-5, abs=1e-6)
+        if i != ref:
+            assert row["mean_over_iterations_diff_se"] == pytest.approx(np.std(d, ddof=1) / math.sqrt(d.size), rel=1e-5)
