@@ -12,6 +12,7 @@ from typing import Callable
 
 import jax
 import jax.numpy as jnp
+import jax.scipy.linalg  # noqa: F401 (jax.scipy.linalg.solve_triangular)
 
 # On a GPU, JAX's default precision lets float32 matrix products run in TF32 (a 10-bit
 # mantissa on an H100), which the REPS solvers (whitening, Newton systems, the GLS normal
@@ -139,6 +140,30 @@ def householder_lower(m: jax.Array, block: int = HOUSEHOLDER_BLOCK) -> jax.Array
     r = jnp.triu(a[:k, :k])
     sign = jnp.where(jnp.diagonal(r) < 0, -1.0, 1.0)
     return (r * sign[:, None]).T
+
+
+def qr_lower(m: jax.Array) -> jax.Array:
+    """L = R^T with a positive diagonal, from XLA's Householder QR of ``m`` (N, k), N >= k.
+
+    The factor of :func:`householder_lower` (L L^T = m^T m without forming m^T m)
+    through ``jnp.linalg.qr(mode="r")``: LAPACK's blocked geqrf on the CPU, cuSOLVER on
+    a GPU. ``python -m benchmarks.dual_phases`` (2-core CPU, the dual's 3100 x 100 QR)
+    timed it 2.5-4x faster than the blocked scan, the more so at larger vmap widths,
+    and as accurate (2.5e-6 relative to NumPy's float64 QR); no hang of LAPACK calls
+    inside vmapped loops is seen with jaxlib 0.10.2 (``benchmarks/cpu_lapack_hang.py``).
+    Returns (k, k).
+    """
+    r = jnp.linalg.qr(m, mode="r")[: m.shape[1]]
+    sign = jnp.where(jnp.diagonal(r) < 0, -1.0, 1.0)
+    return (r * sign[:, None]).T
+
+
+def inverse_lower_xla(chol: jax.Array) -> jax.Array:
+    """L^{-1} (n, n) of a lower-triangular ``chol`` (n, n) by XLA's triangular solve
+    (``jax.scipy.linalg.solve_triangular`` with the identity): :func:`inverse_lower`
+    without its n dependent scan steps."""
+    eye = jnp.eye(chol.shape[0], dtype=chol.dtype)
+    return jax.scipy.linalg.solve_triangular(chol, eye, lower=True)
 
 
 def inverse_lower(chol: jax.Array) -> jax.Array:

@@ -80,6 +80,23 @@ def test_blocked_householder_factor_matches_numpy_qr_of_a_nearly_rank_deficient_
     np.testing.assert_allclose(got, expected, atol=2e-5 * np.abs(expected).max())
 
 
+def test_xla_qr_factor_matches_numpy_qr_of_a_nearly_rank_deficient_matrix():
+    rng = np.random.default_rng(0)
+    m = rng.normal(size=(300, 20))
+    m[:, -1] = m[:, 0] + 1e-4 * m[:, 1]
+    r = np.linalg.qr(m, mode="r")
+    expected = (r * np.sign(np.diag(r))[:, None]).T
+    got = np.asarray(linalg.qr_lower(jnp.asarray(m, jnp.float32)))
+    np.testing.assert_allclose(got, expected, atol=2e-5 * np.abs(expected).max())
+
+
+def test_xla_lower_inverse_equals_the_scan_inverse():
+    a = jax.random.normal(jax.random.PRNGKey(0), (30, 30))
+    chol = linalg.cholesky(a @ a.T + 30.0 * jnp.eye(30))
+    np.testing.assert_allclose(np.asarray(linalg.inverse_lower_xla(chol)), np.asarray(linalg.inverse_lower(chol)),
+                               atol=1e-5)
+
+
 def test_gaussian_terms_gradient_matches_autodiff_of_the_dense_formula():
     with jax.enable_x64(True):
         a = jax.random.normal(jax.random.PRNGKey(2), (7, 7), jnp.float64)
