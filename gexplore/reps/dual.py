@@ -326,19 +326,25 @@ def _dual_terms(z, x, mask, eta, v, eps, ridge):
     d2g/deta2 = Var_p(u) / eta (the dual is jointly convex, so this is PSD).
     """
     valid = mask > 0
+    k = x.shape[1]
     u = jnp.where(valid, (z + x @ v) / eta, -jnp.inf)
-    lme = masked_log_mean_exp(u, mask)
-    p = jnp.where(valid, jnp.exp(u - lme), 0.0) / jnp.maximum(jnp.sum(mask), 1.0)
+    shift = jnp.max(u)
+    shift = jnp.where(jnp.isfinite(shift), shift, 0.0)
+    e = jnp.where(valid, jnp.exp(u - shift), 0.0)                  # one exp per sample
+    total = jnp.sum(e)
+    lme = shift + jnp.log(total) - jnp.log(jnp.maximum(jnp.sum(mask), 1.0))
+    p = e / total
     u = jnp.where(valid, u, 0.0)
     xbar, ubar = x.T @ p, p @ u
-    xc, uc = x - xbar, u - ubar
-    pxc = p[:, None] * xc
     value = eta * eps + eta * lme + 0.5 * ridge * jnp.sum(v**2)
     grad = jnp.concatenate([(eps + lme - ubar)[None], xbar + ridge * v])
-    h_vv = xc.T @ pxc / eta + ridge * jnp.eye(x.shape[1], dtype=x.dtype)
-    h_ve = -(pxc.T @ uc) / eta
-    h_ee = p @ uc**2 / eta
-    hess = jnp.block([[h_ee[None, None], h_ve[None, :]], [h_ve[:, None], h_vv]])
+    # the whole Hessian from one product: with y_i = sqrt(p_i) [u_i - ubar, x_i - xbar],
+    # y^T y = [[Var_p(u), Cov_p(u, x)], [Cov_p(x, u), Cov_p(x)]], so that x is read for
+    # x v, x^T p and y only, not once per term
+    y = jnp.sqrt(p)[:, None] * jnp.concatenate([(u - ubar)[:, None], x - xbar], axis=1)   # (n, k+1)
+    sign = jnp.ones((k + 1,), x.dtype).at[0].set(-1.0)             # -Cov_p(x, u) / eta off the diagonal
+    ridge_diag = jnp.full((k + 1,), ridge, x.dtype).at[0].set(0.0)
+    hess = (y.T @ y) / eta * sign[:, None] * sign[None, :] + jnp.diag(ridge_diag)
     return value, grad, hess
 
 
@@ -507,11 +513,14 @@ def log_eta_newton(delta, mask, epsilon, low, high, start, steps: int = 5):
 
     def body(_, carry):
         t, lo, hi, lo_seen, hi_seen, _ = carry
-        a = jnp.where(valid, centred * jnp.exp(-t), -jnp.inf)
-        log_w = jnp.where(valid, a - masked_log_mean_exp(a, mask), 0.0)
-        p = jnp.where(valid, jnp.exp(log_w), 0.0) / count
+        # centred <= 0 with max 0, so a's largest entry is 0 and exp(a) needs no shift:
+        # one exp per sample gives both the normaliser and the weights
+        a = jnp.where(valid, centred * jnp.exp(-t), 0.0)
+        e = jnp.where(valid, jnp.exp(a), 0.0)
+        total = jnp.sum(e)
+        p = e / total
+        log_w = jnp.where(valid, a - jnp.log(total / count), 0.0)
         kl = jnp.sum(p * log_w)
-        a = jnp.where(valid, a, 0.0)
         var = p @ (a - p @ a) ** 2
         peaked = kl > epsilon                    # the root lies above t
         lo, lo_seen = jnp.where(peaked, t, lo), lo_seen | peaked
