@@ -42,7 +42,10 @@ def full_precision(fn: Callable) -> Callable:
 # LAPACK calls were once seen to hang inside vmapped solver loops on two cores;
 # ``python -m benchmarks.cpu_lapack_hang`` builds that pattern and finds no hang with
 # jaxlib 0.10.2. These functions also batch under vmap like any jnp code and run
-# unchanged on a GPU.
+# unchanged on a GPU. The plain dual's whitening now goes through XLA's QR
+# (:func:`qr_lower`, :func:`inverse_lower_xla`): measured on the dual's own inputs under
+# a load from other jobs (``python -m benchmarks.dual_phases``), the scan forms were
+# 2.5-4x slower there, the more so at larger vmap widths (docs/PERFORMANCE.md, item 9).
 
 
 def cholesky_clamped(a: jax.Array) -> tuple[jax.Array, jax.Array]:
