@@ -42,10 +42,9 @@ def full_precision(fn: Callable) -> Callable:
 # LAPACK calls were once seen to hang inside vmapped solver loops on two cores;
 # ``python -m benchmarks.cpu_lapack_hang`` builds that pattern and finds no hang with
 # jaxlib 0.10.2. These functions also batch under vmap like any jnp code and run
-# unchanged on a GPU. The plain dual's whitening now goes through XLA's QR
-# (:func:`qr_lower`, :func:`inverse_lower_xla`): measured on the dual's own inputs under
-# a load from other jobs (``python -m benchmarks.dual_phases``), the scan forms were
-# 2.5-4x slower there, the more so at larger vmap widths (docs/PERFORMANCE.md, item 9).
+# unchanged on a GPU. XLA's QR (:func:`qr_lower`) was 2.5-4x faster than the blocked
+# scan in one measurement on the shared 2-core CPU and 3-9x slower in another
+# (docs/PERFORMANCE.md, item 9), so the dual keeps the scan.
 
 
 def cholesky_clamped(a: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -150,10 +149,9 @@ def qr_lower(m: jax.Array) -> jax.Array:
 
     The factor of :func:`householder_lower` (L L^T = m^T m without forming m^T m)
     through ``jnp.linalg.qr(mode="r")``: LAPACK's blocked geqrf on the CPU, cuSOLVER on
-    a GPU. ``python -m benchmarks.dual_phases`` (2-core CPU, the dual's 3100 x 100 QR)
-    timed it 2.5-4x faster than the blocked scan, the more so at larger vmap widths,
-    and as accurate (2.5e-6 relative to NumPy's float64 QR); no hang of LAPACK calls
-    inside vmapped loops is seen with jaxlib 0.10.2 (``benchmarks/cpu_lapack_hang.py``).
+    a GPU; as accurate as the scan (2.5e-6 relative to NumPy's float64 QR on the dual's
+    3100 x 100 matrices). Its speed on the shared 2-core CPU was erratic (docs/PERFORMANCE.md,
+    item 9), so the dual does not use it by default.
     Returns (k, k).
     """
     r = jnp.linalg.qr(m, mode="r")[: m.shape[1]]
