@@ -149,7 +149,7 @@ def qr_lower(m: jax.Array) -> jax.Array:
 
     The factor of :func:`householder_lower` (L L^T = m^T m without forming m^T m)
     through ``jnp.linalg.qr(mode="r")``: LAPACK's blocked geqrf on the CPU, cuSOLVER on
-    a GPU; as accurate as the scan (2.5e-6 relative to NumPy's float64 QR on the dual's
+    a GPU; at least as accurate as the scan (2.5e-6 relative to NumPy's float64 QR on the dual's
     3100 x 100 matrices). Its speed on the shared 2-core CPU was erratic (docs/PERFORMANCE.md,
     item 9), so the dual does not use it by default.
     Returns (k, k).
