@@ -224,19 +224,26 @@ def test_below_beta_switch_the_unused_kalman_form_counts_no_floored_innovation()
 # ------------------------------------------- the estimate inside the rollouts' time loop
 
 
-@pytest.mark.parametrize("beta", [0.0, 0.3, 1.0])
-def test_the_fused_chain_iteration_gives_the_gradient_and_metrics_of_its_episodes(beta):
-    env = PointMass()
-    policy = pg.linear_policy(env)
+def assert_fused_iteration_matches_its_episodes(env, policy, key, beta, mean, cov, episodes, horizon):
+    """pg.chain_iteration_gradient against sample_episodes + gradient_and_floor + update on
+    the same key; returns the episodes."""
     cfg = pg.PGConfig()
-    mean, b, key = jnp.array([0.3, -0.2]), jnp.float32(beta), jax.random.PRNGKey(3)
+    chol = jnp.linalg.cholesky(cov)
     eps, grad, stats = jax.jit(lambda k: pg.chain_iteration_gradient(
-        env, k, policy, b, mean, COV, jnp.linalg.cholesky(COV), 20, 5, cfg))(key)
-    alone = pg.sample_episodes(env, key, policy, b, mean, jnp.linalg.cholesky(COV), 20, 5)
+        env, k, policy, beta, mean, cov, chol, episodes, horizon, cfg))(key)
+    alone = pg.sample_episodes(env, key, policy, beta, mean, chol, episodes, horizon)
     np.testing.assert_allclose(eps.thetas, alone.thetas, rtol=1e-6, atol=1e-6)
-    want, floor = pg.gradient_and_floor(alone, mean, COV, b, cfg.estimator, cfg.beta_switch)
+    want, floor = pg.gradient_and_floor(alone, mean, cov, beta, cfg.estimator, cfg.beta_switch)
     np.testing.assert_allclose(grad, want, rtol=1e-4, atol=1e-4 * float(jnp.max(jnp.abs(want))))
     _, metrics = pg.update(pg.init_state(key, mean, 0.1), key, alone, want, 0.1)
     for name in ("reward", "return", "rms_action_diff"):
         np.testing.assert_allclose(stats[name], metrics[name], rtol=1e-5, err_msg=name)
     np.testing.assert_allclose(stats["health_innovation_floor"], floor)
+    return alone
+
+
+@pytest.mark.parametrize("beta", [0.0, 0.3, 1.0])
+def test_the_fused_chain_iteration_gives_the_gradient_and_metrics_of_its_episodes(beta):
+    env = PointMass()
+    assert_fused_iteration_matches_its_episodes(env, pg.linear_policy(env), jax.random.PRNGKey(3), jnp.float32(beta),
+                                                jnp.array([0.3, -0.2]), COV, 20, 5)

@@ -316,16 +316,8 @@ def _ro_observer():
 
 
 def test_the_fused_chain_iteration_on_two_actions_and_ending_episodes_gives_the_gradient_of_its_episodes():
-    cfg = pg.PGConfig()
-    key, beta, cov = jax.random.PRNGKey(2), jnp.float32(0.4), 9.0 * COV
-    L = jnp.linalg.cholesky(cov)
-    eps, grad, stats = jax.jit(lambda k: pg.chain_iteration_gradient(ENV, k, POLICY, beta, MEAN, cov, L, 40, 16,
-                                                                      cfg))(key)
-    alone = pg.sample_episodes(ENV, key, POLICY, beta, MEAN, L, 40, 16)
+    from test_pg import assert_fused_iteration_matches_its_episodes
+
+    alone = assert_fused_iteration_matches_its_episodes(ENV, POLICY, jax.random.PRNGKey(2), jnp.float32(0.4), MEAN,
+                                                        9.0 * COV, 40, 16)
     assert 0 < float(alone.mask.mean()) < 1                              # some episodes end
-    want, floor = pg.gradient_and_floor(alone, MEAN, cov, beta, cfg.estimator, cfg.beta_switch)
-    np.testing.assert_allclose(grad, want, rtol=1e-4, atol=1e-4 * float(jnp.max(jnp.abs(want))))
-    _, metrics = pg.update(pg.init_state(key, MEAN, 0.1), key, alone, want, 0.1)
-    for name in ("reward", "return", "rms_action_diff"):
-        np.testing.assert_allclose(stats[name], metrics[name], rtol=1e-5, err_msg=name)
-    np.testing.assert_allclose(stats["health_innovation_floor"], floor)
