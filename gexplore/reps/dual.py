@@ -350,9 +350,9 @@ def _dual_terms(z, x, mask, eta, v, eps, ridge):
     return value, grad, hess
 
 
-def _dual_value(z, x, mask, eta, v, eps, ridge):
-    u = (z + x @ v) / eta
-    return eta * eps + eta * masked_log_mean_exp(u, mask) + 0.5 * ridge * jnp.sum(v**2)
+def _dual_value(delta, mask, eta, v, eps, ridge):
+    """The standardised dual with its ridge at delta = z + x v: (n,), (), (k,) -> ()."""
+    return eta * eps + eta * masked_log_mean_exp(delta / eta, mask) + 0.5 * ridge * jnp.sum(v**2)
 
 
 def _backtrack(z, x, mask, eps, ridge, eta_of, eta, v, value, step, steps: int, group: int):
@@ -381,8 +381,7 @@ def _backtrack(z, x, mask, eps, ridge, eta_of, eta, v, value, step, steps: int, 
         deltas = here[None, :] - a[:, None] * down[None, :]                  # (group, n)
         cand_log_eta, last = jax.vmap(lambda d: eta_of(d, log_eta))(deltas)
         cand_eta = jnp.exp(cand_log_eta)
-        lme = jax.vmap(lambda d, e: masked_log_mean_exp(d / e, mask))(deltas, cand_eta)
-        new = cand_eta * eps + cand_eta * lme + 0.5 * ridge * jnp.sum(cands**2, axis=1)
+        new = jax.vmap(lambda d, e, c: _dual_value(d, mask, e, c, eps, ridge))(deltas, cand_eta, cands)
         ok = jnp.isfinite(new) & (new <= value) & in_range[r]
         pick = jnp.argmax(ok)
         hit = jnp.any(ok)
