@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from gexplore import exploration as ex
+from gexplore.linalg import small_matvec
 
 
 class PathDriver(NamedTuple):
@@ -43,14 +44,9 @@ def chain_driver(eps: jax.Array, beta: jax.Array, mean: jax.Array, scale_tril: j
     """
     b = jnp.broadcast_to(jnp.asarray(beta, mean.dtype), mean.shape)
     keep, scale = 1.0 - b, jnp.sqrt(jnp.maximum(2.0 * b - b * b, 0.0))
-    small = scale_tril.ndim == 2 and scale_tril.shape[0] <= 4
 
     def times_factor(z):
-        if scale_tril.ndim == 1:
-            return scale_tril * z
-        if small:   # written out: a tiny product per episode is slow as a batched dot
-            return sum(scale_tril[:, j] * z[j] for j in range(1, z.shape[0])) + scale_tril[:, 0] * z[0]
-        return scale_tril @ z
+        return scale_tril * z if scale_tril.ndim == 1 else small_matvec(scale_tril, z)
 
     def step(z, t):
         # eps is indexed here, not scanned over: under vmap its time axis is not the

@@ -21,6 +21,29 @@ import jax.scipy.linalg  # noqa: F401 (jax.scipy.linalg.solve_triangular)
 MATMUL_PRECISION = "highest"
 
 
+# Up to this many entries a vector-matrix product is written out as a sum of
+# elementwise products: under vmap over episodes and cells XLA then fuses a whole
+# filter or chain step into a few loops, where batched dots of 2 x 2 blocks run one
+# tiny matrix product per episode (docs/PERFORMANCE.md, "Fig. 1a: where the time goes").
+SMALL_STATE = 4
+
+
+def small_vecmat(x: jax.Array, A: jax.Array) -> jax.Array:
+    """x^T A for x (k,), A (k,) or (k, n); summed term by term for k <= SMALL_STATE."""
+    k = x.shape[0]
+    if k > SMALL_STATE:
+        return x @ A
+    return sum(x[j] * A[j] for j in range(1, k)) + x[0] * A[0]
+
+
+def small_matvec(A: jax.Array, x: jax.Array) -> jax.Array:
+    """A x for A (n, k), x (k,); summed term by term for k <= SMALL_STATE."""
+    k = x.shape[0]
+    if k > SMALL_STATE:
+        return A @ x
+    return sum(A[:, j] * x[j] for j in range(1, k)) + A[:, 0] * x[0]
+
+
 def full_precision(fn: Callable) -> Callable:
     """``fn`` traced and run under ``jax.default_matmul_precision(MATMUL_PRECISION)``;
     on a CPU it changes nothing."""

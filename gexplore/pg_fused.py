@@ -19,7 +19,8 @@ import jax.numpy as jnp
 
 from gexplore import batch_chain as bc
 from gexplore import exploration as ex
-from gexplore.pg_scores import SMALL_STATE, kalman_observer
+from gexplore.linalg import small_vecmat
+from gexplore.pg_scores import kalman_observer
 from gexplore.rollout import Observer, rollout
 
 EPISODE_AXIS = "episode"   # the vmap axis of an iteration's episodes (collectives in observers)
@@ -120,14 +121,13 @@ def chain_gradient_observer(mean, cov, beta, pg, action_size: int = 1, precision
     use_param = jnp.asarray(pg.estimator == "parameter") | (beta < pg.beta_switch)
     kalman = None if pg.estimator == "parameter" else kalman_observer(mean, cov, beta, action_size)
     zero = jnp.zeros((), dtype)
-    P = mean.shape[0]
     init = ChainStats(None if kalman is None else kalman.init, mean, jnp.zeros_like(mean), jnp.zeros_like(mean),
                       zero, zero, jnp.zeros((action_size,), dtype), zero, zero, zero, jnp.zeros((), jnp.int32))
 
     def step(c: ChainStats, row):
         theta = row.thetas
         raw = jnp.where(c.t == 0, theta - mean, (theta - (1.0 - beta) * c.prev_theta - beta * mean) / (2.0 - beta))
-        g = _times_symmetric(raw, precision) if P <= SMALL_STATE else raw @ precision
+        g = small_vecmat(raw, precision)     # = precision raw (symmetric)
         kc, floored = c.kalman, zero
         if kalman is not None:
             kc, (g_action, fl) = kalman.step(c.kalman, row)
@@ -144,11 +144,6 @@ def chain_gradient_observer(mean, cov, beta, pg, action_size: int = 1, precision
                           c.sq_diff + both * jnp.sum(diff * diff), c.pairs + both, c.t + 1), None
 
     return Observer(init, step)
-
-
-def _times_symmetric(x, A):
-    """x^T A (= A x for a symmetric A), written out for a small A."""
-    return sum(x[j] * A[j] for j in range(1, x.shape[0])) + x[0] * A[0]
 
 
 def chain_iteration_gradient(env, key, policy, beta, mean, cov, scale_tril, horizon: int, num: int,

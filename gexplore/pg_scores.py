@@ -28,6 +28,7 @@ from gexplore import exploration as ex
 from gexplore import smooth_chain as smooth
 from gexplore.exploration import correlation_matrix
 from gexplore.policies import output_blocks
+from gexplore.linalg import small_matvec, small_vecmat
 from gexplore.rollout import Observer, Rollouts
 
 # scheme name -> the fields of a condition it takes (noise_std may fall back to
@@ -182,42 +183,19 @@ def kalman_observe(h, a, m, P, M):
     update), with e = a - h^T m and S = h^T P h. ``h`` (n,), ``P`` (n, n), ``M`` (n, d).
     The filters of the chain (:func:`kalman_filter`) and of the smooth chain share it."""
     tiny = jnp.finfo(P.dtype).tiny
-    Ph = _matvec(P, h)
-    S_raw = _vecmat(h, Ph)
+    Ph = small_matvec(P, h)
+    S_raw = small_vecmat(h, Ph)
     S = jnp.maximum(S_raw, tiny)
-    e = a - _vecmat(h, m)
-    hM = _vecmat(h, M)
+    e = a - small_vecmat(h, m)
+    hM = small_vecmat(h, M)
     g = (e / S) * hM
     logp = -0.5 * (jnp.log(2.0 * jnp.pi * S) + e * e / S)
     K = Ph / S
     # Joseph form A P A^T with A = I - K h^T, the products by A written out:
     # A P = P - K (h^T P) and (A P) A^T = A P - (A P h) K^T
-    AP = P - K[:, None] * _vecmat(h, P)[None, :]
-    P_post = AP - _matvec(AP, h)[:, None] * K[None, :]
+    AP = P - K[:, None] * small_vecmat(h, P)[None, :]
+    P_post = AP - small_matvec(AP, h)[:, None] * K[None, :]
     return g, logp, S_raw < tiny, m + K * e, M - K[:, None] * hM[None, :], 0.5 * (P_post + P_post.T)
-
-
-# Up to this many states the filter's products are written out as sums of
-# elementwise products: under vmap over episodes and cells XLA then fuses a whole
-# filter step into a few loops, where batched dots of 2 x 2 blocks run one tiny matrix
-# product per episode (docs/PERFORMANCE.md, "Fig. 1a: where the time goes").
-SMALL_STATE = 4
-
-
-def _vecmat(x, A):
-    """x^T A for x (k,), A (k,) or (k, n), summed term by term for k <= SMALL_STATE."""
-    k = x.shape[0]
-    if k > SMALL_STATE:
-        return x @ A
-    return sum(x[j] * A[j] for j in range(1, k)) + x[0] * A[0]
-
-
-def _matvec(A, x):
-    """A x for A (n, k), x (k,) (see :func:`_vecmat`)."""
-    k = x.shape[0]
-    if k > SMALL_STATE:
-        return A @ x
-    return sum(A[:, j] * x[j] for j in range(1, k)) + A[:, 0] * x[0]
 
 
 def _kalman_step(mean, cov, beta):
