@@ -2,34 +2,19 @@
 
 The policy gradient draws the standard normals of all episodes of an iteration in one
 call (:func:`chain_normals`) and advances the chain from them inside the rollout's
-time loop (:func:`chain_driver`, a :class:`PathDriver`): the same law as
+time loop (:func:`chain_driver`, a :class:`gexplore.rollout.PathDriver`): the same law as
 :func:`gexplore.exploration.sample_path`, another random stream, and no random-number
 generation inside the time loop. Shapes: T steps, d = P parameters.
 """
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
-
 import jax
 import jax.numpy as jnp
 
 from gexplore import exploration as ex
 from gexplore.linalg import small_matvec
-
-
-class PathDriver(NamedTuple):
-    """An exploration path generated inside a time loop from per-step inputs.
-
-    ``init``: the carry before step 0; ``step(carry, x) -> (carry, theta (d,), noise)``
-    gives step t's parameters and additive action noise from the carry and ``xs[t]``;
-    ``xs``: the per-step inputs (leading axis T). :func:`gexplore.rollout.rollout`
-    runs it in its own time loop (its ``path`` argument).
-    """
-
-    init: object
-    step: Callable
-    xs: object
+from gexplore.rollout import PathDriver
 
 
 def chain_driver(eps: jax.Array, beta: jax.Array, mean: jax.Array, scale_tril: jax.Array) -> PathDriver:

@@ -21,7 +21,6 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gexplore.batch_chain import PathDriver
 from gexplore.exploration import ExplorationScheme, beta_chain, sample_scheme
 from gexplore.policies import LinearPolicy
 
@@ -47,6 +46,20 @@ class Rollouts(NamedTuple):
     rewards: jax.Array
     mask: jax.Array
     thetas: jax.Array | None
+
+
+class PathDriver(NamedTuple):
+    """An exploration path generated inside a time loop from per-step inputs.
+
+    ``init``: the carry before step 0; ``step(carry, x) -> (carry, theta (d,), noise)``
+    gives step t's parameters and additive action noise from the carry and ``xs[t]``;
+    ``xs``: the per-step inputs (leading axis T). :func:`rollout`
+    runs it in its own time loop (its ``path`` argument).
+    """
+
+    init: object
+    step: Callable
+    xs: object
 
 
 class Observer(NamedTuple):
@@ -100,7 +113,7 @@ def rollout(
       return_final_state: static; True also returns the env's state after the last
         step (e.g. flags the env latches in its ``info``).
       path: optional exploration path from the caller: (thetas (H, P), noise (H,) or
-        (H, A)), or a :class:`~gexplore.batch_chain.PathDriver` run inside the time
+        (H, A)), or a :class:`PathDriver` run inside the time
         loop (e.g. :func:`gexplore.batch_chain.chain_driver`); then ``scheme`` and
         ``params`` are not used and the key serves the reset only (the reset draws are
         those of the same key without ``path``).
