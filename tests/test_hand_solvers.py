@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from gexplore.config import load_config
-from gexplore.reps import hand, hand_fit
+from gexplore.exploration import correlation_matrix
+from gexplore.reps import hand, hand_fit, spectral
 from gexplore.solvers import minimize
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -28,7 +29,7 @@ def _rollouts(seed=0, M=6, H=8, K=20):
 @pytest.mark.parametrize("beta", [0.0, 0.5, 1.0])
 def test_spectral_objective_equals_the_cholesky_objective(beta):
     gram, resid, w, mask = _rollouts()
-    spectra = hand_fit.rollout_spectra(gram, mask, beta)
+    spectra = spectral.rollout_spectra(gram, mask, correlation_matrix(beta, gram.shape[-1]))
     for lam in (1e-3, 0.25, 4.0):
         ours = hand_fit.spectral_objective(lam, 0.05 * lam, spectra, resid, w, mask)
         ref = hand_fit.spherical_objective(lam, 0.05 * lam, gram, resid, w, mask, beta, "paper")

@@ -3,9 +3,9 @@
 Goal-block features make the GLS mean (Eq. 18) three K-dimensional problems per output
 (:func:`block_gls_mean`). With D = lambda I every rollout's action covariance is
 C_i = lambda A_i + sigma_eff^2 I, A_i = (F_i F_i^T) o E, so one eigendecomposition of
-each A_i per update (:func:`rollout_spectra`) gives C_i for every lambda: the lambda fit
-(projected BFGS on :func:`spectral_objective`) costs O(H) per rollout and evaluation,
-and the GLS whitening is one product with Q_i^T. Both are alternated in :func:`hand_ml`
+each A_i per update (:func:`gexplore.reps.spectral.rollout_spectra`) gives C_i for every
+lambda: the lambda fit (projected BFGS on :func:`spectral_objective`) costs O(H) per
+rollout and evaluation, and the GLS whitening is one product with Q_i^T. Both are alternated in :func:`hand_ml`
 (docs/HAND_REPS.md). Used by :mod:`gexplore.reps.hand`.
 """
 
@@ -19,56 +19,11 @@ import jax.numpy as jnp
 from gexplore.exploration import correlation_matrix
 from gexplore.linalg import blocked_solve_spd, full_precision
 from gexplore.reps.mlfit import NOISE_FLOOR, MLFit, fraction_at_bounds, gaussian_terms, noise_floor_rel
+from gexplore.reps.spectral import Spectra, projections, rollout_spectra, spectral_value, whiten
 from gexplore.solvers import minimize_few
 
 if TYPE_CHECKING:
     from gexplore.reps.hand import HandREPSConfig
-
-
-class Spectra(NamedTuple):
-    """Eigendecompositions A_i = Q_i diag(Lambda_i) Q_i^T of the rollouts' A_i = (F_i F_i^T) o E
-    (valid steps), so that C_i(lambda) = Q_i diag(lambda Lambda_i + sigma_eff^2) Q_i^T.
-
-    vectors: (..., H, H) Q_i (eigenvectors as columns). values: (..., H) Lambda_i.
-    valid: (..., H) True for the directions of valid steps (a masked step's row of C is
-    the identity's: eigenvalue 1 of C, whatever lambda). mean_diag: (...) the mean of
-    diag(F_i F_i^T) over the valid steps (for the noise floor of :func:`action_noise`).
-    """
-
-    vectors: jax.Array
-    values: jax.Array
-    valid: jax.Array
-    mean_diag: jax.Array
-
-
-@full_precision
-def rollout_spectra(gram, mask, beta) -> Spectra:
-    """:class:`Spectra` of the rollouts' (F F^T) o E; gram (..., H, H), mask (..., H), beta ().
-
-    Masked steps get the eigenvalue -(1 + tr A_i) (apart from the valid steps' spectrum,
-    which is >= 0 up to rounding), so that eigh keeps their directions separate.
-    One XLA eigh (LAPACK on the CPU) per rollout; it does not depend on lambda, the
-    weights or the mean, so one update needs it once for both outputs and every round.
-    """
-    H = gram.shape[-1]
-    dtype = gram.dtype
-    valid = mask > 0
-    both = valid[..., :, None] & valid[..., None, :]
-    a = jnp.where(both, gram * correlation_matrix(beta, H).astype(dtype), 0.0)
-    diag = jnp.diagonal(gram, axis1=-2, axis2=-1)
-    scale = 1.0 + jnp.sum(jnp.where(valid, diag, 0.0), axis=-1)
-    sentinel = jnp.where(valid, 0.0, -scale[..., None])
-    values, vectors = jnp.linalg.eigh(a + sentinel[..., :, None] * jnp.eye(H, dtype=dtype))
-    mean_diag = jnp.sum(jnp.where(valid, diag, 0.0), axis=-1) / jnp.maximum(jnp.sum(valid, axis=-1), 1)
-    return Spectra(vectors=vectors, values=values, valid=values > -0.5 * scale[..., None], mean_diag=mean_diag)
-
-
-def spectral_covariance(spectra: Spectra, lam, sigma, noise_floor: float = NOISE_FLOOR) -> jax.Array:
-    """(..., H) eigenvalues of C_i = lambda A_i + sigma_eff^2 I on valid directions, 1 on masked
-    ones; sigma_eff^2 = max(sigma^2, tau lambda mean_diag) as :func:`action_noise`."""
-    tau = noise_floor_rel(spectra.values.dtype, noise_floor)
-    noise = jnp.maximum(sigma**2, tau * lam * spectra.mean_diag)
-    return jnp.where(spectra.valid, lam * spectra.values + noise[..., None], 1.0)
 
 
 @full_precision
@@ -95,11 +50,11 @@ def block_gls_mean(features, actions, weights, mask, lam, sigma, beta, prior_mea
     G, M, H, K = features.shape
     dtype = features.dtype
     if spectra is None:
-        spectra = rollout_spectra(jnp.einsum("gmhk,gmjk->gmhj", features, features), mask, beta)
-    c = spectral_covariance(spectra, lam, sigma, noise_floor)                  # (G, M, H)
+        spectra = rollout_spectra(jnp.einsum("gmhk,gmjk->gmhj", features, features), mask,
+                                  correlation_matrix(beta, H))
     sw = jnp.sqrt(jnp.where(mask > 0, jnp.maximum(weights, 0.0), 0.0))
     y = jnp.concatenate([sw[..., None] * features, (sw * actions)[..., None]], axis=-1)
-    zz = jnp.einsum("gmhj,gmhd->gmjd", spectra.vectors, y) / jnp.sqrt(c)[..., None]   # (G, M, H, K+1)
+    zz = whiten(spectra, lam, sigma, y, noise_floor)                          # (G, M, H, K+1)
     wf, wa = zz[..., :-1], zz[..., -1]
     normal = jnp.einsum("gmhd,gmhe->gde", wf, wf)
     rhs = jnp.einsum("gmhd,gmh->gd", wf, wa)
@@ -116,24 +71,10 @@ def spectral_objective(lam, sigma, spectra: Spectra, residuals, weights, mask, n
       lam, sigma: (). spectra: leaves (M, ...). residuals, weights, mask: (M, H).
 
     Returns:
-      () 1/(2 N) sum_i [sum_j log c_ij + sum_j (Q_i^T u_i)_j^2 / c_ij], c_i the
-      eigenvalues of C_i (:func:`spectral_covariance`), u = W^{1/2} residuals: O(M H^2)
-      for the projections, which the lambda fit computes once (:func:`lambda_objective`).
+      () :func:`gexplore.reps.spectral.spectral_value`: O(M H^2) for the projections,
+      which the lambda fit computes once (:func:`lambda_objective`).
     """
-    return _spectral_value(lam, sigma, spectra, _projections(spectra, residuals, weights, mask), mask, noise_floor)
-
-
-def _projections(spectra, residuals, weights, mask):
-    valid = mask > 0
-    u = jnp.sqrt(jnp.where(valid, jnp.maximum(weights, 0.0), 0.0)) * jnp.where(valid, residuals, 0.0)
-    return jnp.einsum("...hj,...h->...j", spectra.vectors, u)
-
-
-def _spectral_value(lam, sigma, spectra, qu, mask, noise_floor):
-    c = spectral_covariance(spectra, lam, sigma, noise_floor)
-    logdet = jnp.sum(jnp.where(spectra.valid, jnp.log(c), 0.0))
-    quad = jnp.sum(qu**2 / c)
-    return 0.5 * (logdet + quad) / jnp.maximum(jnp.sum((mask > 0).astype(c.dtype)), 1.0)
+    return spectral_value(lam, sigma, spectra, projections(spectra, residuals, weights, mask), mask, noise_floor)
 
 
 def spherical_objective(lam, sigma, gram, residuals, weights, mask, beta, likelihood: str = "paper",
@@ -204,10 +145,10 @@ def lambda_objective(features, gram, actions, weights, mask, beta, mu, cfg: Hand
     s = cfg.sigma_scale
     if cfg.likelihood == "paper":
         if spectra is None:
-            spectra = rollout_spectra(gram, mask, beta)
+            spectra = rollout_spectra(gram, mask, correlation_matrix(beta, gram.shape[-1]))
         spectra = jax.tree.map(flat, spectra)
-        qu = _projections(spectra, flat(resid), flat(weights), flat(mask))
-        return lambda l: _spectral_value(l, s * l, spectra, qu, flat(mask), cfg.noise_floor)
+        qu = projections(spectra, flat(resid), flat(weights), flat(mask))
+        return lambda l: spectral_value(l, s * l, spectra, qu, flat(mask), cfg.noise_floor)
     args = flat(gram), flat(resid), flat(weights), flat(mask)
     return lambda l: spherical_objective(l, s * l, *args, beta, cfg.likelihood, cfg.noise_floor)
 
@@ -243,7 +184,7 @@ def hand_ml(features, gram, actions, weights, mask, beta, mean, lam, cfg: HandRE
     """
     dtype = features.dtype
     s = cfg.sigma_scale
-    spectra = rollout_spectra(gram, mask, beta)
+    spectra = rollout_spectra(gram, mask, correlation_matrix(beta, gram.shape[-1]))
     gls = lambda l, mu: block_gls_mean(features, actions, weights, mask, l, s * l, beta, mu, cfg.mean_ridge,
                                        cfg.noise_floor, spectra)
     objective = lambda mu: lambda_objective(features, gram, actions, weights, mask, beta, mu, cfg, spectra)

@@ -97,9 +97,11 @@ class REPSConfig:
       :mod:`gexplore.smooth_chain`): the rollouts draw their parameter paths from it,
       and the ML fit (GLS mean, D objective, pivot counts) uses its E_jk = rho(|j-k|).
     method: how the ML fit evaluates the likelihood (the same numbers): ``"auto"``
-      (Kalman filter over the chain for <= 8 policy features, else the dense Cholesky
-      factor; always dense under the smooth chain), ``"kalman"`` (the chain only) or
-      ``"dense"``.
+      (Kalman filter over the chain for <= 8 policy features; else each rollout's
+      eigenbasis where D = lambda I and the paper's likelihood, as on the swing-up;
+      else the dense Cholesky factor), ``"kalman"`` (the chain only), ``"dense"`` or
+      ``"spectral"`` (:mod:`gexplore.reps.spectral`; spherical D, paper likelihood,
+      no ``fit_beta``). With ``fit_beta`` the joint fit is Kalman or dense.
     reset_samples: draws of the initial state for E_{s0}[phi(s0)].
     fit_beta: fit beta jointly with D in each ML step (:mod:`gexplore.reps.beta_fit`);
       the next rollouts' chain draws with the fitted beta, recorded as ``learned_beta``,
@@ -214,8 +216,11 @@ class REPSConfig:
         if self.method not in METHODS:
             fail("method", f"one of {METHODS}", self.method)
         if self.scheme == "smooth_chain" and self.method == "kalman":
-            fail("method", "'auto' or 'dense' with scheme = 'smooth_chain' (the Kalman form filters the "
-                 "first-order chain)", self.method)
+            fail("method", "'auto', 'dense' or 'spectral' with scheme = 'smooth_chain' (the Kalman form filters "
+                 "the first-order chain)", self.method)
+        if self.method == "spectral" and (self.d_form, self.likelihood, self.fit_beta) != ("spherical", "paper", False):
+            fail("method", "'auto', 'kalman' or 'dense' unless d_form = 'spherical', likelihood = 'paper' and "
+                 "fit_beta = false (the eigenbasis form needs D = lambda I and the unweighted log det)", self.method)
         if self.scheme == "smooth_chain" and self.fit_beta:
             fail("fit_beta", "false with scheme = 'smooth_chain' (the fitted beta is the first-order chain's)",
                  self.fit_beta)

@@ -14,9 +14,13 @@ precision form Sigma~^{-1} = W^{1/2} C^{-1} W^{1/2} so that a weight of 0 is har
   is ordinary weighted ML at beta = 1.
 * mu and D are alternated by coordinate ascent on that objective, ``rounds`` times
   (:func:`weighted_ml`).
-* Two exact evaluations of the same likelihood: a Kalman filter over the chain
-  (O(H d^2), for d <= 8 policy features) and the Cholesky factor of the dense H x H C
-  (O(H^3)). Tests show they agree.
+* Three exact evaluations of the same likelihood: a Kalman filter over the chain
+  (O(H d^2), for d <= 8 policy features), the Cholesky factor of the dense H x H C
+  (O(H^3) per evaluation) and, for D = lambda I and the paper's likelihood, each
+  rollout's eigenbasis (:mod:`gexplore.reps.spectral`: one O(H^3) eigh per ML step,
+  then O(H) per evaluation of the D fit). Tests show they agree. ``method = "auto"``
+  picks the Kalman form for d <= 8 under the chain, else the eigenbasis where it
+  applies, else the dense form (:func:`ml_method`).
 * The process of theta: every ``beta`` argument below is the exploration scheme's
   parameters, beta () for the chain (E_jk = (1 - beta)^|j-k|) or a
   :class:`gexplore.smooth_chain.SmoothChainParams` for the smooth chain
@@ -38,22 +42,19 @@ import jax.numpy as jnp
 from gexplore import smooth_chain
 from gexplore.exploration import correlation_matrix
 from gexplore.linalg import cholesky, cholesky_clamped, full_precision, solve_lower, solve_spd_clamped
+from gexplore.reps import spectral
+from gexplore.reps.spectral import noise_floor_rel  # noqa: F401 (re-exported)
 from gexplore.solvers import minimize_few
 
 D_FORMS = ("diag", "spherical")
 LIKELIHOODS = ("paper", "weighted")
 
 
-METHODS = ("auto", "kalman", "dense")
+METHODS = ("auto", "kalman", "dense", "spectral")
 KALMAN_MAX_DIM = 8
 
 
 NOISE_FLOOR = 100.0   # default relative noise floor, in units of the float eps
-
-
-def noise_floor_rel(dtype, noise_floor: float = NOISE_FLOOR) -> float:
-    """tau = ``noise_floor`` x float eps (1.2e-5 in float32 at the default 100)."""
-    return noise_floor * float(jnp.finfo(dtype).eps)
 
 
 def action_noise(features, d_diag, sigma, mask, noise_floor: float = NOISE_FLOOR) -> jax.Array:
@@ -107,15 +108,35 @@ def temporal_correlation(beta, num_steps: int, dtype) -> jax.Array:
 
 
 def _resolve_method(method: str, dim: int, beta=None) -> str:
+    """``method`` for a fit that knows nothing of D's form: ``"auto"`` is the Kalman form
+    (d <= 8, the chain) or the dense one; ``"spectral"`` is kept (D = lambda I assumed)."""
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if isinstance(beta, smooth_chain.SmoothChainParams):
         if method == "kalman":
             raise ValueError("method 'kalman' filters the first-order chain; the smooth chain's likelihood "
-                             "needs method 'dense' (or 'auto')")
-        return "dense"
+                             "needs method 'dense', 'spectral' or 'auto'")
+        return "dense" if method == "auto" else method
     if method == "auto":
         return "kalman" if dim <= KALMAN_MAX_DIM else "dense"
+    return method
+
+
+def ml_method(settings: MLSettings, dim: int, beta=None) -> str:
+    """The likelihood form the ML fit of ``settings`` uses for ``dim`` policy features.
+
+    ``"auto"``: the Kalman filter for d <= 8 under the chain; otherwise the eigenbasis
+    (``"spectral"``) when D = lambda I (``d_form = "spherical"``) and the paper's
+    likelihood; otherwise the dense Cholesky form. An explicit ``"spectral"`` needs
+    both (ValueError naming the field otherwise).
+    """
+    method = _resolve_method(settings.method, dim, beta)
+    spectral_ok = settings.d_form == "spherical" and settings.likelihood == "paper"
+    if method == "spectral" and not spectral_ok:
+        raise ValueError("method 'spectral' needs d_form = 'spherical' and likelihood = 'paper', got "
+                         f"d_form = {settings.d_form!r}, likelihood = {settings.likelihood!r}")
+    if settings.method == "auto" and method == "dense" and spectral_ok:
+        return "spectral"
     return method
 
 
@@ -175,6 +196,7 @@ def dense_whiten(features, y, mask, d_diag, noise_sigma, corr, noise_floor: floa
 
 
 def _whiten(method, noise_floor, features, y, mask, d_diag, sigma, beta, corr):
+    """(L^{-1} y, log pivots) of one rollout by the Kalman or the dense form."""
     if method == "kalman":
         return kalman_whiten(features, y, mask, d_diag, action_noise(features, d_diag, sigma, mask, noise_floor), beta)
     return dense_whiten(features, y, mask, d_diag, sigma, corr, noise_floor)
@@ -221,10 +243,17 @@ def _sqrt_weights(weights, mask):
     return jnp.sqrt(jnp.where(mask > 0, jnp.maximum(weights, 0.0), 0.0))
 
 
+def spectra_of(features, mask, beta) -> spectral.Spectra:
+    """:func:`gexplore.reps.spectral.rollout_spectra` of the rollouts' (F F^T) o E:
+    ``features`` (M, H, d), ``mask`` (M, H), ``beta`` as in :func:`gls_mean`."""
+    corr = temporal_correlation(beta, features.shape[1], features.dtype)
+    return spectral.rollout_spectra(jnp.einsum("mhk,mjk->mhj", features, features), mask, corr)
+
+
 @full_precision
 def gls_mean(
     features, actions, weights, mask, d_diag, sigma, beta, prior_mean, ridge: float = 1e-6, method: str = "auto",
-    noise_floor: float = NOISE_FLOOR, _with_clamped: bool = False,
+    noise_floor: float = NOISE_FLOOR, _with_clamped: bool = False, spectra: spectral.Spectra | None = None,
 ) -> jax.Array:
     """mu* of Eq. 18 (with the inverse): generalised least squares in precision form.
 
@@ -237,9 +266,11 @@ def gls_mean(
         smooth chain's parameters (module docstring).
       prior_mean: (d,) the current mean, the target of the tiny ridge.
       ridge: rho / (tr(M) / d).
-      method: ``"kalman"``, ``"dense"`` or ``"auto"`` (Kalman for d <= 8 under the
-        chain, dense under the smooth chain); same result.
+      method: ``"kalman"``, ``"dense"``, ``"spectral"`` (D = lambda I, lambda the mean
+        of ``d_diag``) or ``"auto"`` (Kalman for d <= 8 under the chain, else dense);
+        same result.
       noise_floor: tau of :func:`action_noise` in float eps.
+      spectra: with ``"spectral"``, :func:`spectra_of` these rollouts (computed here if None).
 
     Returns:
       (d,) mu* = (sum_i F_i^T W^{1/2} C_i^{-1} W^{1/2} F_i + rho I)^{-1}
@@ -247,12 +278,16 @@ def gls_mean(
     """
     dim = features.shape[-1]
     method = _resolve_method(method, dim, beta)
-    corr = temporal_correlation(beta, features.shape[1], features.dtype)
     sw = _sqrt_weights(weights, mask)
     y = jnp.concatenate([sw[..., None] * features, (sw * actions)[..., None]], axis=-1)
-    z, _ = jax.vmap(functools.partial(_whiten, method, noise_floor), in_axes=(0, 0, 0, None, None, None, None))(
-        features, y, mask, d_diag, sigma, beta, corr
-    )
+    if method == "spectral":
+        spectra = spectra_of(features, mask, beta) if spectra is None else spectra
+        z = spectral.whiten(spectra, jnp.mean(d_diag), sigma, y, noise_floor)
+    else:
+        corr = temporal_correlation(beta, features.shape[1], features.dtype)
+        z, _ = jax.vmap(functools.partial(_whiten, method, noise_floor), in_axes=(0, 0, 0, None, None, None, None))(
+            features, y, mask, d_diag, sigma, beta, corr
+        )
     wf, wa = z[..., :-1], z[..., -1]
     normal = jnp.einsum("ihd,ihe->de", wf, wf)
     rhs = jnp.einsum("ihd,ih->d", wf, wa)
@@ -271,7 +306,7 @@ def gls_mean_clamped(*args, **kwargs) -> tuple[jax.Array, jax.Array]:
 @full_precision
 def ml_objective(
     d_diag, sigma, features, actions, weights, mask, mean, beta, likelihood: str = "paper", method: str = "auto",
-    noise_floor: float = NOISE_FLOOR,
+    noise_floor: float = NOISE_FLOOR, spectra: spectral.Spectra | None = None,
 ) -> jax.Array:
     """Negative log-likelihood of the actions per valid step, up to constants in D.
 
@@ -280,6 +315,8 @@ def ml_objective(
       unweighted, notes §4); ``"weighted"``: log det C_i replaced by
       sum_j w_ij log [L_i]_jj^2 (ordinary weighted ML at beta = 1).
       N = number of valid steps. ``noise_floor`` as in :func:`action_noise`.
+      ``method = "spectral"`` (D = lambda I, the paper's likelihood only) evaluates it in
+      the rollouts' eigenbasis, ``spectra`` (:func:`spectra_of`, computed if None).
 
     Returns:
       () the objective; minimise it over D.
@@ -287,6 +324,12 @@ def ml_objective(
     if likelihood not in LIKELIHOODS:
         raise ValueError(f"likelihood must be one of {LIKELIHOODS}, got {likelihood!r}")
     method = _resolve_method(method, features.shape[-1], beta)
+    if method == "spectral":
+        if likelihood != "paper":
+            raise ValueError(f"method 'spectral' evaluates likelihood 'paper' only, got likelihood {likelihood!r}")
+        spectra = spectra_of(features, mask, beta) if spectra is None else spectra
+        qu = spectral.projections(spectra, actions - features @ mean, weights, mask)
+        return spectral.spectral_value(jnp.mean(d_diag), sigma, spectra, qu, mask, noise_floor)
     valid = (mask > 0).astype(features.dtype)
     u = _sqrt_weights(weights, mask) * (actions - features @ mean)
     c = valid if likelihood == "paper" else valid * weights
@@ -336,9 +379,10 @@ def _expand_d(log_d, dim):
     return jnp.broadcast_to(jnp.exp(log_d), (dim,))
 
 
-def _fit_covariance(features, actions, weights, mask, mean, beta, d_init, settings: MLSettings):
+def _fit_covariance(features, actions, weights, mask, mean, beta, d_init, settings: MLSettings, spectra=None):
     dim = features.shape[-1]
     dtype = features.dtype
+    method = ml_method(settings, dim, beta)
     if settings.d_form == "diag":
         init = jnp.log(d_init)
     else:
@@ -346,15 +390,25 @@ def _fit_covariance(features, actions, weights, mask, mean, beta, d_init, settin
     lo = jnp.full(init.shape, settings.log_d_bounds[0], dtype)
     hi = jnp.full(init.shape, settings.log_d_bounds[1], dtype)
 
-    def objective(log_d):
-        d = _expand_d(log_d, dim)
-        return ml_objective(
-            d, noise_std(d, settings), features, actions, weights, mask, mean, beta, settings.likelihood,
-            settings.method, settings.noise_floor,
-        )
+    if method == "spectral":
+        spectra = spectra_of(features, mask, beta) if spectra is None else spectra
+        qu = spectral.projections(spectra, actions - features @ mean, weights, mask)   # the mean is fixed
 
-    # forward-mode gradients through the Kalman filter; the dense form's custom_vjp needs reverse mode
-    forward = _resolve_method(settings.method, dim) == "kalman"
+        def objective(log_d):
+            lam = jnp.exp(log_d[0])
+            return spectral.spectral_value(lam, noise_std(lam[None], settings), spectra, qu, mask,
+                                           settings.noise_floor)
+    else:
+        def objective(log_d):
+            d = _expand_d(log_d, dim)
+            return ml_objective(
+                d, noise_std(d, settings), features, actions, weights, mask, mean, beta, settings.likelihood,
+                method, settings.noise_floor,
+            )
+
+    # forward-mode gradients through the Kalman filter and the eigenbasis; the dense form's
+    # custom_vjp needs reverse mode
+    forward = method in ("kalman", "spectral")
     out = minimize_few(objective, init, lo, hi, settings.maxiter, settings.tol, settings.max_rejections,
                        settings.min_step, forward_mode=forward)
     return _expand_d(out.params, dim), out
@@ -366,7 +420,8 @@ def fit_covariance(features, actions, weights, mask, mean, beta, d_init, setting
 
     By projected BFGS within ``log_d_bounds`` (:func:`gexplore.solvers.minimize_few`:
     forward-mode gradients, no nested line-search loop, so a vmapped grid of fits costs
-    what its slowest fit costs; docs/PERFORMANCE.md).
+    what its slowest fit costs; docs/PERFORMANCE.md). The likelihood's form is
+    :func:`ml_method`'s.
 
     Shapes as :func:`gls_mean`; ``d_init`` (d,) is the start. Returns D* (d,).
     """
@@ -426,14 +481,18 @@ def weighted_ml(features, actions, weights, mask, beta, mean, d_diag, settings: 
 
     Returns:
       :class:`MLFit`. Order: mu <- GLS(D_old); ``rounds`` times {D <- argmax; mu <- GLS(D)}.
-      A non-finite result keeps (mean, d_diag).
+      A non-finite result keeps (mean, d_diag). In the eigenbasis form
+      (:func:`ml_method`) ``clamped_pivots`` counts the GLS solves' only (no C is factorised).
     """
     s = settings
     dtype = features.dtype
+    method = ml_method(s, features.shape[-1], beta)
+    spectra = spectra_of(features, mask, beta) if method == "spectral" else None   # once for every round
 
     def gls(d, mu):
         return gls_mean_clamped(
-            features, actions, weights, mask, d, noise_std(d, s), beta, mu, s.mean_ridge, s.method, s.noise_floor
+            features, actions, weights, mask, d, noise_std(d, s), beta, mu, s.mean_ridge, method, s.noise_floor,
+            spectra=spectra,
         )
 
     mu, clamped = gls(d_diag, mean)
@@ -441,14 +500,15 @@ def weighted_ml(features, actions, weights, mask, beta, mean, d_diag, settings: 
     converged = jnp.ones((), bool)
     iterations = jnp.zeros((), dtype)
     for _ in range(s.rounds):
-        d, out = _fit_covariance(features, actions, weights, mask, mu, beta, d, s)
+        d, out = _fit_covariance(features, actions, weights, mask, mu, beta, d, s, spectra)
         converged = converged & out.converged
         iterations = iterations + out.iterations
         mu, more = gls(d, mu)
         clamped = clamped + more
     sigma = noise_std(d, s)
-    obj = ml_objective(d, sigma, features, actions, weights, mask, mu, beta, s.likelihood, s.method, s.noise_floor)
-    if _resolve_method(s.method, features.shape[-1], beta) == "dense":
+    obj = ml_objective(d, sigma, features, actions, weights, mask, mu, beta, s.likelihood, method, s.noise_floor,
+                       spectra)
+    if method == "dense":
         clamped = clamped + covariance_clamped_pivots(features, mask, d, sigma, beta, s.noise_floor)
     ok = jnp.all(jnp.isfinite(mu)) & jnp.all(jnp.isfinite(d)) & jnp.isfinite(obj)
     return finished_fit(ok, (mu, d, sigma), (mean, d_diag, noise_std(d_diag, settings)), obj, converged, iterations,
