@@ -73,7 +73,8 @@ def test_weighted_ml_in_the_eigenbasis_matches_the_dense_fit():
     f, a, w, mask = spherical_batch(m=8, seed=2)
     settings = reps.MLSettings(d_form="spherical", sigma_scale=0.05, rounds=2)
     mean0, d0 = jnp.zeros(f.shape[-1]), jnp.full(f.shape[-1], 0.5)
-    fits = [reps.weighted_ml(f, a, w, mask, 0.3, mean0, d0, settings._replace(method=m)) for m in ("auto", "dense")]
+    fits = [jax.jit(lambda m=m: reps.weighted_ml(f, a, w, mask, 0.3, mean0, d0, settings._replace(method=m)))()
+            for m in ("auto", "dense")]
     assert float(fits[0].ok) == 1.0 and float(fits[0].converged) == 1.0
     np.testing.assert_allclose(np.asarray(fits[0].d), np.asarray(fits[1].d), rtol=1e-3)
     np.testing.assert_allclose(np.asarray(fits[0].mean), np.asarray(fits[1].mean), rtol=1e-3, atol=1e-4)
