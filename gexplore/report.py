@@ -15,13 +15,16 @@ is taken trial by trial (``pairing: "paired"``: mean and standard error over tri
 run minus other run); otherwise the two runs' standard errors are combined
 (``pairing: "unpaired"``, with ``pairing_reason``). ``--pairs`` adds, within the run,
 every coordinate minus the one with the highest mean over iterations, trial by trial
-(trial k of every cell of a run draws the same keys).
+(trial k of every cell of a run draws the same keys). ``--draw FIGURE`` (any of
+:data:`gexplore.plots.FIGURES`, repeatable) draws that figure of the finished run into
+its folder, e.g. ``learned_beta`` for a run whose config did not list it.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 import numpy as np
 
@@ -206,8 +209,19 @@ def main(argv=None) -> int:
                    "(paired trial by trial when both runs share seed and trials)")
     p.add_argument("--pairs", action="store_true", help="also print, trial by trial, every beta (or condition) "
                    "minus the one with the highest mean over iterations")
+    p.add_argument("--draw", action="append", default=[], metavar="FIGURE",
+                   help="also draw this figure (a name of gexplore.plots.FIGURES) into the run folder")
     args = p.parse_args(argv)
     results = load_results(args.run)
+    if args.draw:
+        from gexplore import plots   # matplotlib only where a figure is asked for
+
+        unknown = sorted(set(args.draw) - set(plots.FIGURES))
+        if unknown:
+            p.error(f"--draw: unknown figure(s) {unknown}; one of {sorted(plots.FIGURES)}")
+        folder = Path(args.run) if Path(args.run).is_dir() else Path(args.run).parent
+        for path in plots.draw(results, args.draw, folder):
+            print(f"wrote {path}")
     rows, spread = best_rows(results, args.metric), spread_rows(results)
     try:
         diffs = compare_runs(results, load_results(args.compare)) if args.compare else []

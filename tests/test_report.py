@@ -111,3 +111,16 @@ def test_pairs_give_every_beta_minus_the_fastest_learner_trial_by_trial(runs, ca
         assert row["final_diff"] == pytest.approx((v[i, :, -1] - v[ref, :, -1]).mean(), rel=1e-5, abs=1e-6)
         if i != ref:
             assert row["mean_over_iterations_diff_se"] == pytest.approx(np.std(d, ddof=1) / math.sqrt(d.size), rel=1e-5)
+
+
+def test_draw_writes_the_named_figure_of_a_finished_run_into_its_folder(runs, capsys):
+    (runs["a"] / "landscape.png").unlink(missing_ok=True)
+    assert report.main([str(runs["a"]), "--draw", "landscape"]) == 0
+    assert (runs["a"] / "landscape.png").stat().st_size > 0
+    assert f"wrote {runs['a'] / 'landscape.png'}" in capsys.readouterr().out
+
+
+def test_draw_refuses_an_unknown_figure_naming_the_choices(runs, capsys):
+    with pytest.raises(SystemExit):
+        report.main([str(runs["a"]), "--draw", "fig9"])
+    assert "unknown figure(s) ['fig9']" in capsys.readouterr().err
