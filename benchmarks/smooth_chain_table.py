@@ -10,9 +10,10 @@ reward and the mean over iterations (learning speed), mean ± SE over trials;
 the same mu for every alpha) and at the last; ``grad_norm`` at the first iteration;
 and the spread of x at the last step under the initial policy (``x_std_initial``).
 Then the smooth minus the chain differences (mean ± SE, the median and the three
-lowest and highest of the mean over iterations), paired trial by trial (trial k of every
-condition uses the same key: the same initial states, and in a pair the same theta_0
-and the same innovations eps_t, see ``smooth_chain.smooth_init``).
+lowest and highest of the mean over iterations), trial by trial (trial k of every
+condition uses the same key: the same initial states; the chain's innovations come from
+the policy gradient's one normal draw per iteration, ``gexplore.batch_chain``, the
+smooth chain's from its own sampler, so a pair does not share its exploration noise).
 """
 
 from __future__ import annotations
