@@ -18,8 +18,10 @@ import jax.numpy as jnp
 
 from gexplore.exploration import correlation_matrix
 from gexplore.linalg import blocked_solve_spd, full_precision
-from gexplore.reps.mlfit import NOISE_FLOOR, MLFit, fraction_at_bounds, gaussian_terms, noise_floor_rel
-from gexplore.reps.spectral import Spectra, projections, rollout_spectra, spectral_value, whiten
+from gexplore.reps.mlfit import (
+    NOISE_FLOOR, MLFit, fraction_at_bounds, gaussian_terms, noise_floor_rel, spectra_of, spectra_of_gram,
+)
+from gexplore.reps.spectral import Spectra, projections, spectral_value, whiten
 from gexplore.solvers import minimize_few
 
 if TYPE_CHECKING:
@@ -37,7 +39,7 @@ def block_gls_mean(features, actions, weights, mask, lam, sigma, beta, prior_mea
       lam: () lambda. sigma: () noise std. beta: (). prior_mean: (G, K) the current mu.
       ridge: rho / (tr(normal) / (G K)), rho from the trace of the full 3 K x 3 K normal
         matrix, so the result equals ``gls_mean`` on the full features.
-      spectra: :func:`rollout_spectra` of these rollouts (leaves (G, M, ...)), or None
+      spectra: :func:`gexplore.reps.mlfit.spectra_of` of these rollouts (leaves (G, M, ...)), or None
         to compute them here.
 
     Returns:
@@ -50,8 +52,7 @@ def block_gls_mean(features, actions, weights, mask, lam, sigma, beta, prior_mea
     G, M, H, K = features.shape
     dtype = features.dtype
     if spectra is None:
-        spectra = rollout_spectra(jnp.einsum("gmhk,gmjk->gmhj", features, features), mask,
-                                  correlation_matrix(beta, H))
+        spectra = spectra_of(features, mask, beta)
     sw = jnp.sqrt(jnp.where(mask > 0, jnp.maximum(weights, 0.0), 0.0))
     y = jnp.concatenate([sw[..., None] * features, (sw * actions)[..., None]], axis=-1)
     zz = whiten(spectra, lam, sigma, y, noise_floor)                          # (G, M, H, K+1)
@@ -145,7 +146,7 @@ def lambda_objective(features, gram, actions, weights, mask, beta, mu, cfg: Hand
     s = cfg.sigma_scale
     if cfg.likelihood == "paper":
         if spectra is None:
-            spectra = rollout_spectra(gram, mask, correlation_matrix(beta, gram.shape[-1]))
+            spectra = spectra_of_gram(gram, mask, beta)
         spectra = jax.tree.map(flat, spectra)
         qu = projections(spectra, flat(resid), flat(weights), flat(mask))
         return lambda l: spectral_value(l, s * l, spectra, qu, flat(mask), cfg.noise_floor)
@@ -184,7 +185,7 @@ def hand_ml(features, gram, actions, weights, mask, beta, mean, lam, cfg: HandRE
     """
     dtype = features.dtype
     s = cfg.sigma_scale
-    spectra = rollout_spectra(gram, mask, correlation_matrix(beta, gram.shape[-1]))
+    spectra = spectra_of_gram(gram, mask, beta)
     gls = lambda l, mu: block_gls_mean(features, actions, weights, mask, l, s * l, beta, mu, cfg.mean_ridge,
                                        cfg.noise_floor, spectra)
     objective = lambda mu: lambda_objective(features, gram, actions, weights, mask, beta, mu, cfg, spectra)

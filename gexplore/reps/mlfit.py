@@ -245,9 +245,13 @@ def _sqrt_weights(weights, mask):
 
 def spectra_of(features, mask, beta) -> spectral.Spectra:
     """:func:`gexplore.reps.spectral.rollout_spectra` of the rollouts' (F F^T) o E:
-    ``features`` (M, H, d), ``mask`` (M, H), ``beta`` as in :func:`gls_mean`."""
-    corr = temporal_correlation(beta, features.shape[1], features.dtype)
-    return spectral.rollout_spectra(jnp.einsum("mhk,mjk->mhj", features, features), mask, corr)
+    ``features`` (..., H, d), ``mask`` (..., H), ``beta`` as in :func:`gls_mean`."""
+    return spectra_of_gram(jnp.einsum("...hk,...jk->...hj", features, features), mask, beta)
+
+
+def spectra_of_gram(gram, mask, beta) -> spectral.Spectra:
+    """The same from the rollouts' Gram matrices F F^T, ``gram`` (..., H, H)."""
+    return spectral.rollout_spectra(gram, mask, temporal_correlation(beta, gram.shape[-1], gram.dtype))
 
 
 @full_precision
