@@ -2,8 +2,8 @@
 
     python -m benchmarks.learned_beta_table runs/learned_scalar runs/landscape_full [MORE_FIXED ...]
 
-The first folder is a sweep with ``pg.learn_beta = true`` (axes beta, alpha, beta_alpha),
-the others fixed-beta sweeps of the same task, seed and trials (the landscape, and
+The first folder is a sweep with ``pg.learn_beta = true`` (axes beta, alpha, beta_alpha)
+or ``reps.fit_beta = true`` (axis beta only: no step sizes), the others fixed-beta sweeps of the same task, seed and trials (the landscape, and
 optionally the fixed betas equal to the initial values; their cells are pooled). Per
 (initial beta, beta step size), at the alpha with the highest final mean reward: the
 final reward and the mean over iterations (learning speed), each mean ± SE over
@@ -27,18 +27,23 @@ def _se(v: np.ndarray) -> float:
     return float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else 0.0
 
 
-def _best_alpha(reward) -> float:
-    """The alpha of the highest final mean reward in an array with dims (alpha, trial, iteration)."""
-    return best_cell(reward, ("alpha",))["alpha"]
+def _best_alpha(reward) -> dict:
+    """{"alpha": the alpha of the highest final mean reward} for an array with dims
+    (alpha, trial, iteration); {} where it has no alpha (REPS)."""
+    return best_cell(reward, ("alpha",)) if "alpha" in reward.dims else {}
+
+
+def _label(at: dict) -> str:
+    return f"{at['alpha']:g}" if at else "-"
 
 
 def landscape_cells(fixed) -> dict:
-    """beta -> (alpha, reward (trial, iteration)) at the best alpha per beta."""
+    """beta -> (alpha label, reward (trial, iteration)) at the best alpha per beta."""
     out = {}
     for beta in fixed["reward"].coords["beta"]:
         per = fixed["reward"].sel(beta=float(beta))
-        alpha = _best_alpha(per)
-        out[float(beta)] = (alpha, per.sel(alpha=alpha).values)
+        at = _best_alpha(per)
+        out[float(beta)] = (_label(at), per.sel(**at).values)
     return out
 
 
@@ -48,18 +53,20 @@ def main(learned_dir: str, *fixed_dirs: str) -> None:
         cells.update(landscape_cells(load_results(folder)))
     best_beta = max(cells, key=lambda b: cells[b][1].mean())
     best_alpha, best = cells[best_beta]
-    print(f"landscape best fixed beta (mean over iterations): beta={best_beta:g} alpha={best_alpha:g} "
+    print(f"landscape best fixed beta (mean over iterations): beta={best_beta:g} alpha={best_alpha} "
           f"final {best[:, -1].mean():+.4f} ± {_se(best[:, -1]):.4f}  "
           f"mean {best.mean(1).mean():+.4f} ± {_se(best.mean(1)):.4f}")
     reward, lb = learned["reward"], learned["learned_beta"]
     print("beta0  beta_alpha alpha   final            mean over its     learned beta first -> last"
           "             mean - best fixed    mean - fixed beta0")
+    rates = reward.coords["beta_alpha"].values if "beta_alpha" in reward.dims else [None]
     for beta0 in reward.coords["beta"]:
-        for rate in reward.coords["beta_alpha"]:
-            per = reward.sel(beta=float(beta0), beta_alpha=float(rate))
-            alpha = _best_alpha(per)
-            v = per.sel(alpha=alpha).values
-            b = lb.sel(beta=float(beta0), beta_alpha=float(rate), alpha=alpha).values
+        for rate in rates:
+            at_rate = {} if rate is None else {"beta_alpha": float(rate)}
+            per = reward.sel(beta=float(beta0), **at_rate)
+            at = _best_alpha(per)
+            v = per.sel(**at).values
+            b = lb.sel(beta=float(beta0), **at_rate, **at).values
             b = b if b.ndim == 3 else b[..., None]  # (trial, iteration, k)
             track = ", ".join(f"{b[:, 0, i].mean():.3f} -> {b[:, -1, i].mean():.3f}±{_se(b[:, -1, i]):.3f}"
                               for i in range(b.shape[2]))
@@ -75,7 +82,8 @@ def main(learned_dir: str, *fixed_dirs: str) -> None:
                 same = f"{d_same.mean():+.4f} ± {_se(d_same):.4f}"
             else:
                 same = "(not in landscape)"
-            print(f"{float(beta0):<6g} {float(rate):<10g} {alpha:<7g} {v[:, -1].mean():+.4f} ± {_se(v[:, -1]):.4f}"
+            rate_label = "-" if rate is None else f"{float(rate):g}"
+            print(f"{float(beta0):<6g} {rate_label:<10} {_label(at):<7} {v[:, -1].mean():+.4f} ± {_se(v[:, -1]):.4f}"
                   f"  {v.mean(1).mean():+.4f} ± {_se(v.mean(1)):.4f}  {track:<40} {text}   {same}")
 
 
