@@ -182,6 +182,37 @@ def qr_lower(m: jax.Array) -> jax.Array:
     return (r * sign[:, None]).T
 
 
+CHOLESKY_QR_SHIFT = 1e-4
+
+
+def cholesky_qr_lower(m: jax.Array, passes: int = 2, shift: float = CHOLESKY_QR_SHIFT):
+    """(L, L^{-1}, clamped): L L^T = m^T m for ``m`` (N, k), N >= k, by shifted Cholesky QR.
+
+    The first pass factorises G = m^T m + ``shift`` x max diag(G) I (the shift keeps it
+    positive definite through float rounding); each further pass factorises the Gram
+    matrix of y = m L^{-T}, whose condition number the previous pass has brought to
+    about 1 / shift, and multiplies its factor into L. Every pass is two matrix products
+    of O(N k^2) and a (k, k) Cholesky, where the Householder QR
+    (:func:`householder_lower`) runs k dependent steps over the N rows. With two passes
+    the factor's error is of the order float eps x cond(m) x |m|^2, as the QR's, while
+    cond(m) < 1 / sqrt(shift x eps) (about 4e5 in float32; the dual's whitening matrices
+    reach 1e4, bounded by the floor; ``tests/test_linalg.py`` checks it against float64).
+    Returns L (k, k), L^{-1} (k, k) and the number () of clamped pivots
+    (:func:`cholesky_clamped`) over all passes.
+    """
+    k = m.shape[-1]
+    eye = jnp.eye(k, dtype=m.dtype)
+    g = m.T @ m
+    top = jnp.maximum(jnp.max(jnp.diagonal(g)), jnp.finfo(m.dtype).tiny)
+    chol, clamped = cholesky_clamped(g + shift * top * eye)
+    inv = inverse_lower(chol)
+    for _ in range(passes - 1):
+        y = m @ inv.T
+        step, more = cholesky_clamped(y.T @ y)
+        chol, inv, clamped = chol @ step, inverse_lower(step) @ inv, clamped + more
+    return chol, inv, clamped
+
+
 def inverse_lower_xla(chol: jax.Array) -> jax.Array:
     """L^{-1} (n, n) of a lower-triangular ``chol`` (n, n) by XLA's triangular solve
     (``jax.scipy.linalg.solve_triangular`` with the identity): :func:`inverse_lower`

@@ -31,7 +31,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gexplore.linalg import full_precision, householder_lower, inverse_lower, solve_lower, solve_spd_clamped
+from gexplore.linalg import cholesky_qr_lower, full_precision, inverse_lower, solve_lower, solve_spd_clamped
 
 # ================================================================== dual
 
@@ -235,11 +235,12 @@ def whiten_rows(x, mask, whiten_floor, factor=None, solve=None, clamped: bool = 
     """(L, rows of x times L^{-T}): L L^T = S + f I, S the centred covariance of x.
 
     x: (n, k) (0 at masked rows); mask: (n,); f = ``whiten_floor`` x max diag S.
-    By default L comes from the QR factorisation of [C / sqrt(n); sqrt(f) I] (C the
-    centred rows, :func:`gexplore.linalg.householder_lower`), which never forms S:
-    the feature differences of a replay are nearly rank-deficient (S's condition
-    number ~1e7), and a float32 Cholesky of S + f I loses pivots of size f to rounding
-    (on a GPU it did, in 26 of 70 Fig. 3a cells; ``benchmarks/gpu_dual_failure.py``).
+    By default L comes from two passes of shifted Cholesky QR of [C / sqrt(n); sqrt(f) I]
+    (C the centred rows, :func:`gexplore.linalg.cholesky_qr_lower`), as accurate as its
+    Householder QR and a few times faster: the feature differences of a replay are
+    nearly rank-deficient (S's condition number ~1e7), and a plain float32 Cholesky of
+    S + f I loses pivots of size f to rounding (on a GPU it did, in 26 of 70 Fig. 3a
+    cells; ``benchmarks/gpu_dual_failure.py``).
     ``factor`` / ``solve`` (e.g. the blocked forms of gexplore.linalg, gexplore.reps.hand_dual) instead factorise
     S + f I directly; ``factor`` returns (L, clamped pivots). Returns L (k, k), (n, k),
     and with ``clamped`` also the number () of clamped pivots.
@@ -254,15 +255,14 @@ def whiten_rows(x, mask, whiten_floor, factor=None, solve=None, clamped: bool = 
         # in units of the largest column's rms d, so no square in the reflections underflows
         d = jnp.sqrt(jnp.maximum(top, jnp.finfo(x.dtype).tiny))
         stacked = jnp.concatenate([centred / (d * jnp.sqrt(count)), math.sqrt(whiten_floor) * eye], axis=0)
-        chol = d * householder_lower(stacked)
-        n_clamped = jnp.sum(~(jnp.diagonal(chol) > 0)).astype(jnp.int32)
+        chol, inv, n_clamped = cholesky_qr_lower(stacked)
+        chol, inv = d * chol, inv / d
     else:
         chol, n_clamped = factor(centred.T @ centred / count + floor * eye)
-    # the rows by one product with L^{-1} (k scan steps of O(k^2) and a GEMM), not a
-    # triangular solve with n right-hand sides (k steps of O(n k)). XLA's QR
-    # (gexplore.linalg.qr_lower) was 2.5-4x faster in one measurement and 3-9x slower in
-    # another on the shared CPU (docs/PERFORMANCE.md, item 9), so it is not the default.
-    rows = x @ inverse_lower(chol).T if solve is None else solve(chol, x.T).T
+        inv = inverse_lower(chol) if solve is None else None
+    # the rows by one product with L^{-1}, not a triangular solve with n right-hand
+    # sides (k dependent steps of O(n k))
+    rows = x @ inv.T if solve is None else solve(chol, x.T).T
     return (chol, rows, n_clamped) if clamped else (chol, rows)
 
 

@@ -31,6 +31,7 @@ independent under a diagonal D), vmapped over outputs (:func:`weighted_ml_output
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Callable, NamedTuple
 
@@ -38,6 +39,7 @@ import jax
 import jax.numpy as jnp
 
 from gexplore import features as feats
+from gexplore.batching import grouped
 from gexplore import policies
 from gexplore.smooth_chain import PARAMETER_CHAINS, parameter_chain
 from gexplore.experiment import Experiment, at_full_precision
@@ -181,6 +183,7 @@ class REPSConfig:
     d_tol: float = 1e-4
     d_max_rejections: int = 10
     d_min_step: float = 1e-6
+    solver_group: int = 0
     fit_beta: bool = False
     beta_min: float = 0.01
     beta_margin: float = 1e-3
@@ -199,7 +202,8 @@ class REPSConfig:
             fail("epsilon", "a finite number > 0", self.epsilon)
         for name, low in (("initial_rollouts", 1), ("new_rollouts", 1), ("horizon", 2), ("num_features", 1),
                           ("ml_rounds", 1), ("reset_samples", 1), ("dual_maxiter", 1),
-                          ("dual_eta_steps", 1), ("d_maxiter", 1), ("d_max_rejections", 1)):
+                          ("dual_eta_steps", 1), ("d_maxiter", 1), ("d_max_rejections", 1),
+                          ("solver_group", 0)):
             integer(name, low)
         if self.new_rollouts > self.initial_rollouts:
             fail("new_rollouts", f"<= initial_rollouts ({self.initial_rollouts})", self.new_rollouts)
@@ -388,7 +392,18 @@ def reps_update(
 
     Returns:
       :class:`UpdateResult`; ``dual.weights`` has shape (R, H).
+
+    Under a vmap over cells it runs in groups of ``cfg.solver_group`` cells
+    (:func:`gexplore.batching.grouped`).
     """
+    update = grouped(functools.partial(_update, cfg=cfg), cfg.solver_group)
+    return update(value_features, next_value_features, rewards, policy_features, actions, mask, beta, mean,
+                  d_diag, epsilon, logit)
+
+
+def _update(value_features, next_value_features, rewards, policy_features, actions, mask, beta, mean, d_diag,
+            epsilon, logit, cfg: REPSConfig) -> UpdateResult:
+    """:func:`reps_update` for one cell."""
     shape = rewards.shape
     k = value_features.shape[-1]
     dual = solve_dual(

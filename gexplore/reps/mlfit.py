@@ -164,6 +164,7 @@ def kalman_whiten(features, y, mask, d_diag, noise, beta):
     dtype = features.dtype
     keep = 1.0 - jnp.asarray(beta, dtype)
     fresh = (1.0 - keep**2) * jnp.diag(d_diag)
+    eye = jnp.eye(features.shape[1], dtype=dtype)
 
     def step(carry, inputs):
         mean, cov = carry                       # (d, m), (d, d): prior of x_t
@@ -173,8 +174,11 @@ def kalman_whiten(features, y, mask, d_diag, noise, beta):
         innov = target - f @ mean               # (m,)
         gain = pf / var
         post_mean = mean + gain[:, None] * innov[None, :]
-        post_cov = cov - jnp.outer(gain, pf)
-        post_cov = 0.5 * (post_cov + post_cov.T)
+        # Joseph form: cov - gain pf^T cancels in float32 where D >> sigma_eff^2 (the
+        # balancing task's D ~ 1e4, sigma 1: at beta = 0 it made the objective noisy at
+        # 5e-3 per step, more than its curvature in log D)
+        a = eye - jnp.outer(gain, f)
+        post_cov = a @ cov @ a.T + noise * jnp.outer(gain, gain)
         mean = jnp.where(valid, post_mean, mean)
         cov = jnp.where(valid, post_cov, cov)
         z = jnp.where(valid, innov / jnp.sqrt(var), 0.0)
