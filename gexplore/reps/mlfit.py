@@ -41,7 +41,9 @@ import jax.numpy as jnp
 
 from gexplore import smooth_chain
 from gexplore.exploration import correlation_matrix
-from gexplore.linalg import cholesky, cholesky_clamped, full_precision, solve_lower, solve_spd_clamped
+from gexplore.linalg import (
+    cholesky, cholesky_clamped, full_precision, small_matvec, small_vecmat, solve_lower, solve_spd_clamped,
+)
 from gexplore.reps import spectral
 from gexplore.reps.spectral import noise_floor_rel  # noqa: F401 (re-exported)
 from gexplore.solvers import minimize_few
@@ -164,21 +166,20 @@ def kalman_whiten(features, y, mask, d_diag, noise, beta):
     dtype = features.dtype
     keep = 1.0 - jnp.asarray(beta, dtype)
     fresh = (1.0 - keep**2) * jnp.diag(d_diag)
-    eye = jnp.eye(features.shape[1], dtype=dtype)
 
     def step(carry, inputs):
         mean, cov = carry                       # (d, m), (d, d): prior of x_t
         f, target, valid = inputs
-        pf = cov @ f
-        var = f @ pf + noise
-        innov = target - f @ mean               # (m,)
+        pf = small_matvec(cov, f)
+        var = small_vecmat(f, pf) + noise
+        innov = target - small_vecmat(f, mean)  # (m,)
         gain = pf / var
         post_mean = mean + gain[:, None] * innov[None, :]
-        # Joseph form: cov - gain pf^T cancels in float32 where D >> sigma_eff^2 (the
-        # balancing task's D ~ 1e4, sigma 1: at beta = 0 it made the objective noisy at
-        # 5e-3 per step, more than its curvature in log D)
-        a = eye - jnp.outer(gain, f)
-        post_cov = a @ cov @ a.T + noise * jnp.outer(gain, gain)
+        # Joseph form (I - g f^T) cov (I - f g^T) + noise g g^T: cov - g pf^T cancels in
+        # float32 where D >> sigma_eff^2 (the balancing task's D ~ 1e4, sigma 1: at beta
+        # = 0 it made the objective noisy at 5e-3 per step, more than its curvature in log D)
+        a_cov = cov - gain[:, None] * small_vecmat(f, cov)[None, :]
+        post_cov = a_cov - small_matvec(a_cov, f)[:, None] * gain[None, :] + noise * gain[:, None] * gain[None, :]
         mean = jnp.where(valid, post_mean, mean)
         cov = jnp.where(valid, post_cov, cov)
         z = jnp.where(valid, innov / jnp.sqrt(var), 0.0)
