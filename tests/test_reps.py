@@ -90,6 +90,31 @@ def test_xla_qr_factor_matches_numpy_qr_of_a_nearly_rank_deficient_matrix():
     np.testing.assert_allclose(got, expected, atol=2e-5 * np.abs(expected).max())
 
 
+@pytest.mark.parametrize("passes", [2, 3])
+def test_cholesky_qr_factor_matches_numpy_qr_of_a_nearly_rank_deficient_matrix(passes):
+    rng = np.random.default_rng(0)
+    m = rng.normal(size=(300, 20))
+    m[:, -1] = m[:, 0] + 1e-4 * m[:, 1]         # condition ~1e5: a Cholesky of m^T m in float32 would lose it
+    r = np.linalg.qr(m, mode="r")
+    expected = (r * np.sign(np.diag(r))[:, None]).T
+    chol, inv, clamped = linalg.cholesky_qr_lower(jnp.asarray(m, jnp.float32), passes)
+    np.testing.assert_allclose(np.asarray(chol), expected, atol=2e-5 * np.abs(expected).max())
+    assert int(clamped) == 0
+
+
+def test_the_duals_whitened_rows_match_float64_where_the_floor_binds():
+    rng = np.random.default_rng(1)
+    base = rng.normal(size=(400, 6))
+    x = base @ rng.normal(size=(6, 30)) + 1e-5 * rng.normal(size=(400, 30))   # rank 6 + noise: the floor binds
+    mask = np.ones(400)
+    chol, rows = reps.whiten_rows(jnp.asarray(x, jnp.float32), jnp.asarray(mask, jnp.float32), 1e-6)
+    c = x - x.mean(0)
+    s = c.T @ c / 400
+    ref = np.linalg.cholesky(s + 1e-6 * np.max(np.diag(s)) * np.eye(30))
+    want = np.linalg.solve(ref, x.T).T
+    np.testing.assert_allclose(np.asarray(rows), want, atol=1e-3 * np.abs(want).max())
+
+
 def test_xla_lower_inverse_equals_the_scan_inverse():
     a = jax.random.normal(jax.random.PRNGKey(0), (30, 30))
     chol = linalg.cholesky(a @ a.T + 30.0 * jnp.eye(30))
@@ -350,6 +375,39 @@ def test_weighted_switch_is_ordinary_weighted_ml_at_beta_one():
         want = 0.5 * np.sum(mn * wn * (np.log(c) + r**2 / c)) / mn.sum()
         got = reps.ml_objective(d, sigma, f, a, w, mask, mu, 1.0, "weighted")
         assert float(got) == pytest.approx(want, rel=1e-10)
+
+
+@pytest.mark.slow  # builds a Fig. 3a replay (about 40 s)
+def test_float32_kalman_likelihood_follows_float64_on_a_balancing_replay_at_beta_zero():
+    # D ~ 4e4 against an action noise of 1, one theta per rollout, the dual's weights:
+    # the objective changes by ~1e-2 per step over +-0.3 in log D; without the Joseph
+    # form float32 rounding moved it by 13% of that
+    from gexplore.config import make_env
+
+    full = load_config(CONFIG_DIR / "fig3a_balance.toml", [])
+    cfg, env = full.reps, make_env(full)
+    state = reps.make_experiment(cfg, env, num_iterations=1).init(jax.random.PRNGKey(0), {"beta": jnp.float32(0.0)})
+    rp = state.replay
+    phi = feats.pendulum_rff(state.rff, rp.obs)
+    nxt = reps.reset_aware_next_features(feats.pendulum_rff(state.rff, rp.next_obs), state.phi0,
+                                         float(env.termination_prob))
+    k = phi.shape[-1]
+    w = reps.solve_dual(rp.rewards.reshape(-1), phi.reshape(-1, k), nxt.reshape(-1, k), 0.5,
+                        rp.mask.reshape(-1)).weights.reshape(rp.rewards.shape)
+    data = (reps.policy_feature_fn(cfg, jnp.float32)(rp.obs), rp.actions[..., 0], w, rp.mask)
+    d0, shifts = np.array([4e4, 330.0]), np.linspace(-0.3, 0.3, 7)
+
+    def profile(dtype):
+        args = [jnp.asarray(x, dtype) for x in data]
+        zero = jnp.asarray(0.0, dtype)
+        mu = reps.gls_mean(*args, jnp.asarray(d0, dtype), 1.0, zero, jnp.zeros(2, dtype), method="kalman")
+        j = [float(reps.ml_objective(jnp.asarray(d0 * np.exp([t, 0.0]), dtype), 1.0, *args, mu, zero,
+                                     method="kalman")) for t in shifts]
+        return np.asarray(j) - j[3]
+
+    with jax.enable_x64(True):
+        want = profile(jnp.float64)
+    np.testing.assert_allclose(profile(jnp.float32), want, atol=0.05 * np.abs(want).max())
 
 
 @pytest.mark.slow  # moved out of the default run to keep it under 15 minutes on 2 cores
