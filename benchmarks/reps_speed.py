@@ -60,10 +60,11 @@ Measured, all in one run:
   the weights, so the float32 gap is precision: the whitening covariance of the 100 RFF differences has condition
   ~6e6 (``whiten_floor`` 1e-6 binds), float32 rounding of it moves the small-eigenvalue
   directions in which the ridge acts, and the weights follow. At beta = 0 the D
-  likelihood is flat (theta is constant per rollout) and float32 evaluates it only to
-  ~1e-4 relative, so JAX's line search fails early and D can be off by ~0.1-0.25 in
-  log D (mean_rel and log_d_abs exceed 1e-2 there; ``ok`` false); for beta >= 0.1 the
-  ML fits agree to ~1e-3.
+  likelihood is flat (theta is constant per rollout); before the Kalman filter's
+  Joseph-form update float32 evaluated it only to ~1e-4 relative, so the D fit stopped
+  early and log D was off by 0.1-0.25 there (``ok`` false). Now the first 7 cells
+  agree within every tolerance (log D to 1e-3), the largest log D error over 70 cells
+  is 0.06 (docs/PERFORMANCE.md, item 13).
 
 ``--chunk N`` (not the default) runs ``jax.lax.map`` over chunks of N cells, each a
 vmap, instead of one vmap over all cells (both programs; ignored where N does not
@@ -73,7 +74,7 @@ Prints one JSON line ``{"benchmark": "reps_update", "cells", "jax_s", "jax_s_7",
 "per_cell_ratio", "numpy_s", "speedup", "numpy_tolerances", "accuracy", "agreement",
 "device", ...}``.
 
-    python -m benchmarks.reps_speed [--cells 70] [--repeats 2] [--task balance|swingup]
+    python -m benchmarks.reps_speed [--cells 70] [--repeats 3] [--task balance|swingup]
                                     [--calibration-cells 7] [--agreement-cells 7]
                                     [--chunk N] [--x64] [--seed 0]
 """
@@ -251,7 +252,7 @@ def calibrate(host, refs, jax_dual, jax_ml, cell_beta, epsilon, tight, cells):
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--cells", type=int, default=70)
-    p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--task", choices=sorted(CONFIGS), default="balance")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--calibration-cells", type=int, default=7)
