@@ -104,6 +104,17 @@ def balanced_chunk_size(num_cells: int, most: int, ndev: int = 1) -> int:
     return -(-size // ndev) * ndev
 
 
+def cap_chunk_size(num_cells: int, cap: int, ndev: int = 1) -> int:
+    """The chunk size for a cap of about ``cap`` cells (a multiple of ``ndev``): of the
+    sizes from 2/3 of the cap to the cap, the one that pads the grid least, the larger
+    on a tie. (25, 7) -> 5 (five chunks, none padded, where chunks of 7 pad 3 cells);
+    (70, 7) -> 7; (72, 7) -> 6."""
+    cap = max(ndev, -(-min(int(cap), num_cells) // ndev) * ndev)
+    low = max(ndev, -(-(2 * cap) // (3 * ndev)) * ndev)
+    sizes = range(low, cap + 1, ndev)
+    return min(sizes, key=lambda size: (-(-num_cells // size) * size, -size))
+
+
 def auto_chunk_size(num_cells: int, bytes_per_cell: float | None, budget_bytes: float | None,
                     ndev: int = 1, cpu_cells: int | None = None) -> ChunkPlan:
     """The rule of the automatic chunk size, from numbers alone.
@@ -114,11 +125,11 @@ def auto_chunk_size(num_cells: int, bytes_per_cell: float | None, budget_bytes: 
     (:func:`balanced_chunk_size`, of a multiple of ``ndev`` cells, at least one per
     device). Unknown memory (either None) keeps the whole grid. ``cpu_cells`` (a CPU
     device and a learner in :data:`CPU_CHUNK_CELLS`) caps the chunk at about that many
-    cells per device, in equal chunks.
+    cells per device (:func:`cap_chunk_size`).
     """
     if cpu_cells is not None and cpu_cells * ndev < num_cells:
         capped = auto_chunk_size(num_cells, bytes_per_cell, budget_bytes, ndev)
-        size = min(capped.size, balanced_chunk_size(num_cells, cpu_cells * ndev, ndev))
+        size = min(capped.size, cap_chunk_size(num_cells, cpu_cells * ndev, ndev))
         memory = capped.how.removeprefix("automatic: ")
         return ChunkPlan(size, f"automatic: about {cpu_cells} cells per chunk and device on a CPU "
                                f"for this learner's solver loops (CPU_CHUNK_CELLS); memory: {memory}")
@@ -183,7 +194,7 @@ def chunk_plan(learner: str, num_cells: int, chunk_size: int | None, memory_limi
     cpu_cells = CPU_CHUNK_CELLS.get(learner) if jax.devices()[0].platform == "cpu" else None
     if cpu_cells is not None and cpu_cells * ndev < num_cells:
         # probe at the chunk the CPU rule allows, the program that will most likely run
-        probe_cells = balanced_chunk_size(num_cells, cpu_cells * ndev, ndev)
+        probe_cells = cap_chunk_size(num_cells, cpu_cells * ndev, ndev)
     else:
         probe_cells = num_cells
     per_cell, seconds = _bytes_per_cell(probe, probe_cells)

@@ -98,9 +98,11 @@ def test_automatic_chunk_size_is_the_fewest_equal_chunks_that_fit_the_budget(per
     assert sweep.auto_chunk_size(70, per_cell, budget).size == expected
 
 
-def test_a_cpu_cap_splits_the_grid_into_equal_chunks_of_about_that_many_cells():
+def test_a_cpu_cap_splits_the_grid_into_chunks_of_about_that_many_cells_with_the_least_padding():
     assert sweep.auto_chunk_size(70, 1e6, 1e9, cpu_cells=7).size == 7
-    assert sweep.auto_chunk_size(72, 1e6, 1e9, cpu_cells=7).size == 7       # 11 chunks, 5 cells padded
+    assert sweep.auto_chunk_size(72, 1e6, 1e9, cpu_cells=7).size == 6       # 12 chunks, none padded
+    assert sweep.auto_chunk_size(25, 1e6, 1e9, cpu_cells=7).size == 5       # not 4 chunks of 7, 3 cells padded
+    assert sweep.auto_chunk_size(71, 1e6, 1e9, cpu_cells=7).size == 6       # 72: the least padding from 5 to 7
     assert sweep.auto_chunk_size(6, 1e6, 1e9, cpu_cells=7).size == 6        # the grid is smaller
     assert sweep.auto_chunk_size(70, 1e8, 4e8, cpu_cells=7).size == 4       # memory allows fewer
 
