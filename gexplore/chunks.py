@@ -69,8 +69,10 @@ AUTO_PROBE_CELLS = 4096
 # On a CPU a wider vmap gains little once the per-operation overhead is amortised, while
 # a program with per-cell solver loops (REPS: the dual's Newton steps, the D fit) waits
 # in every loop for its slowest cell; so on a CPU such learners run in chunks of about
-# this many cells per device (Fig. 3a on 2 cores, docs/PERFORMANCE.md: chunks of 7
-# beat 14 and the whole grid of 70). Learners not named run the whole grid.
+# this many cells per device (Fig. 3a on 2 cores, docs/PERFORMANCE.md items 10 and 13:
+# chunks of 7 beat 14 and the whole grid of 70; since the REPS update runs its solver
+# loops in groups of 7 inside any program, gexplore.batching, the whole grid is as fast
+# on Fig. 3a). Learners not named run the whole grid.
 CPU_CHUNK_CELLS = {"reps": 7}
 
 

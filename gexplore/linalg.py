@@ -67,7 +67,9 @@ def full_precision(fn: Callable) -> Callable:
 # jaxlib 0.10.2. These functions also batch under vmap like any jnp code and run
 # unchanged on a GPU. XLA's QR (:func:`qr_lower`) was 2.5-4x faster than the blocked
 # scan in one measurement on the shared 2-core CPU and 3-9x slower in another
-# (docs/PERFORMANCE.md, item 9), so the dual keeps the scan.
+# (docs/PERFORMANCE.md, item 9). The dual's whitening now uses two passes of Cholesky
+# QR (:func:`cholesky_qr_lower`: matrix products instead of k dependent panel steps,
+# 3.8x faster than the blocked QR and more accurate on the dual's matrices, item 13).
 
 
 def cholesky_clamped(a: jax.Array) -> tuple[jax.Array, jax.Array]:
