@@ -69,35 +69,32 @@ def test_cholesky_and_triangular_solves_match_numpy():
     np.testing.assert_allclose(np.asarray(linalg.solve_spd(spd, b)), np.linalg.solve(np.asarray(spd), np.asarray(b)), atol=1e-4)
 
 
-@pytest.mark.parametrize("block", [1, 3, 8, 64])
-def test_blocked_householder_factor_matches_numpy_qr_of_a_nearly_rank_deficient_matrix(block):
+def nearly_rank_deficient():
+    """(m (300, 20) float64, its QR factor L = R^T with a positive diagonal)."""
     rng = np.random.default_rng(0)
     m = rng.normal(size=(300, 20))
     m[:, -1] = m[:, 0] + 1e-4 * m[:, 1]         # condition ~1e5: a Cholesky of m^T m in float32 would lose it
     r = np.linalg.qr(m, mode="r")
-    expected = (r * np.sign(np.diag(r))[:, None]).T
+    return m, (r * np.sign(np.diag(r))[:, None]).T
+
+
+@pytest.mark.parametrize("block", [1, 3, 8, 64])
+def test_blocked_householder_factor_matches_numpy_qr_of_a_nearly_rank_deficient_matrix(block):
+    m, expected = nearly_rank_deficient()
     got = np.asarray(linalg.householder_lower(jnp.asarray(m, jnp.float32), block=block))
     np.testing.assert_allclose(got, expected, atol=2e-5 * np.abs(expected).max())
 
 
 def test_xla_qr_factor_matches_numpy_qr_of_a_nearly_rank_deficient_matrix():
-    rng = np.random.default_rng(0)
-    m = rng.normal(size=(300, 20))
-    m[:, -1] = m[:, 0] + 1e-4 * m[:, 1]
-    r = np.linalg.qr(m, mode="r")
-    expected = (r * np.sign(np.diag(r))[:, None]).T
+    m, expected = nearly_rank_deficient()
     got = np.asarray(linalg.qr_lower(jnp.asarray(m, jnp.float32)))
     np.testing.assert_allclose(got, expected, atol=2e-5 * np.abs(expected).max())
 
 
 @pytest.mark.parametrize("passes", [2, 3])
 def test_cholesky_qr_factor_matches_numpy_qr_of_a_nearly_rank_deficient_matrix(passes):
-    rng = np.random.default_rng(0)
-    m = rng.normal(size=(300, 20))
-    m[:, -1] = m[:, 0] + 1e-4 * m[:, 1]         # condition ~1e5: a Cholesky of m^T m in float32 would lose it
-    r = np.linalg.qr(m, mode="r")
-    expected = (r * np.sign(np.diag(r))[:, None]).T
-    chol, inv, clamped = linalg.cholesky_qr_lower(jnp.asarray(m, jnp.float32), passes)
+    m, expected = nearly_rank_deficient()
+    chol, _, clamped = linalg.cholesky_qr_lower(jnp.asarray(m, jnp.float32), passes)
     np.testing.assert_allclose(np.asarray(chol), expected, atol=2e-5 * np.abs(expected).max())
     assert int(clamped) == 0
 
