@@ -70,3 +70,15 @@ def test_a_negative_group_is_refused():
 def test_config_refuses_a_negative_solver_group():
     with pytest.raises(ValueError, match="solver_group"):
         REPSConfig(solver_group=-1).validate()
+
+
+def test_hand_config_refuses_a_negative_rollout_group():
+    from gexplore.reps.hand import HandREPSConfig
+
+    with pytest.raises(ValueError, match="rollout_group"):
+        HandREPSConfig(rollout_group=-1).validate()
+
+
+def test_an_automatic_group_on_a_cpu_takes_the_given_cpu_size():
+    assert batching.group_size(0, 5, cpu_group=2) == 2
+    assert batching.group_size(0, 5, cpu_group=9) == 5

@@ -37,6 +37,7 @@ from gexplore import features as feats
 from gexplore import policies
 from gexplore.experiment import Experiment, at_full_precision
 from gexplore.linalg import full_precision
+from gexplore.batching import grouped
 from gexplore.linalg import (  # noqa: F401 (re-exported)
     BLOCK, blocked_cholesky, blocked_cholesky_clamped, blocked_solve_lower, blocked_solve_spd,
 )
@@ -50,6 +51,11 @@ from gexplore.reps.mlfit import LIKELIHOODS
 
 NUM_GOALS = 3        # grips (envs.hand.grips.GRIP_NAMES)
 NUM_OUTPUTS = 2      # PD targets of index and middle
+# On a CPU the MJX rollouts run fastest per physics step at 30-60 rollouts in one vmap
+# (python -m benchmarks.hand_speed --batches 30 60 90 150: 29.0 / 31.2 / 25.9 / 20.5 k
+# steps/s on 2 cores; docs/PERFORMANCE.md, item 14), so a vmap over cells samples the
+# rollouts of this many at most together (one iteration's 30 of two cells).
+CPU_ROLLOUTS_PER_GROUP = 60
 
 
 # ================================================================== config
@@ -98,6 +104,13 @@ class HandREPSConfig:
       E[phi(s0, g0)] over the replay's start states and goals, as the pendulums treat
       their horizon cut (notes §4). False: the last step's successor s_H enters like
       every other, phi' = phi(s_H, g) (the behaviour before this option).
+
+    Speed only (results equal up to float rounding):
+
+    rollout_group: cells whose rollouts run as one vmap when the experiment is vmapped
+      over cells (:func:`gexplore.batching.grouped`); 0 (default): automatic, on a CPU
+      as many cells as give at most :data:`CPU_ROLLOUTS_PER_GROUP` rollouts (at least
+      one), on an accelerator all of them.
     """
 
     epsilon: float = 0.5
@@ -124,6 +137,7 @@ class HandREPSConfig:
     dual_tol: float = 1e-5
     d_tol: float = 1e-4
     reset_at_horizon: bool = True
+    rollout_group: int = 0
 
     @property
     def policy_dim(self) -> int:
@@ -143,7 +157,7 @@ class HandREPSConfig:
         positive("epsilon")
         for name, low in (("initial_rollouts", 3), ("new_rollouts", 3), ("horizon", 2), ("num_features", 1),
                           ("ml_rounds", 1), ("dual_maxiter", 1), ("d_maxiter", 1),
-                          ("d_max_rejections", 1)):
+                          ("d_max_rejections", 1), ("rollout_group", 0)):
             integer(name, low)
         for name in ("initial_rollouts", "new_rollouts"):
             if getattr(self, name) % NUM_GOALS:
@@ -416,7 +430,9 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
     K = cfg.num_features
 
     def sample(key, beta, mean, lam, num, rff_params):
-        return sample_hand_rollouts(env, key, num, beta, mean, lam, cfg.horizon, rff_params)
+        one = lambda k, b, m, l, r: sample_hand_rollouts(env, k, num, b, m, l, cfg.horizon, r)
+        cpu_group = max(1, CPU_ROLLOUTS_PER_GROUP // num)
+        return grouped(one, cfg.rollout_group, cpu_group)(key, beta, mean, lam, rff_params)
 
     def init(key, hyper):
         beta = jnp.asarray(hyper["beta"], dtype)
