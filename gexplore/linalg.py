@@ -44,6 +44,19 @@ def small_matvec(A: jax.Array, x: jax.Array) -> jax.Array:
     return sum(A[:, j] * x[j] for j in range(1, k)) + A[:, 0] * x[0]
 
 
+def joseph_update(P: jax.Array, h: jax.Array, gain: jax.Array, noise=None) -> jax.Array:
+    """A Kalman filter's posterior covariance in Joseph form, (I - g h^T) P (I - h g^T)
+    (+ noise g g^T where ``noise`` is given), for P (n, n), h, gain (n,), noise ().
+
+    The products by A = I - g h^T written out, A P = P - g (h^T P) and (A P) A^T =
+    A P - (A P h) g^T, so that small states fuse (:func:`small_vecmat`). Unlike
+    P - g (P h)^T it does not cancel in float32 where h^T P h is far above the
+    observation noise."""
+    a_p = P - gain[:, None] * small_vecmat(h, P)[None, :]
+    out = a_p - small_matvec(a_p, h)[:, None] * gain[None, :]
+    return out if noise is None else out + noise * gain[:, None] * gain[None, :]
+
+
 def full_precision(fn: Callable) -> Callable:
     """``fn`` traced and run under ``jax.default_matmul_precision(MATMUL_PRECISION)``;
     on a CPU it changes nothing."""
@@ -198,7 +211,7 @@ def cholesky_qr_lower(m: jax.Array, passes: int = 2, shift: float = CHOLESKY_QR_
     (:func:`householder_lower`) runs k dependent steps over the N rows. With two passes
     the factor's error is of the order float eps x cond(m) x |m|^2, as the QR's, while
     cond(m) < 1 / sqrt(shift x eps) (about 4e5 in float32; the dual's whitening matrices
-    reach 1e4, bounded by the floor; ``tests/test_linalg.py`` checks it against float64).
+    reach 1e4, bounded by the floor; ``tests/test_reps.py`` checks it against float64).
     Returns L (k, k), L^{-1} (k, k) and the number () of clamped pivots
     (:func:`cholesky_clamped`) over all passes.
     """

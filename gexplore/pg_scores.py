@@ -28,7 +28,7 @@ from gexplore import exploration as ex
 from gexplore import smooth_chain as smooth
 from gexplore.exploration import correlation_matrix
 from gexplore.policies import output_blocks
-from gexplore.linalg import small_matvec, small_vecmat
+from gexplore.linalg import joseph_update, small_matvec, small_vecmat
 from gexplore.rollout import Observer, Rollouts
 
 # scheme name -> the fields of a condition it takes (noise_std may fall back to
@@ -191,10 +191,7 @@ def kalman_observe(h, a, m, P, M):
     g = (e / S) * hM
     logp = -0.5 * (jnp.log(2.0 * jnp.pi * S) + e * e / S)
     K = Ph / S
-    # Joseph form A P A^T with A = I - K h^T, the products by A written out:
-    # A P = P - K (h^T P) and (A P) A^T = A P - (A P h) K^T
-    AP = P - K[:, None] * small_vecmat(h, P)[None, :]
-    P_post = AP - small_matvec(AP, h)[:, None] * K[None, :]
+    P_post = joseph_update(P, h, K)   # A P A^T with A = I - K h^T
     return g, logp, S_raw < tiny, m + K * e, M - K[:, None] * hM[None, :], 0.5 * (P_post + P_post.T)
 
 

@@ -256,13 +256,12 @@ def whiten_rows(x, mask, whiten_floor, factor=None, solve=None, clamped: bool = 
         d = jnp.sqrt(jnp.maximum(top, jnp.finfo(x.dtype).tiny))
         stacked = jnp.concatenate([centred / (d * jnp.sqrt(count)), math.sqrt(whiten_floor) * eye], axis=0)
         chol, inv, n_clamped = cholesky_qr_lower(stacked)
-        chol, inv = d * chol, inv / d
+        chol, rows = d * chol, x @ (inv / d).T
     else:
         chol, n_clamped = factor(centred.T @ centred / count + floor * eye)
-        inv = inverse_lower(chol) if solve is None else None
-    # the rows by one product with L^{-1}, not a triangular solve with n right-hand
-    # sides (k dependent steps of O(n k))
-    rows = x @ inv.T if solve is None else solve(chol, x.T).T
+        # the rows by one product with L^{-1}, not a triangular solve with n right-hand
+        # sides (k dependent steps of O(n k))
+        rows = x @ inverse_lower(chol).T if solve is None else solve(chol, x.T).T
     return (chol, rows, n_clamped) if clamped else (chol, rows)
 
 

@@ -42,7 +42,8 @@ import jax.numpy as jnp
 from gexplore import smooth_chain
 from gexplore.exploration import correlation_matrix
 from gexplore.linalg import (
-    cholesky, cholesky_clamped, full_precision, small_matvec, small_vecmat, solve_lower, solve_spd_clamped,
+    cholesky, cholesky_clamped, full_precision, joseph_update, small_matvec, small_vecmat, solve_lower,
+    solve_spd_clamped,
 )
 from gexplore.reps import spectral
 from gexplore.reps.spectral import noise_floor_rel  # noqa: F401 (re-exported)
@@ -175,11 +176,10 @@ def kalman_whiten(features, y, mask, d_diag, noise, beta):
         innov = target - small_vecmat(f, mean)  # (m,)
         gain = pf / var
         post_mean = mean + gain[:, None] * innov[None, :]
-        # Joseph form (I - g f^T) cov (I - f g^T) + noise g g^T: cov - g pf^T cancels in
-        # float32 where D >> sigma_eff^2 (the balancing task's D ~ 1e4, sigma 1: at beta
-        # = 0 it made the objective noisy at 5e-3 per step, more than its curvature in log D)
-        a_cov = cov - gain[:, None] * small_vecmat(f, cov)[None, :]
-        post_cov = a_cov - small_matvec(a_cov, f)[:, None] * gain[None, :] + noise * gain[:, None] * gain[None, :]
+        # Joseph form: cov - g pf^T cancels in float32 where D >> sigma_eff^2 (the balancing
+        # task's D ~ 1e4, sigma 1: at beta = 0 it made the objective noisy at 5e-3 per
+        # step, more than its curvature in log D)
+        post_cov = joseph_update(cov, f, gain, noise)
         mean = jnp.where(valid, post_mean, mean)
         cov = jnp.where(valid, post_cov, cov)
         z = jnp.where(valid, innov / jnp.sqrt(var), 0.0)
