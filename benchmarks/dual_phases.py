@@ -12,7 +12,10 @@ inputs it sees inside the solver (the whitened rows, the solved v):
 * ``backtrack``: one line search at the Newton step from v = 0
 * ``eta_bisect``: the final eta by bisection (``log_eta_for_kl``, 60 halvings)
 * ``finish``: the projected gradient, the weights and the health
-* ``solve_dual``: the whole dual
+* ``solve_dual``: the whole dual (one plain vmap)
+* ``solve_dual_grouped``: the same in groups of 7 cells (:func:`gexplore.batching.grouped`)
+
+Each width also prints the most Newton steps of any of its cells (``health.iterations``).
 
 Prints one JSON line per width and phase (``per_cell_ms``) and a table.
 
@@ -29,10 +32,12 @@ import jax
 import jax.numpy as jnp
 
 from benchmarks.reps_speed import make_batches
+from gexplore.batching import grouped
 from gexplore.linalg import solve_spd_clamped
 from gexplore.reps import dual as D
 
-PHASES = ("whiten", "newton", "dual_terms", "spd_solve", "backtrack", "eta_bisect", "finish", "solve_dual")
+PHASES = ("whiten", "newton", "dual_terms", "spd_solve", "backtrack", "eta_bisect", "finish", "solve_dual",
+          "solve_dual_grouped")
 
 
 def prepared(cfg, phi, phi_next, rewards, mask):
@@ -114,9 +119,12 @@ def main(argv=None):
         # v, eta in the whitened, standardised units the pieces see
         v, eta, *_ = jax.jit(jax.vmap(fns["newton"]))(z, dphi, m, x, x[:, 0], z[:, 0])
         args_ = (z, dphi, m, x, v, eta)
+        steps = jax.jit(jax.vmap(solver))(sl(phi), sl(phi_next), sl(rewards), sl(mask)).health.iterations
+        print(json.dumps({"width": width, "most_newton_steps": int(jnp.max(steps))}), flush=True)
         for name in phases:
-            if name == "solve_dual":
-                fn, call_args = jax.jit(jax.vmap(solver)), (sl(phi), sl(phi_next), sl(rewards), sl(mask))
+            if name in ("solve_dual", "solve_dual_grouped"):
+                fn = solver if name == "solve_dual" else grouped(solver, 7)
+                fn, call_args = jax.jit(jax.vmap(fn)), (sl(phi), sl(phi_next), sl(rewards), sl(mask))
             else:
                 fn, call_args = jax.jit(jax.vmap(fns[name])), args_
             start = time.perf_counter()
