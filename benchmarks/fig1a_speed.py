@@ -33,7 +33,8 @@ side uses the default device; NumPy always runs on the host CPU).
                                      [--trials 20]
 
 ``--phases`` prints instead one JSON line of the time of one iteration's phases over
-the whole grid (each a jitted sub-program, min and median of ``--repeats`` runs, ms):
+the whole grid (each a jitted sub-program compiled as the sweep compiles the policy
+gradient's, :mod:`gexplore.xla_cpu`; min and median of ``--repeats`` runs, ms):
 the chain's normals, the resets and key splits, the fused episodes + filter +
 gradient loop, the update, the whole iteration (docs/PERFORMANCE.md, "Fig. 1a: where
 the time goes").
@@ -76,7 +77,7 @@ def phases(cfg, repeats: int) -> dict:
     import jax.numpy as jnp
 
     from gexplore import batch_chain as bc
-    from gexplore import pg, registry
+    from gexplore import pg, registry, xla_cpu
     from gexplore.sweep import make_grid, run_keys
 
     env, exp = registry.make_env(cfg), registry.make_experiment(cfg)
@@ -102,17 +103,22 @@ def phases(cfg, repeats: int) -> dict:
                    (carry, grad, hyper, stats)),
         "iteration": (exp.iteration, (carry, hyper)),
     }
-    out = {}
+    out, tuning = {}, xla_cpu.for_learner("pg")
     for name, (fn, args) in parts.items():
-        f = jax.jit(jax.vmap(fn))
-        jax.block_until_ready(f(*args))
-        times = []
-        for _ in range(repeats):
-            start = time.perf_counter()
-            jax.block_until_ready(f(*args))
-            times.append(1e3 * (time.perf_counter() - start))
-        out[name] = (min(times), statistics.median(times))
+        f = xla_cpu.compiled(jax.jit(jax.vmap(fn)), *args, names=tuning)   # as the sweep compiles
+        out[name] = ms_min_median(f, args, repeats)
     return out
+
+
+def ms_min_median(fn, args, repeats: int) -> tuple[float, float]:
+    """(min, median) ms of ``repeats`` calls of the compiled ``fn(*args)`` after one warm-up."""
+    jax.block_until_ready(fn(*args))
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(1e3 * (time.perf_counter() - start))
+    return min(times), statistics.median(times)
 
 
 def main(argv=None) -> dict:

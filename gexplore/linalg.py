@@ -1,4 +1,5 @@
-"""Small dense linear algebra for the REPS solvers: Cholesky, triangular and SPD solves.
+"""Small dense linear algebra for the REPS solvers: Cholesky, triangular and SPD solves;
+and the term-by-term products of the filters' small states (arrays or entries).
 
 Matrices here are small (2..200 rows; the tactile hand's 500 x 500 blocks are factorised
 by the blocked forms at the end, built on these) and batched by vmap over a grid.
@@ -27,34 +28,92 @@ MATMUL_PRECISION = "highest"
 # tiny matrix product per episode (docs/PERFORMANCE.md, "Fig. 1a: where the time goes").
 SMALL_STATE = 4
 
+# The small products below also take *entries*: a vector as the tuple of its n
+# scalars, a matrix as the tuple of its rows (:func:`entries`). A loop that carries a
+# small state as entries holds, under vmap, one contiguous array per entry, and XLA
+# computes each entry in a vectorised loop of its own; an (..., n, n) array instead
+# has a minor axis of n, where XLA's CPU loops run element by element and gather the
+# entries they need (docs/PERFORMANCE.md, item 15).
 
-def small_vecmat(x: jax.Array, A: jax.Array) -> jax.Array:
-    """x^T A for x (k,), A (k,) or (k, n); summed term by term for k <= SMALL_STATE."""
-    k = x.shape[0]
+
+def entries(x: jax.Array):
+    """An array (n,), (n, k), ... as nested tuples of its entries (rows first)."""
+    return tuple(entries(x[i]) for i in range(x.shape[0])) if jnp.ndim(x) else x
+
+
+def from_entries(t) -> jax.Array:
+    """Nested tuples of entries -> the array (the inverse of :func:`entries`)."""
+    return jnp.stack([from_entries(u) for u in t]) if isinstance(t, tuple) else t
+
+
+def _length(x) -> int:
+    return len(x) if isinstance(x, tuple) else x.shape[0]
+
+
+def scaled(c, x):
+    """c x for a scalar c and an array or entries x."""
+    return jax.tree.map(lambda v: c * v, x)
+
+
+def plus(x, y):
+    """x + y for two arrays or two entries of the same structure."""
+    return jax.tree.map(lambda u, v: u + v, x, y)
+
+
+def minus(x, y):
+    """x - y for two arrays or two entries of the same structure."""
+    return jax.tree.map(lambda u, v: u - v, x, y)
+
+
+def outer(x, y):
+    """x y^T for vectors x (n,), y (k,) (arrays or entries)."""
+    if isinstance(x, tuple):
+        return tuple(scaled(xi, y) for xi in x)
+    return x[:, None] * y[None, :]
+
+
+def transposed(A):
+    """A^T of an (n, k) array or of entries."""
+    return tuple(zip(*A)) if isinstance(A, tuple) else A.T
+
+
+def small_vecmat(x, A):
+    """x^T A for x (k,), A (k,) or (k, n); summed term by term for k <= SMALL_STATE.
+    Arrays or entries (then k <= SMALL_STATE)."""
+    k = _length(x)
     if k > SMALL_STATE:
         return x @ A
-    return sum(x[j] * A[j] for j in range(1, k)) + x[0] * A[0]
+    total = None
+    for j in range(1, k):
+        term = scaled(x[j], A[j])
+        total = term if total is None else plus(total, term)
+    first = scaled(x[0], A[0])
+    return first if total is None else plus(total, first)
 
 
-def small_matvec(A: jax.Array, x: jax.Array) -> jax.Array:
-    """A x for A (n, k), x (k,); summed term by term for k <= SMALL_STATE."""
+def small_matvec(A, x):
+    """A x for A (n, k), x (k,); summed term by term for k <= SMALL_STATE. Arrays or
+    entries (then k <= SMALL_STATE)."""
+    if isinstance(A, tuple):
+        return tuple(small_vecmat(x, row) for row in A)
     k = x.shape[0]
     if k > SMALL_STATE:
         return A @ x
     return sum(A[:, j] * x[j] for j in range(1, k)) + A[:, 0] * x[0]
 
 
-def joseph_update(P: jax.Array, h: jax.Array, gain: jax.Array, noise=None) -> jax.Array:
+def joseph_update(P, h, gain, noise=None):
     """A Kalman filter's posterior covariance in Joseph form, (I - g h^T) P (I - h g^T)
-    (+ noise g g^T where ``noise`` is given), for P (n, n), h, gain (n,), noise ().
+    (+ noise g g^T where ``noise`` is given), for P (n, n), h, gain (n,), noise ();
+    arrays or entries.
 
     The products by A = I - g h^T written out, A P = P - g (h^T P) and (A P) A^T =
     A P - (A P h) g^T, so that small states fuse (:func:`small_vecmat`). Unlike
     P - g (P h)^T it does not cancel in float32 where h^T P h is far above the
     observation noise."""
-    a_p = P - gain[:, None] * small_vecmat(h, P)[None, :]
-    out = a_p - small_matvec(a_p, h)[:, None] * gain[None, :]
-    return out if noise is None else out + noise * gain[:, None] * gain[None, :]
+    a_p = minus(P, outer(gain, small_vecmat(h, P)))
+    out = minus(a_p, outer(small_matvec(a_p, h), gain))
+    return out if noise is None else plus(out, outer(scaled(noise, gain), gain))
 
 
 def full_precision(fn: Callable) -> Callable:

@@ -23,7 +23,7 @@ import jax
 import numpy as np
 import xarray as xr
 
-from gexplore import registry
+from gexplore import registry, xla_cpu
 from gexplore.config import Config
 from gexplore.experiment import Experiment
 from gexplore.results import (SUMMARY_CSV, health_summary, health_warnings, plain_value, provenance_of,
@@ -129,6 +129,7 @@ def provenance(cfg: Config) -> dict:
         "platform": platform.platform(),
         "device": {"platform": devices[0].platform, "kind": devices[0].device_kind, "count": len(devices)},
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "xla_cpu_tuning": list(xla_cpu.for_learner(cfg.learner)),
         "x64": bool(jax.config.jax_enable_x64),
         "git": _git_commit(),
         "seeds": {"seed": cfg.seed, "trial_key": "fold_in(split(PRNGKey(seed))[0], trial)",

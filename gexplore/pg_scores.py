@@ -28,7 +28,8 @@ from gexplore import exploration as ex
 from gexplore import smooth_chain as smooth
 from gexplore.exploration import correlation_matrix
 from gexplore.policies import output_blocks
-from gexplore.linalg import joseph_update, small_matvec, small_vecmat
+from gexplore.linalg import (SMALL_STATE, entries, from_entries, joseph_update, minus, outer, plus, scaled,
+                             small_matvec, small_vecmat, transposed)
 from gexplore.rollout import Observer, Rollouts
 
 # scheme name -> the fields of a condition it takes (noise_std may fall back to
@@ -129,7 +130,7 @@ def prefix_scores_whitened(features: jax.Array, actions: jax.Array, mean: jax.Ar
     return over_outputs(lambda a, mu: (whitener @ (a - features @ mu))[:, None] * G, actions, mean)
 
 
-class _KalmanCarry(NamedTuple):
+class _KalmanCarry(NamedTuple):      # arrays, or their entries (:func:`_kalman_step`)
     m: jax.Array  # (d,) predicted mean of theta_t given a_0..a_{t-1}
     P: jax.Array  # (d, d) its covariance
     M: jax.Array  # (d, d) sensitivity d m / d mu
@@ -180,41 +181,47 @@ def kalman_observe(h, a, m, P, M):
     whose mean depends on mu through M = d m / d mu: returns (g = e / S h^T M, the
     prefix-score increment; log N(e; 0, S); floored (S below the dtype's smallest
     normal float, then floored there); m, M and P (Joseph form, symmetrised) after the
-    update), with e = a - h^T m and S = h^T P h. ``h`` (n,), ``P`` (n, n), ``M`` (n, d).
+    update), with e = a - h^T m and S = h^T P h. ``h`` (n,), ``P`` (n, n), ``M`` (n, d),
+    as arrays or all as entries (:func:`gexplore.linalg.entries`, n <= SMALL_STATE).
     The filters of the chain (:func:`kalman_filter`) and of the smooth chain share it."""
-    tiny = jnp.finfo(P.dtype).tiny
+    tiny = jnp.finfo(jax.tree.leaves(P)[0].dtype).tiny
     Ph = small_matvec(P, h)
     S_raw = small_vecmat(h, Ph)
     S = jnp.maximum(S_raw, tiny)
     e = a - small_vecmat(h, m)
     hM = small_vecmat(h, M)
-    g = (e / S) * hM
+    g = scaled(e / S, hM)
     logp = -0.5 * (jnp.log(2.0 * jnp.pi * S) + e * e / S)
-    K = Ph / S
+    K = jax.tree.map(lambda v: v / S, Ph)
     P_post = joseph_update(P, h, K)   # A P A^T with A = I - K h^T
-    return g, logp, S_raw < tiny, m + K * e, M - K[:, None] * hM[None, :], 0.5 * (P_post + P_post.T)
+    P_sym = jax.tree.map(lambda u, v: 0.5 * (u + v), P_post, transposed(P_post))
+    return g, logp, S_raw < tiny, plus(m, scaled(e, K)), minus(M, outer(K, hM)), P_sym
 
 
 def _kalman_step(mean, cov, beta):
     """(init carry, step(carry, (s (F,), a ())) -> (carry, (g (F,), logp (), floored ())))
     of the chain's filter of one output: the update of :func:`kalman_observe`, then the
-    prediction theta_{t+1} = (1-beta) theta_t + beta mu + w_t."""
+    prediction theta_{t+1} = (1-beta) theta_t + beta mu + w_t. For F <= SMALL_STATE
+    the carry holds its state as entries (:func:`gexplore.linalg.entries`)."""
     beta = jnp.asarray(beta, mean.dtype)
     eye = jnp.eye(mean.shape[0], dtype=mean.dtype)
     keep = 1.0 - beta
     fresh = 2.0 * beta - beta**2
+    small = mean.shape[0] <= SMALL_STATE
+    as_state = entries if small else (lambda x: x)
+    mean_s, cov_s, eye_s = as_state(mean), as_state(cov), as_state(eye)
 
     def step(c: _KalmanCarry, inputs):
         s, a = inputs
-        g, logp, floored, m_post, M_post, P_post = kalman_observe(s, a, c.m, c.P, c.M)
+        g, logp, floored, m_post, M_post, P_post = kalman_observe(as_state(s), a, c.m, c.P, c.M)
         nxt = _KalmanCarry(
-            m=keep * m_post + beta * mean,
-            P=keep**2 * P_post + fresh * cov,
-            M=keep * M_post + beta * eye,
+            m=jax.tree.map(lambda u, v: keep * u + beta * v, m_post, mean_s),
+            P=jax.tree.map(lambda u, v: keep**2 * u + fresh * v, P_post, cov_s),
+            M=jax.tree.map(lambda u, v: keep * u + beta * v, M_post, eye_s),
         )
-        return nxt, (g, logp, floored)
+        return nxt, (from_entries(g) if small else g, logp, floored)
 
-    return _KalmanCarry(m=mean, P=cov, M=eye), step
+    return _KalmanCarry(m=mean_s, P=cov_s, M=eye_s), step
 
 
 def _kalman_one(features, actions, mean, cov, beta):

@@ -95,6 +95,8 @@ class Learner:
       PG's Fig. 2), or None.
     max_action_size: the largest ``env.action_size`` its policies handle (None: any);
       :func:`make_experiment` refuses a larger env with a :class:`ConfigError`.
+    cpu_tuning: the XLA CPU tunings its grid programs compile with
+      (:data:`gexplore.xla_cpu.TUNINGS`; ``GEXPLORE_XLA_CPU_TUNING`` overrides).
     """
 
     name: str
@@ -106,6 +108,7 @@ class Learner:
     summary_curves: Ref = ()
     analysis: Ref = None
     max_action_size: int | None = None
+    cpu_tuning: tuple[str, ...] = ("threefry",)
 
     def resolved(self, field: str):
         return _resolve(getattr(self, field))
@@ -132,7 +135,8 @@ def register_task(name: str, make_env: Ref, config_class: Ref, *, learner_config
 def register_learner(name: str, make_experiment: Ref, config_class: Ref, *,
                      unused_fields: Mapping[str, str] | None = None, env_steps_per_iteration: Ref = None,
                      summary_fields: Ref = None, summary_curves: Ref = (),
-                     analysis: Ref = None, max_action_size: int | None = None) -> Learner:
+                     analysis: Ref = None, max_action_size: int | None = None,
+                     cpu_tuning: tuple[str, ...] = ("threefry",)) -> Learner:
     """Registers (or replaces) learner ``name``; returns its :class:`Learner` (fields there)."""
     if not isinstance(name, str) or not name.isidentifier():
         raise ConfigError(f"learner name must be a Python identifier (it names a config section), got {name!r}")
@@ -141,9 +145,15 @@ def register_learner(name: str, make_experiment: Ref, config_class: Ref, *,
     reserved = {f.name for f in dataclasses.fields(Config)} - {"pg", "reps"}
     if name in reserved:
         raise ConfigError(f"learner name {name!r} is a field of the config; choose another")
+    from gexplore.xla_cpu import check
+
+    try:
+        cpu_tuning = check(cpu_tuning, f"learner {name!r} cpu_tuning")
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
     spec = Learner(name, make_experiment, config_class, dict(unused_fields or {}), env_steps_per_iteration,
                    summary_fields, summary_curves if isinstance(summary_curves, str) else tuple(summary_curves),
-                   analysis, max_action_size)
+                   analysis, max_action_size, cpu_tuning)
     _LEARNERS[name] = spec
     return spec
 
@@ -436,7 +446,8 @@ register_task("custom", _given_env, GivenEnv, learner_configs={"reps": ANY_ENV_R
 register_learner(
     "pg", "gexplore.pg:make_experiment", "gexplore.pg:PGConfig",
     env_steps_per_iteration="gexplore.pg:env_steps_per_iteration",
-    summary_fields="gexplore.pg_analysis:summary_fields", analysis="gexplore.pg_analysis:analysis")
+    summary_fields="gexplore.pg_analysis:summary_fields", analysis="gexplore.pg_analysis:analysis",
+    cpu_tuning=("threefry", "no_ynn"))
 register_learner(
     "reps", "gexplore.reps.learner:make_experiment", "gexplore.reps.learner:REPSConfig",
     unused_fields={

@@ -47,7 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-from gexplore import chunks, registry
+from gexplore import chunks, registry, xla_cpu
 from gexplore.chunks import (  # noqa: F401 (re-exported)
     AUTO_MEMORY_SHARE, AUTO_PROBE_CELLS, CPU_CHUNK_CELLS, ChunkPlan, auto_chunk_size, balanced_chunk_size, chunk_path,
     device_memory_bytes, load_chunk, parse_bytes, program_bytes, save_chunk,
@@ -188,7 +188,8 @@ def compiled_program(cfg: Config, num_cells: int, progress: bool = True):
     ``num_cells`` must be a multiple of the device count.
     """
     mesh = grid_mesh()
-    key = (static_part(cfg), num_cells, progress, None if mesh is None else mesh.devices.size)
+    tuning = xla_cpu.for_learner(cfg.learner)
+    key = (static_part(cfg), num_cells, progress, None if mesh is None else mesh.devices.size, tuning)
     if key in _COMPILED:
         exe, experiment = _COMPILED[key]
         return exe, experiment, 0.0
@@ -205,7 +206,7 @@ def compiled_program(cfg: Config, num_cells: int, progress: bool = True):
         per_iteration = jax.sharding.NamedSharding(mesh, P(None, "grid"))
         jitted = jax.jit(program, in_shardings=(cells, cells), out_shardings=per_iteration)
     start = time.perf_counter()
-    exe = jitted.lower(keys, hyper).compile()
+    exe = xla_cpu.compiled(jitted, keys, hyper, names=tuning)
     seconds = time.perf_counter() - start
     COMPILE_COUNT["grid"] += 1
     _COMPILED[key] = (exe, experiment)
