@@ -83,12 +83,8 @@ def small_vecmat(x, A):
     k = _length(x)
     if k > SMALL_STATE:
         return x @ A
-    total = None
-    for j in range(1, k):
-        term = scaled(x[j], A[j])
-        total = term if total is None else plus(total, term)
-    first = scaled(x[0], A[0])
-    return first if total is None else plus(total, first)
+    terms = [scaled(x[j], A[j]) for j in range(1, k)] + [scaled(x[0], A[0])]
+    return functools.reduce(plus, terms)
 
 
 def small_matvec(A, x):

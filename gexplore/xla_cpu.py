@@ -12,7 +12,7 @@ Two costs of jax 0.10 on a CPU, both measured on the Fig. 1a grid and reproduced
   than the arithmetic. The compiler option :data:`NO_YNN` keeps them in XLA's own
   loops. Sums may be taken in another order, so results can move by float rounding.
   It helps the policy gradient's programs and slows REPS's, whose dense products
-  YNNPACK runs faster (Fig. 3a: 63.5-67.0 s against 57.2-58.8 s).
+  YNNPACK runs faster (docs/PERFORMANCE.md, item 15).
 
 :func:`tuning` names those that apply: on the CPU the learner's ``cpu_tuning``
 (:class:`gexplore.registry.Learner`; the policy gradient both, REPS ``threefry``)

@@ -36,8 +36,8 @@ import jax.numpy as jnp
 from gexplore import features as feats
 from gexplore import policies
 from gexplore.experiment import Experiment, at_full_precision
-from gexplore.linalg import full_precision
 from gexplore.batching import grouped
+from gexplore.linalg import full_precision
 from gexplore.linalg import (  # noqa: F401 (re-exported)
     BLOCK, blocked_cholesky, blocked_cholesky_clamped, blocked_solve_lower, blocked_solve_spd,
 )
