@@ -13,7 +13,7 @@ inputs it sees inside the solver (the whitened rows, the solved v):
 * ``eta_bisect``: the final eta by bisection (``log_eta_for_kl``, 60 halvings)
 * ``finish``: the projected gradient, the weights and the health
 * ``solve_dual``: the whole dual (one plain vmap)
-* ``solve_dual_grouped``: the same in groups of 7 cells (:func:`gexplore.batching.grouped`)
+* ``solve_dual_grouped``: the same in groups of 7 cells (:func:`gexplore.numerics.batching.grouped`)
 
 Each width also prints the most Newton steps of any of its cells (``health.iterations``).
 
@@ -32,8 +32,8 @@ import jax
 import jax.numpy as jnp
 
 from benchmarks.reps_speed import make_batches
-from gexplore.batching import grouped
-from gexplore.linalg import solve_spd_clamped
+from gexplore.numerics.batching import grouped
+from gexplore.numerics.linalg import solve_spd_clamped
 from gexplore.reps import dual as D
 
 PHASES = ("whiten", "newton", "dual_terms", "spd_solve", "backtrack", "eta_bisect", "finish", "solve_dual",

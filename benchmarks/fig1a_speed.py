@@ -34,7 +34,7 @@ side uses the default device; NumPy always runs on the host CPU).
 
 ``--phases`` prints instead one JSON line of the time of one iteration's phases over
 the whole grid (each a jitted sub-program compiled as the sweep compiles the policy
-gradient's, :mod:`gexplore.xla_cpu`; min and median of ``--repeats`` runs, ms):
+gradient's, :mod:`gexplore.engine.xla_cpu`; min and median of ``--repeats`` runs, ms):
 the chain's normals, the resets and key splits, the fused episodes + filter +
 gradient loop, the update, the whole iteration (docs/PERFORMANCE.md, "Fig. 1a: where
 the time goes").
@@ -58,6 +58,7 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from benchmarks import numpy_fig1a  # noqa: E402
+from gexplore import registry  # noqa: E402
 from gexplore.config import load_config  # noqa: E402
 from gexplore.sweep import run  # noqa: E402
 
@@ -76,8 +77,9 @@ def phases(cfg, repeats: int) -> dict:
     """{phase: (min ms, median ms)} of one iteration over the whole grid."""
     import jax.numpy as jnp
 
-    from gexplore import batch_chain as bc
-    from gexplore import pg, registry, xla_cpu
+    from gexplore.processes import chain as bc
+    from gexplore import pg
+    from gexplore.engine import xla_cpu
     from gexplore.sweep import make_grid, run_keys
 
     env, exp = registry.make_env(cfg), registry.make_experiment(cfg)
@@ -103,7 +105,7 @@ def phases(cfg, repeats: int) -> dict:
                    (carry, grad, hyper, stats)),
         "iteration": (exp.iteration, (carry, hyper)),
     }
-    out, tuning = {}, xla_cpu.for_learner("pg")
+    out, tuning = {}, xla_cpu.for_learner(registry.learner("pg"))
     for name, (fn, args) in parts.items():
         f = xla_cpu.compiled(jax.jit(jax.vmap(fn)), *args, names=tuning)   # as the sweep compiles
         out[name] = ms_min_median(f, args, repeats)

@@ -8,11 +8,11 @@ experiment's ``init`` (the grouped replay of R rollouts):
 * ``features``: :func:`gexplore.reps.hand.update_inputs` (features, differences, Gram
   matrices); every phase below includes it
 * ``dual``: the block dual (:func:`gexplore.reps.hand.hand_dual`)
-* ``gls``: one GLS mean of both outputs (:func:`gexplore.reps.hand.block_gls_mean`),
+* ``gls``: one GLS mean of both outputs (:func:`gexplore.reps.hand_fit.block_gls_mean`),
   uniform weights
 * ``lam_fit``: one lambda fit of both outputs (:func:`gexplore.reps.hand_fit.fit_lambda`)
   at the current mean, uniform weights
-* ``ml``: the ML fit of both outputs (:func:`gexplore.reps.hand.hand_ml`, vmapped over
+* ``ml``: the ML fit of both outputs (:func:`gexplore.reps.hand_fit.hand_ml`, vmapped over
   the two outputs) with uniform weights
 * ``update``: :func:`gexplore.reps.hand.hand_update`, features + block dual + ML fit
   on the dual's weights
@@ -62,7 +62,7 @@ def phase_functions(cfg, env, experiment):
     def gls(state, hyper):
         inp = inputs(state)
         w = uniform(inp)
-        return jax.vmap(lambda a, mu, lam: hand.block_gls_mean(
+        return jax.vmap(lambda a, mu, lam: hand_fit.block_gls_mean(
             inp.phi, a, w, inp.mask, lam, r.sigma_scale * lam, hyper["beta"], mu, r.mean_ridge, r.noise_floor))(
             inp.actions, state.mean, state.lam)
 
@@ -75,7 +75,7 @@ def phase_functions(cfg, env, experiment):
     def ml(state, hyper):
         inp = inputs(state)
         w = uniform(inp)
-        return jax.vmap(lambda a, mu, lam: hand.hand_ml(inp.phi, inp.gram, a, w, inp.mask, hyper["beta"], mu, lam,
+        return jax.vmap(lambda a, mu, lam: hand_fit.hand_ml(inp.phi, inp.gram, a, w, inp.mask, hyper["beta"], mu, lam,
                                                         r))(inp.actions, state.mean, state.lam)
 
     def update(state, hyper):

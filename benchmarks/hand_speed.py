@@ -32,7 +32,8 @@ add_cpu_scheduler_flag()
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from gexplore.envs.hand import HORIZON, TactileHand, balanced_grip_pairs
+from gexplore.envs.hand.env import HORIZON, TactileHand
+from gexplore.envs.hand.grips import balanced_grip_pairs
 
 
 def make_program(env: TactileHand, batch: int):

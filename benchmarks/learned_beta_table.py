@@ -20,7 +20,7 @@ import sys
 
 import numpy as np
 
-from gexplore.results import best_cell, load_results
+from gexplore.records.results import best_cell, load_results
 
 
 def _se(v: np.ndarray) -> float:

@@ -4,16 +4,16 @@ Vmapped over ``--cells`` cells of the Fig. 3a sizes (3000 samples + 100 rows of 
 whitening floor, 100 value features), each timed as ``jax.jit(jax.vmap(...))``, best
 of ``--repeats`` calls after a compiling one, in milliseconds per cell:
 
-* ``qr_blocked``: :func:`gexplore.linalg.householder_lower` (compact WY panels of 8)
+* ``qr_blocked``: :func:`gexplore.numerics.linalg.householder_lower` (compact WY panels of 8)
 * ``qr_unblocked``: the same with ``block=1`` (one rank-one update per column)
 * ``qr_lapack``: ``jnp.linalg.qr(mode="r")``
-* ``rows_scan``: :func:`gexplore.linalg.solve_lower` with 3000 right-hand sides
+* ``rows_scan``: :func:`gexplore.numerics.linalg.solve_lower` with 3000 right-hand sides
 * ``rows_lapack``: ``jax.scipy.linalg.solve_triangular`` with 3000 right-hand sides
 * ``rows_inverse``: ``x @ inverse_lower(L).T`` (what the dual does)
 * ``spd_scan`` / ``spd_lapack``: a 101 x 101 SPD solve by
-  :func:`gexplore.linalg.solve_spd` / ``jnp.linalg.cholesky`` + ``cho_solve``
+  :func:`gexplore.numerics.linalg.solve_spd` / ``jnp.linalg.cholesky`` + ``cho_solve``
 * ``hessian``: the dual's Hessian product X^T diag(p) X (3000 x 100), with its GFLOP/s
-* ``cholesky_qr``: :func:`gexplore.linalg.cholesky_qr_lower` (two passes, the factor and
+* ``cholesky_qr``: :func:`gexplore.numerics.linalg.cholesky_qr_lower` (two passes, the factor and
   its inverse: what the dual's whitening uses), against ``qr_blocked`` + the inverse
   (``qr_blocked_inverse``)
 
@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.linalg import cho_solve, solve_triangular
 
-from gexplore.linalg import cholesky_qr_lower, householder_lower, inverse_lower, solve_lower, solve_spd
+from gexplore.numerics.linalg import cholesky_qr_lower, householder_lower, inverse_lower, solve_lower, solve_spd
 
 
 def best_ms_per_cell(fn, args, cells: int, repeats: int) -> float:

@@ -10,9 +10,9 @@ For a pendulum config (Fig. 3a, 3b, 4) the phases of one ``iteration`` of
 * ``gls_mean``: one GLS mean (Eq. 18)
 * ``ml_grad``: one value and gradient of the D likelihood over log D (the Kalman form)
 * ``d_fit``: one fit of D (:func:`gexplore.reps.fit_covariance`: projected BFGS,
-  :func:`gexplore.solvers.minimize_few`)
+  :func:`gexplore.numerics.solvers.minimize_few`)
 * ``d_fit_lbfgs``: the same fit by jaxopt's L-BFGS with its zoom line search
-  (:func:`gexplore.solvers.minimize`), the D fit of earlier versions, for comparison
+  (:func:`gexplore.numerics.solvers.minimize`), the D fit of earlier versions, for comparison
 * ``weighted_ml``: the whole ML step (GLS, ``ml_rounds`` x {D fit, GLS}, objective)
 * ``rollouts``: ``new_rollouts`` rollouts of the policy
 * ``replay``: pushing them into the replay
@@ -36,14 +36,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gexplore import features as feats
+from gexplore.core import features as feats
 from gexplore.config import load_config, make_env
 from gexplore.reps import (
-    fit_covariance, gls_mean, make_experiment, make_policy, ml_objective, noise_std, replay_push,
+    fit_covariance, gls_mean, make_experiment, make_policy, ml_objective, noise_std,
     reset_aware_next_features, solve_dual, weighted_ml,
 )
-from gexplore.rollout import sample_rollouts
-from gexplore.solvers import minimize
+from gexplore.core.rollout import replay_push, sample_rollouts
+from gexplore.numerics.solvers import minimize
 
 PHASES = ("features", "dual", "gls_mean", "ml_grad", "d_fit", "d_fit_lbfgs", "weighted_ml", "rollouts", "replay", "iteration")
 

@@ -104,7 +104,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from benchmarks import numpy_reps  # noqa: E402
-from gexplore import features as feats  # noqa: E402
+from gexplore.core import features as feats
 from gexplore import reps  # noqa: E402
 from gexplore.config import load_config, make_env  # noqa: E402
 

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 
 from gexplore import sweep
 from gexplore.config import load_config
-from gexplore.experiment import run_trial
+from gexplore.core.experiment import run_trial
 
 
 def device() -> str:
@@ -47,7 +47,7 @@ def width_point(width: int, repeats: int) -> dict:
 
 def direct_program(cfg):
     """The same grid as one plain jit of vmap(run_trial): no chunks, no sharding."""
-    from gexplore.pg import make_experiment
+    from gexplore.registry import make_experiment
 
     experiment = make_experiment(cfg)
     grid = sweep.make_grid(cfg, experiment)

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from gexplore.report import best_rows
-from gexplore.results import load_results
+from gexplore.records.results import load_results
 
 EVENTS = ("health_d_at_bound", "health_dual_unconverged", "health_dual_fallback", "health_ml_unconverged")
 

@@ -19,11 +19,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from gexplore import pg
-from gexplore import smooth_chain as sc
+from gexplore.processes import smooth_chain as sc
 from gexplore.envs.point_mass import PointMass
-from gexplore.exploration import beta_chain
-from gexplore.policies import identity
-from gexplore.rollout import rollout
+from gexplore.processes.chain import beta_chain
+from gexplore.core.policies import identity
+from gexplore.core.rollout import rollout
 
 BETAS = (0.05, 0.1, 0.3, 0.5)
 BATCHES, EPISODES, HORIZON = 2000, 7, 50

@@ -12,7 +12,7 @@ and the spread of x at the last step under the initial policy (``x_std_initial``
 Then the smooth minus the chain differences (mean ± SE, the median and the three
 lowest and highest of the mean over iterations), trial by trial (trial k of every
 condition uses the same key: the same initial states; the chain's innovations come from
-the policy gradient's one normal draw per iteration, ``gexplore.batch_chain``, the
+the policy gradient's one normal draw per iteration, ``gexplore.processes.chain``, the
 smooth chain's from its own sampler, so a pair does not share its exploration noise).
 """
 
@@ -22,7 +22,7 @@ import sys
 
 import numpy as np
 
-from gexplore.results import load_results
+from gexplore.records.results import load_results
 
 
 def _se(v: np.ndarray) -> float:

@@ -1,7 +1,7 @@
 """Accuracy of the smooth chain's float32 Kalman action scores as beta -> 0.
 
 For each beta, 20 point-mass episodes (mu = 0, Sigma = I, 50 steps) are sampled in
-float64 under :mod:`gexplore.smooth_chain`; their cumulative prefix scores by the
+float64 under :mod:`gexplore.processes.smooth_chain`; their cumulative prefix scores by the
 float32 Kalman filter on (theta_t, theta_{t-1}) are compared with the float64 dense
 Cholesky form of the same likelihood. Prints one JSON line per beta: the innovation
 variance c^2, the median and maximum relative error, and whether all were finite.
@@ -22,11 +22,11 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from gexplore import smooth_chain as sc  # noqa: E402
+from gexplore.processes import smooth_chain as sc
 from gexplore.envs.point_mass import PointMass  # noqa: E402
-from gexplore.pg import prefix_scores_gaussian  # noqa: E402
-from gexplore.policies import identity  # noqa: E402
-from gexplore.rollout import rollout  # noqa: E402
+from gexplore.pg.scores import prefix_scores_gaussian  # noqa: E402
+from gexplore.core.policies import identity  # noqa: E402
+from gexplore.core.rollout import rollout  # noqa: E402
 
 BETAS = (1e-1, 3e-2, 1e-2, 7e-3, 5e-3, 4e-3, 3e-3, 2e-3, 1e-3, 3e-4, 1e-4)
 

@@ -20,9 +20,9 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from gexplore.envs.point_mass import PointMass  # noqa: E402
-from gexplore.pg import prefix_scores_cholesky, prefix_scores_kalman  # noqa: E402
-from gexplore.policies import identity  # noqa: E402
-from gexplore.rollout import rollout  # noqa: E402
+from gexplore.pg.scores import prefix_scores_cholesky, prefix_scores_kalman  # noqa: E402
+from gexplore.core.policies import identity  # noqa: E402
+from gexplore.core.rollout import rollout  # noqa: E402
 
 BETAS = (1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9)
 

@@ -1,15 +1,15 @@
-"""The two XLA CPU costs that :mod:`gexplore.xla_cpu` avoids, each on its own.
+"""The two XLA CPU costs that :mod:`gexplore.engine.xla_cpu` avoids, each on its own.
 
 1. ``threefry``: ``jax.random.bits`` and ``jax.random.normal`` for the chain's normals
    of one Fig. 1a iteration (600 cell keys, each (7, 50, 2)), vmapped and jitted,
    lowered as jax lowers them on the CPU (a rolled loop of five trips) and inside
-   :func:`gexplore.xla_cpu.straight_threefry` (the rounds in line). ``same_bits``
+   :func:`gexplore.engine.xla_cpu.straight_threefry` (the rounds in line). ``same_bits``
    says whether both give the same numbers.
 2. ``no_ynn``: a 50-step ``lax.scan`` over 600 x 7 two-entry states whose step holds
    one small dot (a = theta^T phi), one two-entry reduction and one mean over the
    7 episodes (the pattern of the policy gradient's time loop), compiled as XLA's CPU
    backend compiles it (dots and reductions as YNNPACK calls) and with
-   :data:`gexplore.xla_cpu.NO_YNN`. ``max_abs_diff`` is the largest difference.
+   :data:`gexplore.engine.xla_cpu.NO_YNN`. ``max_abs_diff`` is the largest difference.
 
 Prints one JSON line of min / median ms of ``--repeats`` calls of each::
 
@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from benchmarks.fig1a_speed import ms_min_median
-from gexplore import xla_cpu
+from gexplore.engine import xla_cpu
 
 
 def _compiled(fn, args, names=()):

@@ -3,19 +3,17 @@
 Importing gexplore changes nothing global. Its programs run their matrix products at
 full float32 precision (``jax.default_matmul_precision("highest")``, scoped to each
 learner's ``init`` and ``iteration`` and to the REPS solvers: see
-:mod:`gexplore.experiment`), and the command line ``python -m gexplore.sweep`` sets
+:mod:`gexplore.core.experiment`), and the command line ``python -m gexplore.sweep`` sets
 one XLA CPU flag for its own process (:mod:`gexplore.sweep`).
+
+The packages, from the ground up: :mod:`gexplore.numerics`, :mod:`gexplore.processes`
+(the exploration processes), :mod:`gexplore.core` (experiment contract, rollout,
+policies, features), the learners :mod:`gexplore.pg` and :mod:`gexplore.reps`, then
+:mod:`gexplore.engine` and :mod:`gexplore.records`; at the top :mod:`gexplore.registry`,
+:mod:`gexplore.config` and the command lines :mod:`gexplore.sweep` and :mod:`gexplore.report`.
 """
 
+from gexplore.registry import register_learner, register_task
+
 __version__ = "0.1.0"
-
-_LAZY = {"register_task", "register_learner"}
-
-
-def __getattr__(name):
-    # gexplore.register_task / register_learner, imported from gexplore.registry on first use
-    if name in _LAZY:
-        from gexplore import registry
-
-        return getattr(registry, name)
-    raise AttributeError(f"module 'gexplore' has no attribute {name!r}")
+__all__ = ["register_learner", "register_task", "__version__"]

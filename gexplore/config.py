@@ -27,34 +27,27 @@ import typing
 from pathlib import Path
 from typing import Any, Mapping
 
+from gexplore import registry
+from gexplore.errors import ConfigError
+from gexplore.records.plots import FIGURES
+
 # the shipped configs (package data of gexplore.configs; configs/ in the repository)
 CONFIG_DIR = importlib.resources.files("gexplore.configs")
 DEFAULT_CONFIG = CONFIG_DIR / "fig1a_linear_pg.toml"
 
-class ConfigError(ValueError):
-    """A config value is missing, of the wrong type, or out of its allowed range."""
-
-
-def _registry():
-    # imported at call time: gexplore.registry imports ConfigError from here
-    from gexplore import registry
-
-    return registry
-
-
 def task_config_class(task: str):
     """The class of the ``[env]`` table of ``task`` (:mod:`gexplore.registry`)."""
-    return _registry().task(task).env_config_class()
+    return registry.task(task).env_config_class()
 
 
 def learner_config_class(learner: str, task: str | None = None):
     """The class of the ``[learner]`` section; ``task`` may name its own (:mod:`gexplore.registry`)."""
-    return _registry().learner_config_class(learner, task)
+    return registry.learner_config_class(learner, task)
 
 
 def learner_unused_fields(learner: str) -> Mapping[str, str]:
     """Top-level fields ``learner`` does not read -> where that setting lives instead."""
-    return _registry().learner(learner).unused_fields
+    return registry.learner(learner).unused_fields
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,7 +92,7 @@ class Config:
     trials, iterations, episodes (per iteration), horizon (steps per episode).
     beta: coherence values in [0, 1] (Eq. 5); alpha: step sizes > 0.
     x64: run in float64 (``jax_enable_x64``).
-    figures: figure names to draw (``gexplore.plots.FIGURES``).
+    figures: figure names to draw (``gexplore.records.plots.FIGURES``).
     env, pg, reps, analysis: the sections (``[env]`` of the task's config class).
     sections: the section of a learner registered by third-party code, as one
       (name, section) pair; read as ``cfg.<name>`` and written as the table ``[<name>]``.
@@ -135,6 +128,9 @@ class Config:
             raise ConfigError("experiment must be a non-empty string")
         task_config_class(self.task)
         learner_config_class(self.learner, self.task)
+        if self.learner in RESERVED_NAMES:
+            raise ConfigError(f"learner: the name {self.learner!r} is a field of the config; register the learner "
+                              "under another name")
         if self.seed < 0:
             raise ConfigError(f"seed must be >= 0, got {self.seed}")
         for name in ("trials", "iterations", "episodes", "horizon"):
@@ -147,8 +143,6 @@ class Config:
         for i, a in enumerate(self.alpha):
             if not (a > 0.0 and a < float("inf")):
                 raise ConfigError(f"alpha[{i}] must be a finite step size > 0, got {a}")
-        from gexplore.plots import FIGURES
-
         for name in self.figures:
             if name not in FIGURES:
                 raise ConfigError(f"figures: unknown figure {name!r}; allowed: {sorted(FIGURES)}")
@@ -190,7 +184,7 @@ class Config:
         data = _to_plain(self)
         for name in learner_unused_fields(self.learner):
             data.pop(name, None)
-        for other in _registry().learner_names() + ["pg", "reps"]:
+        for other in registry.learner_names() + ["pg", "reps"]:
             if other != self.learner and data.get(other) is None:
                 data.pop(other, None)
         for name, section in data.pop("sections"):
@@ -201,6 +195,10 @@ class Config:
         """The TOML text of :meth:`to_dict` (a run's ``config.toml``); ``load_config`` of it
         gives back an equal config."""
         return to_toml(self.to_dict())
+
+
+# names a learner may not take: fields of the config (its section would shadow one)
+RESERVED_NAMES = frozenset(f.name for f in dataclasses.fields(Config)) - {"pg", "reps"}
 
 
 def unused_field_error(learner: str, name: str, value) -> ConfigError:
@@ -356,7 +354,7 @@ def config_from_dict(data: Mapping[str, Any]) -> Config:
     built = {}
     for name, cls in sections.items():
         built[name] = from_dict(cls, data.pop(name, {}), name)
-    for other in set(_registry().learner_names()) - {learner}:
+    for other in set(registry.learner_names()) - {learner}:
         if other in data:
             raise ConfigError(f"section [{other}] given but learner is {learner!r}")
     top = {k: v for k, v in data.items()}
@@ -436,4 +434,4 @@ def make_config(**fields) -> Config:
 
 def make_env(cfg: Config):
     """The brax ``Env`` of ``cfg.task`` built from ``cfg.env`` (:func:`gexplore.registry.make_env`)."""
-    return _registry().make_env(cfg)
+    return registry.make_env(cfg)

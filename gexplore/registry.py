@@ -2,7 +2,7 @@
 
 A task is anything with the brax ``Env`` interface (``reset``, ``step``,
 ``observation_size``, ``action_size``); a learner turns a config into an
-:class:`~gexplore.experiment.Experiment`. Third-party code adds its own without
+:class:`~gexplore.core.experiment.Experiment`. Third-party code adds its own without
 editing gexplore, as with brax's ``envs.register_environment`` and MuJoCo
 Playground's ``registry``::
 
@@ -34,7 +34,8 @@ import importlib
 import math
 from typing import Any, Callable, Mapping
 
-from gexplore.config import ConfigError
+from gexplore.engine.xla_cpu import check as check_cpu_tuning
+from gexplore.errors import ConfigError
 
 Ref = Any  # an object, or "module:attribute" naming one
 
@@ -61,6 +62,7 @@ class Task:
       where it differs from the learner's own (e.g. the hand's REPS settings).
     learner_experiments: learner name -> ``make_experiment(cfg, env=None)`` that
       builds that learner's experiment on this task instead of the learner's own.
+    mjx: whether its rollouts step MuJoCo MJX (:func:`uses_mjx`).
     """
 
     name: str
@@ -68,6 +70,7 @@ class Task:
     config_class: Ref
     learner_configs: Mapping[str, Ref] = dataclasses.field(default_factory=dict)
     learner_experiments: Mapping[str, Ref] = dataclasses.field(default_factory=dict)
+    mjx: bool = False
 
     def env_config_class(self):
         return _resolve(self.config_class)
@@ -91,12 +94,16 @@ class Learner:
     summary_fields: ``f(cfg, results) -> dict`` of extra ``summary.json`` entries, or None.
     summary_curves: names of the metrics that ``summary.json`` reports per iteration
       (mean over trials per value of the first grid axis, under ``per_iteration``).
-    analysis: ``f(cfg, key) -> {name: DataArray}`` run once after the grid (e.g. the
+    analysis: ``f(cfg, key, env) -> {name: DataArray}`` run once after the grid (e.g. the
       PG's Fig. 2), or None.
     max_action_size: the largest ``env.action_size`` its policies handle (None: any);
       :func:`make_experiment` refuses a larger env with a :class:`ConfigError`.
     cpu_tuning: the XLA CPU tunings its grid programs compile with
-      (:data:`gexplore.xla_cpu.TUNINGS`; ``GEXPLORE_XLA_CPU_TUNING`` overrides).
+      (:data:`gexplore.engine.xla_cpu.TUNINGS`; ``GEXPLORE_XLA_CPU_TUNING`` overrides).
+    cpu_chunk_cells: on a CPU, the most grid cells one chunk holds when the chunk size
+      is chosen automatically (None: no cap; :func:`gexplore.engine.chunks.chunk_plan`).
+    traced_fields: fields of its section that are traced grid axes (compiled once for
+      all their values), blanked in the key of the compiled-program cache.
     """
 
     name: str
@@ -109,6 +116,8 @@ class Learner:
     analysis: Ref = None
     max_action_size: int | None = None
     cpu_tuning: tuple[str, ...] = ("threefry",)
+    cpu_chunk_cells: int | None = None
+    traced_fields: tuple[str, ...] = ()
 
     def resolved(self, field: str):
         return _resolve(getattr(self, field))
@@ -121,13 +130,13 @@ _FAMILIES: dict[str, tuple[Callable, Callable]] = {}
 
 
 def register_task(name: str, make_env: Ref, config_class: Ref, *, learner_configs: Mapping[str, Ref] | None = None,
-                  learner_experiments: Mapping[str, Ref] | None = None) -> Task:
+                  learner_experiments: Mapping[str, Ref] | None = None, mjx: bool = False) -> Task:
     """Registers (or replaces) task ``name``; returns its :class:`Task`. Only this
     module's registry changes. ``name`` may not contain ``":"`` (the prefixes
     ``brax:`` and ``playground:`` are reserved)."""
     if not isinstance(name, str) or not name or ":" in name:
         raise ConfigError(f"task name must be a non-empty string without ':', got {name!r}")
-    spec = Task(name, make_env, config_class, dict(learner_configs or {}), dict(learner_experiments or {}))
+    spec = Task(name, make_env, config_class, dict(learner_configs or {}), dict(learner_experiments or {}), bool(mjx))
     _TASKS[name] = spec
     return spec
 
@@ -136,24 +145,18 @@ def register_learner(name: str, make_experiment: Ref, config_class: Ref, *,
                      unused_fields: Mapping[str, str] | None = None, env_steps_per_iteration: Ref = None,
                      summary_fields: Ref = None, summary_curves: Ref = (),
                      analysis: Ref = None, max_action_size: int | None = None,
-                     cpu_tuning: tuple[str, ...] = ("threefry",)) -> Learner:
+                     cpu_tuning: tuple[str, ...] = ("threefry",), cpu_chunk_cells: int | None = None,
+                     traced_fields: tuple[str, ...] = ()) -> Learner:
     """Registers (or replaces) learner ``name``; returns its :class:`Learner` (fields there)."""
     if not isinstance(name, str) or not name.isidentifier():
         raise ConfigError(f"learner name must be a Python identifier (it names a config section), got {name!r}")
-    from gexplore.config import Config
-
-    reserved = {f.name for f in dataclasses.fields(Config)} - {"pg", "reps"}
-    if name in reserved:
-        raise ConfigError(f"learner name {name!r} is a field of the config; choose another")
-    from gexplore.xla_cpu import check
-
     try:
-        cpu_tuning = check(cpu_tuning, f"learner {name!r} cpu_tuning")
+        cpu_tuning = check_cpu_tuning(cpu_tuning, f"learner {name!r} cpu_tuning")
     except ValueError as err:
         raise ConfigError(str(err)) from None
     spec = Learner(name, make_experiment, config_class, dict(unused_fields or {}), env_steps_per_iteration,
                    summary_fields, summary_curves if isinstance(summary_curves, str) else tuple(summary_curves),
-                   analysis, max_action_size, cpu_tuning)
+                   analysis, max_action_size, cpu_tuning, cpu_chunk_cells, tuple(traced_fields))
     _LEARNERS[name] = spec
     return spec
 
@@ -203,13 +206,23 @@ def learner_config_class(learner_name: str, task_name: str | None = None):
     return _resolve(spec.config_class)
 
 
+def uses_mjx(cfg) -> bool:
+    """True for configs whose rollouts step MuJoCo MJX: a task registered with ``mjx``
+    (the hand), a ``playground:`` task, or ``env.backend = "mjx"``."""
+    if cfg.task.startswith("playground:") or (":" not in cfg.task and task(cfg.task).mjx):
+        return True
+    if isinstance(cfg.env, EnvKwargs):
+        return cfg.env.get("backend") == "mjx"
+    return getattr(cfg.env, "backend", None) == "mjx"
+
+
 def make_env(cfg):
     """The brax ``Env`` of ``cfg.task`` built from ``cfg.env``."""
     return _resolve(task(cfg.task).make_env)(cfg.env)
 
 
 def make_experiment(cfg, env=None):
-    """The :class:`~gexplore.experiment.Experiment` of a full config: the task's own
+    """The :class:`~gexplore.core.experiment.Experiment` of a full config: the task's own
     builder for this learner if it registered one, else the learner's, called as
     ``build(cfg, env=env)``. With ``env``, the config is first bound to it
     (:func:`bind_env`); without, the env is the task's (:func:`make_env`). An env with
@@ -438,16 +451,16 @@ register_task("point_mass", "gexplore.envs.point_mass:PointMass", "gexplore.envs
               learner_configs={"reps": ANY_ENV_REPS})
 register_task("pendulum_balance", "gexplore.envs.pendulum:PendulumBalance", "gexplore.envs.pendulum:BalanceConfig")
 register_task("pendulum_swingup", "gexplore.envs.pendulum:PendulumSwingUp", "gexplore.envs.pendulum:SwingUpConfig")
-register_task("tactile_hand", "gexplore.envs.hand:ConfiguredTactileHand", "gexplore.envs.hand:HandConfig",
+register_task("tactile_hand", "gexplore.envs.hand.env:ConfiguredTactileHand", "gexplore.envs.hand.env:HandConfig",
               learner_configs={"reps": "gexplore.reps.hand:HandREPSConfig"},
-              learner_experiments={"reps": "gexplore.reps.hand:make_experiment"})
+              learner_experiments={"reps": "gexplore.reps.hand:make_experiment"}, mjx=True)
 register_task("custom", _given_env, GivenEnv, learner_configs={"reps": ANY_ENV_REPS})
 
 register_learner(
-    "pg", "gexplore.pg:make_experiment", "gexplore.pg:PGConfig",
-    env_steps_per_iteration="gexplore.pg:env_steps_per_iteration",
-    summary_fields="gexplore.pg_analysis:summary_fields", analysis="gexplore.pg_analysis:analysis",
-    cpu_tuning=("threefry", "no_ynn"))
+    "pg", "gexplore.pg.experiment:make_experiment", "gexplore.pg.learner:PGConfig",
+    env_steps_per_iteration="gexplore.pg.learner:env_steps_per_iteration",
+    summary_fields="gexplore.pg.analysis:summary_fields", analysis="gexplore.pg.analysis:analysis",
+    cpu_tuning=("threefry", "no_ynn"), traced_fields=("beta_alpha",))
 register_learner(
     "reps", "gexplore.reps.learner:make_experiment", "gexplore.reps.learner:REPSConfig",
     unused_fields={
@@ -457,4 +470,10 @@ register_learner(
         "analysis": "the initial-policy analysis of Fig. 2 is run by the pg learner only",
     },
     env_steps_per_iteration="gexplore.reps.learner:env_steps_per_iteration",
-    summary_curves="gexplore.reps.learner:SUMMARY_CURVES")
+    summary_curves="gexplore.reps.learner:SUMMARY_CURVES",
+    # a program with per-cell solver loops (the dual's Newton steps, the D fit) waits in
+    # every loop for its slowest cell; on a CPU REPS runs in chunks of about 7 cells per
+    # device (Fig. 3a on 2 cores, docs/HISTORY.md items 10 and 13: chunks of 7 beat 14 and
+    # the whole grid of 70; with the update's solver loops grouped by 7 inside any
+    # program, gexplore.numerics.batching, the whole grid is as fast on Fig. 3a)
+    cpu_chunk_cells=7)

@@ -16,7 +16,7 @@ run minus other run); otherwise the two runs' standard errors are combined
 (``pairing: "unpaired"``, with ``pairing_reason``). ``--pairs`` adds, within the run,
 every coordinate minus the one with the highest mean over iterations, trial by trial
 (trial k of every cell of a run draws the same keys). ``--draw FIGURE`` (any of
-:data:`gexplore.plots.FIGURES`, repeatable) draws that figure of the finished run into
+:data:`gexplore.records.plots.FIGURES`, repeatable) draws that figure of the finished run into
 its folder, e.g. ``learned_beta`` for a run whose config did not list it.
 """
 
@@ -28,14 +28,15 @@ from pathlib import Path
 
 import numpy as np
 
-from gexplore.results import best_cell, config_of, load_results, provenance_of, standard_error
+from gexplore.records import plots
+from gexplore.records.results import best_cell, config_of, load_results, provenance_of, standard_error
 
 
 def best_cells(results, metrics=()) -> list[tuple]:
     """Per coordinate of the leading grid axis: (coordinate, best alpha or None, reward
     (trial, iteration), [metric (trial, iteration) per ``metrics``]) at the step size
     with the highest final mean reward, jointly with any further grid axis such as
-    ``beta_alpha`` (:func:`gexplore.results.best_cell`)."""
+    ``beta_alpha`` (:func:`gexplore.records.results.best_cell`)."""
     reward = results["reward"]
     lead = reward.dims[0]
     cells = []
@@ -108,7 +109,7 @@ def _seed(results):
 def unpaired_reason(results, other) -> str | None:
     """Why trial k of one run cannot be paired with trial k of the other, or None.
 
-    Trial k's key is fold_in(split(PRNGKey(seed))[0], k) (``gexplore.sweep.trial_key``):
+    Trial k's key is fold_in(split(PRNGKey(seed))[0], k) (the provenance's ``seeds.trial_key``):
     runs with the same seed (the resolved config's, else the provenance's), the same
     trial key scheme and the same trials share keys, features and initial states per
     trial.
@@ -210,12 +211,10 @@ def main(argv=None) -> int:
     p.add_argument("--pairs", action="store_true", help="also print, trial by trial, every beta (or condition) "
                    "minus the one with the highest mean over iterations")
     p.add_argument("--draw", action="append", default=[], metavar="FIGURE",
-                   help="also draw this figure (a name of gexplore.plots.FIGURES) into the run folder")
+                   help="also draw this figure (a name of gexplore.records.plots.FIGURES) into the run folder")
     args = p.parse_args(argv)
     results = load_results(args.run)
     if args.draw:
-        from gexplore import plots   # matplotlib only where a figure is asked for
-
         unknown = sorted(set(args.draw) - set(plots.FIGURES))
         if unknown:
             p.error(f"--draw: unknown figure(s) {unknown}; one of {sorted(plots.FIGURES)}")

@@ -5,12 +5,12 @@ beta x alpha x 20 trials of the generalized policy gradient on the point mass, t
 writes to the output folder:
 
 * ``results.nc``: an :class:`xarray.Dataset` in netCDF (dims beta, alpha, trial,
-  iteration for learning metrics; see :mod:`gexplore.results`), loaded with
-  :func:`gexplore.results.load_results`;
+  iteration for learning metrics; see :mod:`gexplore.records.results`), loaded with
+  :func:`gexplore.records.results.load_results`;
 * ``summary.csv``: one row per condition (grid cell) with its final mean, standard
   error, mean over iterations and whether its alpha is the best for its beta;
 * ``summary.json``: timings, env steps, per-condition statistics and the ``health``
-  block (:func:`gexplore.results.health_summary`: per value of the leading grid axis,
+  block (:func:`gexplore.records.results.health_summary`: per value of the leading grid axis,
   pooled over the other axes, trials and iterations, how many updates had an event in
   each ``health_*`` metric, plus non-finite rewards); after a run the CLI prints one
   ``warning: ...`` line per condition with any event to stderr, nothing when clean;
@@ -34,6 +34,7 @@ From Python::
 from __future__ import annotations
 
 import argparse
+import collections
 import dataclasses
 import json
 import os
@@ -47,18 +48,14 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-from gexplore import chunks, registry, xla_cpu
-from gexplore.chunks import (  # noqa: F401 (re-exported)
-    AUTO_MEMORY_SHARE, AUTO_PROBE_CELLS, CPU_CHUNK_CELLS, ChunkPlan, auto_chunk_size, balanced_chunk_size, chunk_path,
-    device_memory_bytes, load_chunk, parse_bytes, program_bytes, save_chunk,
-)
+from gexplore import registry
+from gexplore.engine import chunks, xla_cpu
+from gexplore.engine.chunks import ChunkPlan, chunk_path, load_chunk, parse_bytes, save_chunk
 from gexplore.config import Config, ConfigError, load_config
-from gexplore.experiment import Experiment
-from gexplore.outputs import (  # noqa: F401 (re-exported)
-    PACKAGES, default_out, env_steps, make_summary, nonfinite_report, print_health_warnings, print_table, write_json,
-    provenance, write_outputs,
-)
-from gexplore.results import (add_variables, make_results)
+from gexplore.core.experiment import Experiment
+from gexplore.records.outputs import (default_out, make_summary, print_health_warnings, print_table, provenance, write_json,
+                                      write_outputs)
+from gexplore.records.results import add_variables, make_results
 
 
 
@@ -68,16 +65,6 @@ from gexplore.results import (add_variables, make_results)
 def run_keys(seed: int) -> tuple[jax.Array, jax.Array]:
     """(experiment stream, analysis stream) of a run seed."""
     return tuple(jax.random.split(jax.random.PRNGKey(seed)))
-
-
-def trial_key(seed: int, trial: int) -> jax.Array:
-    """The key of trial ``trial``: fold_in(experiment stream of ``seed``, trial).
-
-    It depends on the run seed and the trial index only, so a cell's numbers are the
-    same whichever grid, order or device it runs in (common random numbers across
-    beta and alpha).
-    """
-    return jax.random.fold_in(run_keys(seed)[0], trial)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -158,16 +145,21 @@ def static_part(cfg: Config) -> Config:
     """The config with its traced fields blanked: the key of the compilation cache.
 
     A learner whose static structure depends on other fields (e.g. a list of
-    conditions) keeps them: only ``beta``, ``alpha``, ``pg.beta_alpha``, ``seed`` and
+    conditions) keeps them: only ``beta``, ``alpha``, the section fields its learner
+    registers as traced (``traced_fields``, e.g. ``pg.beta_alpha``), ``seed`` and
     presentation fields are blanked.
     """
-    learner = getattr(cfg, cfg.learner)
-    traced = {cfg.learner: dataclasses.replace(learner, beta_alpha=())} if hasattr(learner, "beta_alpha") else {}
+    fields = registry.learner(cfg.learner).traced_fields
+    section = getattr(cfg, cfg.learner)
+    traced = {cfg.learner: dataclasses.replace(section, **{f: () for f in fields})} if fields else {}
     return dataclasses.replace(cfg, experiment="", beta=(), alpha=(), seed=0, figures=(),
                                analysis=type(cfg.analysis)(), **traced)
 
 
-_COMPILED: dict = {}
+# compiled grid programs by static part and size, the most recently used last; at most
+# COMPILED_CACHE_SIZE are kept (the oldest is dropped first)
+_COMPILED: collections.OrderedDict = collections.OrderedDict()
+COMPILED_CACHE_SIZE = 8
 COMPILE_COUNT = {"grid": 0}
 
 
@@ -188,9 +180,10 @@ def compiled_program(cfg: Config, num_cells: int, progress: bool = True):
     ``num_cells`` must be a multiple of the device count.
     """
     mesh = grid_mesh()
-    tuning = xla_cpu.for_learner(cfg.learner)
+    tuning = xla_cpu.for_learner(registry.learner(cfg.learner))
     key = (static_part(cfg), num_cells, progress, None if mesh is None else mesh.devices.size, tuning)
     if key in _COMPILED:
+        _COMPILED.move_to_end(key)
         exe, experiment = _COMPILED[key]
         return exe, experiment, 0.0
     experiment = registry.make_experiment(cfg)
@@ -210,6 +203,8 @@ def compiled_program(cfg: Config, num_cells: int, progress: bool = True):
     seconds = time.perf_counter() - start
     COMPILE_COUNT["grid"] += 1
     _COMPILED[key] = (exe, experiment)
+    while len(_COMPILED) > COMPILED_CACHE_SIZE:
+        _COMPILED.popitem(last=False)
     return exe, experiment, seconds
 
 
@@ -220,15 +215,10 @@ class Interrupted(RuntimeError):
     """A sweep stopped between chunks at the caller's request; its folder resumes."""
 
 
-def _x64(cfg: Config):
-    if cfg.x64 and not jax.config.jax_enable_x64:
-        jax.config.update("jax_enable_x64", True)
-
-
 def chunk_plan(cfg: Config, num_cells: int, chunk_size: int | None, memory_limit: int | None,
                progress: bool = True) -> ChunkPlan:
-    """:func:`gexplore.chunks.chunk_plan` for ``cfg``'s grid program."""
-    return chunks.chunk_plan(cfg.learner, num_cells, chunk_size, memory_limit,
+    """:func:`gexplore.engine.chunks.chunk_plan` for ``cfg``'s grid program."""
+    return chunks.chunk_plan(registry.learner(cfg.learner).cpu_chunk_cells, num_cells, chunk_size, memory_limit,
                              lambda cells: compiled_program(cfg, cells, progress)[::2])
 
 
@@ -302,7 +292,18 @@ def run(cfg: Config, progress: bool = True, log=None, *, chunk_size: int | None 
     if env is not None:
         cfg = registry.bind_env(cfg, env)
     cfg.validate()
-    _x64(cfg)
+    previous = jax.config.jax_enable_x64
+    if cfg.x64:
+        jax.config.update("jax_enable_x64", True)
+    try:
+        return _run(cfg, progress, log, chunk_size=chunk_size, memory_limit=memory_limit, folder=folder,
+                    should_stop=should_stop, on_plan=on_plan)
+    finally:
+        jax.config.update("jax_enable_x64", previous)
+
+
+def _run(cfg: Config, progress, log, *, chunk_size, memory_limit, folder, should_stop, on_plan):
+    """:func:`run` of a validated, bound config, with float64 switched on where it asks."""
     log = log if log is not None else (lambda msg: print(msg, file=sys.stderr, flush=True))
     t0 = time.perf_counter()
     experiment = registry.make_experiment(cfg)
@@ -374,7 +375,7 @@ def run(cfg: Config, progress: bool = True, log=None, *, chunk_size: int | None 
     analysis_s = 0.0
     if analysis is not None:
         a0 = time.perf_counter()
-        results = add_variables(results, analysis(cfg, run_keys(cfg.seed)[1]))
+        results = add_variables(results, analysis(cfg, run_keys(cfg.seed)[1], registry.make_env(cfg)))
         analysis_s = time.perf_counter() - a0
 
     wall_s = time.perf_counter() - t0
@@ -475,16 +476,6 @@ def _prepare(args) -> tuple[Config, Path, int | None, int | None]:
 CPU_SCHEDULER_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
 
 
-def uses_mjx(cfg: Config) -> bool:
-    """True for configs whose rollouts step MuJoCo MJX (the hand, a ``playground:`` task,
-    or ``env.backend = "mjx"``)."""
-    if cfg.task == "tactile_hand" or cfg.task.startswith("playground:"):
-        return True
-    if isinstance(cfg.env, registry.EnvKwargs):
-        return cfg.env.get("backend") == "mjx"
-    return getattr(cfg.env, "backend", None) == "mjx"
-
-
 def add_cpu_scheduler_flag(environ=os.environ) -> bool:
     """Adds :data:`CPU_SCHEDULER_FLAG` to ``environ["XLA_FLAGS"]`` unless it already names
     the option or ``GEXPLORE_XLA_CPU_SCHEDULER_FIX=0``; acts only before JAX starts its
@@ -505,7 +496,7 @@ def cli_xla_flags(cfg: Config, environ=os.environ) -> bool:
     not; ``gexplore/envs/hand/env.py``); the flag turns that scheduler off. Only the
     command line sets it, and only for MJX configs. Returns whether it was added.
     """
-    return uses_mjx(cfg) and add_cpu_scheduler_flag(environ)
+    return registry.uses_mjx(cfg) and add_cpu_scheduler_flag(environ)
 
 
 def main(argv=None) -> int:

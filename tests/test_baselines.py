@@ -13,15 +13,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from gexplore import registry
 from gexplore.envs.point_mass import PointMass, PointMassConfig
-from gexplore import exploration as ex
+from gexplore import processes as ex
 from gexplore import pg
 from gexplore.config import ConfigError, load_config, make_config
 
-from gexplore import policies
-from gexplore.rollout import Rollouts
-from gexplore import rollout as _ro
-from gexplore.exploration import beta_chain
+from gexplore.core import policies
+from gexplore.core.rollout import Rollouts
+from gexplore.core import rollout as _ro
+from gexplore.processes.chain import beta_chain
 
 
 def rollout(env, key, params, mean, cov, T, scheme=beta_chain):
@@ -335,7 +336,7 @@ def test_fig1b_config_loads_with_the_paper_baselines_and_the_fig1a_step_sizes():
     assert sorted(c.n for c in cfg.pg.conditions if c.scheme == "piecewise") == [2, 5, 10, 25]
     assert {"colored", "ou"} <= set(schemes)
     assert cfg.alpha == load_config().alpha and cfg.trials == 20
-    assert pg.make_experiment(cfg).axes == ("condition", "alpha")
+    assert registry.make_experiment(cfg).axes == ("condition", "alpha")
 
 
 @pytest.fixture(scope="module")
@@ -362,7 +363,7 @@ def test_smoothness_metric_is_recorded_for_every_condition(fig1b_two_trials, tmp
     assert rms.values.shape[0] == len(cfg.pg.conditions)
     assert np.all(np.isfinite(rms.values)) and np.all(rms.values > 0)
     assert [e["condition"] for e in summary["smoothness"]] == rms["condition"].values.tolist()
-    from gexplore.plots import fig1b
+    from gexplore.records.plots import fig1b
 
     fig1b(results, tmp_path / "fig1b.png")
     assert (tmp_path / "fig1b.png").stat().st_size > 0

@@ -1,4 +1,4 @@
-"""Grouped vmaps (gexplore.batching): a function with per-cell solver loops gives the
+"""Grouped vmaps (gexplore.numerics.batching): a function with per-cell solver loops gives the
 same results under vmap as a plain vmap, in groups, for any batch shape."""
 
 import jax
@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gexplore import batching
+from gexplore.numerics import batching
 from gexplore.reps import REPSConfig
 
 

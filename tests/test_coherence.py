@@ -1,5 +1,5 @@
 """Learned and per-parameter coherence: the chain with diagonal B, its exact likelihood
-and the scores with respect to beta (gexplore.coherence)."""
+and the scores with respect to beta (gexplore.processes.diagonal_chain)."""
 
 import jax
 import jax.numpy as jnp
@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 
 from gexplore.envs.point_mass import PointMass
-from gexplore import coherence as co
-from gexplore import exploration as ex
+from gexplore.processes import diagonal_chain as co
+from gexplore import processes as ex
 from gexplore import pg
 
-from gexplore import policies
-from gexplore import rollout as _ro
-from gexplore.exploration import beta_chain
+from gexplore.core import policies
+from gexplore.core import rollout as _ro
+from gexplore.processes.chain import beta_chain
 
 
 def rollout(env, key, params, mean, cov, T, scheme=beta_chain):

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gexplore.exploration import beta_chain, correlation_matrix, sample_path
+from gexplore.processes.chain import beta_chain, correlation_matrix, sample_path
 
 N = 20_000  # paths per check; tolerances below are 5 standard errors at this size
 T = 12
@@ -99,7 +99,7 @@ def test_beta_outside_unit_interval_is_an_error_naming_beta(beta):
 
 @pytest.mark.parametrize("beta", [0.0, 0.3, 1.0])
 def test_the_chain_driven_by_given_normals_is_the_chain_step_recursion_on_them(beta):
-    from gexplore.batch_chain import chain_path_from_normals
+    from gexplore.processes.chain import chain_path_from_normals
 
     L = jnp.linalg.cholesky(jnp.asarray(COV, jnp.float32))
     mean = jnp.asarray(MEAN, jnp.float32)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import gexplore  # noqa: F401
-from gexplore import features as feats
+from gexplore.core import features as feats
 
 
 def gaussian_kernel(z1, z2, bandwidths):

@@ -34,3 +34,35 @@ def test_cli_adds_the_cpu_scheduler_flag_for_mjx_configs_only():
     assert cli_xla_flags(analytic, env) is False and "XLA_FLAGS" not in env
     assert cli_xla_flags(mjx, env) is True and env["XLA_FLAGS"] == CPU_SCHEDULER_FLAG
     assert cli_xla_flags(mjx, {"XLA_FLAGS": "", "GEXPLORE_XLA_CPU_SCHEDULER_FIX": "0"}) is False
+
+
+def test_loading_a_config_and_drawing_figures_leave_the_matplotlib_backend_alone(tmp_path):
+    code = ("import matplotlib; before = matplotlib.get_backend(); "
+            "from gexplore.config import make_config; from gexplore.records import plots; make_config(); "
+            "print(before == matplotlib.get_backend(), 'matplotlib.pyplot' in __import__('sys').modules)")
+    env = {"PATH": "/usr/bin:/bin", "JAX_PLATFORMS": "cpu", "MPLBACKEND": "svg"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert out.stdout.strip().splitlines()[-1] == "True False", out.stderr
+
+
+def test_a_float64_run_restores_the_x64_switch():
+    from gexplore.config import make_config
+    from gexplore.sweep import run
+
+    assert not jax.config.jax_enable_x64
+    results, _ = run(make_config(trials=1, iterations=2, episodes=2, horizon=5, beta=[0.5], alpha=[0.1],
+                                 figures=[], x64=True), progress=False)
+    assert results["reward"].dtype == "float64"
+    assert not jax.config.jax_enable_x64
+
+
+def test_the_compiled_program_cache_keeps_at_most_its_size(monkeypatch):
+    from gexplore import sweep
+    from gexplore.config import make_config
+
+    monkeypatch.setattr(sweep, "COMPILED_CACHE_SIZE", 2)
+    monkeypatch.setattr(sweep, "_COMPILED", type(sweep._COMPILED)())
+    for horizon in (3, 4, 5):
+        sweep.compiled_program(make_config(trials=1, iterations=1, episodes=2, horizon=horizon, beta=[0.5],
+                                           alpha=[0.1], figures=[]), 1, progress=False)
+    assert [key[0].horizon for key in sweep._COMPILED] == [4, 5]

@@ -14,11 +14,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gexplore import features as feats
-from gexplore import linalg, reps
-from gexplore.reps import hand
+from gexplore.core import features as feats
+from gexplore.numerics import linalg
+from gexplore import reps
+from gexplore.reps import hand, hand_dual, hand_fit
 from gexplore.config import ConfigError, load_config, make_config
-from gexplore.experiment import run_trial
+from gexplore.core.experiment import run_trial
 
 ROOT = Path(__file__).resolve().parent.parent
 GOAL_Q = jnp.array([[0.6, 0.6], [-0.1, 0.6], [0.6, -0.1]])
@@ -93,10 +94,10 @@ def test_grouped_pairs_use_each_target_equally_often():
 def test_blocked_cholesky_and_solve_equal_the_reps_scans():
     x = jax.random.normal(jax.random.PRNGKey(0), (70, 150))
     a = x @ x.T / 150 + 0.1 * jnp.eye(70)
-    chol = hand.blocked_cholesky(a, block=16)
+    chol = linalg.blocked_cholesky(a, block=16)
     np.testing.assert_allclose(chol, linalg.cholesky(a), atol=1e-5)
     b = jax.random.normal(jax.random.PRNGKey(1), (70, 5))
-    np.testing.assert_allclose(hand.blocked_solve_lower(chol, b, block=16), linalg.solve_lower(chol, b), atol=1e-4)
+    np.testing.assert_allclose(linalg.blocked_solve_lower(chol, b, block=16), linalg.solve_lower(chol, b), atol=1e-4)
 
 
 def _small_problem(G=3, M=4, H=5, K=3, seed=0):
@@ -116,7 +117,7 @@ def test_block_gls_equals_reps_gls_mean_on_the_full_features(beta):
     f, a, w, mask, prior, full = _small_problem()
     G, M, H, K = f.shape
     lam, sigma = 0.7, 0.035
-    ours, _ = hand.block_gls_mean(f, a, w, mask, lam, sigma, beta, prior, ridge=1e-3)
+    ours, _ = hand_fit.block_gls_mean(f, a, w, mask, lam, sigma, beta, prior, ridge=1e-3)
     ref = reps.gls_mean(full, a.reshape(G * M, H), w.reshape(G * M, H), mask.reshape(G * M, H),
                         jnp.full((G * K,), lam), sigma, beta, prior.reshape(-1), ridge=1e-3, method="dense")
     np.testing.assert_allclose(ours.reshape(-1), ref, rtol=2e-4, atol=2e-5)
@@ -129,7 +130,7 @@ def test_spherical_objective_equals_reps_ml_objective(likelihood):
     lam, beta = 0.5, 0.4
     resid = a - jnp.einsum("gmhk,gk->gmh", f, prior)
     gram = jnp.einsum("gmhk,gmjk->gmhj", f, f).reshape(G * M, H, H)
-    ours = hand.spherical_objective(lam, 0.05 * lam, gram, resid.reshape(G * M, H), w.reshape(G * M, H),
+    ours = hand_fit.spherical_objective(lam, 0.05 * lam, gram, resid.reshape(G * M, H), w.reshape(G * M, H),
                                     mask.reshape(G * M, H), beta, likelihood)
     ref = reps.ml_objective(jnp.full((G * K,), lam), 0.05 * lam, full, a.reshape(G * M, H), w.reshape(G * M, H),
                             mask.reshape(G * M, H), prior.reshape(-1), beta, likelihood, "dense")
@@ -143,7 +144,7 @@ def test_block_dual_reaches_the_kl_bound_and_matches_reps_solve_dual():
     x = jax.random.normal(k[0], (G, N, K))
     r = 3.0 * jax.random.normal(k[1], (G, N)) + x[..., 0]
     mask = jnp.ones((G, N)).at[1, :5].set(0.0)
-    ours = hand.solve_block_dual(r, x, 0.5, mask, maxiter=200)
+    ours = hand_dual.solve_block_dual(r, x, 0.5, mask, maxiter=200)
     np.testing.assert_allclose(ours.kl, 0.5, atol=1e-3)
     full = jax.vmap(lambda xg, g: feats.one_hot_product(xg, jnp.full((N,), g), G))(x, jnp.arange(G)).reshape(-1, G * K)
     ref = reps.solve_dual(r.reshape(-1), jnp.zeros_like(full), full, 0.5, mask.reshape(-1), maxiter=50)
@@ -167,7 +168,7 @@ def test_block_dual_with_resets_matches_reps_solve_dual_on_the_full_features():
     r = 3.0 * jax.random.normal(k[3], (G, N)) + phi[..., 0]
     mask = jnp.ones((G, N))
     block_dphi = nxt * (1.0 - reset)[..., None] - phi
-    ours = hand.solve_block_dual(r, block_dphi, 0.5, mask, maxiter=300, reset=reset, start_features=start)
+    ours = hand_dual.solve_block_dual(r, block_dphi, 0.5, mask, maxiter=300, reset=reset, start_features=start)
     onehot = lambda y: jax.vmap(lambda yg, g: feats.one_hot_product(yg, jnp.full((N,), g), G))(y, jnp.arange(G))
     full_phi = onehot(phi).reshape(-1, G * K)
     full_next = onehot(nxt * (1.0 - reset)[..., None]).reshape(-1, G * K) + reset.reshape(-1, 1) * start.reshape(1, -1)
@@ -242,7 +243,7 @@ def test_config_validation_names_the_field():
         hand.HandREPSConfig(new_rollouts=4).validate()
     with pytest.raises(ValueError, match=r"reps\.bandwidths"):
         hand.HandREPSConfig(bandwidths=(0.2, -1.0)).validate()
-    from gexplore.envs.hand import HandConfig
+    from gexplore.envs.hand.env import HandConfig
 
     with pytest.raises(ValueError, match=r"env\.kp_finger.*\(0\.0, 100\.0\]"):
         HandConfig(kp_finger=-1.0).validate()
@@ -269,7 +270,7 @@ def test_fig6_config_loads_with_the_paper_settings():
 
 @pytest.mark.slow
 def test_real_hand_iteration_under_jit_and_vmap_over_beta():
-    from gexplore.envs.hand import ConfiguredTactileHand, HandConfig
+    from gexplore.envs.hand.env import ConfiguredTactileHand, HandConfig
 
     exp = hand.make_experiment(TINY, env=ConfiguredTactileHand(HandConfig()), num_iterations=1)
     betas = jnp.array([0.0, 1.0])

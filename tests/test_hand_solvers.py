@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from gexplore.config import load_config
-from gexplore.exploration import correlation_matrix
+from gexplore.processes.chain import correlation_matrix
 from gexplore.reps import hand, hand_fit, spectral
-from gexplore.solvers import minimize
+from gexplore.numerics.solvers import minimize
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from gexplore import sweep
-from gexplore.results import health_summary, health_warnings, make_results
+from gexplore.records.results import health_summary, health_warnings, make_results
 
 DIMS = ("beta", "alpha", "trial", "iteration")
 COORDS = {"beta": np.array([0.0, 1.0]), "alpha": np.array([0.1, 0.01, 0.001]), "trial": np.arange(4),

@@ -178,7 +178,7 @@ class ConstantConfig:
 
 
 def make_constant_experiment(cfg, env=None):
-    from gexplore.experiment import Experiment
+    from gexplore.core.experiment import Experiment
 
     def init(key, hyper):
         return jnp.zeros(())

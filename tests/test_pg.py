@@ -9,11 +9,11 @@ import scipy.linalg
 
 from gexplore.envs.point_mass import PointMass
 from gexplore import pg
-from gexplore.exploration import correlation_matrix
+from gexplore.processes.chain import correlation_matrix
 
-from gexplore import policies
-from gexplore import rollout as _ro
-from gexplore.exploration import beta_chain
+from gexplore.core import policies
+from gexplore.core import rollout as _ro
+from gexplore.processes.chain import beta_chain
 
 
 def rollout(env, key, params, mean, cov, T, scheme=beta_chain):

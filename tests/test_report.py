@@ -8,7 +8,7 @@ import pytest
 
 from gexplore import report, sweep
 from gexplore.config import make_config
-from gexplore.results import load_results
+from gexplore.records.results import load_results
 
 SMALL = dict(trials=5, iterations=3, episodes=3, horizon=10, beta=[0.0, 1.0], figures=[])
 

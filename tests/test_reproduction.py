@@ -3,6 +3,7 @@
 import pytest
 
 from gexplore.config import load_config
+from gexplore.records.results import at_best_step_size
 from gexplore.sweep import run
 
 pytestmark = pytest.mark.slow
@@ -17,6 +18,15 @@ def test_full_fig1a_grid_is_finite_and_lower_beta_spreads_x_more():
     betas = std["beta"].values.tolist()
     tail = [growth[betas.index(b)] for b in (0.1, 0.3, 0.5, 0.7, 1.0)]
     assert all(a > b for a, b in zip(tail, tail[1:]))
+
+
+def test_full_fig1a_grid_learns_at_every_beta():
+    # at each beta's best step size the mean reward per step rises from about -2.5..-1.2
+    # in the first iteration to about 0.5 in the last; a zeroed gradient keeps it where it starts
+    results, _ = run(load_config(), progress=False)
+    reward = at_best_step_size(results["reward"], results["reward"]).mean("trial")
+    gain = reward.isel(iteration=-1) - reward.isel(iteration=0)
+    assert bool((gain > 1.0).all()), gain.values
 
 
 def test_full_fig1b_grid_is_finite_with_a_scheme_per_condition():

@@ -1,5 +1,6 @@
 """Generalized REPS (Sec. 2.2): dual, weighted maximum likelihood, rollouts, learner."""
 
+import dataclasses
 import math
 from functools import partial
 
@@ -10,13 +11,16 @@ import pytest
 import scipy.optimize
 
 import gexplore  # noqa: F401
+from gexplore import registry
 from gexplore.envs.pendulum import PendulumBalance
-from gexplore import features as feats
-from gexplore import linalg, reps, solvers
+from gexplore.core import features as feats
+from gexplore.numerics import linalg
+from gexplore import reps
+from gexplore.numerics import solvers
 from gexplore.config import CONFIG_DIR, ConfigError, load_config
-from gexplore.experiment import run_trial
-from gexplore import policies
-from gexplore.rollout import sample_rollouts
+from gexplore.core.experiment import run_trial
+from gexplore.core import policies, rollout
+from gexplore.core.rollout import sample_rollouts
 
 # ------------------------------------------------------------------ test data
 
@@ -190,7 +194,7 @@ def test_dual_converges_in_every_update_of_a_fig3a_trial():
     # late updates of Fig. 3a (small eta, weights on few samples) are where joint Newton
     # steps in (eta, v) stalled far from the optimum; 12 updates at two betas
     cfg = load_config(CONFIG_DIR / "fig3a_balance.toml", ["trials=1", "iterations=12", "beta=[0.5, 1.0]"])
-    experiment = reps.make_experiment(cfg)
+    experiment = registry.make_experiment(cfg)
     keys = jax.random.split(jax.random.PRNGKey(3), 2)
     hyper = {"beta": jnp.asarray([0.5, 1.0], jnp.float32)}
     metrics = jax.jit(jax.vmap(partial(run_trial, experiment)))(keys, hyper)
@@ -440,7 +444,7 @@ def test_fit_covariance_finds_the_likelihood_maximum():
 
 @pytest.mark.parametrize("beta", [0.0, 0.5, 1.0])
 def test_d_fit_reaches_the_objective_of_an_lbfgs_fit_with_a_zoom_line_search(beta):
-    # the jaxopt L-BFGS (gexplore.solvers.minimize) that fitted D before minimize_few
+    # the jaxopt L-BFGS (gexplore.numerics.solvers.minimize) that fitted D before minimize_few
     f, a, w, mask = ml_batch(m=12, h=10, seed=11)
     mu = reps.gls_mean(f, a, w, mask, jnp.array([1.0, 1.0]), 1.0, beta, jnp.zeros(2))
     settings = reps.MLSettings()
@@ -535,12 +539,12 @@ def test_replay_push_drops_the_oldest_and_appends_the_newest():
         v = jnp.asarray(values, jnp.float32)[:, None]
         ones = jnp.ones((len(values), 3))
         obs = v[..., None] * jnp.ones((1, 3, 2))
-        return reps.Rollouts(obs=obs, next_obs=obs, features=None, actions=(v * ones)[..., None],
+        return rollout.Rollouts(obs=obs, next_obs=obs, features=None, actions=(v * ones)[..., None],
                              applied=(v * ones)[..., None], rewards=v * ones, mask=ones, thetas=None)
 
     replay = batch([0, 1, 2, 3, 4, 5])
-    replay = reps.replay_push(replay, batch([6, 7]))
-    replay = reps.replay_push(replay, batch([8, 9]))
+    replay = rollout.replay_push(replay, batch([6, 7]))
+    replay = rollout.replay_push(replay, batch([8, 9]))
     np.testing.assert_array_equal(np.asarray(replay.rewards[:, 0]), [4, 5, 6, 7, 8, 9])
     np.testing.assert_array_equal(np.asarray(replay.obs[:, 0, 0]), [4, 5, 6, 7, 8, 9])
 
@@ -622,14 +626,27 @@ def test_reps_iterations_run_under_jit_and_vmap_over_beta(balancing_runs):
     np.testing.assert_allclose(m["kl"], 0.5, atol=1e-3)
 
 
+def _balancing_gain(metrics, b: int) -> tuple[float, float]:
+    """(initial reward, final reward) per step at beta index ``b``, means over seeds."""
+    return float(metrics["initial_reward"][:, b, 0].mean()), float(metrics["reward"][:, b, -2:].mean())
+
+
 def test_balancing_improves_at_beta_one_half(balancing_runs):
-    m = balancing_runs
-    b = BETAS.index(0.5)
-    initial = m["initial_reward"][:, b, 0].mean()
-    final = m["reward"][:, b, -2:].mean()
+    initial, final = _balancing_gain(balancing_runs, BETAS.index(0.5))
     # the initial policy (mu = 0, D = diag(120^2, 9^2)) earns about -4 per step; a third
     # of that cost removed after four updates is far outside seed noise (~0.5)
     assert final > initial + abs(initial) / 3
+
+
+def test_the_balancing_margin_is_missed_by_updates_that_barely_move():
+    # the same runs with the KL bound at 1e-6: each update stays at the old policy
+    cfg = dataclasses.replace(reps.balancing_config(), epsilon=1e-6)
+    exp = reps.make_experiment(cfg, PendulumBalance(), ITERATIONS)
+    keys = jax.random.split(jax.random.PRNGKey(16), SEEDS)
+    metrics = jax.jit(jax.vmap(partial(run_trial, exp)))(keys, {"beta": jnp.full(SEEDS, 0.5)})
+    metrics = {k: np.asarray(v)[:, None] for k, v in metrics.items()}
+    initial, final = _balancing_gain(metrics, 0)
+    assert not final > initial + abs(initial) / 3
 
 
 @pytest.mark.slow

@@ -7,7 +7,7 @@ import pytest
 
 from gexplore import reps
 from gexplore.config import CONFIG_DIR, load_config
-from gexplore.exploration import sample_path
+from gexplore.processes.chain import sample_path
 from gexplore.reps.beta_fit import logit_bounds
 from gexplore.reps.beta_fit import weighted_ml_beta as _weighted_ml_beta
 
@@ -105,7 +105,7 @@ def test_the_learned_beta_figure_needs_fit_beta_on_reps():
 
 
 def test_the_learned_beta_figure_draws_a_fitted_beta(fitted_run, tmp_path):
-    from gexplore import plots
+    from gexplore.records import plots
 
     plots.learned_beta(fitted_run[0], tmp_path / "learned_beta.png")
     assert (tmp_path / "learned_beta.png").stat().st_size > 0

@@ -6,7 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gexplore import linalg, reps
+from gexplore.numerics import linalg
+from gexplore import reps
 
 
 def _dual_batch(n=200, k=3, seed=0):

@@ -9,7 +9,7 @@ import pytest
 
 from gexplore import reps
 from gexplore.reps import mlfit
-from gexplore.smooth_chain import SmoothChainParams
+from gexplore.processes.smooth_chain import SmoothChainParams
 
 PROCESSES = [0.0, 0.3, 1.0, SmoothChainParams(0.3)]
 

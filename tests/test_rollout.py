@@ -7,12 +7,16 @@ import numpy as np
 import pytest
 from brax.envs.base import Env, State
 
-from gexplore import coherence as co
-from gexplore import exploration as ex
-from gexplore import pg, policies, reps
+from gexplore.processes import diagonal_chain as co
+from gexplore import processes as ex
+from gexplore import pg
+from gexplore.core import policies
+from gexplore.numerics import linalg
+from gexplore import reps
+from gexplore import registry
 from gexplore.config import make_config
-from gexplore.experiment import run_trial
-from gexplore.rollout import rollout, sample_rollouts
+from gexplore.core.experiment import run_trial
+from gexplore.core.rollout import rollout, sample_rollouts
 
 
 class TwoForce(Env):
@@ -185,7 +189,7 @@ def test_two_action_learned_beta_scores_equal_autodiff(per_parameter):
     L = jnp.linalg.cholesky(COV)
 
     def logp(mu, b):
-        blocks = policies.output_blocks(L, 2)
+        blocks = linalg.output_blocks(L, 2)
         bs = b.reshape(2, 4) if per_parameter else (b, b)
         return sum(jax.scipy.stats.multivariate_normal.logpdf(
             ep.actions[:, k], ep.features @ mu.reshape(2, 4)[k], co.action_covariance(ep.features, blocks[k], bs[k]))
@@ -197,7 +201,7 @@ def test_two_action_learned_beta_scores_equal_autodiff(per_parameter):
     np.testing.assert_allclose(h.sum(0).reshape(jnp.shape(gb)) if per_parameter else h.sum(), gb, rtol=3e-3, atol=3e-3)
 
 
-def test_pg_learns_on_a_users_two_action_env():
+def test_pg_iterates_on_a_users_two_action_env():
     cfg = make_config(learner="pg", trials=1, iterations=3, episodes=4, horizon=10, beta=[0.5], alpha=[0.01],
                       figures=["fig1a"])
     exp = pg.make_experiment(cfg, env=ENV)
@@ -206,6 +210,30 @@ def test_pg_learns_on_a_users_two_action_env():
     assert state.mean.shape == (P,)
     assert all(np.all(np.isfinite(np.asarray(v))) for v in metrics.values())
     assert np.all(np.isfinite(np.asarray(run_trial(exp, jax.random.PRNGKey(1), hyper)["reward"])))
+
+
+def _pg_learning_gain(alpha: float) -> float:
+    """Mean over 4 trials of (mean reward of the last 3 iterations - of the first 3) of
+    the Fig. 1a learner on the point mass at beta = 0.5 and step size ``alpha``."""
+    exp = registry.make_experiment(make_config(trials=1, beta=[0.5], alpha=[0.1], figures=[]))
+    keys = jax.random.split(jax.random.PRNGKey(0), 4)
+    reward = jax.jit(jax.vmap(lambda k, a: run_trial(exp, k, {"beta": 0.5, "alpha": a})["reward"],
+                              in_axes=(0, None)))
+    r = np.asarray(reward(keys, alpha))
+    return float(np.mean(r[:, -3:]) - np.mean(r[:, :3]))
+
+
+LEARNING_MARGIN = 0.3   # reward per step; the learner gains about 0.64 at alpha = 0.1
+
+
+def test_pg_learns_on_the_point_mass():
+    assert _pg_learning_gain(0.1) > LEARNING_MARGIN
+
+
+def test_the_learning_margin_is_missed_by_a_zeroed_or_sign_flipped_gradient():
+    # a negative step size ascends -J (the sign-flipped gradient), zero keeps the initial policy
+    assert _pg_learning_gain(0.0) < LEARNING_MARGIN
+    assert _pg_learning_gain(-0.1) < LEARNING_MARGIN
 
 
 # ----------------------------------------------- REPS ML, action_dim = 2
@@ -273,7 +301,7 @@ def test_two_action_ml_fit_maximises_the_joint_likelihood_in_the_mean():
     assert float(jnp.abs(g_mu).max()) < 1e-3 * scale
 
 
-def test_reps_learns_on_a_users_two_action_env():
+def test_reps_iterates_on_a_users_two_action_env():
     cfg = reps.REPSConfig(initial_rollouts=6, new_rollouts=3, horizon=8, num_features=10, reset_samples=20,
                           d_init=(1.0,))
     exp = reps.make_experiment(cfg, env=ENV, num_iterations=2)
@@ -306,7 +334,7 @@ def test_a_path_given_to_the_rollout_and_an_observer_in_its_loop_change_nothing_
 
 
 def _ro_observer():
-    from gexplore.rollout import Observer
+    from gexplore.core.rollout import Observer
 
     def step(total, row):
         total = total + row.rewards

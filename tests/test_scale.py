@@ -11,9 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gexplore.engine import chunks
 from gexplore import sweep
 from gexplore.config import ConfigError, make_config
-from gexplore.results import load_results
+from gexplore.records.results import load_results
 
 ROOT = Path(__file__).resolve().parent.parent
 SMALL = dict(trials=2, iterations=3, episodes=3, horizon=10, figures=[], beta=[0.0, 0.5, 1.0], alpha=[0.1, 0.01])
@@ -65,7 +66,7 @@ def test_resume_recomputes_nothing_that_finished_and_matches_an_uninterrupted_ru
 
 def test_memory_limit_picks_a_chunk_that_fits():
     exe, _, _ = sweep.compiled_program(small(), 12, False)
-    per_cell = sweep.program_bytes(exe) / 12
+    per_cell = chunks.program_bytes(exe) / 12
     size = sweep.plan_chunk_size(small(), 12, None, int(per_cell * 6), progress=False)
     assert 1 <= size < 12
 
@@ -95,21 +96,21 @@ def test_a_given_chunk_size_is_recorded_as_given():
     (1e6, None, 70),
 ])
 def test_automatic_chunk_size_is_the_fewest_equal_chunks_that_fit_the_budget(per_cell, budget, expected):
-    assert sweep.auto_chunk_size(70, per_cell, budget).size == expected
+    assert chunks.auto_chunk_size(70, per_cell, budget).size == expected
 
 
 def test_a_cpu_cap_splits_the_grid_into_chunks_of_about_that_many_cells_with_the_least_padding():
-    assert sweep.auto_chunk_size(70, 1e6, 1e9, cpu_cells=7).size == 7
-    assert sweep.auto_chunk_size(72, 1e6, 1e9, cpu_cells=7).size == 6       # 12 chunks, none padded
-    assert sweep.auto_chunk_size(25, 1e6, 1e9, cpu_cells=7).size == 5       # not 4 chunks of 7, 3 cells padded
-    assert sweep.auto_chunk_size(71, 1e6, 1e9, cpu_cells=7).size == 6       # 72: the least padding from 5 to 7
-    assert sweep.auto_chunk_size(6, 1e6, 1e9, cpu_cells=7).size == 6        # the grid is smaller
-    assert sweep.auto_chunk_size(70, 1e8, 4e8, cpu_cells=7).size == 4       # memory allows fewer
+    assert chunks.auto_chunk_size(70, 1e6, 1e9, cpu_cells=7).size == 7
+    assert chunks.auto_chunk_size(72, 1e6, 1e9, cpu_cells=7).size == 6       # 12 chunks, none padded
+    assert chunks.auto_chunk_size(25, 1e6, 1e9, cpu_cells=7).size == 5       # not 4 chunks of 7, 3 cells padded
+    assert chunks.auto_chunk_size(71, 1e6, 1e9, cpu_cells=7).size == 6       # 72: the least padding from 5 to 7
+    assert chunks.auto_chunk_size(6, 1e6, 1e9, cpu_cells=7).size == 6        # the grid is smaller
+    assert chunks.auto_chunk_size(70, 1e8, 4e8, cpu_cells=7).size == 4       # memory allows fewer
 
 
 def test_automatic_chunks_are_a_multiple_of_the_device_count():
-    assert sweep.auto_chunk_size(18, 1e6, 1e9, ndev=4).size == 20
-    assert sweep.auto_chunk_size(70, 1e8, 1e9, ndev=4).size == 8      # 10 cells fit: 9 chunks of 8
+    assert chunks.auto_chunk_size(18, 1e6, 1e9, ndev=4).size == 20
+    assert chunks.auto_chunk_size(70, 1e8, 1e9, ndev=4).size == 8      # 10 cells fit: 9 chunks of 8
 
 
 def test_memory_limit_text_is_parsed_and_bad_text_is_named():

@@ -12,11 +12,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gexplore import exploration as ex
+from gexplore import registry
+from gexplore import processes as ex
 from gexplore import pg
-from gexplore import smooth_chain as sc
+from gexplore.processes import smooth_chain as sc
 from gexplore.config import ConfigError, make_config
-from gexplore.rollout import Rollouts
+from gexplore.core.rollout import Rollouts
 
 N = 20_000
 T = 12
@@ -291,12 +292,12 @@ def test_a_dense_ml_fit_of_d_under_the_smooth_chains_correlation_recovers_d():
 
 
 def test_a_pg_condition_with_the_smooth_chain_builds_and_runs():
-    from gexplore.experiment import run_trial
+    from gexplore.core.experiment import run_trial
 
     cfg = make_config(iterations=2, episodes=3, horizon=10, alpha=[0.1], figures=[],
                       pg={"conditions": [{"scheme": "chain", "beta": 0.3},
                                          {"scheme": "smooth_chain", "beta": 0.3}]})
-    exp = pg.make_experiment(cfg)
+    exp = registry.make_experiment(cfg)
     assert exp.coords["condition"] == ("chain beta=0.3", "smooth_chain beta=0.3")
     metrics = jax.jit(lambda c: run_trial(exp, jax.random.PRNGKey(0), {"condition": c, "alpha": 0.1}))(1.0)
     assert np.all(np.isfinite(np.asarray(metrics["reward"])))

@@ -7,12 +7,13 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from gexplore import pg, reps
-from gexplore.exploration import sample_scheme
-from gexplore import smooth_chain as sc
+from gexplore import registry
+from gexplore import reps
+from gexplore.processes.base import sample_scheme
+from gexplore.processes import smooth_chain as sc
 from gexplore.config import CONFIG_DIR, ConfigError, load_config, make_config
 from gexplore.envs.pendulum import PendulumBalance
-from gexplore.experiment import run_trial
+from gexplore.core.experiment import run_trial
 from gexplore.reps import mlfit
 
 M, H, D = 4, 9, 2
@@ -90,7 +91,7 @@ SMALL_FIG4 = ["trials=1", "iterations=2", "beta=[0.3]", "reps.initial_rollouts=6
 @pytest.mark.slow  # moved out of the default run to keep it under 15 minutes on 2 cores
 def test_reps_with_the_smooth_chain_runs_fig4_and_gives_finite_metrics():
     cfg = load_config(CONFIG_DIR / "fig4_swingup.toml", SMALL_FIG4 + ["reps.scheme=smooth_chain"])
-    exp = reps.make_experiment(cfg)
+    exp = registry.make_experiment(cfg)
     metrics = jax.jit(lambda b: run_trial(exp, jax.random.PRNGKey(0), {"beta": b}))(jnp.float32(0.3))
     for name in ("reward", "kl", "eta", "rms_action_diff", "policy_mean", "policy_var", "ml_objective"):
         assert np.all(np.isfinite(np.asarray(metrics[name]))), name
@@ -126,7 +127,7 @@ TINY_PG = dict(iterations=2, episodes=3, horizon=10, alpha=[0.1], beta=[0.3], fi
 
 
 def _pg_trial(cfg, hyper):
-    exp = pg.make_experiment(cfg)
+    exp = registry.make_experiment(cfg)
     return jax.jit(lambda h: run_trial(exp, jax.random.PRNGKey(0), h))(hyper)
 
 

@@ -1,10 +1,10 @@
-"""The few-parameter minimiser behind the D fit (gexplore.solvers.minimize_few)."""
+"""The few-parameter minimiser behind the D fit (gexplore.numerics.solvers.minimize_few)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gexplore import solvers
+from gexplore.numerics import solvers
 
 INF = jnp.full(2, jnp.inf)
 

@@ -6,9 +6,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from gexplore.records import outputs
 from gexplore import sweep
 from gexplore.config import ConfigError, load_config, make_config
-from gexplore.results import load_results
+from gexplore.records.results import load_results
 
 SMALL = dict(trials=2, iterations=3, episodes=3, horizon=10, figures=[])
 
@@ -112,13 +113,13 @@ def test_nonfinite_values_are_reported_with_their_cell():
     res, summary = sweep.run(small(beta=[0.0, 1.0], alpha=[0.01]), progress=False)
     assert summary["nonfinite"] == []
     res["reward"].values[1, 0, 1, 2] = np.nan
-    report = sweep.nonfinite_report(res)
+    report = outputs.nonfinite_report(res)
     assert {"metric": "reward", "beta": 1.0, "alpha": 0.01, "trial": 1.0} in report
 
 
 def test_default_config_file_matches_the_embedded_defaults():
     from gexplore.config import Config
-    from gexplore.pg import PGConfig
+    from gexplore.pg.learner import PGConfig
     from gexplore.envs.point_mass import PointMassConfig
 
     import dataclasses

@@ -1,17 +1,5 @@
-"""Tactile hand environment (paper Sec. 3.7): MJCF model, tactile arrays, grips, env."""
+"""Tactile hand environment (paper Sec. 3.7): the MJCF model and env (:mod:`~gexplore.envs.hand.env`),
+tactile arrays (:mod:`~gexplore.envs.hand.tactile`) and grips (:mod:`~gexplore.envs.hand.grips`).
+Import the modules themselves: ``grips`` alone needs no MuJoCo."""
 
-from gexplore.envs.hand.env import HORIZON, ConfiguredTactileHand, HandConfig, HandPhysics, TactileHand
-from gexplore.envs.hand.grips import GRIP_NAMES, balanced_grip_pairs, load_grips
-from gexplore.envs.hand.tactile import TactileSettings
-
-__all__ = [
-    "HORIZON",
-    "ConfiguredTactileHand",
-    "HandConfig",
-    "GRIP_NAMES",
-    "HandPhysics",
-    "TactileHand",
-    "TactileSettings",
-    "balanced_grip_pairs",
-    "load_grips",
-]
+__all__ = ["env", "grips", "tactile"]

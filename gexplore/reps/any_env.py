@@ -15,8 +15,8 @@ import dataclasses
 import math
 from typing import Callable, NamedTuple
 
-from gexplore import features as feats
-from gexplore.reps.learner import REPSConfig, policy_feature_fn
+from gexplore.core import features as feats
+from gexplore.reps.config import REPSConfig, policy_feature_fn
 
 
 @dataclasses.dataclass(frozen=True)

@@ -4,7 +4,7 @@ The paper's likelihood of a rollout's actions (Eq. 17) depends on beta through t
 correlation E_jk = (1 - beta)^|j-k|. With ``fit_beta`` the D step of
 :func:`gexplore.reps.mlfit.weighted_ml` maximises that likelihood over (log D, u)
 jointly, with beta = beta_min + (1 - beta_min) sigmoid(u)
-(:func:`gexplore.coherence.beta_from_logit`) and u in the box that keeps
+(:func:`gexplore.processes.diagonal_chain.beta_from_logit`) and u in the box that keeps
 p = (beta - beta_min) / (1 - beta_min) within [margin, 1 - margin]; mu stays the GLS
 step (:func:`gexplore.reps.mlfit.gls_mean`) at the current (D, beta). One scalar beta
 is shared by all outputs, so with several actions the (D, u) fit is joint (the
@@ -19,13 +19,13 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gexplore.coherence import beta_from_logit
-from gexplore.linalg import full_precision
+from gexplore.processes.diagonal_chain import beta_from_logit
+from gexplore.numerics.linalg import full_precision
 from gexplore.reps.mlfit import (
     KALMAN_MAX_DIM, MLFit, MLSettings, covariance_clamped_pivots, finished_fit, fraction_at_bounds, gls_mean_clamped,
     ml_objective, noise_floor_fraction, noise_std,
 )
-from gexplore.solvers import minimize_few
+from gexplore.numerics.solvers import minimize_few
 
 
 def logit_bounds(beta_min: float, margin: float) -> tuple[float, float]:

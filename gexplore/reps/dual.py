@@ -31,7 +31,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gexplore.linalg import cholesky_qr_lower, full_precision, inverse_lower, solve_lower, solve_spd_clamped
+from gexplore.numerics.linalg import cholesky_qr_lower, full_precision, inverse_lower, solve_lower, solve_spd_clamped
 
 # ================================================================== dual
 
@@ -236,12 +236,12 @@ def whiten_rows(x, mask, whiten_floor, factor=None, solve=None, clamped: bool = 
 
     x: (n, k) (0 at masked rows); mask: (n,); f = ``whiten_floor`` x max diag S.
     By default L comes from two passes of shifted Cholesky QR of [C / sqrt(n); sqrt(f) I]
-    (C the centred rows, :func:`gexplore.linalg.cholesky_qr_lower`), as accurate as its
+    (C the centred rows, :func:`gexplore.numerics.linalg.cholesky_qr_lower`), as accurate as its
     Householder QR and a few times faster: the feature differences of a replay are
     nearly rank-deficient (S's condition number ~1e7), and a plain float32 Cholesky of
     S + f I loses pivots of size f to rounding (on a GPU it did, in 26 of 70 Fig. 3a
-    cells; ``benchmarks/gpu_dual_failure.py``).
-    ``factor`` / ``solve`` (e.g. the blocked forms of gexplore.linalg, gexplore.reps.hand_dual) instead factorise
+    cells; ``benchmarks/investigations/gpu_dual_failure.py``).
+    ``factor`` / ``solve`` (e.g. the blocked forms of gexplore.numerics.linalg, gexplore.reps.hand_dual) instead factorise
     S + f I directly; ``factor`` returns (L, clamped pivots). Returns L (k, k), (n, k),
     and with ``clamped`` also the number () of clamped pivots.
     """

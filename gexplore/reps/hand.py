@@ -20,7 +20,7 @@ dual, fit, the reset, the choices of defaults): ``docs/HAND_REPS.md``.
 
 This module holds the config, the features, the grouped rollouts, the update and the
 experiment; the block dual is in :mod:`gexplore.reps.hand_dual`, the ML fit in
-:mod:`gexplore.reps.hand_fit`, the blocked Cholesky and solves in :mod:`gexplore.linalg`.
+:mod:`gexplore.reps.hand_fit`, the blocked Cholesky and solves in :mod:`gexplore.numerics.linalg`.
 Their public names are re-exported here.
 """
 
@@ -33,20 +33,19 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gexplore import features as feats
-from gexplore import policies
-from gexplore.experiment import Experiment, at_full_precision
-from gexplore.batching import grouped
-from gexplore.linalg import full_precision
-from gexplore.linalg import (  # noqa: F401 (re-exported)
-    BLOCK, blocked_cholesky, blocked_cholesky_clamped, blocked_solve_lower, blocked_solve_spd,
-)
+from gexplore.core import features as feats
+from gexplore.core import policies
+from gexplore.core.experiment import Experiment, at_full_precision
+from gexplore.numerics.batching import grouped
+from gexplore.numerics.linalg import full_precision
 from gexplore.reps.dual import DualSolution
 from gexplore.reps.hand_dual import solve_block_dual
 from gexplore.reps.hand_fit import HandFit, hand_ml, fit_health
-from gexplore.reps.hand_fit import block_gls_mean, spherical_objective  # noqa: F401 (re-exported)
-from gexplore.reps.learner import field_checks, health_metrics
-from gexplore.rollout import average_reward, replay_push, rms_action_diff, rollout, zero_masked
+from gexplore.envs.hand.env import ConfiguredTactileHand
+from gexplore.envs.hand.grips import balanced_grip_pairs
+from gexplore.reps.config import field_checks
+from gexplore.reps.learner import health_metrics
+from gexplore.core.rollout import average_reward, replay_push, rms_action_diff, rollout, zero_masked
 from gexplore.reps.mlfit import LIKELIHOODS
 
 NUM_GOALS = 3        # grips (envs.hand.grips.GRIP_NAMES)
@@ -108,7 +107,7 @@ class HandREPSConfig:
     Speed only (results equal up to float rounding):
 
     rollout_group: cells whose rollouts run as one vmap when the experiment is vmapped
-      over cells (:func:`gexplore.batching.grouped`); 0 (default): automatic, on a CPU
+      over cells (:func:`gexplore.numerics.batching.grouped`); 0 (default): automatic, on a CPU
       as many cells as give at most :data:`CPU_ROLLOUTS_PER_GROUP` rollouts (at least
       one), on an accelerator all of them.
     """
@@ -231,7 +230,7 @@ class HandRollouts(NamedTuple):
 
 
 def hand_rollout(env, key, start, target, beta, mean, lam, horizon: int, rff_params) -> HandRollouts:
-    """One rollout from ``start`` towards ``target``: :func:`gexplore.rollout.rollout`
+    """One rollout from ``start`` towards ``target``: :func:`gexplore.core.rollout.rollout`
     of the policy a = rff(s)^T Theta_target (Theta_target (K, 2), the target's block)
     with the beta chain over vec(Theta_target) around N(vec(mu_target), diag(lambda_k))
     (lambda_k for the K entries of output k), plus the grips and the end-of-rollout flags.
@@ -270,8 +269,6 @@ def grouped_grip_pairs(key: jax.Array, num: int) -> tuple[jax.Array, jax.Array]:
     Row g holds the num / 3 rollouts with target g (their starts alternate between the
     two other grips).
     """
-    from gexplore.envs.hand.grips import balanced_grip_pairs
-
     start, target = balanced_grip_pairs(key, num)
     order = jnp.argsort(target, stable=True)
     return start[order].reshape(NUM_GOALS, -1), target[order].reshape(NUM_GOALS, -1)
@@ -413,15 +410,11 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
         if not isinstance(cfg, HandREPSConfig):
             raise TypeError(f"hand.make_experiment takes a HandREPSConfig, got {type(cfg).__name__}")
         if env is None:
-            from gexplore.registry import make_env
-
-            env = make_env(full)
+            env = ConfiguredTactileHand(full.env)
         if num_iterations is None:
             num_iterations = full.iterations
     cfg.validate()
     if env is None:
-        from gexplore.envs.hand import ConfiguredTactileHand
-
         env = ConfiguredTactileHand()
     if num_iterations is None or int(num_iterations) < 1:
         raise ValueError(f"num_iterations must be an integer >= 1, got {num_iterations}")

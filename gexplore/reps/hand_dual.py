@@ -11,11 +11,11 @@ import math
 import jax
 import jax.numpy as jnp
 
-from gexplore.linalg import blocked_cholesky_clamped, blocked_solve_lower, full_precision, solve_lower
+from gexplore.numerics.linalg import blocked_cholesky_clamped, blocked_solve_lower, full_precision, solve_lower
 from gexplore.reps.dual import (
     DualHealth, DualSolution, finish_dual, log_eta_for_kl, masked_log_mean_exp, standardise_rewards, whiten_rows,
 )
-from gexplore.solvers import minimize
+from gexplore.numerics.solvers import minimize
 
 
 @full_precision

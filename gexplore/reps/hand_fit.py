@@ -16,13 +16,14 @@ from typing import TYPE_CHECKING, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gexplore.exploration import correlation_matrix
-from gexplore.linalg import blocked_solve_spd, full_precision
+from gexplore.processes.chain import correlation_matrix
+from gexplore.numerics.linalg import blocked_solve_spd, full_precision
 from gexplore.reps.mlfit import (
-    NOISE_FLOOR, MLFit, fraction_at_bounds, gaussian_terms, noise_floor_rel, spectra_of, spectra_of_gram,
+    NOISE_FLOOR, MLFit, fraction_at_bounds, gaussian_terms, spectra_of, spectra_of_gram,
 )
+from gexplore.reps.spectral import noise_floor_rel
 from gexplore.reps.spectral import Spectra, projections, spectral_value, whiten
-from gexplore.solvers import minimize_few
+from gexplore.numerics.solvers import minimize_few
 
 if TYPE_CHECKING:
     from gexplore.reps.hand import HandREPSConfig
@@ -158,7 +159,7 @@ def fit_lambda(objective, lam, cfg: HandREPSConfig):
     """argmin over log lambda in ``log_d_bounds`` of ``objective(lambda)`` from ``lam`` ();
     returns (lambda (), converged () bool, iterations ()).
 
-    Projected BFGS in one variable (:func:`gexplore.solvers.minimize_few`: one value and
+    Projected BFGS in one variable (:func:`gexplore.numerics.solvers.minimize_few`: one value and
     gradient per loop iteration, at most ``d_maxiter`` accepted steps, stopped after
     ``d_max_rejections`` rejected trials or an accepted step below ``d_min_step``,
     converged when |d objective / d log lambda| <= ``d_tol``); forward-mode derivatives for the paper

@@ -23,7 +23,7 @@ precision form Sigma~^{-1} = W^{1/2} C^{-1} W^{1/2} so that a weight of 0 is har
   applies, else the dense form (:func:`ml_method`).
 * The process of theta: every ``beta`` argument below is the exploration scheme's
   parameters, beta () for the chain (E_jk = (1 - beta)^|j-k|) or a
-  :class:`gexplore.smooth_chain.SmoothChainParams` for the smooth chain
+  :class:`gexplore.processes.smooth_chain.SmoothChainParams` for the smooth chain
   (E_jk = rho(|j-k|), :func:`temporal_correlation`); the smooth chain is evaluated by
   the dense path only (``method = "auto"`` picks it, ``"kalman"`` is an error).
 
@@ -39,15 +39,12 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gexplore import smooth_chain
-from gexplore.exploration import correlation_matrix
-from gexplore.linalg import (
-    cholesky, cholesky_clamped, full_precision, joseph_update, small_matvec, small_vecmat, solve_lower,
-    solve_spd_clamped,
-)
+from gexplore.processes import smooth_chain
+from gexplore.processes.chain import correlation_matrix
+from gexplore.numerics.linalg import cholesky, cholesky_clamped, full_precision, joseph_update, small_matvec, small_vecmat, solve_lower, solve_spd_clamped
 from gexplore.reps import spectral
-from gexplore.reps.spectral import noise_floor_rel  # noqa: F401 (re-exported)
-from gexplore.solvers import minimize_few
+from gexplore.reps.spectral import noise_floor_rel
+from gexplore.numerics.solvers import minimize_few
 
 D_FORMS = ("diag", "spherical")
 LIKELIHOODS = ("paper", "weighted")
@@ -103,8 +100,8 @@ def action_covariance(features, d_diag, sigma, corr, mask, noise_floor: float = 
 
 def temporal_correlation(beta, num_steps: int, dtype) -> jax.Array:
     """E (H, H) of Eq. 17 for the process of theta: ``beta`` () the chain's coherence,
-    E_jk = (1 - beta)^|j-k|, or :class:`~gexplore.smooth_chain.SmoothChainParams`,
-    E_jk = rho(|j-k|) (:func:`gexplore.smooth_chain.correlation_matrix`)."""
+    E_jk = (1 - beta)^|j-k|, or :class:`~gexplore.processes.smooth_chain.SmoothChainParams`,
+    E_jk = rho(|j-k|) (:func:`gexplore.processes.smooth_chain.correlation_matrix`)."""
     if isinstance(beta, smooth_chain.SmoothChainParams):
         return smooth_chain.correlation_matrix(beta.beta, num_steps).astype(dtype)
     return correlation_matrix(beta, num_steps).astype(dtype)
@@ -427,7 +424,7 @@ def _fit_covariance(features, actions, weights, mask, mean, beta, d_init, settin
 def fit_covariance(features, actions, weights, mask, mean, beta, d_init, settings: MLSettings) -> jax.Array:
     """D* = argmax of the likelihood over log D (diag: d numbers; spherical: one), mean fixed.
 
-    By projected BFGS within ``log_d_bounds`` (:func:`gexplore.solvers.minimize_few`:
+    By projected BFGS within ``log_d_bounds`` (:func:`gexplore.numerics.solvers.minimize_few`:
     forward-mode gradients, no nested line-search loop, so a vmapped grid of fits costs
     what its slowest fit costs; docs/PERFORMANCE.md). The likelihood's form is
     :func:`ml_method`'s.
@@ -485,7 +482,7 @@ def weighted_ml(features, actions, weights, mask, beta, mean, d_diag, settings: 
     Args:
       features: (M, H, d) policy features; actions: (M, H); weights: (M, H);
       mask: (M, H); beta: () coherence, or the smooth chain's
-      :class:`~gexplore.smooth_chain.SmoothChainParams` (module docstring);
+      :class:`~gexplore.processes.smooth_chain.SmoothChainParams` (module docstring);
       mean: (d,) and d_diag: (d,) the current policy.
 
     Returns:

@@ -17,7 +17,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gexplore.linalg import full_precision
+from gexplore.numerics.linalg import full_precision
 
 
 def noise_floor_rel(dtype, noise_floor: float) -> float:

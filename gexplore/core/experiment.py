@@ -1,0 +1,70 @@
+"""The contract between a learner and the sweep.
+
+A learner (``gexplore.pg``, ``gexplore.reps``) turns a validated config into an
+:class:`Experiment`: a pure ``init`` that builds one trial's carry from a PRNG key and
+its traced hyper-parameters, and a pure ``iteration`` that advances the carry by one
+learning iteration (sample rollouts, update). The sweep vmaps both over the flattened
+grid and scans ``iteration`` over the iteration count, so that a whole grid is one XLA
+program. Everything that changes a shape is static and closed over; everything that is
+a grid axis (beta, alpha, ...) arrives in ``hyper`` as a traced scalar.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Mapping, NamedTuple
+
+import jax
+
+from gexplore.numerics.linalg import full_precision
+
+Hyper = dict[str, jax.Array]
+Metrics = dict[str, jax.Array]
+
+
+class Experiment(NamedTuple):
+    """One trial of a learner, split into pure pieces the sweep can vmap and scan.
+
+    Attributes:
+      axes: names of the traced grid axes, e.g. ``("beta", "alpha")``; ``hyper`` holds
+        one scalar per name.
+      init: ``init(key, hyper) -> carry`` for one trial.
+      iteration: ``iteration(carry, hyper) -> (carry, metrics)``; ``metrics`` is a dict
+        of fixed-shape arrays and always holds ``"reward"``, the average reward per
+        step of that iteration's rollouts.
+      num_iterations: how many times the sweep applies ``iteration``.
+      coords: optional axis -> coordinate labels for axes whose values are not a
+        config field of the same name (e.g. ``"condition"`` -> ``("chain b=0.5",
+        "white noise", ...)``). For such an axis ``hyper`` holds the label's index
+        (as a float scalar); numeric axes take their values from ``cfg.<axis>``.
+      condition_fields: optional ``condition_fields(index: dict axis -> int) -> dict``
+        of extra per-condition entries for ``summary.json`` (e.g. ``{"scheme": ...}``).
+    """
+
+    axes: tuple[str, ...]
+    init: Callable[[jax.Array, Hyper], Any]
+    iteration: Callable[[Any, Hyper], tuple[Any, Metrics]]
+    num_iterations: int
+    coords: Mapping[str, tuple] = {}
+    condition_fields: Callable[[dict], dict] | None = None
+
+
+def run_trial(experiment: Experiment, key: jax.Array, hyper: Hyper) -> Metrics:
+    """Runs one trial to the end; metrics gain a leading ``(num_iterations,)`` axis.
+
+    Pure and jit/vmap-able: ``jax.jit(jax.vmap(partial(run_trial, exp)))(keys, hypers)``
+    runs a grid of trials under the caller's own transformations.
+    """
+    carry = experiment.init(key, hyper)
+
+    def body(carry, _):
+        return experiment.iteration(carry, hyper)
+
+    _, metrics = jax.lax.scan(body, carry, None, length=experiment.num_iterations)
+    return metrics
+
+
+
+def at_full_precision(experiment: Experiment) -> Experiment:
+    """The experiment with ``init`` and ``iteration`` under
+    :func:`gexplore.numerics.linalg.full_precision` (full float32 matrix products on a GPU)."""
+    return experiment._replace(init=full_precision(experiment.init), iteration=full_precision(experiment.iteration))

@@ -1,0 +1,104 @@
+"""The one Kalman filter of actions under a linear-Gaussian parameter process.
+
+An episode's actions a_t = h_t^T x_t observe, exactly (no observation noise), a state
+x_t that follows a linear-Gaussian process whose mean depends on the policy mean mu.
+:func:`kalman_observe` is the measurement update every filter of gexplore shares (the
+chain of Eq. 5 here, the smooth chain in :mod:`gexplore.processes.smooth_chain`):
+the innovation e_t = a_t - h_t^T m_t, its variance S_t = h_t^T P_t h_t, the
+log-density increment log N(e_t; 0, S_t), and the prefix-score increment
+g_t = e_t / S_t h_t^T (d m_t / d mu) (S_t does not depend on mu). The covariance
+update is in Joseph form, which keeps P symmetric positive semi-definite in floating
+point; S_t is floored at the dtype's smallest normal float, and the filters say where.
+
+:func:`chain_filter` is the filter of the chain's theta_t (Eq. 5); :func:`filter_over_outputs`
+runs a one-output filter per action output of a policy a = phi(s)^T Theta whose
+parameter covariance is block diagonal over outputs.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from gexplore.numerics.linalg import (SMALL_STATE, entries, from_entries, join_outputs, joseph_update, minus, outer,
+                                      output_blocks, plus, scaled, small_matvec, small_vecmat, transposed)
+
+__all__ = ["FilterCarry", "chain_filter", "chain_filter_step", "filter_over_outputs", "kalman_observe"]
+
+
+class FilterCarry(NamedTuple):      # arrays, or their entries (:func:`chain_filter_step`)
+    m: jax.Array  # (d,) predicted mean of theta_t given a_0..a_{t-1}
+    P: jax.Array  # (d, d) its covariance
+    M: jax.Array  # (d, d) sensitivity d m / d mu
+
+
+def filter_over_outputs(filter_one, features, actions, mean, cov, beta):
+    """``filter_one(features (T, F), a (T,), mu (F,), cov (F, F), beta)`` -> (g (T, F),
+    logp (T,), floored (T,)) run on each action output's block: ``actions`` (T,) or
+    (T, A), ``mean`` (P,), ``cov`` (P, P) block diagonal over outputs. Returns g (T, P)
+    in vec(Theta) order, logp summed over outputs, floored where any output's was."""
+    if actions.ndim == 2 and actions.shape[-1] == 1:
+        actions = actions[:, 0]
+    if actions.ndim == 1:
+        return filter_one(features, actions, mean, cov, beta)
+    A = actions.shape[-1]
+    g, logp, floored = jax.vmap(lambda a, m, c: filter_one(features, a, m, c, beta), in_axes=(1, 0, 0))(
+        actions, mean.reshape(A, -1), output_blocks(cov, A))
+    return join_outputs(g), jnp.sum(logp, axis=0), jnp.any(floored, axis=0)
+
+
+def kalman_observe(h, a, m, P, M):
+    """The measurement update of an exact scalar observation a = h^T x of x ~ N(m, P)
+    whose mean depends on mu through M = d m / d mu: returns (g = e / S h^T M, the
+    prefix-score increment; log N(e; 0, S); floored (S below the dtype's smallest
+    normal float, then floored there); m, M and P (Joseph form, symmetrised) after the
+    update), with e = a - h^T m and S = h^T P h. ``h`` (n,), ``P`` (n, n), ``M`` (n, d),
+    as arrays or all as entries (:func:`gexplore.numerics.linalg.entries`, n <= SMALL_STATE).
+    The filters of the chain (:func:`chain_filter`) and of the smooth chain share it."""
+    tiny = jnp.finfo(jax.tree.leaves(P)[0].dtype).tiny
+    Ph = small_matvec(P, h)
+    S_raw = small_vecmat(h, Ph)
+    S = jnp.maximum(S_raw, tiny)
+    e = a - small_vecmat(h, m)
+    hM = small_vecmat(h, M)
+    g = scaled(e / S, hM)
+    logp = -0.5 * (jnp.log(2.0 * jnp.pi * S) + e * e / S)
+    K = jax.tree.map(lambda v: v / S, Ph)
+    P_post = joseph_update(P, h, K)   # A P A^T with A = I - K h^T
+    P_sym = jax.tree.map(lambda u, v: 0.5 * (u + v), P_post, transposed(P_post))
+    return g, logp, S_raw < tiny, plus(m, scaled(e, K)), minus(M, outer(K, hM)), P_sym
+
+
+def chain_filter_step(mean, cov, beta):
+    """(init carry, step(carry, (s (F,), a ())) -> (carry, (g (F,), logp (), floored ())))
+    of the chain's filter of one output: the update of :func:`kalman_observe`, then the
+    prediction theta_{t+1} = (1-beta) theta_t + beta mu + w_t. For F <= SMALL_STATE
+    the carry holds its state as entries (:func:`gexplore.numerics.linalg.entries`)."""
+    beta = jnp.asarray(beta, mean.dtype)
+    eye = jnp.eye(mean.shape[0], dtype=mean.dtype)
+    keep = 1.0 - beta
+    fresh = 2.0 * beta - beta**2
+    small = mean.shape[0] <= SMALL_STATE
+    as_state = entries if small else (lambda x: x)
+    mean_s, cov_s, eye_s = as_state(mean), as_state(cov), as_state(eye)
+
+    def step(c: FilterCarry, inputs):
+        s, a = inputs
+        g, logp, floored, m_post, M_post, P_post = kalman_observe(as_state(s), a, c.m, c.P, c.M)
+        nxt = FilterCarry(
+            m=jax.tree.map(lambda u, v: keep * u + beta * v, m_post, mean_s),
+            P=jax.tree.map(lambda u, v: keep**2 * u + fresh * v, P_post, cov_s),
+            M=jax.tree.map(lambda u, v: keep * u + beta * v, M_post, eye_s),
+        )
+        return nxt, (from_entries(g) if small else g, logp, floored)
+
+    return FilterCarry(m=mean_s, P=cov_s, M=eye_s), step
+
+
+def chain_filter(features, actions, mean, cov, beta):
+    """The chain's filter of one output: (g (T, F), logp (T,), floored (T,))."""
+    init, step = chain_filter_step(mean, cov.astype(mean.dtype), jnp.asarray(beta, features.dtype))
+    _, (g, logp, floored) = jax.lax.scan(step, init, (features, actions))
+    return g, logp, floored
