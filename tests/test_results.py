@@ -9,7 +9,9 @@ import pytest
 import xarray as xr
 
 from gexplore import report
-from gexplore.records.results import RESULTS_FILE, at_best_step_size, best_alpha_curves, best_step_size, config_of, convert_legacy_results, load_results, make_results, provenance_of, save_results, summarize_conditions, write_summary_csv
+from gexplore.records.results import (RESULTS_FILE, at_best_step_size, best_alpha_curves, best_step_size, config_of,
+                                      convert_legacy_results, load_results, make_results, provenance_of,
+                                      save_results, summarize_conditions, write_summary_csv)
 
 DIMS = ("beta", "alpha", "trial", "iteration")
 COORDS = {"beta": np.array([0.0, 0.5]), "alpha": np.array([0.1, 0.01, 0.001]), "trial": np.arange(2),

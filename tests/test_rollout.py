@@ -1,6 +1,8 @@
 """The one rollout and linear policies with several actions; the PG's scores and REPS's
 ML objective for action_dim = 2 against autodiff of the exact joint log-likelihood."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -212,14 +214,19 @@ def test_pg_iterates_on_a_users_two_action_env():
     assert np.all(np.isfinite(np.asarray(run_trial(exp, jax.random.PRNGKey(1), hyper)["reward"])))
 
 
+@functools.cache
+def _point_mass_rewards():
+    """(trials, iterations) rewards of the Fig. 1a learner on the point mass at beta = 0.5
+    as one jitted function of the step size (compiled once for every alpha)."""
+    exp = registry.make_experiment(make_config(trials=1, beta=[0.5], alpha=[0.1], figures=[]))
+    keys = jax.random.split(jax.random.PRNGKey(0), 4)
+    return jax.jit(lambda a: jax.vmap(lambda k: run_trial(exp, k, {"beta": 0.5, "alpha": a})["reward"])(keys))
+
+
 def _pg_learning_gain(alpha: float) -> float:
     """Mean over 4 trials of (mean reward of the last 3 iterations - of the first 3) of
     the Fig. 1a learner on the point mass at beta = 0.5 and step size ``alpha``."""
-    exp = registry.make_experiment(make_config(trials=1, beta=[0.5], alpha=[0.1], figures=[]))
-    keys = jax.random.split(jax.random.PRNGKey(0), 4)
-    reward = jax.jit(jax.vmap(lambda k, a: run_trial(exp, k, {"beta": 0.5, "alpha": a})["reward"],
-                              in_axes=(0, None)))
-    r = np.asarray(reward(keys, alpha))
+    r = np.asarray(_point_mass_rewards()(jnp.float32(alpha)))
     return float(np.mean(r[:, -3:]) - np.mean(r[:, :3]))
 
 

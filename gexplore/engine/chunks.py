@@ -2,7 +2,7 @@
 automatic from the program's memory and the device) and the chunk files of a resumable
 run (``chunks/chunk-00000.npz``, written atomically).
 
-Used by :func:`gexplore.sweep.run`; ``gexplore.sweep`` re-exports these names.
+Used by :func:`gexplore.sweep.run`.
 """
 
 from __future__ import annotations
@@ -66,7 +66,6 @@ AUTO_MEMORY_SHARE = 0.5
 # the grid has at most this many cells (the compiled program is then the one that runs),
 # else at this width, and scales it linearly in the cells.
 AUTO_PROBE_CELLS = 4096
-# On a CPU a wider vmap gains little once the per-operation overhead is amortised, while
 
 
 def device_memory_bytes() -> tuple[int | None, str]:

@@ -13,6 +13,7 @@ import numpy as np
 import xarray as xr
 
 from gexplore.pg import learner as pg_learner
+from gexplore.pg.fused import sample_episodes
 from gexplore.records.results import best_alpha_curves
 
 
@@ -25,7 +26,7 @@ def initial_policy_positions(cfg, env, key: jax.Array, beta: jax.Array, num_epis
     d = policy.num_params
     mean = jnp.full((d,), cfg.pg.mean_init, dtype)
     cov, scale_tril, _ = pg_learner.parameter_covariance(cfg.pg, d, dtype)
-    eps = pg_learner.sample_episodes(env, key, policy, jnp.asarray(beta, dtype), mean, scale_tril, cfg.horizon,
+    eps = sample_episodes(env, key, policy, jnp.asarray(beta, dtype), mean, scale_tril, cfg.horizon,
                                 num_episodes)
     return eps.obs[..., 0]
 
@@ -83,7 +84,7 @@ def _condition_analysis(cfg, key: jax.Array, env) -> dict:
 
     def per(c, k):
         params = conds.params(c)
-        eps = pg_learner.sample_episodes(env, k, policy, params, mean, scale_tril, cfg.horizon, cfg.analysis.episodes,
+        eps = sample_episodes(env, k, policy, params, mean, scale_tril, cfg.horizon, cfg.analysis.episodes,
                                     conds.scheme)
         return jnp.std(eps.obs[..., 0], axis=0)
 

@@ -5,7 +5,7 @@ likelihood in its Cholesky, whitened and Kalman forms; the parameter-path form; 
 G(PO)MDP; AR(1), piecewise-constant and other noise; the smooth chain's, from
 :mod:`gexplore.processes.smooth_chain`) and the estimator that turns
 episodes into a gradient (returns to go against a per-step baseline). Derivations are in
-the :mod:`gexplore.pg` module docstring. ``gexplore.pg`` re-exports these names.
+``docs/PG.md``; :mod:`gexplore.pg` offers these names.
 
 Several actions. ``actions`` (T,) is one output; (T, A) are A outputs of the policy
 a = phi(s)^T Theta (:mod:`gexplore.core.policies`), with ``mean`` (P,) = vec(M) and a

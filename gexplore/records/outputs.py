@@ -4,7 +4,7 @@
 :func:`write_outputs` writes ``results.nc``, ``summary.json``, ``summary.csv``, the
 config, ``provenance.json`` and the config's figures to a folder (the list is in
 :mod:`gexplore.sweep`); :func:`print_table` and :func:`print_health_warnings` are the
-command line's report. ``gexplore.sweep`` re-exports these names.
+command line's report.
 """
 
 from __future__ import annotations
@@ -28,7 +28,8 @@ from gexplore.engine import xla_cpu
 from gexplore.config import Config
 from gexplore.core.experiment import Experiment
 from gexplore.records.plots import draw
-from gexplore.records.results import SUMMARY_CSV, health_summary, health_warnings, plain_value, provenance_of, save_results, summarize_conditions, write_summary_csv
+from gexplore.records.results import (SUMMARY_CSV, health_summary, health_warnings, plain_value, provenance_of,
+                                      save_results, summarize_conditions, write_summary_csv)
 
 if TYPE_CHECKING:
     from gexplore.sweep import Grid

@@ -21,7 +21,6 @@ dual, fit, the reset, the choices of defaults): ``docs/HAND_REPS.md``.
 This module holds the config, the features, the grouped rollouts, the update and the
 experiment; the block dual is in :mod:`gexplore.reps.hand_dual`, the ML fit in
 :mod:`gexplore.reps.hand_fit`, the blocked Cholesky and solves in :mod:`gexplore.numerics.linalg`.
-Their public names are re-exported here.
 """
 
 from __future__ import annotations

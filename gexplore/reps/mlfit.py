@@ -41,7 +41,8 @@ import jax.numpy as jnp
 
 from gexplore.processes import smooth_chain
 from gexplore.processes.chain import correlation_matrix
-from gexplore.numerics.linalg import cholesky, cholesky_clamped, full_precision, joseph_update, small_matvec, small_vecmat, solve_lower, solve_spd_clamped
+from gexplore.numerics.linalg import (cholesky, cholesky_clamped, full_precision, joseph_update, small_matvec,
+                                      small_vecmat, solve_lower, solve_spd_clamped)
 from gexplore.reps import spectral
 from gexplore.reps.spectral import noise_floor_rel
 from gexplore.numerics.solvers import minimize_few
