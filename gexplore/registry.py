@@ -457,7 +457,7 @@ register_task("tactile_hand", "gexplore.envs.hand.env:ConfiguredTactileHand", "g
 register_task("custom", _given_env, GivenEnv, learner_configs={"reps": ANY_ENV_REPS})
 
 register_learner(
-    "pg", "gexplore.pg.experiment:make_experiment", "gexplore.pg.learner:PGConfig",
+    "pg", "gexplore.pg.experiment:make_experiment", "gexplore.pg.config:PGConfig",
     env_steps_per_iteration="gexplore.pg.learner:env_steps_per_iteration",
     summary_fields="gexplore.pg.analysis:summary_fields", analysis="gexplore.pg.analysis:analysis",
     cpu_tuning=("threefry", "no_ynn"), traced_fields=("beta_alpha",))

@@ -119,7 +119,7 @@ def test_nonfinite_values_are_reported_with_their_cell():
 
 def test_default_config_file_matches_the_embedded_defaults():
     from gexplore.config import Config
-    from gexplore.pg.learner import PGConfig
+    from gexplore.pg.config import PGConfig
     from gexplore.envs.point_mass import PointMassConfig
 
     import dataclasses

@@ -58,7 +58,7 @@ def test_an_unknown_tuning_is_an_error_naming_the_variable():
 
 def test_a_learner_registered_with_an_unknown_tuning_is_refused():
     with pytest.raises(ConfigError, match="cpu_tuning"):
-        registry.register_learner("tuned", "gexplore.pg.learner:make_experiment", "gexplore.pg.learner:PGConfig", cpu_tuning=("fast",))
+        registry.register_learner("tuned", "gexplore.pg.learner:make_experiment", "gexplore.pg.config:PGConfig", cpu_tuning=("fast",))
 
 
 def test_the_policy_gradient_compiles_with_both_tunings_and_reps_with_threefry_only():

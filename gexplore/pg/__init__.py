@@ -9,11 +9,15 @@ This package offers their public names; derivations are in ``docs/PG.md``.
 from gexplore.pg.experiment import (
     make_experiment,
 )
-from gexplore.pg.learner import (
-    ESTIMATORS,
+from gexplore.pg.conditions import (
     Condition,
-    ConditionSet,
+)
+from gexplore.pg.config import (
+    ESTIMATORS,
     PGConfig,
+)
+from gexplore.pg.learner import (
+    ConditionSet,
     PGState,
     condition_set,
     env_steps_per_iteration,
