@@ -25,7 +25,8 @@ import jax.numpy as jnp
 from gexplore.numerics.linalg import (SMALL_STATE, entries, from_entries, join_outputs, joseph_update, minus, outer,
                                       output_blocks, plus, scaled, small_matvec, small_vecmat, transposed)
 
-__all__ = ["FilterCarry", "chain_filter", "chain_filter_step", "filter_over_outputs", "kalman_observe"]
+__all__ = ["FilterCarry", "Observation", "chain_filter", "chain_filter_step", "filter_over_outputs", "kalman_observe",
+           "symmetrised"]
 
 
 class FilterCarry(NamedTuple):      # arrays, or their entries (:func:`chain_filter_step`)
@@ -49,26 +50,57 @@ def filter_over_outputs(filter_one, features, actions, mean, cov, beta):
     return join_outputs(g), jnp.sum(logp, axis=0), jnp.any(floored, axis=0)
 
 
-def kalman_observe(h, a, m, P, M):
-    """The measurement update of an exact scalar observation a = h^T x of x ~ N(m, P)
-    whose mean depends on mu through M = d m / d mu: returns (g = e / S h^T M, the
-    prefix-score increment; log N(e; 0, S); floored (S below the dtype's smallest
-    normal float, then floored there); m, M and P (Joseph form, symmetrised) after the
-    update), with e = a - h^T m and S = h^T P h. ``h`` (n,), ``P`` (n, n), ``M`` (n, d),
-    as arrays or all as entries (:func:`gexplore.numerics.linalg.entries`, n <= SMALL_STATE).
-    The filters of the chain (:func:`chain_filter`) and of the smooth chain share it."""
+class Observation(NamedTuple):
+    """One measurement update (:func:`kalman_observe`). ``g`` (d,): the prefix-score
+    increment e / S h^T M (None without a sensitivity M); ``logp`` (): log N(e; 0, S)
+    (per column for several sequences); ``floored`` () bool: S was below the dtype's
+    smallest normal float and raised to it; ``e`` () or (k,): the innovation;
+    ``S`` (): its variance; ``m``, ``M``, ``P``: the posterior mean (n,) or (n, k),
+    sensitivity (n, d) (None without M) and covariance (n, n), Joseph form, not
+    symmetrised (the filters symmetrise their prediction where they need it)."""
+
+    g: object
+    logp: jax.Array
+    floored: jax.Array
+    e: jax.Array
+    S: jax.Array
+    m: object
+    M: object
+    P: object
+
+
+def kalman_observe(h, a, m, P, M=None, noise=None) -> Observation:
+    """The measurement update of a scalar observation a = h^T x + v of x ~ N(m, P),
+    v ~ N(0, ``noise``) (exact without ``noise``), whose mean may depend on mu through
+    M = d m / d mu. e = a - h^T m, S = h^T P h (+ noise), K = P h / S; m + K e and
+    the covariance (I - K h^T) P (I - h K^T) (+ noise K K^T) in Joseph form; with M,
+    g = e / S h^T M and M - K h^T M. ``h`` (n,), ``P`` (n, n), ``M`` (n, d) as arrays
+    or all as entries (:func:`gexplore.numerics.linalg.entries`, n <= SMALL_STATE);
+    ``a`` () with ``m`` (n,), or k sequences observed at once, ``a`` (k,) with ``m``
+    (n, k) (arrays). Every Kalman filter of gexplore (the chain's, the smooth chain's,
+    the diagonal chain's, the REPS fit's whitening) runs this update."""
     tiny = jnp.finfo(jax.tree.leaves(P)[0].dtype).tiny
     Ph = small_matvec(P, h)
     S_raw = small_vecmat(h, Ph)
+    if noise is not None:
+        S_raw = S_raw + noise
     S = jnp.maximum(S_raw, tiny)
     e = a - small_vecmat(h, m)
-    hM = small_vecmat(h, M)
-    g = scaled(e / S, hM)
     logp = -0.5 * (jnp.log(2.0 * jnp.pi * S) + e * e / S)
     K = jax.tree.map(lambda v: v / S, Ph)
-    P_post = joseph_update(P, h, K)   # A P A^T with A = I - K h^T
-    P_sym = jax.tree.map(lambda u, v: 0.5 * (u + v), P_post, transposed(P_post))
-    return g, logp, S_raw < tiny, plus(m, scaled(e, K)), minus(M, outer(K, hM)), P_sym
+    P_post = joseph_update(P, h, K, noise)   # A P A^T (+ noise K K^T) with A = I - K h^T
+    m_post = plus(m, scaled(e, K)) if jnp.ndim(e) == 0 else m + outer(K, e)
+    g = M_post = None
+    if M is not None:
+        hM = small_vecmat(h, M)
+        g = scaled(e / S, hM)
+        M_post = minus(M, outer(K, hM))
+    return Observation(g, logp, S_raw < tiny, e, S, m_post, M_post, P_post)
+
+
+def symmetrised(P):
+    """(P + P^T) / 2 of an array or entries."""
+    return jax.tree.map(lambda u, v: 0.5 * (u + v), P, transposed(P))
 
 
 def chain_filter_step(mean, cov, beta):
@@ -86,13 +118,13 @@ def chain_filter_step(mean, cov, beta):
 
     def step(c: FilterCarry, inputs):
         s, a = inputs
-        g, logp, floored, m_post, M_post, P_post = kalman_observe(as_state(s), a, c.m, c.P, c.M)
+        o = kalman_observe(as_state(s), a, c.m, c.P, c.M)
         nxt = FilterCarry(
-            m=jax.tree.map(lambda u, v: keep * u + beta * v, m_post, mean_s),
-            P=jax.tree.map(lambda u, v: keep**2 * u + fresh * v, P_post, cov_s),
-            M=jax.tree.map(lambda u, v: keep * u + beta * v, M_post, eye_s),
+            m=jax.tree.map(lambda u, v: keep * u + beta * v, o.m, mean_s),
+            P=jax.tree.map(lambda u, v: keep**2 * u + fresh * v, symmetrised(o.P), cov_s),
+            M=jax.tree.map(lambda u, v: keep * u + beta * v, o.M, eye_s),
         )
-        return nxt, (from_entries(g) if small else g, logp, floored)
+        return nxt, (from_entries(o.g) if small else o.g, o.logp, o.floored)
 
     return FilterCarry(m=mean_s, P=cov_s, M=eye_s), step
 

@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from gexplore.processes.base import ExplorationScheme
+from gexplore.numerics.kalman import kalman_observe, symmetrised
 from gexplore.numerics.linalg import output_blocks
 
 # ------------------------------------------------------------- parametrisation
@@ -179,28 +180,23 @@ def _kalman_scores_one(features, actions, mean, scale_tril, beta):
     AA = jnp.outer(keep, keep)
     eye = jnp.eye(d, dtype=dtype)
     dQ = jax.vmap(jnp.diag)(D * (2.0 - 2.0 * b))  # (k, d, d)
-    tiny = jnp.finfo(dtype).tiny
     white = features @ scale_tril  # (T, d): rows (L^T s_t)^T
 
     def body(c: _Carry, inputs):
         s, w, a = inputs
-        Pw = c.P @ w
-        S_raw = w @ Pw
-        S = jnp.maximum(S_raw, tiny)
-        e = a - s @ mean - w @ c.m
-        de_mu = -(s + c.M.T @ w)
-        g = -(e / S) * de_mu
-        logp = -0.5 * (jnp.log(2.0 * jnp.pi * S) + e * e / S)
-        K = Pw / S
+        # a - s^T mu = w^T z + 0 observes the whitened state z; d e / d mu = -(s + M^T w)
+        o = kalman_observe(w, a - s @ mean, c.m, c.P, c.M)
+        e, S = o.e, o.S
+        g = (e / S) * s + o.g
+        K = c.P @ w / S
         J = eye - jnp.outer(K, w)
         dS = jnp.einsum("i,kij,j->k", w, c.dP, w)
         de = -(c.dm @ w)
         h = -0.5 * dS / S * (1.0 - e * e / S) - e * de / S
         dK = (c.dP @ w - dS[:, None] * K[None, :]) / S
-        m_post = c.m + K * e
-        M_post = c.M + jnp.outer(K, de_mu)
-        P_post = J @ c.P @ J.T
-        P_post = 0.5 * (P_post + P_post.T)
+        m_post = o.m
+        M_post = o.M - jnp.outer(K, s)
+        P_post = symmetrised(o.P)
         dm_post = c.dm + dK * e + de[:, None] * K[None, :]
         dP_post = jnp.einsum("ij,kjl,ml->kim", J, c.dP, J)
         dAP = -D[:, :, None] * keep[None, None, :] * P_post[None]
@@ -211,7 +207,7 @@ def _kalman_scores_one(features, actions, mean, scale_tril, beta):
             dm=-D * m_post[None, :] + keep[None, :] * dm_post,
             dP=dAP + jnp.swapaxes(dAP, 1, 2) + AA[None] * dP_post + dQ,
         )
-        return nxt, (g, h, logp, S_raw < tiny)
+        return nxt, (g, h, o.logp, o.floored)
 
     zeros = jnp.zeros((d,), dtype)
     init = _Carry(m=zeros, P=eye, M=jnp.zeros((d, d), dtype), dm=jnp.zeros((k, d), dtype),

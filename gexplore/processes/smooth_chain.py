@@ -27,7 +27,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gexplore.numerics.kalman import filter_over_outputs, kalman_observe
+from gexplore.numerics.kalman import filter_over_outputs, kalman_observe, symmetrised
 from gexplore.processes.base import ExplorationScheme, check_beta
 from gexplore.processes.chain import beta_chain
 
@@ -201,10 +201,10 @@ def kalman_filter(features: jax.Array, actions: jax.Array, mean: jax.Array, cov:
     def body(c: _Carry, inputs):
         s, a = inputs
         h = jnp.concatenate([s, jnp.zeros_like(s)])
-        g, logp, floored, m_post, M_post, P_post = kalman_observe(h, a, c.m, c.P, c.M)
-        P_next = F @ P_post @ F.T + Q
-        nxt = _Carry(m=F @ m_post + B @ mean, P=0.5 * (P_next + P_next.T), M=F @ M_post + B)
-        return nxt, (g, logp, floored)
+        o = kalman_observe(h, a, c.m, c.P, c.M)
+        P_next = F @ symmetrised(o.P) @ F.T + Q
+        nxt = _Carry(m=F @ o.m + B @ mean, P=0.5 * (P_next + P_next.T), M=F @ o.M + B)
+        return nxt, (o.g, o.logp, o.floored)
 
     P0 = jnp.block([[cov, co.rho1 * cov], [co.rho1 * cov, cov]])
     init = _Carry(m=jnp.concatenate([mean, mean]), P=P0, M=jnp.concatenate([eye, eye], axis=0))

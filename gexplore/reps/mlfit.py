@@ -41,8 +41,8 @@ import jax.numpy as jnp
 
 from gexplore.processes import smooth_chain
 from gexplore.processes.chain import correlation_matrix
-from gexplore.numerics.linalg import (cholesky, cholesky_clamped, full_precision, joseph_update, small_matvec,
-                                      small_vecmat, solve_lower, solve_spd_clamped)
+from gexplore.numerics.kalman import kalman_observe
+from gexplore.numerics.linalg import cholesky, cholesky_clamped, full_precision, solve_lower, solve_spd_clamped
 from gexplore.reps import spectral
 from gexplore.reps.spectral import noise_floor_rel
 from gexplore.numerics.solvers import minimize_few
@@ -169,19 +169,14 @@ def kalman_whiten(features, y, mask, d_diag, noise, beta):
     def step(carry, inputs):
         mean, cov = carry                       # (d, m), (d, d): prior of x_t
         f, target, valid = inputs
-        pf = small_matvec(cov, f)
-        var = small_vecmat(f, pf) + noise
-        innov = target - small_vecmat(f, mean)  # (m,)
-        gain = pf / var
-        post_mean = mean + gain[:, None] * innov[None, :]
         # Joseph form: cov - g pf^T cancels in float32 where D >> sigma_eff^2 (the balancing
         # task's D ~ 1e4, sigma 1: at beta = 0 it made the objective noisy at 5e-3 per
         # step, more than its curvature in log D)
-        post_cov = joseph_update(cov, f, gain, noise)
-        mean = jnp.where(valid, post_mean, mean)
-        cov = jnp.where(valid, post_cov, cov)
-        z = jnp.where(valid, innov / jnp.sqrt(var), 0.0)
-        log_pivot = jnp.where(valid, jnp.log(var), 0.0)
+        o = kalman_observe(f, target, mean, cov, noise=noise)
+        mean = jnp.where(valid, o.m, mean)
+        cov = jnp.where(valid, o.P, cov)
+        z = jnp.where(valid, o.e / jnp.sqrt(o.S), 0.0)
+        log_pivot = jnp.where(valid, jnp.log(o.S), 0.0)
         return (keep * mean, keep**2 * cov + fresh), (z, log_pivot)
 
     init = (jnp.zeros((features.shape[1], obs.shape[1]), dtype), jnp.diag(d_diag).astype(dtype))
