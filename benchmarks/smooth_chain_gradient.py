@@ -19,9 +19,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from gexplore import pg
-from gexplore.processes import smooth_chain as sc
+from gexplore.processes.base import at_beta
+from gexplore.processes.table import get_process
 from gexplore.envs.point_mass import PointMass
-from gexplore.processes.chain import beta_chain
 from gexplore.core.policies import identity
 from gexplore.core.rollout import rollout
 
@@ -32,8 +32,8 @@ BATCHES, EPISODES, HORIZON = 2000, 7, 50
 def estimates(scheme_name: str, beta: float, seed: int = 0):
     env = PointMass()
     mean, cov = jnp.zeros(2), jnp.eye(2)
-    scheme, params = ((beta_chain, jnp.float32(beta)) if scheme_name == "chain"
-                      else (sc.smooth_chain, sc.SmoothChainParams(jnp.float32(beta))))
+    process = get_process(scheme_name)
+    scheme, params = process.sampler(HORIZON), at_beta(process, jnp.float32(beta))
 
     def batch(key):
         eps = jax.vmap(lambda k: rollout(env, k, identity(2, 1), params, mean, jnp.linalg.cholesky(cov), HORIZON, scheme))(

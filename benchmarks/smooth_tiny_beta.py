@@ -24,7 +24,7 @@ import numpy as np  # noqa: E402
 
 from gexplore.processes import smooth_chain as sc
 from gexplore.envs.point_mass import PointMass  # noqa: E402
-from gexplore.pg.scores import prefix_scores_gaussian  # noqa: E402
+from gexplore.processes.likelihood import prefix_scores_gaussian  # noqa: E402
 from gexplore.core.policies import identity  # noqa: E402
 from gexplore.core.rollout import rollout  # noqa: E402
 

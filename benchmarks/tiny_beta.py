@@ -20,7 +20,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from gexplore.envs.point_mass import PointMass  # noqa: E402
-from gexplore.pg.scores import prefix_scores_cholesky, prefix_scores_kalman  # noqa: E402
+from gexplore.processes.chain import prefix_scores_cholesky, prefix_scores_kalman  # noqa: E402
 from gexplore.core.policies import identity  # noqa: E402
 from gexplore.core.rollout import rollout  # noqa: E402
 

@@ -13,7 +13,8 @@ policies, features), the learners :mod:`gexplore.pg` and :mod:`gexplore.reps`, t
 :mod:`gexplore.config` and the command lines :mod:`gexplore.sweep` and :mod:`gexplore.report`.
 """
 
+from gexplore.processes.table import register_process
 from gexplore.registry import register_learner, register_task
 
 __version__ = "0.1.0"
-__all__ = ["register_learner", "register_task", "__version__"]
+__all__ = ["register_learner", "register_process", "register_task", "__version__"]

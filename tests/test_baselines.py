@@ -23,6 +23,9 @@ from gexplore.core import policies
 from gexplore.core.rollout import Rollouts
 from gexplore.core import rollout as _ro
 from gexplore.processes.chain import beta_chain
+from gexplore.processes import likelihood
+from gexplore import processes
+from gexplore.processes import action_noise
 
 
 def rollout(env, key, params, mean, cov, T, scheme=beta_chain):
@@ -192,11 +195,11 @@ def test_prefix_scores_equal_autodiff_of_the_prefix_action_log_density(name):
         params = jax.tree.map(lambda v: jnp.asarray(v, jnp.float64), ACTION_FORMS[name])
         ep, mean, cov = _small_case(name, params)
         g = pg.scheme_scores(name, ep, mean, cov, params)[0]
-        cov_a = pg.action_covariance(name, params, ep.features[0], cov)
+        cov_a = processes.action_covariance(processes.get_process(name), params, ep.features[0], cov)
         logp = _action_prefix_logp(ep.features[0], ep.actions[0], cov_a)
         want = np.stack([jax.grad(logp)(mean, t) for t in range(TG)])
         np.testing.assert_allclose(np.cumsum(np.asarray(g), axis=0), want, rtol=1e-8, atol=1e-10)
-        general = pg.prefix_scores_gaussian(ep.features[0], ep.actions[0], mean, cov_a)
+        general = likelihood.prefix_scores_gaussian(ep.features[0], ep.actions[0], mean, cov_a)
         np.testing.assert_allclose(g, general, rtol=1e-8, atol=1e-10)
 
 
@@ -204,8 +207,8 @@ def test_colored_scores_from_a_precomputed_whitener_equal_the_in_program_factori
     with jax.enable_x64(True):
         params = ex.ColoredNoiseParams(jnp.asarray(1.5), jnp.asarray(1.7))
         ep, mean, cov = _small_case("colored", params, seed=3)
-        W = pg.noise_whitener("colored", {"noise_std": 1.5, "color_exponent": 1.7}, TG)
-        fast = pg.scheme_scores("colored", ep, mean, cov, params, whitener=jnp.asarray(W))
+        W = action_noise.noise_whitener(processes.COLORED, {"noise_std": 1.5, "color_exponent": 1.7}, TG)
+        fast = pg.scheme_scores("colored", ep, mean, cov, params, constants=jnp.asarray(W))
         np.testing.assert_allclose(fast, pg.scheme_scores("colored", ep, mean, cov, params), rtol=1e-5, atol=1e-8)
 
 
@@ -231,7 +234,7 @@ def test_piecewise_scores_with_n_1_equal_autodiff_of_the_action_log_density():
         params = ex.PiecewiseParams(jnp.asarray(1))
         ep, mean, cov = _small_case("piecewise", params, seed=7)
         g = pg.scheme_scores("piecewise", ep, mean, cov, params)[0]
-        cov_a = pg.action_covariance("piecewise", params, ep.features[0], cov)
+        cov_a = processes.action_covariance(processes.PIECEWISE, params, ep.features[0], cov)
         np.testing.assert_allclose(cov_a, np.diag(np.diag(cov_a)))  # independent steps
         logp = _action_prefix_logp(ep.features[0], ep.actions[0], cov_a)
         want = np.stack([jax.grad(logp)(mean, t) for t in range(TG)])
@@ -351,7 +354,7 @@ def test_two_trial_fig1b_run_has_a_scheme_in_every_summary_condition(fig1b_two_t
     cfg, _, summary = fig1b_two_trials
     conds = summary["conditions"]
     assert len(conds) == len(cfg.pg.conditions) * len(cfg.alpha)
-    assert all(c["scheme"] in pg.SCHEMES for c in conds)
+    assert all(c["scheme"] in processes.process_names() for c in conds)
     assert {c["scheme"] for c in conds} == {c.scheme for c in cfg.pg.conditions}
     assert summary["nonfinite"] == []
 

@@ -14,6 +14,7 @@ from gexplore import pg
 from gexplore.core import policies
 from gexplore.core import rollout as _ro
 from gexplore.processes.chain import beta_chain
+from gexplore.processes import chain as chain_process
 
 
 def rollout(env, key, params, mean, cov, T, scheme=beta_chain):
@@ -116,7 +117,7 @@ def test_per_parameter_chain_lag_covariance_is_l_times_i_minus_b_to_the_lag_time
 def test_whitened_kalman_form_equals_the_chain_kalman_filter_at_a_scalar_beta():
     ep = episode(0.3, T=20)
     g, _, logp, _ = co.kalman_scores(ep.features, ep.actions, MEAN, L, jnp.float32(0.3))
-    g_ref, logp_ref = pg.kalman_filter(ep.features, ep.actions, MEAN, COV, 0.3)
+    g_ref, logp_ref = chain_process.kalman_filter(ep.features, ep.actions, MEAN, COV, 0.3)
     scale = np.abs(np.cumsum(g_ref, 0)).max()
     np.testing.assert_allclose(np.cumsum(g, 0), np.cumsum(g_ref, 0), atol=1e-4 * scale)
     np.testing.assert_allclose(logp, logp_ref, rtol=1e-4, atol=1e-4)
@@ -163,7 +164,7 @@ def test_parameter_path_scores_equal_autodiff_of_the_path_log_density(beta):
 def test_parameter_path_mu_scores_at_a_scalar_beta_equal_the_pg_form():
     ep = episode(0.4, T=10)
     g, _ = co.parameter_scores(ep.thetas, MEAN, W, jnp.float32(0.4))
-    np.testing.assert_allclose(g, pg.prefix_scores_parameter(ep.thetas, MEAN, COV, 0.4), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(g, chain_process.prefix_scores_parameter(ep.thetas, MEAN, COV, 0.4), rtol=1e-4, atol=1e-5)
 
 
 # ------------------------------------------------------------ unbiasedness

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from gexplore import pg
+from gexplore.processes import chain as chain_process
 
 _PATH = Path(__file__).resolve().parent.parent / "benchmarks" / "numpy_fig1a.py"
 
@@ -43,8 +44,8 @@ def test_prefix_scores_match_gexplore(ref, beta):
     T = S.shape[0]
     g = ref.prefix_scores_cholesky(S, a, mu, beta)
     args = (jnp.asarray(S), jnp.asarray(a), jnp.asarray(mu), jnp.eye(2, dtype=jnp.float32), jnp.float32(beta))
-    chol = np.asarray(pg.prefix_scores_cholesky(*args), dtype=np.float64)
-    kalman = np.asarray(pg.prefix_scores_kalman(*args), dtype=np.float64)
+    chol = np.asarray(chain_process.prefix_scores_cholesky(*args), dtype=np.float64)
+    kalman = np.asarray(chain_process.prefix_scores_kalman(*args), dtype=np.float64)
 
     # Tolerance: the float32 Cholesky factorisation and triangular solves (or the
     # Kalman recursion, an equivalent sequential factorisation) are backward stable,
@@ -80,7 +81,7 @@ def test_prefix_scores_are_prefix_likelihood_gradients(ref, beta):
 def test_parameter_scores_match_gexplore(ref, beta):
     _, _, mu, thetas = _episode(seed=7)
     g = ref.prefix_scores_parameter(thetas, mu, beta)
-    jax_g = pg.prefix_scores_parameter(jnp.asarray(thetas), jnp.asarray(mu), jnp.eye(2, dtype=jnp.float32),
+    jax_g = chain_process.prefix_scores_parameter(jnp.asarray(thetas), jnp.asarray(mu), jnp.eye(2, dtype=jnp.float32),
                                        jnp.float32(beta))
     # A few float32 roundings of O(1) numbers: 1e-5 absolute is ~100 ulps.
     np.testing.assert_allclose(np.asarray(jax_g, dtype=np.float64), g, rtol=0, atol=1e-5)

@@ -14,6 +14,8 @@ from gexplore.processes.chain import correlation_matrix
 from gexplore.core import policies
 from gexplore.core import rollout as _ro
 from gexplore.processes.chain import beta_chain
+from gexplore.processes import likelihood
+from gexplore.processes import chain as chain_process
 
 
 def rollout(env, key, params, mean, cov, T, scheme=beta_chain):
@@ -41,7 +43,7 @@ def prefix_logdensity(mu, S, a, cov, beta, t):
 @pytest.mark.parametrize("beta", [0.2, 0.7, 1.0])
 def test_cholesky_prefix_form_equals_autodiff_of_prefix_log_densities(beta):
     ep = episode(beta, T=6)
-    g = pg.prefix_scores_cholesky(ep.features, ep.actions, MEAN, COV, beta)
+    g = chain_process.prefix_scores_cholesky(ep.features, ep.actions, MEAN, COV, beta)
     for t in range(6):
         auto = jax.grad(prefix_logdensity)(MEAN, ep.features, ep.actions, COV, beta, t)
         np.testing.assert_allclose(g[: t + 1].sum(0), auto, rtol=2e-3, atol=2e-3)
@@ -50,32 +52,32 @@ def test_cholesky_prefix_form_equals_autodiff_of_prefix_log_densities(beta):
 @pytest.mark.parametrize("beta", [0.05, 0.5, 1.0])
 def test_kalman_form_equals_cholesky_form(beta):
     ep = episode(beta, T=20)
-    chol = pg.prefix_scores_cholesky(ep.features, ep.actions, MEAN, COV, beta)
-    kal = pg.prefix_scores_kalman(ep.features, ep.actions, MEAN, COV, beta)
+    chol = chain_process.prefix_scores_cholesky(ep.features, ep.actions, MEAN, COV, beta)
+    kal = chain_process.prefix_scores_kalman(ep.features, ep.actions, MEAN, COV, beta)
     scale = np.abs(np.cumsum(chol, 0)).max()
     np.testing.assert_allclose(np.cumsum(kal, 0), np.cumsum(chol, 0), atol=1e-3 * scale)
 
 
 def test_kalman_log_density_increments_sum_to_the_joint_log_density():
     ep = episode(0.3, T=10)
-    _, logp = pg.kalman_filter(ep.features, ep.actions, MEAN, COV, 0.3)
+    _, logp = chain_process.kalman_filter(ep.features, ep.actions, MEAN, COV, 0.3)
     full = prefix_logdensity(MEAN, ep.features, ep.actions, COV, 0.3, 9)
     np.testing.assert_allclose(logp.sum(), full, rtol=1e-3)
 
 
 def test_beta_one_equals_gpomdp_closed_form():
     ep = episode(1.0, T=15)
-    ours = pg.episode_scores(ep, MEAN, COV, 1.0, "action", 1e-6)
-    np.testing.assert_allclose(ours, pg.gpomdp_scores(ep.features, ep.actions, MEAN, COV), rtol=1e-4, atol=1e-5)
+    ours = chain_process.episode_scores(ep, MEAN, COV, 1.0, "action", 1e-6)
+    np.testing.assert_allclose(ours, likelihood.gpomdp_scores(ep.features, ep.actions, MEAN, COV), rtol=1e-4, atol=1e-5)
 
 
 def test_beta_zero_equals_pepg_with_the_inverse_parameter_covariance():
     ep = episode(0.0, T=15)
-    ours = pg.episode_scores(ep, MEAN, COV, 0.0, "action", 1e-6)
+    ours = chain_process.episode_scores(ep, MEAN, COV, 0.0, "action", 1e-6)
     expected = np.zeros((15, 2))
     expected[0] = np.linalg.solve(np.asarray(COV), np.asarray(ep.thetas[0] - MEAN))
     np.testing.assert_allclose(ours, expected, rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(pg.pepg_scores(ep.thetas, MEAN, COV), expected, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(likelihood.pepg_scores(ep.thetas, MEAN, COV), expected, rtol=1e-5, atol=1e-6)
 
 
 def test_parameter_path_scores_equal_autodiff_of_the_path_log_density():
@@ -88,7 +90,7 @@ def test_parameter_path_scores_equal_autodiff_of_the_path_log_density():
         prev = (1 - beta) * th[:-1] + beta * mu
         return out + jax.scipy.stats.multivariate_normal.logpdf(th[1:], prev, (2 * beta - beta**2) * COV).sum()
 
-    g = pg.prefix_scores_parameter(ep.thetas, MEAN, COV, beta)
+    g = chain_process.prefix_scores_parameter(ep.thetas, MEAN, COV, beta)
     np.testing.assert_allclose(g.sum(0), jax.grad(logp)(MEAN), rtol=1e-3, atol=1e-3)
 
 
@@ -105,7 +107,7 @@ def float64_cholesky_scores(S, a, mu, cov, beta):
 def test_tiny_beta_float32_scores_match_float64_reference(beta):
     ep = episode(beta, T=50, mean=jnp.zeros(2), cov=jnp.eye(2))
     ref = np.cumsum(float64_cholesky_scores(ep.features, ep.actions, np.zeros(2), np.eye(2), beta), 0)
-    ours = np.cumsum(pg.episode_scores(ep, jnp.zeros(2), jnp.eye(2), jnp.float32(beta), "action", 1e-6), 0)
+    ours = np.cumsum(chain_process.episode_scores(ep, jnp.zeros(2), jnp.eye(2), jnp.float32(beta), "action", 1e-6), 0)
     assert np.all(np.isfinite(ours))
     # the float64 reference sees the float32 episode; 1e-2 covers the conditioning (~1/beta)
     np.testing.assert_allclose(ours, ref, atol=1e-2 * np.abs(ref).max())

@@ -7,11 +7,13 @@ import pytest
 
 from gexplore import reps
 from gexplore.config import CONFIG_DIR, load_config
+from gexplore.processes.base import Bound
 from gexplore.processes.chain import sample_path
+from gexplore.processes.smooth_chain import SMOOTH_CHAIN, SmoothChainParams
 from gexplore.reps.beta_fit import logit_bounds
 from gexplore.reps.beta_fit import weighted_ml_beta as _weighted_ml_beta
 
-weighted_ml_beta = jax.jit(_weighted_ml_beta, static_argnums=(7, 8, 9))   # one program, compiled once per case
+weighted_ml_beta = jax.jit(_weighted_ml_beta, static_argnums=(7, 8, 9, 10))   # one program, compiled once per case
 
 BETA, D_TRUE, SIGMA = 0.3, jnp.array([4.0, 1.0]), 0.5
 
@@ -64,9 +66,25 @@ def test_fit_with_beta_gives_the_plain_fit_when_beta_cannot_move(outputs):
     np.testing.assert_allclose(fit.mean, plain.mean, rtol=1e-3, atol=1e-4)
 
 
+def test_fit_with_beta_under_the_smooth_chain_gives_its_plain_fit_when_beta_cannot_move():
+    # the fitted beta is the process's own: under the smooth chain, the matched coherence
+    f, a, w, mask, _ = _chain_data(m=10, h=20)
+    settings = reps.MLSettings(sigma=SIGMA, method="dense")
+    margin = 0.5 - 1e-7
+    lo, _ = logit_bounds(0.01, margin)
+    fit, coh = weighted_ml_beta(f, a, w, mask, jnp.asarray(lo), jnp.zeros(2), jnp.ones(2), settings, 0.01, margin,
+                                SMOOTH_CHAIN)
+    smooth = Bound(SMOOTH_CHAIN, SmoothChainParams(coh.beta))
+    plain = jax.jit(reps.weighted_ml_outputs, static_argnums=7)(f, a, w, mask, smooth, jnp.zeros(2), jnp.ones(2),
+                                                                settings)
+    chain = jax.jit(reps.weighted_ml_outputs, static_argnums=7)(f, a, w, mask, coh.beta, jnp.zeros(2), jnp.ones(2),
+                                                                settings)
+    np.testing.assert_allclose(fit.d, plain.d, rtol=1e-3)
+    assert not np.allclose(np.asarray(plain.d), np.asarray(chain.d), rtol=1e-3)   # the process matters
+
+
 @pytest.mark.parametrize("kwargs, field", [({"fit_beta": 1}, "fit_beta"), ({"beta_min": 1.0}, "beta_min"),
-                                           ({"beta_margin": 0.5}, "beta_margin"),
-                                           ({"fit_beta": True, "scheme": "smooth_chain"}, "fit_beta")])
+                                           ({"beta_margin": 0.5}, "beta_margin")])
 def test_fit_beta_settings_are_validated_naming_the_field(kwargs, field):
     with pytest.raises(ValueError, match=f"reps.{field}"):
         reps.balancing_config(**kwargs).validate()

@@ -9,9 +9,10 @@ import pytest
 
 from gexplore import reps
 from gexplore.reps import mlfit
-from gexplore.processes.smooth_chain import SmoothChainParams
+from gexplore.processes.base import Bound
+from gexplore.processes.smooth_chain import SMOOTH_CHAIN, SmoothChainParams
 
-PROCESSES = [0.0, 0.3, 1.0, SmoothChainParams(0.3)]
+PROCESSES = [0.0, 0.3, 1.0, Bound(SMOOTH_CHAIN, SmoothChainParams(0.3))]
 
 
 def spherical_batch(m=5, h=9, d=12, seed=0, dtype=jnp.float32):
@@ -28,8 +29,8 @@ def spherical_batch(m=5, h=9, d=12, seed=0, dtype=jnp.float32):
 
 
 def _process(beta, dtype):
-    if isinstance(beta, SmoothChainParams):
-        return SmoothChainParams(jnp.asarray(beta.beta, dtype))
+    if isinstance(beta, Bound):
+        return Bound(beta.process, SmoothChainParams(jnp.asarray(beta.params.beta, dtype)))
     return beta
 
 
@@ -63,7 +64,7 @@ def test_spectral_gls_mean_equals_the_dense_gls_mean(beta):
 def test_auto_method_picks_the_eigenbasis_for_a_spherical_d_and_the_papers_likelihood():
     spherical = reps.MLSettings(d_form="spherical", sigma_scale=0.05)
     assert mlfit.ml_method(spherical, 12, 0.3) == "spectral"
-    assert mlfit.ml_method(spherical, 12, SmoothChainParams(0.3)) == "spectral"
+    assert mlfit.ml_method(spherical, 12, Bound(SMOOTH_CHAIN, SmoothChainParams(0.3))) == "spectral"
     assert mlfit.ml_method(spherical, 2, 0.3) == "kalman"
     assert mlfit.ml_method(spherical._replace(likelihood="weighted"), 12, 0.3) == "dense"
     assert mlfit.ml_method(reps.MLSettings(d_form="diag"), 12, 0.3) == "dense"

@@ -19,6 +19,9 @@ from gexplore import registry
 from gexplore.config import make_config
 from gexplore.core.experiment import run_trial
 from gexplore.core.rollout import rollout, sample_rollouts
+from gexplore.processes import likelihood
+from gexplore.processes import chain as chain_process
+from gexplore.processes import action_noise
 
 
 class TwoForce(Env):
@@ -133,7 +136,7 @@ def joint_logdensity(mu, features, actions, t, beta):
 @pytest.mark.parametrize("beta", [0.3, 1.0])
 def test_two_action_prefix_scores_equal_autodiff_of_the_joint_prefix_log_density(form, beta):
     ep = episode(beta)
-    fn = pg.prefix_scores_cholesky if form == "cholesky" else pg.prefix_scores_kalman
+    fn = chain_process.prefix_scores_cholesky if form == "cholesky" else chain_process.prefix_scores_kalman
     g = fn(ep.features, ep.actions, MEAN, COV, beta)
     assert g.shape == (T, P)
     for t in (0, 3, T - 1):
@@ -143,14 +146,14 @@ def test_two_action_prefix_scores_equal_autodiff_of_the_joint_prefix_log_density
 
 def test_two_action_kalman_log_density_is_the_joint_one():
     ep = episode(0.4)
-    _, logp = pg.kalman_filter(ep.features, ep.actions, MEAN, COV, 0.4)
+    _, logp = chain_process.kalman_filter(ep.features, ep.actions, MEAN, COV, 0.4)
     np.testing.assert_allclose(logp.sum(), joint_logdensity(MEAN, ep.features, ep.actions, T - 1, 0.4), rtol=1e-3)
 
 
 def test_two_action_gpomdp_is_the_beta_one_form():
     ep = episode(1.0)
-    np.testing.assert_allclose(pg.gpomdp_scores(ep.features, ep.actions, MEAN, COV),
-                               pg.prefix_scores_kalman(ep.features, ep.actions, MEAN, COV, 1.0), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(likelihood.gpomdp_scores(ep.features, ep.actions, MEAN, COV),
+                               chain_process.prefix_scores_kalman(ep.features, ep.actions, MEAN, COV, 1.0), rtol=1e-4, atol=1e-5)
 
 
 @pytest.mark.parametrize("beta", [0.0, 0.3])
@@ -164,7 +167,7 @@ def test_two_action_parameter_path_scores_equal_autodiff_of_the_path_log_density
         innov = ep.thetas[1:] - (1 - beta) * ep.thetas[:-1] - beta * mu
         return first + jnp.sum(jax.scipy.stats.multivariate_normal.logpdf(innov, jnp.zeros(P), (2 * beta - beta**2) * COV))
 
-    scores = pg.prefix_scores_parameter(ep.thetas, MEAN, COV, beta)
+    scores = chain_process.prefix_scores_parameter(ep.thetas, MEAN, COV, beta)
     np.testing.assert_allclose(scores.sum(0), jax.grad(logp)(MEAN), rtol=2e-3, atol=2e-3)
 
 
@@ -179,7 +182,7 @@ def test_two_action_ar1_noise_scores_equal_autodiff_of_the_noise_log_density():
         return sum(jax.scipy.stats.multivariate_normal.logpdf(ep.actions[:, k], mean[:, k], sigma[k] ** 2 * rho**lag)
                    for k in range(2))
 
-    g = pg.prefix_scores_ar1(ep.features, ep.actions, MEAN, sigma, rho)
+    g = action_noise.prefix_scores_ar1(ep.features, ep.actions, MEAN, sigma, rho)
     np.testing.assert_allclose(g.sum(0), jax.grad(logp)(MEAN), rtol=2e-3, atol=2e-3)
 
 

@@ -18,6 +18,7 @@ from gexplore import pg
 from gexplore.processes import smooth_chain as sc
 from gexplore.config import ConfigError, make_config
 from gexplore.core.rollout import Rollouts
+from gexplore.processes import likelihood
 
 N = 20_000
 T = 12
@@ -217,7 +218,7 @@ def test_path_scores_at_beta_zero_are_pepg():
     with jax.enable_x64(True):
         _, _, thetas, mean, cov = _small_case(0.0)
         g = sc.parameter_scores(thetas, mean, cov, jnp.float64(0.0))
-        np.testing.assert_allclose(g, pg.pepg_scores(thetas, mean, cov), atol=1e-12)
+        np.testing.assert_allclose(g, likelihood.pepg_scores(thetas, mean, cov), atol=1e-12)
 
 
 def test_pg_scheme_scores_switch_to_the_path_form_below_beta_switch():

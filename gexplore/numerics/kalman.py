@@ -82,9 +82,10 @@ def kalman_observe(h, a, m, P, M=None, noise=None) -> Observation:
     tiny = jnp.finfo(jax.tree.leaves(P)[0].dtype).tiny
     Ph = small_matvec(P, h)
     S_raw = small_vecmat(h, Ph)
-    if noise is not None:
-        S_raw = S_raw + noise
-    S = jnp.maximum(S_raw, tiny)
+    if noise is None:
+        S = jnp.maximum(S_raw, tiny)
+    else:   # S >= noise > 0: the floor is for exact observations
+        S_raw = S = S_raw + noise
     e = a - small_vecmat(h, m)
     logp = -0.5 * (jnp.log(2.0 * jnp.pi * S) + e * e / S)
     K = jax.tree.map(lambda v: v / S, Ph)

@@ -13,7 +13,7 @@ import numpy as np
 import xarray as xr
 
 from gexplore.pg import learner as pg_learner
-from gexplore.pg.fused import sample_episodes
+from gexplore.pg.fused import SwitchSampling, sample_episodes
 from gexplore.records.results import best_alpha_curves
 
 
@@ -84,8 +84,9 @@ def _condition_analysis(cfg, key: jax.Array, env) -> dict:
 
     def per(c, k):
         params = conds.params(c)
+        # every condition draws its path from its process's sampler (no driven paths here)
         eps = sample_episodes(env, k, policy, params, mean, scale_tril, cfg.horizon, cfg.analysis.episodes,
-                                    conds.scheme)
+                              SwitchSampling(conds.scheme))
         return jnp.std(eps.obs[..., 0], axis=0)
 
     spread = jax.jit(jax.vmap(lambda c: jax.vmap(lambda k: per(c, k))(trial_keys)))(

@@ -8,20 +8,17 @@ from __future__ import annotations
 
 import dataclasses
 
-from gexplore import processes as ex
-from gexplore.pg.scores import SCHEMES, SCHEME_FIELDS
+from gexplore.processes.table import get_process, process_names
 
-# every parameter field of a condition -> its symbol in default labels
-_LABEL_SYMBOLS = {"beta": "beta", "n": "n", "noise_std": "sigma", "color_exponent": "c",
-                  "reversion_rate": "kappa"}
-_PARAMETER_FIELDS = tuple(_LABEL_SYMBOLS)
+# the parameter fields a condition can set (each process takes some of them)
+PARAMETER_FIELDS = ("beta", "n", "noise_std", "color_exponent", "reversion_rate")
 
 
 @dataclasses.dataclass(frozen=True)
 class Condition:
     """One exploration scheme of a baseline comparison (``[[pg.conditions]]``).
 
-    scheme: one of ``SCHEMES``: ``"chain"`` (Eq. 5, the proposed method), ``"white"``
+    scheme: a process of :mod:`gexplore.processes.table`: ``"chain"`` (Eq. 5, the proposed method), ``"white"``
       / ``"coherent"`` (additive Gaussian action noise, independent / AR(1) with
       coherence beta), ``"piecewise"`` (theta redrawn every n steps), ``"colored"``
       (1/f^c action noise), ``"ou"`` (Ornstein-Uhlenbeck action noise),
@@ -37,7 +34,8 @@ class Condition:
     label: the condition's coordinate in results and figures (default from the fields,
       e.g. ``"piecewise n=5"``); labels must be unique.
 
-    A field the scheme does not take is an error, as is a missing required one.
+    A field the scheme does not take is an error, as is a missing required one; the
+    ranges are the process's (:class:`gexplore.processes.base.ParamField`).
     """
 
     scheme: str
@@ -49,46 +47,40 @@ class Condition:
     label: str | None = None
 
     def validate(self, prefix: str = "condition") -> None:
-        if self.scheme not in SCHEMES:
-            raise ValueError(f"{prefix}.scheme must be one of {SCHEMES}, got {self.scheme!r}")
-        allowed = SCHEME_FIELDS[self.scheme]
-        for name in _PARAMETER_FIELDS:
-            value = getattr(self, name)
-            if value is not None and name not in allowed:
+        if self.scheme not in process_names():
+            raise ValueError(f"{prefix}.scheme must be one of {process_names()}, got {self.scheme!r}")
+        process = get_process(self.scheme)
+        allowed = process.field_names()
+        for name in PARAMETER_FIELDS:
+            if getattr(self, name) is not None and name not in allowed:
                 raise ValueError(f"{prefix}.{name} does not apply to scheme {self.scheme!r} "
                                  f"(its fields: {', '.join(allowed)})")
-            if value is None and name in allowed and name != "noise_std":
-                raise ValueError(f"{prefix}.{name} is required for scheme {self.scheme!r}")
-        checks = {
-            "beta": lambda v: ((0.0 <= v <= 1.0, "[0, 1]") if self.scheme in ("chain", "smooth_chain")
-                               else (0.0 < v <= 1.0, "(0, 1]")),
-            "n": lambda v: (v >= 1, "an integer >= 1"),
-            "noise_std": lambda v: (0.0 < v < float("inf"), "finite and > 0"),
-            "color_exponent": lambda v: (0.0 <= v <= ex.MAX_COLOR_EXPONENT, f"[0, {ex.MAX_COLOR_EXPONENT:g}]"),
-            "reversion_rate": lambda v: (0.0 < v < float("inf"), "finite and > 0 (1/s)"),
-        }
-        for name in allowed:
-            value = getattr(self, name)
-            if value is None:
-                continue
-            ok, allowed_range = checks[name](value)
-            if not ok:
-                raise ValueError(f"{prefix}.{name} must be {allowed_range} for scheme {self.scheme!r}, got {value}")
+        for field in process.fields:
+            if field.name not in PARAMETER_FIELDS:
+                raise ValueError(f"{prefix}.scheme {self.scheme!r} takes a field {field.name!r} that a condition "
+                                 f"cannot set (conditions set {', '.join(PARAMETER_FIELDS)})")
+            value = getattr(self, field.name)
+            if value is None and field.fallback is None:
+                raise ValueError(f"{prefix}.{field.name} is required for scheme {self.scheme!r}")
+            if value is not None:
+                field.check(value, prefix, f" for scheme {self.scheme!r}")
         if self.label is not None and not self.label.strip():
             raise ValueError(f"{prefix}.label must be a non-empty string")
 
     def values(self, action_noise_std: float) -> dict:
-        """The scheme's fields with defaults filled in (noise_std), in summary order."""
+        """The process's fields with fallbacks filled in (noise_std from
+        ``pg.action_noise_std``), in summary order."""
+        fallbacks = {"action_noise_std": action_noise_std}
         out = {}
-        for name in SCHEME_FIELDS[self.scheme]:
-            value = getattr(self, name)
-            out[name] = action_noise_std if (name == "noise_std" and value is None) else value
+        for field in get_process(self.scheme).fields:
+            value = getattr(self, field.name)
+            out[field.name] = fallbacks[field.fallback] if value is None else value
         return out
 
     def name(self) -> str:
         """The label: ``label`` if given, else the scheme and its explicit fields."""
         if self.label is not None:
             return self.label
-        parts = [f"{_LABEL_SYMBOLS[k]}={getattr(self, k):g}" for k in SCHEME_FIELDS[self.scheme]
-                 if getattr(self, k) is not None]
+        parts = [f"{f.symbol or f.name}={getattr(self, f.name):g}" for f in get_process(self.scheme).fields
+                 if getattr(self, f.name) is not None]
         return " ".join([self.scheme] + parts)

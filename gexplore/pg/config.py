@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from gexplore.processes import smooth_chain as smooth
+from gexplore.processes.table import beta_processes
 from gexplore.pg.conditions import Condition
 
 ESTIMATORS = ("action", "parameter")
@@ -61,8 +61,8 @@ class PGConfig:
         if not 0.0 < self.action_noise_std < float("inf"):
             raise ValueError(f"{prefix}.action_noise_std must be finite and > 0, got {self.action_noise_std}")
         _check_learned_beta(self, prefix)
-        if self.scheme not in smooth.PARAMETER_CHAINS or self.scheme != "chain" and (self.conditions or self.learn_beta):
-            raise ValueError(f"{prefix}.scheme must be one of {smooth.PARAMETER_CHAINS}, and 'chain' with conditions "
+        if self.scheme not in beta_processes() or self.scheme != PGConfig.scheme and (self.conditions or self.learn_beta):
+            raise ValueError(f"{prefix}.scheme must be one of {beta_processes()}, and 'chain' with conditions "
                              f"or learn_beta (each condition names its scheme), got {self.scheme!r}")
         seen = {}
         for i, cond in enumerate(self.conditions):

@@ -11,7 +11,7 @@ g and h the increments of the prefix scores with respect to mu and beta
 form, or the parameter path with ``estimator = "parameter"`` or below ``beta_switch``).
 Each is applied by its own optax SGD step (ascent): mu with ``alpha``, u with
 ``beta_alpha``, both traced grid axes. With ``pg.beta_per_parameter`` beta and u are
-(d,) and the chain is :data:`gexplore.processes.diagonal_chain.diagonal_chain`.
+(d,) and the chain is :data:`gexplore.processes.diagonal_chain.DIAGONAL_CHAIN`.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ import optax
 from gexplore.processes import diagonal_chain as co
 from gexplore.pg import learner as _pg
 from gexplore.core.experiment import Experiment, at_full_precision
-from gexplore.processes.chain import beta_chain
+from gexplore.processes.chain import CHAIN
 
 
 class LearnedBetaState(NamedTuple):
@@ -69,7 +69,7 @@ def make_experiment(cfg, env, cov: jax.Array, dtype, policy=None) -> Experiment:
     scale_tril_np = np.linalg.cholesky(np.asarray(cov, np.float64))
     scale_tril = jnp.asarray(scale_tril_np, dtype)
     whitening = jnp.asarray(np.linalg.inv(scale_tril_np), dtype)
-    scheme = co.diagonal_chain if pg.beta_per_parameter else beta_chain
+    process = co.DIAGONAL_CHAIN if pg.beta_per_parameter else CHAIN
 
     def init(key, hyper):
         return init_state(key, jnp.full((d,), pg.mean_init, dtype), hyper["beta"], hyper["alpha"],
@@ -79,7 +79,7 @@ def make_experiment(cfg, env, cov: jax.Array, dtype, policy=None) -> Experiment:
         beta = co.beta_from_logit(state.logit, pg.beta_min)
         key, sample_key = jax.random.split(state.key)
         episodes = _pg.sample_episodes(env, sample_key, policy, beta, state.mean, scale_tril, cfg.horizon,
-                                       cfg.episodes, scheme)
+                                       cfg.episodes, process)
         g, h, floor = jax.vmap(lambda ep: co.episode_scores(ep, state.mean, scale_tril, whitening, beta,
                                                             pg.estimator, pg.beta_switch))(episodes)
         grad_mu = _pg.gradient_from_scores(g, episodes.rewards)

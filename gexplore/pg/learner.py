@@ -29,16 +29,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-import scipy.linalg
 
 from gexplore import processes as ex
-from gexplore.processes import smooth_chain as smooth
+from gexplore.processes.base import at_beta
+from gexplore.processes.table import get_process
 from gexplore.core import policies
 from gexplore.core.experiment import Experiment, at_full_precision
-from gexplore.pg.fused import chain_iteration_gradient, sample_episodes
+from gexplore.pg.fused import SwitchSampling, chain_iteration_gradient, sample_episodes
 from gexplore.core.rollout import Rollouts, rms_action_diff
-from gexplore.pg.scores import (SCHEMES, SCHEME_FIELDS, action_covariance, gradient_from_scores, scheme_scores_and_floor,
-                                uses_parameter_scores)
+from gexplore.pg.scores import gradient_from_scores
 from gexplore.pg.config import PGConfig
 
 
@@ -61,87 +60,52 @@ def optimizer(alpha):
 # ------------------------------------------------------------- conditions
 
 
-def noise_whitener(scheme: str, values: dict, num_steps: int, dt: float | None = None) -> np.ndarray:
-    """W = chol(Sigma_a)^{-1} (T, T), float64, of an action-noise scheme's covariance,
-    from its ``Condition.values`` (``dt``: the env step, for OU). Computed on the host
-    once per run: Sigma_a depends on the scheme's parameters only."""
-    params = scheme_params(scheme, values, jnp.float32, dt)
-    features = jnp.zeros((num_steps, 1), jnp.float32)
-    sigma = np.asarray(action_covariance(scheme, params, features, jnp.eye(1)), np.float64)
-    chol = np.linalg.cholesky(sigma)
-    return scipy.linalg.solve_triangular(chol, np.eye(num_steps), lower=True)
+def scheme_sampler(scheme, horizon: int) -> ex.ExplorationScheme:
+    """The sampler (:class:`~gexplore.processes.base.ExplorationScheme`) of a process or
+    its name, for episodes of ``horizon`` steps."""
+    return get_process(scheme).sampler(horizon)
 
 
-def scheme_sampler(scheme: str, horizon: int) -> ex.ExplorationScheme:
-    """The :class:`~gexplore.processes.base.ExplorationScheme` of a scheme name."""
-    samplers = {
-        "chain": ex.beta_chain, "white": ex.white_noise, "coherent": ex.coherent_noise,
-        "piecewise": ex.piecewise_constant, "ou": ex.ou_noise, "smooth_chain": smooth.smooth_chain,
-    }
-    if scheme == "colored":
-        return ex.colored_noise(horizon)
-    if scheme not in samplers:
-        raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
-    return samplers[scheme]
-
-
-# Valid stand-in values for the parameters of a scheme in the rows of other schemes.
-_STAND_IN = {"beta": 1.0, "n": 1, "noise_std": 1.0, "color_exponent": 0.0, "reversion_rate": 1.0}
-
-
-def scheme_params(scheme: str, values: dict, dtype=jnp.float32, dt: float | None = None, action_size: int = 1):
-    """The parameter pytree of ``scheme`` from ``Condition.values`` (the chain: beta).
-
-    ``dt`` (the env's step in s) is needed by the OU scheme only. With
+def scheme_params(scheme, values: dict, dtype=jnp.float32, dt: float | None = None, action_size: int = 1):
+    """The parameter pytree of a process (or its name) from ``Condition.values`` (the
+    chain: beta). ``dt`` (the env's step in s) is needed by the OU process only. With
     ``action_size`` A > 1 the action noise's ``noise_std`` is broadcast to (A,): every
-    action output gets its own noise of that scale.
-    """
-    shape = () if action_size == 1 else (action_size,)
-    f = lambda name: (jnp.broadcast_to(jnp.asarray(values[name], dtype), shape) if name == "noise_std"
-                      else jnp.asarray(values[name], dtype))
-    if scheme == "chain":
-        return f("beta")
-    if scheme == "white":
-        return ex.WhiteNoiseParams(f("noise_std"))
-    if scheme == "coherent":
-        return ex.CoherentNoiseParams(f("noise_std"), f("beta"))
-    if scheme == "piecewise":
-        return ex.PiecewiseParams(jnp.asarray(values["n"], jnp.int32))
-    if scheme == "smooth_chain":
-        return smooth.SmoothChainParams(f("beta"))
-    if scheme == "colored":
-        return ex.ColoredNoiseParams(f("noise_std"), f("color_exponent"))
-    if scheme == "ou":
-        if dt is None:
-            raise ValueError("scheme 'ou' needs the env's time step (env.dt)")
-        return ex.OUParams(f("noise_std"), f("reversion_rate"), jnp.asarray(dt, dtype))
-    raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
+    action output gets its own noise of that scale."""
+    return get_process(scheme).params(values, dtype, dt, action_size)
 
 
 class ConditionSet(NamedTuple):
-    """The conditions of ``pg.conditions`` as one switch over the schemes present.
+    """The conditions of ``pg.conditions`` as one switch over the processes present.
 
-    labels: (C,) condition labels. kinds: the distinct schemes, in order of first use.
-    scheme: :func:`~gexplore.processes.piecewise.switch_scheme` over them. params(c): the
-    :class:`~gexplore.processes.piecewise.SwitchParams` of condition index c (a traced int32),
-    selected from constant per-condition tables. scores(episodes, mean, c): (E, T, d)
-    prefix scores of condition c's scheme (:func:`scheme_scores`) with the covariance
-    Sigma_theta given to :func:`condition_set`; scores_and_floor(episodes, mean, c):
-    those scores and the floored-innovation fraction of
-    :func:`scheme_scores_and_floor`. used_parameter(c): () bool, as
-    :func:`uses_parameter_scores`. chain_kind: the index in ``kinds`` of the chain, or None
-    (its episodes take the chain's paths, :func:`sample_episodes`). The constant linear algebra (Sigma_theta^{-1}, the
-    colored noise's whitening factors) is done on the host when the set is built.
+    labels: (C,) condition labels. kinds: the distinct processes' names, in order of
+    first use. sampling: the :class:`~gexplore.pg.fused.SwitchSampling` of
+    :func:`sample_episodes` (its scheme a
+    :func:`~gexplore.processes.piecewise.switch_scheme` over the kinds). params(c): the
+    :class:`~gexplore.processes.piecewise.SwitchParams` of condition index c (a traced
+    int32), selected from constant per-condition tables. scores(episodes, mean, c):
+    (E, T, d) prefix scores of condition c's process with the covariance Sigma_theta
+    given to :func:`condition_set`; scores_and_floor(episodes, mean, c): those scores
+    and the floored-innovation fraction. used_parameter(c): () bool, the process's
+    ``uses_parameter_scores``. The constant linear algebra (Sigma_theta^{-1}, each
+    process's ``constants``, e.g. colored noise's whitener) is done on the host when the
+    set is built.
     """
 
     labels: tuple[str, ...]
     kinds: tuple[str, ...]
-    scheme: ex.ExplorationScheme
+    sampling: SwitchSampling
     params: Callable
     scores: Callable
     used_parameter: Callable
     scores_and_floor: Callable
-    chain_kind: int | None = None
+
+    @property
+    def scheme(self) -> ex.ExplorationScheme:
+        return self.sampling.scheme
+
+
+def _stand_in(process) -> dict:
+    return {f.name: f.stand_in for f in process.fields}
 
 
 def condition_set(cfg, cov: jax.Array, dtype=jnp.float32, dt: float | None = None,
@@ -152,31 +116,28 @@ def condition_set(cfg, cov: jax.Array, dtype=jnp.float32, dt: float | None = Non
     pg = cfg.pg
     conditions = pg.conditions
     kinds = tuple(dict.fromkeys(c.scheme for c in conditions))
+    processes = tuple(get_process(k) for k in kinds)
     dt = getattr(cfg.env, "dt", None) if dt is None else dt
     index = jnp.asarray([kinds.index(c.scheme) for c in conditions], jnp.int32)
-    tables = []
-    for kind in kinds:
-        rows = [scheme_params(kind, c.values(pg.action_noise_std) if c.scheme == kind
-                              else {k: _STAND_IN[k] for k in SCHEME_FIELDS[kind]}, dtype, dt, action_size)
-                for c in conditions]
-        tables.append(jax.tree.map(lambda *xs: jnp.stack(xs), *rows))
-    tables = tuple(tables)
+
+    def values(c, process):   # the condition's own values in the rows of its process, stand-ins elsewhere
+        return c.values(pg.action_noise_std) if c.scheme == process.name else _stand_in(process)
+
+    stack = lambda rows: jax.tree.map(lambda *xs: jnp.stack(xs), *rows)
+    tables = tuple(stack([p.params(values(c, p), dtype, dt, action_size) for c in conditions]) for p in processes)
+    constants = tuple(None if p.constants is None else
+                      jnp.asarray(np.stack([p.constants(values(c, p), cfg.horizon, dt) for c in conditions]), dtype)
+                      for p in processes)
     precision = jnp.asarray(np.linalg.inv(np.asarray(cov, np.float64)), dtype)
-    whiteners = None
-    if "colored" in kinds:  # (C, T, T); identity in the rows of other schemes
-        whiteners = jnp.asarray(np.stack([
-            noise_whitener("colored", c.values(pg.action_noise_std), cfg.horizon, dt) if c.scheme == "colored"
-            else np.eye(cfg.horizon) for c in conditions]), dtype)
 
     def params(c) -> ex.SwitchParams:
         return ex.SwitchParams(index=index[c], params=tuple(jax.tree.map(lambda a: a[c], t) for t in tables))
 
     def scores_and_floor(episodes, mean, c):
         sp = params(c)
-        whitener = None if whiteners is None else whiteners[c]
         branches = [
-            (lambda i: lambda: scheme_scores_and_floor(kinds[i], episodes, mean, cov, sp.params[i], pg.estimator,
-                                                       pg.beta_switch, precision=precision, whitener=whitener))(i)
+            (lambda i: lambda: processes[i].scores(episodes, mean, cov, sp.params[i], pg.estimator, pg.beta_switch,
+                                                   precision, None if constants[i] is None else constants[i][c]))(i)
             for i in range(len(kinds))
         ]
         return jax.lax.switch(sp.index, branches)
@@ -186,13 +147,14 @@ def condition_set(cfg, cov: jax.Array, dtype=jnp.float32, dt: float | None = Non
 
     def used_parameter(c):
         sp = params(c)
-        flags = [uses_parameter_scores(k, sp.params[i], pg.estimator, pg.beta_switch) for i, k in enumerate(kinds)]
+        flags = [p.uses_parameter_scores(sp.params[i], pg.estimator, pg.beta_switch) for i, p in enumerate(processes)]
         return jnp.stack(flags)[sp.index]
 
-    union = ex.switch_scheme(tuple(scheme_sampler(k, cfg.horizon) for k in kinds))
-    return ConditionSet(labels=tuple(c.name() for c in conditions), kinds=kinds, scheme=union, params=params,
-                        scores=scores, used_parameter=used_parameter, scores_and_floor=scores_and_floor,
-                        chain_kind=kinds.index("chain") if "chain" in kinds else None)
+    driven = [i for i, p in enumerate(processes) if p.driver is not None]
+    sampling = SwitchSampling(ex.switch_scheme(tuple(p.sampler(cfg.horizon) for p in processes)),
+                              driven[0] if driven else None, processes[driven[0]].driver if driven else None)
+    return ConditionSet(labels=tuple(c.name() for c in conditions), kinds=kinds, sampling=sampling, params=params,
+                        scores=scores, used_parameter=used_parameter, scores_and_floor=scores_and_floor)
 
 
 def init_state(key: jax.Array, mean: jax.Array, alpha) -> PGState:
@@ -298,19 +260,22 @@ def fixed_beta_experiment(cfg, env) -> Experiment:
         raise ValueError("pg.learn_beta: the learned-beta experiment is gexplore.pg.learned_beta.make_experiment "
                          "(gexplore.pg.make_experiment picks it)")
 
+    process = get_process(pg.scheme)
+
     def iteration(state: PGState, hyper):
-        scheme, params = smooth.parameter_chain(pg.scheme, jnp.asarray(hyper["beta"], dtype))
+        params = at_beta(process, jnp.asarray(hyper["beta"], dtype), dtype)
         key, sample_key = jax.random.split(state.key)
-        used = uses_parameter_scores(pg.scheme, params, pg.estimator, pg.beta_switch)
-        if pg.scheme == "chain":   # the estimate is computed inside the rollouts' time loop
+        used = process.uses_parameter_scores(params, pg.estimator, pg.beta_switch)
+        if process.online is not None:   # the estimate is computed inside the rollouts' time loop
             episodes, grad, stats = chain_iteration_gradient(env, sample_key, policy, params, state.mean, cov,
-                                                             scale_tril, cfg.horizon, cfg.episodes, pg, precision)
+                                                             scale_tril, cfg.horizon, cfg.episodes, pg, precision,
+                                                             process)
             return update(state, key, episodes, grad, hyper["alpha"], used_parameter=used,
                           innovation_floor=stats.pop("health_innovation_floor"), episode_metrics=stats)
         episodes = sample_episodes(env, sample_key, policy, params, state.mean, scale_tril, cfg.horizon,
-                                   cfg.episodes, scheme)
-        scores, floor = scheme_scores_and_floor(pg.scheme, episodes, state.mean, cov, params, pg.estimator,
-                                                pg.beta_switch, precision=precision)
+                                   cfg.episodes, process)
+        scores, floor = process.scores(episodes, state.mean, cov, params, pg.estimator, pg.beta_switch, precision,
+                                       None)
         grad = gradient_from_scores(scores, episodes.rewards)
         return update(state, key, episodes, grad, hyper["alpha"], used_parameter=used, innovation_floor=floor)
 
@@ -328,7 +293,7 @@ def _condition_experiment(cfg, env, policy, init, cov, dtype) -> Experiment:
         params = conds.params(c)
         key, sample_key = jax.random.split(state.key)
         episodes = sample_episodes(env, sample_key, policy, params, state.mean, scale_tril, cfg.horizon,
-                                   cfg.episodes, conds.scheme, chain_kind=conds.chain_kind)
+                                   cfg.episodes, conds.sampling)
         scores, floor = conds.scores_and_floor(episodes, state.mean, c)
         grad = gradient_from_scores(scores, episodes.rewards)
         return update(state, key, episodes, grad, hyper["alpha"], used_parameter=conds.used_parameter(c),

@@ -1,14 +1,26 @@
 """Exploration processes: the Gaussian Markov chain of Eq. 5 and its baselines.
 
+Each process is one :class:`~gexplore.processes.base.Process` value;
+:mod:`~gexplore.processes.table` maps names to them (``register_process`` adds one).
 One module per process family: :mod:`~gexplore.processes.chain` (Eq. 5),
 :mod:`~gexplore.processes.smooth_chain` (second order), :mod:`~gexplore.processes.diagonal_chain`
 (one coherence per whitened direction), :mod:`~gexplore.processes.action_noise` (white,
 AR(1)/OU, colored) and :mod:`~gexplore.processes.piecewise` (piecewise-constant, switching);
 :mod:`~gexplore.processes.base` holds the contract they meet and the one path sampler.
-This package offers the names of ``base``, ``chain``, ``action_noise`` and ``piecewise``.
+:mod:`~gexplore.processes.likelihood` holds the Gaussian action likelihoods they build on.
+This package offers the names of ``base``, ``chain``, ``action_noise``, ``piecewise``
+and ``table``, and the smooth chain's process.
 """
 
 from gexplore.processes.base import (
+    Bound,
+    ParamField,
+    Process,
+    action_covariance,
+    at_beta,
+    driven_path,
+    driven_paths,
+    path_normals,
     ExplorationScheme,
     check_beta,
     times_factor,
@@ -20,6 +32,7 @@ from gexplore.processes.base import (
     sample_scheme,
 )
 from gexplore.processes.chain import (
+    CHAIN,
     ChainState,
     chain_init,
     chain_step,
@@ -32,6 +45,10 @@ from gexplore.processes.chain import (
     chain_paths,
 )
 from gexplore.processes.action_noise import (
+    COHERENT,
+    COLORED,
+    OU,
+    WHITE,
     NoiseState,
     ColoredNoiseState,
     WhiteNoiseParams,
@@ -55,6 +72,7 @@ from gexplore.processes.action_noise import (
     colored_noise,
 )
 from gexplore.processes.piecewise import (
+    PIECEWISE,
     PiecewiseState,
     PiecewiseParams,
     piecewise_init,
@@ -65,8 +83,38 @@ from gexplore.processes.piecewise import (
     SwitchState,
     switch_scheme,
 )
+from gexplore.processes.smooth_chain import (
+    SMOOTH_CHAIN,
+)
+from gexplore.processes.table import (
+    PROCESSES,
+    beta_processes,
+    get_process,
+    process_names,
+    register_process,
+)
 
 __all__ = [
+    "Bound",
+    "ParamField",
+    "Process",
+    "action_covariance",
+    "at_beta",
+    "driven_path",
+    "driven_paths",
+    "path_normals",
+    "CHAIN",
+    "COHERENT",
+    "COLORED",
+    "OU",
+    "WHITE",
+    "PIECEWISE",
+    "SMOOTH_CHAIN",
+    "PROCESSES",
+    "beta_processes",
+    "get_process",
+    "process_names",
+    "register_process",
     "ExplorationScheme",
     "check_beta",
     "times_factor",

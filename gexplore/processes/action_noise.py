@@ -23,7 +23,10 @@ colored_noise   noise_std, color_exponent  n = sigma x, x stationary Gaussian of
 ==============  =========================  ==========================================
 
 Temporal correlations: white I; coherent (1-beta)^|j-k|; OU exp(-kappa dt |j-k|)
-(:func:`ar1_correlation`); colored :func:`colored_correlation`.
+(:func:`ar1_correlation`); colored :func:`colored_correlation`. The PG's scores:
+the O(T) AR(1) form (:func:`prefix_scores_ar1`) for white, coherent and OU noise,
+and a whitener computed once on the host for colored noise (:func:`noise_whitener`).
+:data:`WHITE`, :data:`COHERENT`, :data:`OU` and :data:`COLORED` are the processes.
 """
 
 from __future__ import annotations
@@ -33,7 +36,12 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gexplore.processes.base import ExplorationScheme, check_range
+import numpy as np
+import scipy.linalg
+
+from gexplore.processes.base import ExplorationScheme, ParamField, Process, action_covariance, check_range
+from gexplore.processes.chain import correlation_matrix
+from gexplore.processes.likelihood import over_outputs, prefix_scores_from_cholesky, prefix_scores_whitened
 
 
 class NoiseState(NamedTuple):
@@ -262,3 +270,138 @@ def colored_noise(num_steps: int) -> ExplorationScheme:
     return ExplorationScheme(init=init, step=step)
 
 
+
+
+# ---------------------------------------------------------------- likelihood
+
+
+def prefix_scores_ar1(features: jax.Array, actions: jax.Array, mean: jax.Array, noise_std: jax.Array,
+                      rho: jax.Array) -> jax.Array:
+    """Prefix-score increments g (T, d) under stationary AR(1) action noise, O(T).
+
+    a_t = s_t^T mu + n_t with n_0 ~ N(0, sigma^2), n_{t+1} = rho n_t + sqrt(1 - rho^2)
+    sigma eps_t, i.e. Sigma_a = sigma^2 rho^|j-k| (white: rho = 0; coherent: rho =
+    1 - beta; OU: rho = exp(-kappa dt)); rho in [0, 1). With n_j = a_j - s_j^T mu:
+    g_0 = n_0 / sigma^2 s_0 and g_j = (n_j - rho n_{j-1}) / ((1 - rho^2) sigma^2)
+    (s_j - rho s_{j-1}), the Cholesky form of
+    :func:`gexplore.processes.likelihood.prefix_scores_gaussian` for this covariance
+    written out. ``features`` (T, d), ``actions`` (T,), ``mean`` (d,); or ``actions``
+    (T, A), ``mean`` (P,) and ``noise_std`` () or (A,): per output, (T, P).
+    """
+    rho = jnp.asarray(rho, features.dtype)
+    ds = features.at[1:].add(-rho * features[:-1])
+
+    def one(a, mu, std):
+        var = jnp.asarray(std, features.dtype) ** 2
+        n = a - features @ mu
+        innov = n.at[1:].add(-rho * n[:-1])
+        innov_var = jnp.full_like(n, (1.0 - rho**2) * var).at[0].set(var)
+        return (innov / innov_var)[:, None] * ds
+
+    return over_outputs(one, actions, mean, jnp.asarray(noise_std, features.dtype))
+
+
+def _ar1_scores(rho_of):
+    def scores(episodes, mean, cov, params, estimator, beta_switch, precision=None, constants=None):
+        del cov, estimator, beta_switch, precision, constants
+        r = jnp.asarray(rho_of(params), episodes.features.dtype)
+        out = jax.vmap(lambda ep: prefix_scores_ar1(ep.features, ep.actions, mean, params.noise_std, r))(episodes)
+        return out, jnp.zeros((), out.dtype)
+
+    return scores
+
+
+def _colored_scores(episodes, mean, cov, params, estimator, beta_switch, precision=None, constants=None):
+    """Colored noise's scores: by the host's whitener (``constants``) where given, else
+    a Cholesky factor of the correlation computed in the program (sigma per output
+    scales z and so the scores by 1 / sigma^2)."""
+    del cov, estimator, beta_switch, precision
+    per_episode = lambda fn: jax.vmap(fn)(episodes)
+    if constants is not None:
+        out = per_episode(lambda ep: prefix_scores_whitened(ep.features, ep.actions, mean, constants))
+        return out, jnp.zeros((), out.dtype)
+    dtype = episodes.features.dtype
+    K = colored_correlation(params.color_exponent, episodes.rewards.shape[-1]).astype(dtype)
+    chol = jnp.linalg.cholesky(K)
+    std = jnp.asarray(params.noise_std, dtype)
+    scale = jnp.repeat(jnp.broadcast_to(std, (max(std.size, 1),)) ** -2, episodes.features.shape[-1])
+    out = per_episode(lambda ep: prefix_scores_from_cholesky(ep.features, ep.actions, mean, chol)) * scale
+    return out, jnp.zeros((), out.dtype)
+
+
+def noise_whitener(process: Process, values: dict, num_steps: int, dt: float | None = None) -> np.ndarray:
+    """W = chol(Sigma_a)^{-1} (T, T), float64, of an action-noise process's covariance
+    sigma^2 E at ``values`` (its fields; ``dt`` the env step, for OU). Computed on the
+    host once per run: Sigma_a depends on the process's parameters only."""
+    params = process.params(values, jnp.float32, dt, 1)
+    features = jnp.zeros((num_steps, 1), jnp.float32)
+    sigma = np.asarray(action_covariance(process, params, features, jnp.eye(1)), np.float64)
+    chol = np.linalg.cholesky(sigma)
+    return scipy.linalg.solve_triangular(chol, np.eye(num_steps), lower=True)
+
+
+def _never(params, estimator="action", beta_switch=1e-6):
+    return jnp.asarray(False)
+
+
+def _noise_std(values, dtype, action_size):
+    shape = () if action_size == 1 else (action_size,)
+    return jnp.broadcast_to(jnp.asarray(values["noise_std"], dtype), shape)
+
+
+NOISE_STD = ParamField("noise_std", "action-noise standard deviation (stationary, for OU)", 0.0, low_open=True,
+                       symbol="sigma", fallback="action_noise_std")
+
+WHITE = Process(
+    name="white", space="action", fields=(NOISE_STD,),
+    params=lambda values, dtype, dt=None, action_size=1: WhiteNoiseParams(_noise_std(values, dtype, action_size)),
+    sampler=lambda horizon: white_noise,
+    correlation=lambda params, T: jnp.eye(T, dtype=jnp.result_type(float)),
+    scores=_ar1_scores(lambda p: 0.0),
+    uses_parameter_scores=_never,
+)
+
+COHERENT = Process(
+    name="coherent", space="action",
+    fields=(NOISE_STD, ParamField("beta", "coherence of the AR(1) action noise", 0.0, 1.0, low_open=True,
+                                  symbol="beta")),
+    params=lambda values, dtype, dt=None, action_size=1: CoherentNoiseParams(
+        _noise_std(values, dtype, action_size), jnp.asarray(values["beta"], dtype)),
+    sampler=lambda horizon: coherent_noise,
+    correlation=lambda params, T: correlation_matrix(params.beta, T),
+    scores=_ar1_scores(lambda p: 1.0 - jnp.asarray(p.beta)),
+    uses_parameter_scores=_never,
+)
+
+
+def _ou_params(values, dtype, dt=None, action_size=1) -> OUParams:
+    if dt is None:
+        raise ValueError("process 'ou' needs the env's time step (env.dt)")
+    return OUParams(_noise_std(values, dtype, action_size), jnp.asarray(values["reversion_rate"], dtype),
+                    jnp.asarray(dt, dtype))
+
+
+OU = Process(
+    name="ou", space="action",
+    fields=(NOISE_STD, ParamField("reversion_rate", "OU mean-reversion rate kappa, 1/s", 0.0, low_open=True,
+                                  symbol="kappa")),
+    params=_ou_params,
+    sampler=lambda horizon: ou_noise,
+    correlation=lambda params, T: ar1_correlation(ou_correlation_per_step(params), T),
+    scores=_ar1_scores(ou_correlation_per_step),
+    uses_parameter_scores=_never,
+)
+
+COLORED = Process(
+    name="colored", space="action",
+    fields=(NOISE_STD, ParamField("color_exponent", "exponent c of the power spectral density ~ 1/f^c",
+                                  0.0, MAX_COLOR_EXPONENT, symbol="c", stand_in=0.0)),
+    params=lambda values, dtype, dt=None, action_size=1: ColoredNoiseParams(
+        _noise_std(values, dtype, action_size), jnp.asarray(values["color_exponent"], dtype)),
+    sampler=colored_noise,
+    correlation=lambda params, T: colored_correlation(params.color_exponent, T),
+    scores=_colored_scores,
+    uses_parameter_scores=_never,
+)
+COLORED = COLORED._replace(
+    constants=lambda values, horizon, dt=None: noise_whitener(COLORED, values, horizon, dt))

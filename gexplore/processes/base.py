@@ -1,17 +1,27 @@
 """The contract every exploration process meets, and the one sampler of a path.
 
-A process is an :class:`ExplorationScheme`: a NamedTuple of two pure functions in the
-manner of optax's ``GradientTransformation``, ``init(key, params, mean, scale_tril) ->
-state`` and ``step(key, state, params, mean, scale_tril) -> state``, over an explicit
-state pytree whose ``theta`` (d,) holds the parameters in force (and ``noise`` the
-additive action noise, for action-space processes). :func:`sample_scheme` draws a
-whole episode's path; :class:`PathDriver` generates one inside a rollout's time loop.
-Concrete parameter values outside their range are an error (:func:`check_range`,
-:func:`check_beta`), never clipped.
+A process is a :class:`Process`: one self-contained value of pure functions, in the
+manner of optax's ``GradientTransformation``, that says everything the learners need
+of it: its parameter fields (:class:`ParamField`: range, doc; all traced), how to
+build its parameter pytree, its sampler, its temporal correlation, the PG's prefix
+scores of its likelihood, and, where it has them, its parameter-path density, a
+sampler from given normals, scores computed inside the rollout's loop and the REPS
+fit's Kalman whitening. :mod:`gexplore.processes.table` maps names to processes.
+
+The sampler is an :class:`ExplorationScheme`, ``init(key, params, mean, scale_tril)
+-> state`` and ``step(key, state, params, mean, scale_tril) -> state``, over an
+explicit state pytree whose ``theta`` (d,) holds the parameters in force (and
+``noise`` the additive action noise, for action-space processes). :func:`sample_scheme`
+draws a whole episode's path; :class:`PathDriver` generates one inside a rollout's
+time loop. Concrete parameter values outside their range are an error
+(:func:`check_range`, :func:`check_beta`), never clipped.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+import math
 from typing import Callable, NamedTuple
 
 import chex
@@ -20,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 class ExplorationScheme(NamedTuple):
-    """An exploration process with an optax-like pair of pure functions.
+    """A process's sampler (:attr:`Process.sampler`): a pair of pure functions.
 
     ``init(key, beta, mean, scale_tril) -> state`` draws the state of step 0;
     ``step(key, state, beta, mean, scale_tril) -> state`` draws step t+1 given step t.
@@ -112,6 +122,30 @@ class PathDriver(NamedTuple):
     xs: object
 
 
+def path_normals(key: jax.Array, mean: jax.Array, num_steps: int, num: int) -> jax.Array:
+    """The standard normals (num, T, d) that drive ``num`` paths: one random call for
+    the whole batch, ``jax.random.normal(key, (num, T, d))``."""
+    return jax.random.normal(key, (num, num_steps) + mean.shape, mean.dtype)
+
+
+def driven_path(driver: PathDriver) -> jax.Array:
+    """The parameters theta_0..theta_{T-1} (T, d) a :class:`PathDriver` generates."""
+
+    def body(carry, x):
+        carry, theta, _ = driver.step(carry, x)
+        return carry, theta
+
+    return jax.lax.scan(body, driver.init, driver.xs)[1]
+
+
+def driven_paths(driver: Callable, key: jax.Array, params, mean: jax.Array, scale_tril: jax.Array, num_steps: int,
+                 num: int) -> jax.Array:
+    """``num`` paths (num, T, d) of a process's ``driver(eps, params, mean, scale_tril)``
+    from one draw of normals (:func:`path_normals`)."""
+    eps = path_normals(key, mean, num_steps, num)
+    return jax.vmap(lambda e: driven_path(driver(e, params, mean, scale_tril)))(eps)
+
+
 def sample_scheme(
     key: jax.Array, scheme: ExplorationScheme, params, mean: jax.Array, cov: jax.Array | None, num_steps: int, *,
     scale_tril: jax.Array | None = None,
@@ -142,3 +176,134 @@ def sample_scheme(
     _, (thetas, noise) = jax.lax.scan(body, state, jax.random.split(step_key, num_steps))
     return thetas, noise
 
+
+
+# ------------------------------------------------------------------ processes
+
+
+class ParamField(NamedTuple):
+    """One parameter of a process, as a condition sets it (``[[pg.conditions]]``).
+
+    ``name``; ``doc`` a one-line description with the unit; the allowed range
+    [``low``, ``high``] (open ends where ``low_open`` / ``high_open``; ``integer``
+    for whole numbers); ``symbol`` its name in default labels; ``fallback`` the
+    name of a ``[pg]`` field that gives its value when a condition leaves it out
+    (None: required); ``stand_in`` a valid value for the rows of other processes
+    in a condition grid. Every field is traced (a grid over its values is one
+    program).
+    """
+
+    name: str
+    doc: str
+    low: float = -math.inf
+    high: float = math.inf
+    low_open: bool = False
+    high_open: bool = False
+    integer: bool = False
+    symbol: str | None = None
+    fallback: str | None = None
+    stand_in: float = 1.0
+
+    def range_text(self) -> str:
+        """The allowed range as the error messages give it, e.g. ``[0, 1]``."""
+        kind = "an integer in " if self.integer else ""
+        left = "(" if self.low_open or self.low == -math.inf else "["
+        right = ")" if self.high_open or self.high == math.inf else "]"
+        return f"{kind}{left}{self.low:g}, {self.high:g}{right}"
+
+    def check(self, value, prefix: str, where: str = "") -> None:
+        """Raises ``ValueError`` naming ``prefix.name``, the range and ``where`` (e.g.
+        `` for scheme 'ou'``) if ``value`` is outside the range (or not finite, or not
+        whole where ``integer``)."""
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{prefix}.{self.name} must be a number in {self.range_text()}{where}, "
+                             f"got {value!r}") from None
+        ok = math.isfinite(v) and (v > self.low if self.low_open else v >= self.low)
+        ok = ok and (v < self.high if self.high_open else v <= self.high)
+        ok = ok and (not self.integer or v == math.floor(v))
+        if not ok:
+            raise ValueError(f"{prefix}.{self.name} must be {self.range_text()}{where} ({self.doc}), got {value}")
+
+
+class Process(NamedTuple):
+    """An exploration process as one value of pure functions (module docstring).
+
+    Shapes: T steps, d = P parameters (vec(Theta)), E episodes, A actions.
+
+    name: its name in configs and the table.
+    space: ``"parameter"`` (theta_t follows the process around mu, the actions
+      a_t = s_t^T theta_t) or ``"action"`` (theta_t = mu, a_t = s_t^T mu + n_t).
+    fields: its :class:`ParamField` s, in summary order.
+    params(values, dtype, dt, action_size) -> its parameter pytree, from a mapping
+      of field values (traced or concrete); ``dt`` the env's step in s, ``action_size``
+      A (action noise gets one entry per action).
+    sampler(horizon) -> :class:`ExplorationScheme`.
+    correlation(params, T) -> (T, T): the temporal correlation E of theta_t
+      (parameter space; Cov(theta_j, theta_k) = E_jk Sigma) or of n_t (action space;
+      Cov(n_j, n_k) = noise_std^2 E_jk).
+    scores(episodes, mean, cov, params, estimator, beta_switch, precision, constants)
+      -> (prefix-score increments (E, T, P), fraction () of floored Kalman
+      innovations): the PG's scores of a batch of episodes (:class:`gexplore.core.rollout.Rollouts`
+      with a leading (E,) axis); ``precision`` Sigma^{-1} (P, P) or None,
+      ``constants`` what :attr:`constants` computed, or None.
+    uses_parameter_scores(params, estimator, beta_switch) -> () bool: whether
+      ``scores`` used a parameter-path form.
+    constants(values, horizon, dt) -> a pytree computed on the host once per run
+      (e.g. a whitener), or None: the process has none.
+    path_log_density(thetas (T, d), mean, cov, params) -> (T,): the log-density
+      increments log p(theta_t | theta_<t) of a parameter path, or None (action space).
+    driver(eps (T, d), params, mean, scale_tril) -> :class:`PathDriver`: the path
+      from given standard normals (one random call for a batch), or None.
+    online(mean, cov, params, estimator, beta_switch, action_size, precision) ->
+      (init, step(carry, row) -> (carry, (g (P,), floored ()))): the prefix-score
+      increments computed inside the rollout's loop, or None.
+    whiten(features (H, d), y (H,) or (H, m), mask (H,), d_diag (d,), noise (), params)
+      -> (L^{-1} y, log diag(L)^2 (H,)) for L = chol(C) of the REPS fit's action
+      covariance C (Eq. 17) by a Kalman filter, or None (the fit's dense form).
+    """
+
+    name: str
+    space: str
+    fields: tuple[ParamField, ...]
+    params: Callable
+    sampler: Callable
+    correlation: Callable
+    scores: Callable
+    uses_parameter_scores: Callable
+    constants: Callable | None = None
+    path_log_density: Callable | None = None
+    driver: Callable | None = None
+    online: Callable | None = None
+    whiten: Callable | None = None
+
+    def field_names(self) -> tuple[str, ...]:
+        return tuple(f.name for f in self.fields)
+
+
+def at_beta(process: Process, beta, dtype=None):
+    """The parameters of a process whose only field is ``beta`` at that value."""
+    return process.params({"beta": beta}, dtype or jnp.asarray(beta).dtype, None, 1)
+
+
+def action_covariance(process: Process, params, features: jax.Array, cov: jax.Array) -> jax.Array:
+    """The (T, T) covariance Sigma_a of an episode's actions given its states under
+    ``process`` at ``params``: (S Sigma S^T) o E in parameter space, noise_std^2 E in
+    action space (E = ``process.correlation``). ``features`` S (T, d), ``cov`` Sigma
+    (d, d); one action output."""
+    T = features.shape[0]
+    corr = process.correlation(params, T).astype(features.dtype)
+    if process.space == "parameter":
+        return (features @ cov @ features.T) * corr
+    return jnp.asarray(params.noise_std, features.dtype) ** 2 * corr
+
+
+@functools.partial(jax.tree_util.register_dataclass, data_fields=["params"], meta_fields=["process"])
+@dataclasses.dataclass(frozen=True)
+class Bound:
+    """A process at its parameters, for code that takes one pytree: ``params`` are
+    its leaves, ``process`` rides along as static data (hashable)."""
+
+    process: Process
+    params: object

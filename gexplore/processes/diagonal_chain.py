@@ -24,7 +24,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gexplore.processes.base import ExplorationScheme
+from gexplore.processes.base import ExplorationScheme, Process
+from gexplore.processes.chain import BETA, chain_driver, correlation_matrix
 from gexplore.numerics.kalman import kalman_observe, symmetrised
 from gexplore.numerics.linalg import output_blocks
 
@@ -259,3 +260,36 @@ def episode_scores(episode, mean: jax.Array, scale_tril: jax.Array, whitening: j
     use_param = jnp.min(jnp.asarray(beta)) < beta_switch
     return (jnp.where(use_param, g_par, g), jnp.where(use_param, h_par, h),
             jnp.where(use_param, zero, jnp.mean(floored.astype(g.dtype))))
+
+
+def _scores(episodes, mean, cov, beta, estimator, beta_switch, precision=None, constants=None):
+    del constants
+    scale_tril = jnp.linalg.cholesky(cov)
+    whitening = jnp.linalg.inv(scale_tril) if precision is None else scale_tril.T @ precision
+    g, _, floor = jax.vmap(lambda ep: episode_scores(ep, mean, scale_tril, whitening, beta, estimator,
+                                                     beta_switch))(episodes)
+    return g, jnp.mean(floor)
+
+
+def _correlation(beta, num_steps):
+    if jnp.ndim(beta):
+        raise ValueError("the diagonal chain with one beta per whitened direction has no single temporal "
+                         "correlation; lag_covariance gives its covariance at each lag")
+    return correlation_matrix(beta, num_steps)
+
+
+DIAGONAL_CHAIN = Process(
+    name="diagonal_chain", space="parameter",
+    fields=(BETA._replace(doc="coherence per whitened parameter direction, () or (d,), each in [0, 1]"),),
+    params=lambda values, dtype, dt=None, action_size=1: jnp.asarray(values["beta"], dtype),
+    sampler=lambda horizon: diagonal_chain,
+    correlation=_correlation,
+    scores=_scores,
+    uses_parameter_scores=lambda beta, estimator="action", beta_switch=1e-6: jnp.asarray(
+        (estimator == "parameter") | (jnp.min(jnp.asarray(beta)) < beta_switch)),
+    driver=chain_driver,
+)
+"""The chain with one coherence per whitened direction as a
+:class:`~gexplore.processes.base.Process` (the learned-beta learner's with
+``pg.beta_per_parameter``); not in the table of names, as a scalar beta makes it the
+chain of Eq. 5."""

@@ -4,6 +4,8 @@ over processes is one program.
 
 Piecewise: theta redrawn from N(mu, Sigma) at t = 0, n, 2n, ...; held in between; its
 temporal correlation is 1[j, k in the same block] (:func:`piecewise_correlation`).
+The PG's scores are the blocks' parameter draws (:func:`prefix_scores_piecewise`), or
+G(PO)MDP's at n = 1 with the action estimator. :data:`PIECEWISE` is the process.
 """
 
 from __future__ import annotations
@@ -13,8 +15,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gexplore.processes.base import ExplorationScheme, check_range, noise_or_zero, times_factor
+from gexplore.processes.base import ExplorationScheme, ParamField, Process, check_range, noise_or_zero, times_factor
 from gexplore.processes.chain import chain_init
+from gexplore.processes.likelihood import gpomdp_scores, times_precision
 
 
 class PiecewiseState(NamedTuple):
@@ -129,3 +132,57 @@ def switch_scheme(schemes: tuple[ExplorationScheme, ...]) -> ExplorationScheme:
     return ExplorationScheme(init=init, step=step)
 
 
+
+
+# ---------------------------------------------------------------- likelihood
+
+
+def prefix_scores_piecewise(thetas: jax.Array, mean: jax.Array, cov: jax.Array, n: jax.Array,
+                            precision: jax.Array | None = None) -> jax.Array:
+    """Block parameter-path (PEPG per block) increments (T, d), piecewise constant.
+
+    ``thetas`` (T, d) the parameters in force, ``n`` the block length. The blocks'
+    draws theta_b ~ N(mu, Sigma_theta) are independent, so
+    grad_mu log p(theta_0..theta_t) = sum over blocks started by t of
+    Sigma_theta^{-1}(theta_b - mu): g_j = Sigma_theta^{-1}(theta_j - mu) at j = 0, n,
+    2n, ... and 0 elsewhere. n >= T gives PEPG. ``precision`` (d, d), if given, is
+    Sigma^{-1}.
+    """
+    T = thetas.shape[0]
+    start = jnp.mod(jnp.arange(T), jnp.asarray(n).astype(jnp.int32)) == 0
+    raw = jnp.where(start[:, None], thetas - mean, 0.0)
+    return times_precision(raw, cov, precision)
+
+
+def _scores(episodes, mean, cov, params, estimator, beta_switch, precision=None, constants=None):
+    del beta_switch, constants
+    per_episode = lambda fn: jax.vmap(fn)(episodes)
+    block = per_episode(lambda ep: prefix_scores_piecewise(ep.thetas, mean, cov, params.n, precision))
+    zero = jnp.zeros((), block.dtype)
+    if estimator == "parameter":
+        return block, zero
+    single = per_episode(lambda ep: gpomdp_scores(ep.features, ep.actions, mean, cov))
+    return jnp.where(jnp.asarray(params.n).astype(jnp.int32) == 1, single, block), zero
+
+
+def _path_log_density(thetas, mean, cov, params):
+    """log-density increments (T,): log N(theta_t; mu, Sigma) where a block starts, 0 else."""
+    T, d = thetas.shape
+    start = jnp.mod(jnp.arange(T), jnp.asarray(params.n).astype(jnp.int32)) == 0
+    chol = jnp.linalg.cholesky(cov)
+    z = jax.scipy.linalg.solve_triangular(chol, (thetas - mean).T, lower=True)
+    logn = -0.5 * (jnp.sum(z * z, axis=0) + d * jnp.log(2.0 * jnp.pi)) - jnp.sum(jnp.log(jnp.diagonal(chol)))
+    return jnp.where(start, logn, 0.0)
+
+
+PIECEWISE = Process(
+    name="piecewise", space="parameter",
+    fields=(ParamField("n", "block length in steps (n >= horizon: one block)", 1.0, integer=True, symbol="n"),),
+    params=lambda values, dtype, dt=None, action_size=1: PiecewiseParams(jnp.asarray(values["n"], jnp.int32)),
+    sampler=lambda horizon: piecewise_constant,
+    correlation=lambda params, T: piecewise_correlation(params.n, T),
+    scores=_scores,
+    uses_parameter_scores=lambda params, estimator="action", beta_switch=1e-6: jnp.asarray(
+        (estimator == "parameter") | (jnp.asarray(params.n) >= 2)),
+    path_log_density=_path_log_density,
+)

@@ -28,10 +28,8 @@ import jax
 import jax.numpy as jnp
 
 from gexplore.numerics.kalman import filter_over_outputs, kalman_observe, symmetrised
-from gexplore.processes.base import ExplorationScheme, check_beta
-from gexplore.processes.chain import beta_chain
-
-PARAMETER_CHAINS = ("chain", "smooth_chain")
+from gexplore.processes.base import ExplorationScheme, Process, check_beta
+from gexplore.processes.chain import BETA
 
 
 class SmoothChainParams(NamedTuple):
@@ -146,19 +144,6 @@ def smooth_step(key: jax.Array, state: SmoothChainState, params: SmoothChainPara
 smooth_chain = ExplorationScheme(init=smooth_init, step=smooth_step)
 
 
-def parameter_chain(name: str, beta: jax.Array):
-    """(scheme, params) of a parameter chain at coherence ``beta`` ():
-    ``"chain"`` (Eq. 5) gives (``beta_chain``, beta), ``"smooth_chain"`` gives
-    (:data:`smooth_chain`, ``SmoothChainParams(beta)``), matched in correlation time.
-    The params are what :func:`gexplore.core.rollout.rollout` and the ML fit
-    (:mod:`gexplore.reps.mlfit`, its ``beta``) take."""
-    if name == "chain":
-        return beta_chain, beta
-    if name == "smooth_chain":
-        return smooth_chain, SmoothChainParams(beta)
-    raise ValueError(f"scheme must be one of {PARAMETER_CHAINS}, got {name!r}")
-
-
 # ---------------------------------------------------------------- likelihood
 
 
@@ -243,18 +228,24 @@ def parameter_scores(thetas: jax.Array, mean: jax.Array, cov: jax.Array, beta: j
 def path_log_likelihood(thetas: jax.Array, mean: jax.Array, cov: jax.Array, beta: jax.Array) -> jax.Array:
     """log p(theta_0..theta_{T-1}) () of a parameter path (T, d), 0 < beta; the
     density whose mu-gradient :func:`parameter_scores` gives."""
-    co = coefficients(jnp.asarray(beta, thetas.dtype))
+    return jnp.sum(path_log_density(thetas, mean, cov, SmoothChainParams(beta)))
+
+
+def path_log_density(thetas: jax.Array, mean: jax.Array, cov: jax.Array, params: SmoothChainParams) -> jax.Array:
+    """log p(theta_t | theta_<t) (T,) of a parameter path (T, d): theta_0 ~ N(mu, Sigma),
+    theta_1 | theta_0 ~ N(mu + rho1 x_0, (1 - rho1^2) Sigma), theta_t | past ~
+    N(mu + 2r x_{t-1} - r^2 x_{t-2}, c^2 Sigma) with x = theta - mu; 0 < beta."""
+    co = coefficients(jnp.asarray(params.beta, thetas.dtype))
     x = thetas - mean
     chol = jnp.linalg.cholesky(cov)
-
-    def logn(v, scale):  # log N(v; 0, scale Sigma), rows of v
-        z = jax.scipy.linalg.solve_triangular(chol, v.T, lower=True)
-        d = v.shape[-1]
-        return -0.5 * (jnp.sum(z * z, axis=0) / scale + d * jnp.log(2.0 * jnp.pi * scale)
-                       + 2.0 * jnp.sum(jnp.log(jnp.diagonal(chol))))
-
-    total = logn(x[:1], 1.0).sum() + logn(x[1:2] - co.rho1 * x[:1], 1.0 - co.rho1**2).sum()
-    return total + logn(x[2:] - 2.0 * co.r * x[1:-1] + co.r**2 * x[:-2], co.c2).sum()
+    d = thetas.shape[-1]
+    innov = jnp.concatenate([x[:1], x[1:2] - co.rho1 * x[:1], x[2:] - 2.0 * co.r * x[1:-1] + co.r**2 * x[:-2]],
+                            axis=0)[: thetas.shape[0]]
+    scale = jnp.concatenate([jnp.ones((1,), thetas.dtype), jnp.reshape(1.0 - co.rho1**2, (1,)),
+                             jnp.full((max(thetas.shape[0] - 2, 0),), co.c2, thetas.dtype)])[: thetas.shape[0]]
+    z = jax.scipy.linalg.solve_triangular(chol, innov.T, lower=True)
+    return -0.5 * (jnp.sum(z * z, axis=0) / scale + d * jnp.log(2.0 * jnp.pi * scale)
+                   + 2.0 * jnp.sum(jnp.log(jnp.diagonal(chol))))
 
 
 def uses_parameter_scores(params: SmoothChainParams, estimator: str, beta_switch: float) -> jax.Array:
@@ -291,3 +282,24 @@ def episode_scores_and_floor(episode, mean: jax.Array, cov: jax.Array, params: S
     use_param = uses_parameter_scores(params, estimator, beta_switch)
     return (jnp.where(use_param, param, action),
             jnp.where(use_param, zero, jnp.mean(floored.astype(param.dtype))))
+
+
+def _scores(episodes, mean, cov, params, estimator, beta_switch, precision=None, constants=None):
+    del constants
+    scores, floor = jax.vmap(lambda ep: episode_scores_and_floor(ep, mean, cov, params, estimator, beta_switch,
+                                                                 precision))(episodes)
+    return scores, jnp.mean(floor)
+
+
+SMOOTH_CHAIN = Process(
+    name="smooth_chain", space="parameter",
+    fields=(BETA._replace(doc="coherence of the first-order chain whose correlation time this matches"),),
+    params=lambda values, dtype, dt=None, action_size=1: SmoothChainParams(jnp.asarray(values["beta"], dtype)),
+    sampler=lambda horizon: smooth_chain,
+    correlation=lambda params, T: correlation_matrix(params.beta, T),
+    scores=_scores,
+    uses_parameter_scores=uses_parameter_scores,
+    path_log_density=path_log_density,
+)
+"""The smooth chain as a :class:`~gexplore.processes.base.Process` (parameters
+:class:`SmoothChainParams`)."""

@@ -19,11 +19,13 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from gexplore.processes.base import Bound, Process, at_beta
+from gexplore.processes.chain import CHAIN
 from gexplore.processes.diagonal_chain import beta_from_logit
 from gexplore.numerics.linalg import full_precision
 from gexplore.reps.mlfit import (
-    KALMAN_MAX_DIM, MLFit, MLSettings, covariance_clamped_pivots, finished_fit, fraction_at_bounds, gls_mean_clamped,
-    ml_objective, noise_floor_fraction, noise_std,
+    MLFit, MLSettings, covariance_clamped_pivots, finished_fit, fraction_at_bounds, gls_mean_clamped,
+    ml_objective, noise_floor_fraction, noise_std, resolve_method,
 )
 from gexplore.numerics.solvers import minimize_few
 
@@ -46,14 +48,15 @@ class CoherenceFit(NamedTuple):
 
 @full_precision
 def weighted_ml_beta(features, actions, weights, mask, logit, mean, d_diag, settings: MLSettings,
-                     beta_min: float, margin: float) -> tuple[MLFit, CoherenceFit]:
+                     beta_min: float, margin: float, process: Process = CHAIN) -> tuple[MLFit, CoherenceFit]:
     """Generalized weighted ML (Eq. 13-18) with beta fitted jointly with D.
 
     Args:
       features: (M, H, F) policy features; actions: (M, H) or (M, H, A); weights,
         mask: (M, H); logit: () the current u; mean, d_diag: (P,) over vec(Theta)
         (P = F A); settings: as :func:`gexplore.reps.mlfit.weighted_ml`;
-        beta_min, margin: the box of u (:func:`logit_bounds`).
+        beta_min, margin: the box of u (:func:`logit_bounds`); process: the parameters'
+        process, whose only field is its beta (default the chain of Eq. 5).
 
     Returns:
       (:class:`MLFit` as :func:`gexplore.reps.learner.weighted_ml_outputs` gives it,
@@ -68,7 +71,7 @@ def weighted_ml_beta(features, actions, weights, mask, logit, mean, d_diag, sett
     A, F = actions.shape[-1], features.shape[-1]
     acts = jnp.moveaxis(actions, -1, 0)                                   # (A, M, H)
     mus, ds = mean.reshape(A, F), d_diag.reshape(A, F)
-    method = s.method if s.method != "auto" else ("kalman" if F <= KALMAN_MAX_DIM else "dense")
+    method = resolve_method(s.method, F, Bound(process, at_beta(process, jnp.ones((), dtype))))
     k = F if s.d_form == "diag" else 1
     lo_u, hi_u = logit_bounds(beta_min, margin)
     logit = jnp.clip(jnp.asarray(logit, dtype), lo_u, hi_u)
@@ -95,7 +98,7 @@ def weighted_ml_beta(features, actions, weights, mask, logit, mean, d_diag, sett
 
     lo = jnp.concatenate([jnp.full((A * k,), s.log_d_bounds[0], dtype), jnp.full((1,), lo_u, dtype)])
     hi = jnp.concatenate([jnp.full((A * k,), s.log_d_bounds[1], dtype), jnp.full((1,), hi_u, dtype)])
-    beta_of = lambda u: beta_from_logit(u, beta_min)
+    beta_of = lambda u: Bound(process, at_beta(process, beta_from_logit(u, beta_min)))
 
     mu, clamped = gls(ds, mus, beta_of(logit))
     clamped = jnp.sum(clamped)
@@ -129,4 +132,5 @@ def weighted_ml_beta(features, actions, weights, mask, logit, mean, d_diag, sett
                        (mus.reshape(-1), ds.reshape(-1), old_sigma if A > 1 else old_sigma[0]),
                        obj, converged, iterations, clamped, floored, s.log_d_bounds, dtype)
     u = jnp.where(ok, u, logit)
-    return fit, CoherenceFit(logit=u, beta=beta_of(u), at_bound=fraction_at_bounds(u[None], (lo_u, hi_u)))
+    return fit, CoherenceFit(logit=u, beta=beta_from_logit(u, beta_min),
+                             at_bound=fraction_at_bounds(u[None], (lo_u, hi_u)))

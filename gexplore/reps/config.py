@@ -16,7 +16,7 @@ import jax.numpy as jnp
 
 from gexplore.core import features as feats
 from gexplore.core import policies
-from gexplore.processes.smooth_chain import PARAMETER_CHAINS
+from gexplore.processes.table import beta_processes, get_process
 from gexplore.reps.mlfit import D_FORMS, LIKELIHOODS, METHODS, MLSettings
 
 POLICIES = ("linear", "rbf")
@@ -183,19 +183,16 @@ class REPSConfig:
             fail("d_form", f"one of {D_FORMS}", self.d_form)
         if self.likelihood not in LIKELIHOODS:
             fail("likelihood", f"one of {LIKELIHOODS}", self.likelihood)
-        if self.scheme not in PARAMETER_CHAINS:
-            fail("scheme", f"one of {PARAMETER_CHAINS}", self.scheme)
+        if self.scheme not in beta_processes():
+            fail("scheme", f"one of {beta_processes()} (parameter processes of one field, beta)", self.scheme)
         if self.method not in METHODS:
             fail("method", f"one of {METHODS}", self.method)
-        if self.scheme == "smooth_chain" and self.method == "kalman":
-            fail("method", "'auto', 'dense' or 'spectral' with scheme = 'smooth_chain' (the Kalman form filters "
-                 "the first-order chain)", self.method)
+        if self.method == "kalman" and get_process(self.scheme).whiten is None:
+            fail("method", f"'auto', 'dense' or 'spectral' with scheme = {self.scheme!r} (it has no Kalman "
+                 "whitening)", self.method)
         if self.method == "spectral" and (self.d_form, self.likelihood, self.fit_beta) != ("spherical", "paper", False):
             fail("method", "'auto', 'kalman' or 'dense' unless d_form = 'spherical', likelihood = 'paper' and "
                  "fit_beta = false (the eigenbasis form needs D = lambda I and the unweighted log det)", self.method)
-        if self.scheme == "smooth_chain" and self.fit_beta:
-            fail("fit_beta", "false with scheme = 'smooth_chain' (the fitted beta is the first-order chain's)",
-                 self.fit_beta)
         allowed_len = (1,) if self.d_form == "spherical" else (1, self.policy_dim)
         if len(self.d_init) not in allowed_len or any(not (d > 0 and math.isfinite(d)) for d in self.d_init):
             fail("d_init", f"{' or '.join(map(str, allowed_len))} finite numbers > 0", self.d_init)

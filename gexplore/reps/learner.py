@@ -39,7 +39,8 @@ import jax.numpy as jnp
 from gexplore.core import features as feats
 from gexplore.numerics.batching import grouped
 from gexplore.core import policies
-from gexplore.processes.smooth_chain import parameter_chain
+from gexplore.processes.base import Bound, at_beta
+from gexplore.processes.table import get_process
 from gexplore.core.experiment import Experiment, at_full_precision
 from gexplore.processes.diagonal_chain import beta_from_logit, logit_from_beta
 from gexplore.reps.beta_fit import CoherenceFit, weighted_ml_beta
@@ -80,9 +81,9 @@ def policy_rollouts(env, key, num: int, policy: policies.LinearPolicy, cfg: REPS
                     keep_thetas: bool = False) -> Rollouts:
     """``num`` rollouts of horizon ``cfg.horizon`` whose parameters follow ``cfg.scheme``
     at coherence ``beta`` () around N(``mean`` (P,), diag(``d`` (P,))); features not kept."""
-    scheme, params = parameter_chain(cfg.scheme, beta)
-    return sample_rollouts(env, key, num, policy, params, mean, jnp.sqrt(d), cfg.horizon, scheme,
-                           keep_features=False, keep_thetas=keep_thetas)
+    process = get_process(cfg.scheme)
+    return sample_rollouts(env, key, num, policy, at_beta(process, beta), mean, jnp.sqrt(d), cfg.horizon,
+                           process.sampler(cfg.horizon), keep_features=False, keep_thetas=keep_thetas)
 
 
 class UpdateResult(NamedTuple):
@@ -103,8 +104,9 @@ def reps_update(
     Args:
       value_features: (R, H, k) phi(s_t). next_value_features: (R, H, k) reset-aware.
       rewards: (R, H). policy_features: (R, H, F) f(s_t). actions: (R, H) or (R, H, A).
-      mask: (R, H). beta: () the chain's coherence, or the smooth chain's parameters
-        (:func:`gexplore.processes.smooth_chain.parameter_chain`). mean, d_diag: (P,) the current
+      mask: (R, H). beta: () the chain's coherence, or a
+        :class:`gexplore.processes.base.Bound` process of ``cfg.scheme`` at its parameters (the ML
+        fit's ``beta``, :mod:`gexplore.reps.mlfit`). mean, d_diag: (P,) the current
         policy over vec(Theta).
       epsilon: () KL bound.
       cfg: static settings.
@@ -136,7 +138,7 @@ def _update(value_features, next_value_features, rewards, policy_features, actio
     weights = dual.weights.reshape(shape)
     if cfg.fit_beta:
         ml, coherence = weighted_ml_beta(policy_features, actions, weights, mask, logit, mean, d_diag,
-                                         cfg.ml_settings(), cfg.beta_min, cfg.beta_margin)
+                                         cfg.ml_settings(), cfg.beta_min, cfg.beta_margin, get_process(cfg.scheme))
         return UpdateResult(dual=dual._replace(weights=weights), ml=ml, coherence=coherence)
     ml = weighted_ml_outputs(policy_features, actions, weights, mask, beta, mean, d_diag, cfg.ml_settings())
     return UpdateResult(dual=dual._replace(weights=weights), ml=ml)
@@ -287,7 +289,8 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
 
     def iteration(state: REPSState, hyper):
         beta = jnp.asarray(hyper["beta"], dtype)
-        params = parameter_chain(cfg.scheme, beta)[1]
+        process = get_process(cfg.scheme)
+        params = Bound(process, at_beta(process, beta, dtype))
         rp = state.replay
         phi = value_features(state.rff, rp.obs)
         phi_next = reset_aware_next_features(value_features(state.rff, rp.next_obs), state.phi0, p)

@@ -21,11 +21,11 @@ precision form Sigma~^{-1} = W^{1/2} C^{-1} W^{1/2} so that a weight of 0 is har
   then O(H) per evaluation of the D fit). Tests show they agree. ``method = "auto"``
   picks the Kalman form for d <= 8 under the chain, else the eigenbasis where it
   applies, else the dense form (:func:`ml_method`).
-* The process of theta: every ``beta`` argument below is the exploration scheme's
-  parameters, beta () for the chain (E_jk = (1 - beta)^|j-k|) or a
-  :class:`gexplore.processes.smooth_chain.SmoothChainParams` for the smooth chain
-  (E_jk = rho(|j-k|), :func:`temporal_correlation`); the smooth chain is evaluated by
-  the dense path only (``method = "auto"`` picks it, ``"kalman"`` is an error).
+* The process of theta: every ``beta`` argument below is beta () for the chain
+  (E_jk = (1 - beta)^|j-k|) or a :class:`gexplore.processes.base.Bound`: any process
+  at its parameters, E its ``correlation`` (:func:`temporal_correlation`). A process
+  without a Kalman ``whiten`` (the smooth chain) is evaluated by the dense path only
+  (``method = "auto"`` picks it, ``"kalman"`` is an error).
 
 The safeguards (the noise floor, the mean ridge, the log D bounds) are listed with
 their defaults in ``docs/REPRODUCTION.md``.
@@ -39,9 +39,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gexplore.processes import smooth_chain
-from gexplore.processes.chain import correlation_matrix
-from gexplore.numerics.kalman import kalman_observe
+from gexplore.processes.base import Bound, Process
+from gexplore.processes.chain import CHAIN
 from gexplore.numerics.linalg import cholesky, cholesky_clamped, full_precision, solve_lower, solve_spd_clamped
 from gexplore.reps import spectral
 from gexplore.reps.spectral import noise_floor_rel
@@ -99,28 +98,42 @@ def action_covariance(features, d_diag, sigma, corr, mask, noise_floor: float = 
 
 
 
+def _process(beta) -> tuple[Process, object]:
+    """(the process, its parameters) of a ``beta`` argument (module docstring)."""
+    return (beta.process, beta.params) if isinstance(beta, Bound) else (CHAIN, beta)
+
+
 def temporal_correlation(beta, num_steps: int, dtype) -> jax.Array:
     """E (H, H) of Eq. 17 for the process of theta: ``beta`` () the chain's coherence,
-    E_jk = (1 - beta)^|j-k|, or :class:`~gexplore.processes.smooth_chain.SmoothChainParams`,
-    E_jk = rho(|j-k|) (:func:`gexplore.processes.smooth_chain.correlation_matrix`)."""
-    if isinstance(beta, smooth_chain.SmoothChainParams):
-        return smooth_chain.correlation_matrix(beta.beta, num_steps).astype(dtype)
-    return correlation_matrix(beta, num_steps).astype(dtype)
+    E_jk = (1 - beta)^|j-k|, or a :class:`~gexplore.processes.base.Bound` process at its
+    parameters, E = its ``correlation``."""
+    process, params = _process(beta)
+    return process.correlation(params, num_steps).astype(dtype)
 
 
-def _resolve_method(method: str, dim: int, beta=None) -> str:
+def resolve_method(method: str, dim: int, beta=None) -> str:
     """``method`` for a fit that knows nothing of D's form: ``"auto"`` is the Kalman form
-    (d <= 8, the chain) or the dense one; ``"spectral"`` is kept (D = lambda I assumed)."""
+    (d <= 8, a process with a Kalman ``whiten``: the chain) or the dense one;
+    ``"spectral"`` is kept (D = lambda I assumed)."""
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    if isinstance(beta, smooth_chain.SmoothChainParams):
+    process, _ = _process(beta)
+    if process.whiten is None:
         if method == "kalman":
-            raise ValueError("method 'kalman' filters the first-order chain; the smooth chain's likelihood "
-                             "needs method 'dense', 'spectral' or 'auto'")
+            raise ValueError(f"method 'kalman' needs a process with a Kalman whitening; {process.name!r} has none "
+                             "(use method 'dense', 'spectral' or 'auto')")
         return "dense" if method == "auto" else method
     if method == "auto":
         return "kalman" if dim <= KALMAN_MAX_DIM else "dense"
     return method
+
+
+def kalman_whiten(features, y, mask, d_diag, noise, beta):
+    """(L^{-1} y, log diag(L)^2 (H,)) for L = chol(C) by the process's Kalman ``whiten``
+    (the chain: :func:`gexplore.processes.chain.kalman_whiten`); ``beta`` as in
+    :func:`temporal_correlation`."""
+    process, params = _process(beta)
+    return process.whiten(features, y, mask, d_diag, noise, params)
 
 
 def ml_method(settings: MLSettings, dim: int, beta=None) -> str:
@@ -131,7 +144,7 @@ def ml_method(settings: MLSettings, dim: int, beta=None) -> str:
     likelihood; otherwise the dense Cholesky form. An explicit ``"spectral"`` needs
     both (ValueError naming the field otherwise).
     """
-    method = _resolve_method(settings.method, dim, beta)
+    method = resolve_method(settings.method, dim, beta)
     spectral_ok = settings.d_form == "spherical" and settings.likelihood == "paper"
     if method == "spectral" and not spectral_ok:
         raise ValueError("method 'spectral' needs d_form = 'spherical' and likelihood = 'paper', got "
@@ -139,49 +152,6 @@ def ml_method(settings: MLSettings, dim: int, beta=None) -> str:
     if settings.method == "auto" and method == "dense" and spectral_ok:
         return "spectral"
     return method
-
-
-def kalman_whiten(features, y, mask, d_diag, noise, beta):
-    """L^{-1} y and log diag(L)^2 for L = chol(C), by a Kalman filter over the beta chain.
-
-    The actions of a rollout are a linear-Gaussian state-space model: hidden
-    x_t = theta_t - mu with x_0 ~ N(0, D), x_{t+1} = (1-beta) x_t + N(0, (2 beta - beta^2) D)
-    (Eq. 5), observations f_t^T x_t + N(0, sigma_eff^2). Its covariance is C of Eq. 17, and
-    the filter's standardised innovations of any sequence y are L^{-1} y, its innovation
-    variances the squared Cholesky pivots [L]_jj^2. Padded steps are not observed (the
-    state still moves through them, so the correlation of valid steps keeps its lag)
-    and give z = 0, log pivot 0, as the identity rows of C do. O(H d^2 m) instead of
-    the O(H^3) of the Cholesky form; used for few policy features.
-
-    Args:
-      features: (H, d). y: (H,) or (H, m) sequences to whiten. mask: (H,).
-      d_diag: (d,). noise: () sigma_eff^2. beta: () coherence.
-
-    Returns:
-      (z like y, log_pivots (H,)).
-    """
-    vector = y.ndim == 1
-    obs = y[:, None] if vector else y
-    dtype = features.dtype
-    keep = 1.0 - jnp.asarray(beta, dtype)
-    fresh = (1.0 - keep**2) * jnp.diag(d_diag)
-
-    def step(carry, inputs):
-        mean, cov = carry                       # (d, m), (d, d): prior of x_t
-        f, target, valid = inputs
-        # Joseph form: cov - g pf^T cancels in float32 where D >> sigma_eff^2 (the balancing
-        # task's D ~ 1e4, sigma 1: at beta = 0 it made the objective noisy at 5e-3 per
-        # step, more than its curvature in log D)
-        o = kalman_observe(f, target, mean, cov, noise=noise)
-        mean = jnp.where(valid, o.m, mean)
-        cov = jnp.where(valid, o.P, cov)
-        z = jnp.where(valid, o.e / jnp.sqrt(o.S), 0.0)
-        log_pivot = jnp.where(valid, jnp.log(o.S), 0.0)
-        return (keep * mean, keep**2 * cov + fresh), (z, log_pivot)
-
-    init = (jnp.zeros((features.shape[1], obs.shape[1]), dtype), jnp.diag(d_diag).astype(dtype))
-    _, (z, log_pivots) = jax.lax.scan(step, init, (features, obs, mask > 0))
-    return (z[:, 0] if vector else z), log_pivots
 
 
 def dense_whiten(features, y, mask, d_diag, noise_sigma, corr, noise_floor: float = NOISE_FLOOR):
@@ -279,7 +249,7 @@ def gls_mean(
                  (sum_i F_i^T W^{1/2} C_i^{-1} W^{1/2} a_i + rho mu_old).
     """
     dim = features.shape[-1]
-    method = _resolve_method(method, dim, beta)
+    method = resolve_method(method, dim, beta)
     sw = _sqrt_weights(weights, mask)
     y = jnp.concatenate([sw[..., None] * features, (sw * actions)[..., None]], axis=-1)
     if method == "spectral":
@@ -325,7 +295,7 @@ def ml_objective(
     """
     if likelihood not in LIKELIHOODS:
         raise ValueError(f"likelihood must be one of {LIKELIHOODS}, got {likelihood!r}")
-    method = _resolve_method(method, features.shape[-1], beta)
+    method = resolve_method(method, features.shape[-1], beta)
     if method == "spectral":
         if likelihood != "paper":
             raise ValueError(f"method 'spectral' evaluates likelihood 'paper' only, got likelihood {likelihood!r}")
