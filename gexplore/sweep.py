@@ -15,6 +15,9 @@ writes to the output folder:
   each ``health_*`` metric, plus non-finite rewards); after a run the CLI prints one
   ``warning: ...`` line per condition with any event to stderr, nothing when clean;
 * ``config.toml`` / ``config.json``: the resolved config; ``provenance.json``;
+* ``manifest.json`` and ``chunks/``: the run's identity (hashes of the config and the
+  code version) and its chunks, the state ``--resume`` continues from
+  (:mod:`gexplore.records.folder`: a folder holds one run, never a mix);
 * the figures the config names (``fig1a.png``, ``fig2a.png``, ``fig2b.png``).
 
 The grid (axes x trials) is flattened to one vmapped axis; iterations are a
@@ -53,7 +56,9 @@ from gexplore.engine import chunks, xla_cpu
 from gexplore.engine.chunks import ChunkPlan, chunk_path, load_chunk, parse_bytes, save_chunk
 from gexplore.config import Config, ConfigError, load_config
 from gexplore.core.experiment import Experiment
-from gexplore.records.outputs import (default_out, make_summary, print_health_warnings, print_table, provenance, write_json,
+from gexplore.records.folder import (MANIFEST, RunFolderError, chunk_tag, check_chunk, check_same_run, claim, clear,
+                                     refuse_used, run_identity, tagged)
+from gexplore.records.outputs import (default_out, make_summary, print_health_warnings, print_table, provenance,
                                       write_outputs)
 from gexplore.records.results import add_variables, make_results
 
@@ -271,7 +276,7 @@ def maybe_initialize_distributed() -> bool:
 
 
 def run(cfg: Config, progress: bool = True, log=None, *, chunk_size: int | None = None,
-        memory_limit: int | None = None, folder: Path | None = None, should_stop=None,
+        memory_limit: int | None = None, folder: Path | None = None, overwrite: bool = False, should_stop=None,
         on_plan=None, env=None) -> tuple[xr.Dataset, dict]:
     """Runs the grid of ``cfg``; returns (results Dataset, summary dict).
 
@@ -284,7 +289,13 @@ def run(cfg: Config, progress: bool = True, log=None, *, chunk_size: int | None 
     cells, or as many as ``memory_limit`` bytes allow), each chunk one call of the same
     compiled program, its cell axis sharded over all devices. With ``folder``, each
     chunk is written to ``folder/chunks`` as soon as it finishes and chunks already
-    there are loaded instead of recomputed (resume). ``should_stop()`` is asked
+    there are loaded instead of recomputed (resume), in the folder's chunk size: the
+    folder must hold this config's run (its ``manifest.json``, written before the first
+    chunk runs, and every chunk file carry the hash of the config and of the code
+    version, :mod:`gexplore.records.folder`) or no run at all, else
+    :class:`~gexplore.records.folder.RunFolderError` names the fields that differ.
+    ``overwrite``: the folder's run files are removed first (just before the first
+    chunk runs, once the experiment is built), whatever run they hold. ``should_stop()`` is asked
     between chunks; if true, :class:`Interrupted` is raised. ``log`` (default: stderr)
     receives progress lines; ``on_plan(chunk_size)`` is told the chunk size before the
     first chunk runs.
@@ -297,15 +308,20 @@ def run(cfg: Config, progress: bool = True, log=None, *, chunk_size: int | None 
         jax.config.update("jax_enable_x64", True)
     try:
         return _run(cfg, progress, log, chunk_size=chunk_size, memory_limit=memory_limit, folder=folder,
-                    should_stop=should_stop, on_plan=on_plan)
+                    overwrite=overwrite, should_stop=should_stop, on_plan=on_plan)
     finally:
         jax.config.update("jax_enable_x64", previous)
 
 
-def _run(cfg: Config, progress, log, *, chunk_size, memory_limit, folder, should_stop, on_plan):
+def _run(cfg: Config, progress, log, *, chunk_size, memory_limit, folder, overwrite, should_stop, on_plan):
     """:func:`run` of a validated, bound config, with float64 switched on where it asks."""
     log = log if log is not None else (lambda msg: print(msg, file=sys.stderr, flush=True))
     t0 = time.perf_counter()
+    folder = Path(folder) if folder is not None else None
+    identity = run_identity(cfg.to_dict()) if folder is not None else None
+    manifest = check_same_run(folder, identity) if folder is not None and not overwrite else None
+    if manifest is not None and chunk_size is None and memory_limit is None:
+        chunk_size = manifest["chunk_size"]  # the folder's chunks
     experiment = registry.make_experiment(cfg)
     grid = make_grid(cfg, experiment)
     dtype = np.float64 if cfg.x64 else np.float32
@@ -316,6 +332,9 @@ def _run(cfg: Config, progress, log, *, chunk_size, memory_limit, folder, should
     plan = chunk_plan(cfg, grid.size, chunk_size, memory_limit, progress)
     size = plan.size
     num_chunks = -(-grid.size // size)
+    if manifest is not None and manifest["chunk_size"] != size:
+        raise RunFolderError(f"{folder} holds chunks of {manifest['chunk_size']} cells, this run's are {size}: "
+                             f"pass chunk_size={manifest['chunk_size']} (or use another folder)")
     if on_plan is not None:
         on_plan(size)
     if progress:
@@ -324,6 +343,10 @@ def _run(cfg: Config, progress, log, *, chunk_size, memory_limit, folder, should
             f"{jax.device_count()} device(s); compiling ...")
     exe, experiment, compile_s = compiled_program(cfg, size, progress)
     compile_s += plan.compile_s  # the probe compiled for the plan (often this very program)
+    if folder is not None:  # the config has validated and the experiment is built: the folder is this run's
+        if overwrite:
+            clear(folder)
+        claim(folder, identity, cfg.to_toml(), size, jax.device_count(), cfg.experiment)
     mesh = grid_mesh()
     run_start = time.perf_counter()
     chunk_label = ""
@@ -338,8 +361,9 @@ def _run(cfg: Config, progress, log, *, chunk_size, memory_limit, folder, should
         for c in range(num_chunks):
             lo, hi = c * size, min((c + 1) * size, grid.size)
             path = chunk_path(folder, c) if folder is not None else None
+            tag = chunk_tag(identity, c, (lo, hi)) if folder is not None else None
             if path is not None and path.exists():
-                parts.append({k: v[:, : hi - lo] for k, v in load_chunk(path).items()})
+                parts.append(check_chunk(path, load_chunk(path), tag))
                 continue
             if should_stop is not None and should_stop():
                 raise Interrupted(f"stopped before chunk {c + 1}/{num_chunks}")
@@ -351,7 +375,7 @@ def _run(cfg: Config, progress, log, *, chunk_size, memory_limit, folder, should
             out = jax.block_until_ready(exe(keys, hyper))
             metrics = {k: _host(v)[:, : hi - lo] for k, v in out.items()}  # drop the padding
             if path is not None:
-                save_chunk(path, metrics)
+                save_chunk(path, tagged(metrics, tag))
             parts.append(metrics)
             computed += 1
     finally:
@@ -411,9 +435,6 @@ def _run(cfg: Config, progress, log, *, chunk_size, memory_limit, folder, should
 
 
 
-MANIFEST = "manifest.json"
-
-
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(
         prog="python -m gexplore.sweep",
@@ -429,7 +450,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--memory-limit", default=None, metavar="BYTES",
                    help="largest chunk whose program fits this much device memory, e.g. 2GiB")
     p.add_argument("--resume", type=Path, default=None, metavar="DIR",
-                   help="continue an interrupted sweep in DIR from the chunks already there")
+                   help="continue an interrupted sweep in DIR from the chunks already there (refused if DIR's "
+                        "config or code version differs from its chunks')")
+    p.add_argument("--overwrite", action="store_true",
+                   help="remove the run files already in --out before writing (without it, a folder holding "
+                        "a run's files is refused)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     return p.parse_args(argv)
 
@@ -456,8 +481,9 @@ class _StopFlag:
 
 def _prepare(args) -> tuple[Config, Path, int | None, int | None]:
     if args.resume is not None:
-        if args.config is not None or args.overrides or args.out is not None:
-            raise ConfigError("--resume DIR takes its config from DIR; do not combine it with --config, --set or --out")
+        if args.config is not None or args.overrides or args.out is not None or args.overwrite:
+            raise ConfigError("--resume DIR takes its config from DIR; do not combine it with --config, --set, --out "
+                              "or --overwrite")
         folder = args.resume
         manifest_path = folder / MANIFEST
         if not manifest_path.exists():
@@ -470,6 +496,8 @@ def _prepare(args) -> tuple[Config, Path, int | None, int | None]:
     if args.chunk_size is not None and args.chunk_size < 1:
         raise ConfigError(f"--chunk-size must be >= 1, got {args.chunk_size}")
     out = args.out if args.out is not None else default_out(cfg)
+    if not args.overwrite:
+        refuse_used(out)
     return cfg, out, args.chunk_size, memory
 
 
@@ -505,23 +533,26 @@ def main(argv=None) -> int:
         cfg, out, chunk_size, memory = _prepare(args)
         cli_xla_flags(cfg)
         maybe_initialize_distributed()
+    except RunFolderError as err:
+        print(f"run folder error: {err}", file=sys.stderr)
+        return 2
     except ConfigError as err:
         print(f"config error: {err}", file=sys.stderr)
         return 2
     writer = jax.process_index() == 0
-    if writer and args.resume is None:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "config.toml").write_text(cfg.to_toml())
     stop = _StopFlag()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, stop)
     try:
         results, summary = run(cfg, progress=not args.quiet, chunk_size=chunk_size, memory_limit=memory,
-                               folder=out if writer else None, should_stop=lambda: bool(stop),
-                               log=None, on_plan=(lambda size: _write_manifest(out, cfg, size)) if writer else None)
+                               folder=out if writer else None, overwrite=args.overwrite, should_stop=lambda: bool(stop),
+                               log=None)
     except Interrupted as err:
         print(f"[gexplore] {err}; resume with: python -m gexplore.sweep --resume {out}", file=sys.stderr)
         return 130
+    except RunFolderError as err:
+        print(f"run folder error: {err}", file=sys.stderr)
+        return 2
     except ConfigError as err:
         print(f"config error: {err}", file=sys.stderr)
         return 2
@@ -531,13 +562,6 @@ def main(argv=None) -> int:
         print_health_warnings(summary)
         print(f"wrote {out}")
     return 0
-
-
-def _write_manifest(out: Path, cfg: Config, chunk_size: int) -> None:
-    path = out / MANIFEST
-    if path.exists():
-        return
-    write_json(path, {"experiment": cfg.experiment, "chunk_size": chunk_size, "devices": jax.device_count()})
 
 
 if __name__ == "__main__":

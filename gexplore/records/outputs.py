@@ -105,7 +105,8 @@ def per_iteration_curves(results: xr.Dataset, names) -> dict:
     return curves
 
 
-def _git_commit() -> dict:
+def git_commit() -> dict:
+    """{"commit": HEAD of the git checkout gexplore runs from, "dirty": uncommitted changes?}; None where unknown."""
     root = Path(__file__).resolve().parent.parent
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
@@ -133,7 +134,7 @@ def provenance(cfg: Config) -> dict:
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "xla_cpu_tuning": list(xla_cpu.for_learner(registry.learner(cfg.learner))),
         "x64": bool(jax.config.jax_enable_x64),
-        "git": _git_commit(),
+        "git": git_commit(),
         "seeds": {"seed": cfg.seed, "trial_key": "fold_in(split(PRNGKey(seed))[0], trial)",
                   "analysis_key": "split(PRNGKey(seed))[1]"},
         "time": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
