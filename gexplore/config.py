@@ -375,20 +375,43 @@ def parse_value(text: str):
         return text
 
 
+def split_override(item: str) -> tuple[list[str], Any]:
+    """``"env.mass=2"`` -> (``["env", "mass"]``, 2.0): the dotted key and the parsed value."""
+    if "=" not in item:
+        raise ConfigError(f"--set expects key=value, got {item!r}")
+    key, text = item.split("=", 1)
+    return key.strip().split("."), parse_value(text.strip())
+
+
+def switched_task(data: Mapping[str, Any], overrides: list[str]) -> str | None:
+    """The task that ``overrides`` set (the last ``task=...``) if it is not the task of
+    ``data`` (default: :class:`Config`'s); None when they switch no task."""
+    tasks = [value for parts, value in map(split_override, overrides) if parts == ["task"]]
+    if tasks and tasks[-1] != data.get("task", Config.task):
+        return tasks[-1]
+    return None
+
+
 def apply_overrides(data: dict, overrides: list[str]) -> dict:
-    """Applies ``key=value`` overrides (dotted keys reach into sections) to a mapping."""
+    """Applies ``key=value`` overrides (dotted keys reach into sections) to a mapping.
+
+    An override that switches the task (``task=brax:reacher``, to another task than
+    ``data``'s) drops ``data``'s ``[env]`` table first: it configured the old task, so
+    the new task's ``[env]`` starts from its defaults. ``env.*`` overrides, before or
+    after the switch, still apply and are checked against the new task's settings.
+    """
     data = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
+    if switched_task(data, overrides) is not None:
+        data.pop("env", None)
     for item in overrides:
-        if "=" not in item:
-            raise ConfigError(f"--set expects key=value, got {item!r}")
-        key, text = item.split("=", 1)
-        parts = key.strip().split(".")
+        parts, value = split_override(item)
+        key = ".".join(parts)
         target = data
         for part in parts[:-1]:
             target = target.setdefault(part, {})
             if not isinstance(target, dict):
                 raise ConfigError(f"--set {key}: {part} is not a section")
-        target[parts[-1]] = parse_value(text.strip())
+        target[parts[-1]] = value
     return data
 
 
@@ -408,6 +431,8 @@ def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> Co
 
     ``path`` is a file; a path that does not exist but names a shipped config
     (``fig3a_balance``, ``configs/fig3a_balance.toml``) loads that one (:func:`shipped_config`).
+    ``overrides`` are :func:`apply_overrides`' (an override of ``task`` starts ``[env]``
+    from the new task's defaults).
     """
     if path is None:
         path = DEFAULT_CONFIG
