@@ -92,6 +92,12 @@ class Config:
     trials, iterations, episodes (per iteration), horizon (steps per episode).
     beta: coherence values in [0, 1] (Eq. 5); alpha: step sizes > 0.
     x64: run in float64 (``jax_enable_x64``).
+    divergence_factor: an update has diverged while finite when |reward| (or the PG's
+      |grad_norm|) exceeds this factor times its largest first-iteration magnitude in the
+      run (> 1; ``inf``: no check). Diverged updates are counted in ``summary.json``'s
+      ``health`` block and printed as a warning; the best step size is never a cell that
+      diverged (:func:`gexplore.records.results.divergence`). Read from the recorded
+      metrics after the run: no learner's numbers change.
     figures: figure names to draw (``gexplore.records.plots.FIGURES``).
     env, pg, reps, analysis: the sections (``[env]`` of the task's config class).
     sections: the section of a learner registered by third-party code, as one
@@ -109,6 +115,7 @@ class Config:
     beta: tuple[float, ...] = (0.0, 0.1, 0.3, 0.5, 0.7, 1.0)
     alpha: tuple[float, ...] = (0.1, 0.03, 0.01, 0.003, 0.001)
     x64: bool = False
+    divergence_factor: float = 1e3
     figures: tuple[str, ...] = ("fig1a", "fig2a", "fig2b")
     env: Any = None
     pg: Any = None
@@ -143,6 +150,8 @@ class Config:
         for i, a in enumerate(self.alpha):
             if not (a > 0.0 and a < float("inf")):
                 raise ConfigError(f"alpha[{i}] must be a finite step size > 0, got {a}")
+        if not self.divergence_factor > 1.0:
+            raise ConfigError(f"divergence_factor must be > 1 (inf: no divergence check), got {self.divergence_factor}")
         for name in self.figures:
             if name not in FIGURES:
                 raise ConfigError(f"figures: unknown figure {name!r}; allowed: {sorted(FIGURES)}")

@@ -29,21 +29,24 @@ from pathlib import Path
 import numpy as np
 
 from gexplore.records import plots
-from gexplore.records.results import best_cell, config_of, load_results, provenance_of, standard_error
+from gexplore.records.results import best_cell, config_of, diverged_cells, load_results, provenance_of, standard_error
 
 
 def best_cells(results, metrics=()) -> list[tuple]:
     """Per coordinate of the leading grid axis: (coordinate, best alpha or None, reward
     (trial, iteration), [metric (trial, iteration) per ``metrics``]) at the step size
     with the highest final mean reward, jointly with any further grid axis such as
-    ``beta_alpha`` (:func:`gexplore.records.results.best_cell`)."""
+    ``beta_alpha`` (:func:`gexplore.records.results.best_cell`), never at a cell that
+    diverged (:func:`gexplore.records.results.diverged_cells`, the run's own factor)."""
     reward = results["reward"]
     lead = reward.dims[0]
+    diverged = diverged_cells(results)
     cells = []
     for i, label in enumerate(reward[lead].values):
         per = reward.isel({lead: i})
         extra = [results[m].isel({lead: i}) for m in metrics]
-        best = best_cell(per)
+        skip = diverged.isel({lead: i}) if diverged is not None and lead in diverged.dims else diverged
+        best = best_cell(per, excluded=skip)
         alpha = best.get("alpha")
         if best:
             per = per.sel(best)

@@ -151,14 +151,14 @@ def static_part(cfg: Config) -> Config:
 
     A learner whose static structure depends on other fields (e.g. a list of
     conditions) keeps them: only ``beta``, ``alpha``, the section fields its learner
-    registers as traced (``traced_fields``, e.g. ``pg.beta_alpha``), ``seed`` and
-    presentation fields are blanked.
+    registers as traced (``traced_fields``, e.g. ``pg.beta_alpha``), ``seed``,
+    presentation fields and ``divergence_factor`` (read after the run) are blanked.
     """
     fields = registry.learner(cfg.learner).traced_fields
     section = getattr(cfg, cfg.learner)
     traced = {cfg.learner: dataclasses.replace(section, **{f: () for f in fields})} if fields else {}
     return dataclasses.replace(cfg, experiment="", beta=(), alpha=(), seed=0, figures=(),
-                               analysis=type(cfg.analysis)(), **traced)
+                               analysis=type(cfg.analysis)(), divergence_factor=Config.divergence_factor, **traced)
 
 
 # compiled grid programs by static part and size, the most recently used last; at most

@@ -28,8 +28,8 @@ from gexplore.engine import xla_cpu
 from gexplore.config import Config
 from gexplore.core.experiment import Experiment
 from gexplore.records.plots import draw
-from gexplore.records.results import (SUMMARY_CSV, health_summary, health_warnings, plain_value, provenance_of,
-                                      save_results, summarize_conditions, write_summary_csv)
+from gexplore.records.results import (SUMMARY_CSV, diverged_cells, health_summary, health_warnings, plain_value,
+                                      provenance_of, save_results, summarize_conditions, write_summary_csv)
 
 if TYPE_CHECKING:
     from gexplore.sweep import Grid
@@ -75,9 +75,10 @@ def make_summary(cfg, results, grid, experiment, wall_s, compile_s, run_s, analy
         "cells": grid.size,
         "grid_shape": dict(zip(list(grid.axes) + ["trial"], grid.shape)),
         "device": provenance_of(results)["device"],
-        "conditions": summarize_conditions(results["reward"], experiment.condition_fields),
+        "conditions": summarize_conditions(results["reward"], experiment.condition_fields,
+                                           diverged_cells(results, cfg.divergence_factor)),
         "nonfinite": nonfinite_report(results),
-        "health": health_summary(results, experiment.axes[0] if experiment.axes else None),
+        "health": health_summary(results, experiment.axes[0] if experiment.axes else None, cfg.divergence_factor),
     }
     spec = registry.learner(cfg.learner)
     curves = spec.resolved("summary_curves")

@@ -18,7 +18,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
 from gexplore.envs.hand import grips as grips_lib
-from gexplore.records.results import at_best_step_size, best_alpha_curves, best_cell, config_of, se
+from gexplore.records.results import at_best_step_size, best_alpha_curves, best_cell, config_of, diverged_cells, se
 
 
 def _subplots(*args, **kwargs):
@@ -38,9 +38,10 @@ def learning_curves(
     results: xr.Dataset, path: Path, *, metric: str = "reward", ylabel: str = "average reward",
     title: str = "", error_scale: float = 1.0, xlabel: str = "iteration", dim: str = "beta",
 ) -> None:
-    """Mean over trials of ``metric`` per iteration, best alpha per ``dim``, ± error_scale SE."""
+    """Mean over trials of ``metric`` per iteration, best alpha per ``dim`` (never a
+    cell that diverged), ± error_scale SE."""
     arr = results[metric]
-    curves = best_alpha_curves(arr, dim)
+    curves = best_alpha_curves(arr, dim, diverged_cells(results))
     colors = _beta_colors(list(curves))
     fig, ax = _subplots(figsize=(6, 4))
     for beta, (alpha, mean, err) in curves.items():
@@ -107,7 +108,7 @@ def fig1b(results: xr.Dataset, path: Path) -> None:
     noise rows included. Reads the ``scheme`` of each condition from the run's config.
     """
     reward = results["reward"]
-    curves = best_alpha_curves(reward, "condition")
+    curves = best_alpha_curves(reward, "condition", diverged_cells(results))
     labels = list(curves)
     conditions = config_of(results).get("pg", {}).get("conditions", [])
     scheme_of = {lab: (conditions[i]["scheme"] if i < len(conditions) else "") for i, lab in enumerate(labels)}
@@ -160,7 +161,7 @@ def fig4b(results: xr.Dataset, path: Path) -> None:
 def landscape(results: xr.Dataset, path: Path) -> None:
     """Final and mean-over-iterations reward against beta (best alpha per beta, ± SE)."""
     reward = results["reward"]
-    best = at_best_step_size(reward, reward).sortby("beta")  # (beta, trial, iteration)
+    best = at_best_step_size(reward, reward, excluded=diverged_cells(results)).sortby("beta")  # (beta, trial, iteration)
     betas = best["beta"].values
     final, auc = best.isel(iteration=-1, drop=True), best.mean("iteration", skipna=False)
     final, final_se = final.mean("trial", skipna=False).values, se(final, "trial").values
@@ -183,6 +184,7 @@ def learned_beta(results: xr.Dataset, path: Path) -> None:
     reward for that (initial beta, beta step size); per-parameter coherences are drawn
     as one line style per parameter."""
     lb, reward = results["learned_beta"], results["reward"]
+    diverged = diverged_cells(results)
     betas = lb.coords["beta"]
     # REPS's fitted beta (reps.fit_beta) has no beta step size and no alpha: one panel
     rates = lb.coords["beta_alpha"].values if "beta_alpha" in lb.dims else [None]
@@ -193,7 +195,8 @@ def learned_beta(results: xr.Dataset, path: Path) -> None:
         at_rate = {} if rate is None else {"beta_alpha": float(rate)}
         for beta in betas:
             cell = reward.sel(beta=float(beta), **at_rate)
-            best = best_cell(cell, ("alpha",)) if "alpha" in cell.dims else {}
+            skip = None if diverged is None else diverged.sel(beta=float(beta), **at_rate)
+            best = best_cell(cell, ("alpha",), skip) if "alpha" in cell.dims else {}
             v = lb.sel(beta=float(beta), **at_rate, **best).values  # (trial, iteration, [d])
             v = v if v.ndim == 3 else v[..., None]
             x = np.arange(1, v.shape[1] + 1)

@@ -148,7 +148,8 @@ def final_mean(reward: xr.DataArray) -> xr.DataArray:
 STEP_SIZE_DIMS = ("alpha", "beta_alpha")
 
 
-def best_step_size(reward: xr.DataArray, dims: tuple[str, ...] = STEP_SIZE_DIMS) -> dict[str, xr.DataArray]:
+def best_step_size(reward: xr.DataArray, dims: tuple[str, ...] = STEP_SIZE_DIMS,
+                   excluded: xr.DataArray | None = None) -> dict[str, xr.DataArray]:
     """The step sizes of highest final mean reward, chosen jointly over the axes ``dims``
     that ``reward`` has, per cell of its other grid axes. The one best-step-size rule of
     gexplore: summaries, reports, figures and benchmarks all use it.
@@ -163,30 +164,37 @@ def best_step_size(reward: xr.DataArray, dims: tuple[str, ...] = STEP_SIZE_DIMS)
     trial has a non-finite mean) and a non-finite mean (NaN, inf or -inf) never wins;
     where every cell's mean is non-finite, the first cell is returned. Ties go to the
     first cell too (cells ordered as ``dims``, the first varying slowest).
+
+    Divergence rule: a cell where ``excluded`` (boolean over grid axes of ``reward``,
+    e.g. :func:`diverged_cells`) is true never wins either, as if its mean were NaN.
     """
     mean = final_mean(reward)
     dims = [d for d in dims if d in mean.dims]
     if not dims:
         return {}
+    if excluded is not None:
+        mean = mean.where(~excluded.astype(bool))
     stacked = mean.stack(_cell=dims)
     position = stacked.where(np.isfinite(stacked), -np.inf).argmax("_cell")
     rest = position.drop_vars([c for c in position.coords if c not in position.dims])
     return {d: rest.copy(data=stacked[d].values[position.values]) for d in dims}
 
 
-def best_cell(reward: xr.DataArray, dims: tuple[str, ...] = STEP_SIZE_DIMS) -> dict:
+def best_cell(reward: xr.DataArray, dims: tuple[str, ...] = STEP_SIZE_DIMS,
+              excluded: xr.DataArray | None = None) -> dict:
     """:func:`best_step_size` of a ``reward`` with no other grid axes, as plain values
     ({"alpha": 0.01, "beta_alpha": 0.1}; {} without step-size axes)."""
-    best = best_step_size(reward, dims)
+    best = best_step_size(reward, dims, excluded)
     if any(v.ndim for v in best.values()):
         raise ValueError(f"best_cell: reward has grid axes besides {list(best)}: {list(best[next(iter(best))].dims)}")
     return {d: plain_value(v.values) for d, v in best.items()}
 
 
-def at_best_step_size(arr: xr.DataArray, reward: xr.DataArray, dims: tuple[str, ...] = STEP_SIZE_DIMS) -> xr.DataArray:
+def at_best_step_size(arr: xr.DataArray, reward: xr.DataArray, dims: tuple[str, ...] = STEP_SIZE_DIMS,
+                      excluded: xr.DataArray | None = None) -> xr.DataArray:
     """``arr`` at :func:`best_step_size` of ``reward`` (those dims dropped, their chosen
     values kept as coordinates); ``arr`` itself when it has none of them."""
-    best = {d: v for d, v in best_step_size(reward, dims).items() if d in arr.dims}
+    best = {d: v for d, v in best_step_size(reward, dims, excluded).items() if d in arr.dims}
     return arr.sel(best) if best else arr
 
 
@@ -196,14 +204,15 @@ def plain_value(value):
     return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else value
 
 
-def summarize_conditions(reward: xr.DataArray, condition_fields=None) -> list[dict]:
+def summarize_conditions(reward: xr.DataArray, condition_fields=None, diverged: xr.DataArray | None = None) -> list[dict]:
     """Per-condition statistics of ``reward`` with dims (*axes, trial, iteration).
 
     For each cell of the axes: ``final_mean`` / ``final_se`` (mean and standard error
     over trials of the last iteration), ``mean_over_iterations`` (mean over trials and
     iterations), and ``best_alpha_for_beta`` (this cell's step sizes are
     :func:`best_step_size` among the cells sharing its other coordinates; always true
-    without a step-size axis).
+    without a step-size axis; never a cell of ``diverged``, :func:`diverged_cells`).
+    With ``diverged``, each condition also says whether it ``diverged`` (in any trial).
     ``condition_fields(index)`` may add entries per condition (index: dim -> int).
     """
     axes = [d for d in reward.dims if d not in ("trial", "iteration")]
@@ -213,9 +222,10 @@ def summarize_conditions(reward: xr.DataArray, condition_fields=None) -> list[di
     final_se = se(final, "trial").transpose(*axes).values
     overall = reward.mean(("trial", "iteration"), skipna=False).transpose(*axes).values
     best = xr.DataArray(True)
-    for dim, value in best_step_size(reward).items():
+    for dim, value in best_step_size(reward, excluded=diverged).items():
         best = best & (reward[dim] == value)
     best = best.broadcast_like(final_mean_).transpose(*axes).values
+    flags = None if diverged is None else diverged.broadcast_like(final_mean_).transpose(*axes).values
     labels = {dim: reward[dim].values for dim in axes}
     conditions = []
     for idx in np.ndindex(*final_m.shape):
@@ -228,6 +238,8 @@ def summarize_conditions(reward: xr.DataArray, condition_fields=None) -> list[di
             mean_over_iterations=float(overall[idx]),
             best_alpha_for_beta=bool(best[idx]),
         )
+        if flags is not None:
+            cond["diverged"] = bool(flags[idx])
         conditions.append(cond)
     return conditions
 
@@ -246,21 +258,73 @@ def write_summary_csv(conditions: list[dict], path: str | Path) -> Path:
     return path
 
 
-def best_alpha_curves(reward: xr.DataArray, dim: str = "beta") -> dict:
+def best_alpha_curves(reward: xr.DataArray, dim: str = "beta", excluded: xr.DataArray | None = None) -> dict:
     """coordinate of ``dim`` -> (best alpha or None, mean curve (iteration,), SE curve (iteration,)).
 
     ``dim`` is the leading grid axis (``"beta"``, or ``"condition"`` for a list of
-    exploration schemes); the best step sizes are :func:`best_cell` of each.
+    exploration schemes); the best step sizes are :func:`best_cell` of each, never a
+    cell of ``excluded`` (:func:`diverged_cells`).
     """
     out = {}
     for label in reward[dim].values:
         per = reward.sel({dim: label})
-        best = best_cell(per)
+        skip = excluded.sel({dim: label}) if excluded is not None and dim in excluded.dims else excluded
+        best = best_cell(per, excluded=skip)
         alpha = best.get("alpha")
         if best:
             per = per.sel(best)
         out[plain_value(label)] = (alpha, per.mean("trial", skipna=False).values, se(per, "trial").values)
     return out
+
+
+# --------------------------------------------------------------------- divergence
+
+# the metrics whose magnitude bounds a learner that has not diverged, where a run records them
+DIVERGENCE_METRICS = ("reward", "grad_norm")
+# the default of the config's ``divergence_factor`` (read for results whose config lacks it)
+DIVERGENCE_FACTOR = 1e3
+
+
+def divergence_factor_of(results: xr.Dataset) -> float:
+    """The ``divergence_factor`` of the config a results Dataset was run with."""
+    return float(config_of(results).get("divergence_factor", DIVERGENCE_FACTOR))
+
+
+def divergence(results: xr.Dataset, factor: float | None = None) -> xr.DataArray | None:
+    """Per update (grid axes..., trial, iteration): did the learner diverge while finite?
+
+    The rule: an update has diverged when, for any of :data:`DIVERGENCE_METRICS` the run
+    records (``reward``, the average reward per step, for every learner; ``grad_norm``,
+    the PG's gradient norm), its value is finite and its magnitude exceeds ``factor``
+    times that metric's scale, the largest finite magnitude of its first iteration over
+    every grid cell and trial of the run (the initial policies: one scale per run, so a
+    trial that starts near 0 does not make the band tiny). A scale of 0 gives no band.
+    Non-finite values are not counted here (``nonfinite_reward``, the ``health_*``
+    metrics count them). ``factor`` default: :func:`divergence_factor_of`; ``inf``
+    switches the rule off. None if the results record none of the metrics.
+    """
+    factor = divergence_factor_of(results) if factor is None else float(factor)
+    found = None
+    for name in DIVERGENCE_METRICS:
+        if name not in results.data_vars or not {"trial", "iteration"} <= set(results[name].dims):
+            continue
+        arr = abs(results[name])
+        extra = [d for d in arr.dims if d.startswith(name + "_dim")]
+        if extra:
+            arr = arr.max(extra)
+        first = arr.isel(iteration=0).values
+        first = first[np.isfinite(first)]
+        scale = float(first.max()) if first.size else 0.0
+        out = (np.isfinite(arr) & (arr > factor * scale)) if scale > 0 else xr.zeros_like(arr, dtype=bool)
+        found = out if found is None else (found | out)
+    return found
+
+
+def diverged_cells(results: xr.Dataset, factor: float | None = None) -> xr.DataArray | None:
+    """Per grid cell: did any trial diverge in any update (:func:`divergence`)? None if
+    the results record none of :data:`DIVERGENCE_METRICS`."""
+    events = divergence(results, factor)
+    return None if events is None else events.any(("trial", "iteration"))
 
 
 # ------------------------------------------------------------------------- health
@@ -288,7 +352,14 @@ def _per_update(arr: xr.DataArray, axis: str | None) -> tuple[list, list[np.ndar
     return [plain_value(c) for c in coords], [np.take(values, i, axis=a).ravel() for i in range(values.shape[a])]
 
 
-def health_summary(results: xr.Dataset, axis: str | None) -> dict:
+def _cells_where(mask: xr.DataArray) -> list[dict]:
+    """The coordinates of the true entries of a boolean array over grid axes."""
+    if mask.ndim == 0:
+        return [{}] if bool(mask) else []
+    return [{d: plain_value(mask[d].values[i]) for d, i in zip(mask.dims, idx)} for idx in np.argwhere(mask.values)]
+
+
+def health_summary(results: xr.Dataset, axis: str | None, divergence_factor: float | None = None) -> dict:
     """The ``health`` block of ``summary.json``: solver health per condition.
 
     ``axis`` is the condition axis (the leading grid axis, e.g. ``"beta"`` or
@@ -301,7 +372,9 @@ def health_summary(results: xr.Dataset, axis: str | None) -> dict:
          "conditions": [{<axis>: value, "updates": int,
                          "metrics": {name: {"updates", "events", "fraction", "mean", "nonfinite"}},
                          "diagnostics": {name: {"max", "mean", "nonfinite"}},
-                         "nonfinite_reward": int}, ...]}
+                         "nonfinite_reward": int,
+                         "diverged": {"updates", "events", "fraction", "trials", "cells"}}, ...],
+         "divergence": {"factor", "metrics", "rule"}}
 
     For every metric named ``health_*`` (an event measure in [0, 1] per update):
     ``updates`` = number of updates, ``events`` = updates whose value is > 0 or not
@@ -311,7 +384,12 @@ def health_summary(results: xr.Dataset, axis: str | None) -> dict:
     ``HEALTH_DIAGNOSTICS`` present: ``max`` and ``mean`` of the finite values and the
     ``nonfinite`` count. ``updates`` of a condition: its number of updates (those of
     ``reward``); ``nonfinite_reward``: how many of them have a NaN or inf ``reward``
-    (present when the results hold ``reward``).
+    (present when the results hold ``reward``). ``diverged`` (present when the results
+    hold a metric of :data:`DIVERGENCE_METRICS`): the updates that diverged while
+    finite (:func:`divergence` with ``divergence_factor``, default the results'
+    config's), the (cell, trial) pairs with any (``trials``) and the grid cells with
+    any (``cells``: their coordinates on the other grid axes, e.g. ``[{"alpha": 0.01}]``);
+    ``divergence`` names the factor, the metrics and the rule.
     """
     variables = results.data_vars
     names = sorted(str(n) for n, a in variables.items() if str(n).startswith(HEALTH_PREFIX) and "iteration" in a.dims)
@@ -341,7 +419,25 @@ def health_summary(results: xr.Dataset, axis: str | None) -> dict:
     if "reward" in variables:
         for cond, v in zip(conditions, _per_update(results["reward"], axis)[1]):
             cond["nonfinite_reward"] = int(np.count_nonzero(~np.isfinite(v)))
-    return {"axis": axis, "metrics": names, "conditions": conditions}
+    health = {"axis": axis, "metrics": names, "conditions": conditions}
+    factor = divergence_factor_of(results) if divergence_factor is None else float(divergence_factor)
+    events = divergence(results, factor)
+    if events is None:
+        return health
+    per_trial = events.any("iteration")
+    cells = per_trial.any("trial")
+    split = [None] if axis is None or axis not in events.dims else list(range(events.sizes[axis]))
+    for cond, v, i in zip(conditions, _per_update(events.astype(float), axis)[1], split):
+        pick = (lambda a: a) if i is None else (lambda a: a.isel({axis: i}, drop=True))
+        n = int(np.count_nonzero(v))
+        cond["diverged"] = {"updates": int(v.size), "events": n, "fraction": n / v.size if v.size else 0.0,
+                            "trials": int(pick(per_trial).sum()), "cells": _cells_where(pick(cells))}
+    metrics = [m for m in DIVERGENCE_METRICS if m in variables]
+    health["divergence"] = {"factor": factor, "metrics": metrics,
+                            "rule": f"an update diverged when |{'| or |'.join(metrics)}| is finite and beyond "
+                                    f"{factor:g} x the largest |value| of the first iteration over the run's "
+                                    "cells and trials"}
+    return health
 
 
 def _percent(events: int, total: int) -> str:
@@ -357,8 +453,11 @@ def _condition_tag(axis, value) -> str:
 
 def health_warnings(health: dict) -> list[str]:
     """One line per condition of a :func:`health_summary` that has any event (a
-    ``health_*`` metric > 0 or not finite in some update, or a non-finite reward), e.g.
-    ``warning: beta=0: health_d_at_bound in 45 of 300 updates (15%)``; [] when clean."""
+    ``health_*`` metric > 0 or not finite in some update, a non-finite reward, or an
+    update that diverged), e.g. ``warning: beta=0: health_d_at_bound in 45 of 300
+    updates (15%)`` or ``warning: beta=0: diverged (|reward| or |grad_norm| beyond 1000 x
+    the first iteration's) in 4 of 18 updates (22%), 2 trial(s), at alpha=0.01``; []
+    when clean."""
     lines = []
     axis = health.get("axis")
     for cond in health.get("conditions", []):
@@ -372,6 +471,16 @@ def health_warnings(health: dict) -> list[str]:
         if bad_reward:
             total = cond.get("updates", 0)
             parts.append(f"reward not finite in {bad_reward} of {total} updates ({_percent(bad_reward, total)})")
+        diverged = cond.get("diverged", {})
+        if diverged.get("events"):
+            where = "; ".join(", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in c.items())
+                              for c in diverged["cells"])
+            rule = health.get("divergence", {})
+            band = f" (|{'| or |'.join(rule['metrics'])}| beyond {rule['factor']:g} x the first iteration's)" \
+                if rule else ""
+            parts.append(f"diverged{band} in {diverged['events']} of {diverged['updates']} updates "
+                         f"({_percent(diverged['events'], diverged['updates'])}), {diverged['trials']} trial(s)"
+                         + (f", at {where}" if where else ""))
         if parts:
             lines.append(f"warning: {_condition_tag(axis, cond.get(axis))}: " + ", ".join(parts))
     return lines
