@@ -12,8 +12,9 @@ writes to the output folder:
 * ``summary.json``: timings, env steps, per-condition statistics and the ``health``
   block (:func:`gexplore.records.results.health_summary`: per value of the leading grid axis,
   pooled over the other axes, trials and iterations, how many updates had an event in
-  each ``health_*`` metric, plus non-finite rewards); after a run the CLI prints one
-  ``warning: ...`` line per condition with any event to stderr, nothing when clean;
+  each ``health_*`` metric, plus non-finite rewards and updates that diverged while
+  finite, :func:`gexplore.records.results.divergence`); after a run the CLI prints
+  one ``warning: ...`` line per condition with any event to stderr, nothing when clean;
 * ``config.toml`` / ``config.json``: the resolved config; ``provenance.json``;
 * ``manifest.json`` and ``chunks/``: the run's identity (hashes of the config and the
   code version) and its chunks, the state ``--resume`` continues from
