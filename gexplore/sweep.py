@@ -497,8 +497,6 @@ def _prepare(args) -> tuple[Config, Path, int | None, int | None]:
     if args.chunk_size is not None and args.chunk_size < 1:
         raise ConfigError(f"--chunk-size must be >= 1, got {args.chunk_size}")
     out = args.out if args.out is not None else default_out(cfg)
-    if not args.overwrite:
-        refuse_used(out)
     return cfg, out, args.chunk_size, memory
 
 
@@ -534,13 +532,15 @@ def main(argv=None) -> int:
         cfg, out, chunk_size, memory = _prepare(args)
         cli_xla_flags(cfg)
         maybe_initialize_distributed()
+        writer = jax.process_index() == 0
+        if writer and args.resume is None and not args.overwrite:
+            refuse_used(out)  # a fresh run needs a folder without a run (process 0 writes it)
     except RunFolderError as err:
         print(f"run folder error: {err}", file=sys.stderr)
         return 2
     except ConfigError as err:
         print(f"config error: {err}", file=sys.stderr)
         return 2
-    writer = jax.process_index() == 0
     stop = _StopFlag()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, stop)
