@@ -4,7 +4,7 @@ never the best step size."""
 import numpy as np
 import pytest
 
-from gexplore import sweep
+from gexplore import report, sweep
 from gexplore.config import Config, ConfigError, load_config, make_config
 from gexplore.records.results import (DIVERGENCE_FACTOR, best_step_size, divergence, diverged_cells, health_summary,
                                       health_warnings, make_results, summarize_conditions)
@@ -69,6 +69,11 @@ def test_the_best_step_size_is_never_a_diverged_cell():
         [(0.1, True, False), (0.01, False, True)]
 
 
+def test_the_report_quotes_the_best_cell_that_did_not_diverge():
+    (cell,) = report.best_cells(results(LEARNS, GRADS))
+    assert cell[1] == 0.1
+
+
 def test_the_health_block_counts_diverged_updates_trials_and_cells():
     health = health_summary(results(LEARNS, GRADS), "beta")
     assert health["conditions"][0]["diverged"] == {"updates": 12, "events": 2, "fraction": 2 / 12, "trials": 2,
@@ -107,3 +112,11 @@ def test_the_reacher_config_diverges_at_the_largest_step_size():
     assert cond["diverged"]["events"] >= 1 and cond["diverged"]["cells"] == [{"alpha": 0.01}]
     assert summary["nonfinite"] == []  # every value finite: only the band sees it
     assert [c["alpha"] for c in summary["conditions"] if c["best_alpha_for_beta"]] == [1e-4]
+
+
+def test_runs_that_differ_only_in_the_divergence_factor_share_one_compiled_program():
+    small = dict(trials=2, iterations=3, episodes=3, horizon=10, figures=[], beta=[0.0, 1.0], alpha=[0.1])
+    sweep.run(make_config(**small), progress=False)
+    before = sweep.COMPILE_COUNT["grid"]
+    sweep.run(make_config(**small, divergence_factor=1e6), progress=False)
+    assert sweep.COMPILE_COUNT["grid"] == before
