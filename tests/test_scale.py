@@ -31,7 +31,8 @@ def cli(*args, env=None, **kw):
 
 def test_chunks_reuse_one_compiled_program():
     before = sweep.COMPILE_COUNT["grid"]
-    _, summary = sweep.run(small(), progress=False, chunk_size=4)
+    # a shape of its own (episodes=2): no program of an earlier test is in the cache
+    _, summary = sweep.run(small(episodes=2), progress=False, chunk_size=4)
     assert summary["chunks"] == 3  # 12 cells in chunks of 4
     assert sweep.COMPILE_COUNT["grid"] == before + 1
 
