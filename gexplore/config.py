@@ -92,6 +92,12 @@ class Config:
     trials, iterations, episodes (per iteration), horizon (steps per episode).
     beta: coherence values in [0, 1] (Eq. 5); alpha: step sizes > 0.
     x64: run in float64 (``jax_enable_x64``).
+    divergence_factor: an update has diverged while finite when |reward| (or the PG's
+      |grad_norm|) exceeds this factor times its largest first-iteration magnitude in the
+      run (> 1; ``inf``: no check). Diverged updates are counted in ``summary.json``'s
+      ``health`` block and printed as a warning; the best step size is never a cell that
+      diverged (:func:`gexplore.records.results.divergence`). Read from the recorded
+      metrics after the run: no learner's numbers change.
     figures: figure names to draw (``gexplore.records.plots.FIGURES``).
     env, pg, reps, analysis: the sections (``[env]`` of the task's config class).
     sections: the section of a learner registered by third-party code, as one
@@ -109,6 +115,7 @@ class Config:
     beta: tuple[float, ...] = (0.0, 0.1, 0.3, 0.5, 0.7, 1.0)
     alpha: tuple[float, ...] = (0.1, 0.03, 0.01, 0.003, 0.001)
     x64: bool = False
+    divergence_factor: float = 1e3
     figures: tuple[str, ...] = ("fig1a", "fig2a", "fig2b")
     env: Any = None
     pg: Any = None
@@ -143,6 +150,8 @@ class Config:
         for i, a in enumerate(self.alpha):
             if not (a > 0.0 and a < float("inf")):
                 raise ConfigError(f"alpha[{i}] must be a finite step size > 0, got {a}")
+        if not self.divergence_factor > 1.0:
+            raise ConfigError(f"divergence_factor must be > 1 (inf: no divergence check), got {self.divergence_factor}")
         for name in self.figures:
             if name not in FIGURES:
                 raise ConfigError(f"figures: unknown figure {name!r}; allowed: {sorted(FIGURES)}")
@@ -375,20 +384,43 @@ def parse_value(text: str):
         return text
 
 
+def split_override(item: str) -> tuple[list[str], Any]:
+    """``"env.mass=2"`` -> (``["env", "mass"]``, 2.0): the dotted key and the parsed value."""
+    if "=" not in item:
+        raise ConfigError(f"--set expects key=value, got {item!r}")
+    key, text = item.split("=", 1)
+    return key.strip().split("."), parse_value(text.strip())
+
+
+def switched_task(data: Mapping[str, Any], overrides: list[str]) -> str | None:
+    """The task that ``overrides`` set (the last ``task=...``) if it is not the task of
+    ``data`` (default: :class:`Config`'s); None when they switch no task."""
+    tasks = [value for parts, value in map(split_override, overrides) if parts == ["task"]]
+    if tasks and tasks[-1] != data.get("task", Config.task):
+        return tasks[-1]
+    return None
+
+
 def apply_overrides(data: dict, overrides: list[str]) -> dict:
-    """Applies ``key=value`` overrides (dotted keys reach into sections) to a mapping."""
+    """Applies ``key=value`` overrides (dotted keys reach into sections) to a mapping.
+
+    An override that switches the task (``task=brax:reacher``, to another task than
+    ``data``'s) drops ``data``'s ``[env]`` table first: it configured the old task, so
+    the new task's ``[env]`` starts from its defaults. ``env.*`` overrides, before or
+    after the switch, still apply and are checked against the new task's settings.
+    """
     data = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
+    if switched_task(data, overrides) is not None:
+        data.pop("env", None)
     for item in overrides:
-        if "=" not in item:
-            raise ConfigError(f"--set expects key=value, got {item!r}")
-        key, text = item.split("=", 1)
-        parts = key.strip().split(".")
+        parts, value = split_override(item)
+        key = ".".join(parts)
         target = data
         for part in parts[:-1]:
             target = target.setdefault(part, {})
             if not isinstance(target, dict):
                 raise ConfigError(f"--set {key}: {part} is not a section")
-        target[parts[-1]] = parse_value(text.strip())
+        target[parts[-1]] = value
     return data
 
 
@@ -408,6 +440,8 @@ def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> Co
 
     ``path`` is a file; a path that does not exist but names a shipped config
     (``fig3a_balance``, ``configs/fig3a_balance.toml``) loads that one (:func:`shipped_config`).
+    ``overrides`` are :func:`apply_overrides`' (an override of ``task`` starts ``[env]``
+    from the new task's defaults).
     """
     if path is None:
         path = DEFAULT_CONFIG
