@@ -14,7 +14,7 @@ import xarray as xr
 
 from gexplore.pg import learner as pg_learner
 from gexplore.pg.fused import SwitchSampling, sample_episodes
-from gexplore.records.results import best_alpha_curves
+from gexplore.records.results import best_alpha_curves, diverged_cells
 
 
 def initial_policy_positions(cfg, env, key: jax.Array, beta: jax.Array, num_episodes: int) -> jax.Array:
@@ -109,7 +109,7 @@ def summary_fields(cfg, results) -> dict:
     if not cfg.pg.conditions:
         return {}
     rms = results["rms_action_diff"]
-    best = best_alpha_curves(results["reward"], "condition")
+    best = best_alpha_curves(results["reward"], "condition", diverged_cells(results, cfg.divergence_factor))
     out = []
     for label, (alpha, _, _) in best.items():
         curve = rms.sel(condition=label, alpha=alpha).mean("trial").values
