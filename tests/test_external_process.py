@@ -7,6 +7,7 @@ written against the public contract (:class:`gexplore.processes.base.Process`) a
 registered with :func:`gexplore.register_process`; nothing in gexplore names it.
 """
 
+import collections
 from typing import NamedTuple
 
 import jax
@@ -97,23 +98,35 @@ def uses_parameter(params, estimator="action", beta_switch=1e-6):
     return jnp.asarray(estimator == "parameter") | (jnp.asarray(params.beta) / 2.0 < beta_switch)
 
 
+CALLS = collections.Counter()   # which of the process's functions a learner asked for (counted as it traces)
+
+
+def counted(name, fn):
+    def call(*args, **kwargs):
+        CALLS[name] += 1
+        return fn(*args, **kwargs)
+
+    return call
+
+
 HALFWAY = Process(
     name=NAME, space="parameter",
     fields=(ParamField("beta", "coherence of the first half; beta / 2 after", 0.0, 1.0, symbol="beta"),),
     params=lambda values, dtype, dt=None, action_size=1: HalfwayParams(jnp.asarray(values["beta"], dtype)),
-    sampler=sampler, correlation=correlation, scores=scores, uses_parameter_scores=uses_parameter,
-    path_log_density=path_log_density,
+    sampler=counted("sampler", sampler), correlation=counted("correlation", correlation),
+    scores=counted("scores", scores), uses_parameter_scores=uses_parameter, path_log_density=path_log_density,
 )
 
 
 @pytest.fixture
 def registered():
     gexplore.register_process(HALFWAY)
+    CALLS.clear()
     yield HALFWAY
     del processes.PROCESSES[NAME]
 
 
-def _episode(key, T=12, d=3, dtype=jnp.float64):
+def _episode(key, T=8, d=3, dtype=jnp.float64):
     """One episode's (features (T, d), thetas (T, d), actions (T,)) of the process at beta 0.6."""
     k1, k2 = jax.random.split(key)
     mean = jnp.linspace(-1.0, 1.0, d, dtype=dtype)
@@ -137,7 +150,7 @@ def test_its_action_scores_equal_autodiff_of_its_prefix_action_densities():
                                                                          cov_a[: t + 1, : t + 1])
                               for t in range(T)])
 
-        cumulative = jax.jacrev(prefix_log_densities)(mean)          # (T, d): grad of log p(a_0..a_t)
+        cumulative = jax.jit(jax.jacrev(prefix_log_densities))(mean)   # (T, d): grad of log p(a_0..a_t)
         np.testing.assert_allclose(np.cumsum(np.asarray(got), axis=0), np.asarray(cumulative), rtol=1e-8, atol=1e-9)
 
 
@@ -176,28 +189,27 @@ def test_a_pg_grid_runs_it_by_name(registered):
     reward = results["reward"]
     assert reward.sizes == {"beta": 2, "alpha": 1, "trial": 2, "iteration": 3}
     assert np.all(np.isfinite(reward.values))
-    other = sweep.run(load_config(None, ["trials=2", "iterations=3", "beta=[0.2, 0.8]", "alpha=[0.05]"]),
-                      progress=False)[0]["reward"]
-    assert not np.allclose(reward.values, other.values)      # the process is the one that ran, not the chain
+    assert CALLS["sampler"] > 0 and CALLS["scores"] > 0          # the episodes and the gradient are its own
 
 
 def test_a_pg_condition_grid_runs_it_beside_the_chain(registered):
     cfg = load_config(CONFIG_DIR / "fig1b_baselines.toml",
-                      ["trials=2", "iterations=2", "alpha=[0.05]",
+                      ["trials=2", "iterations=2", "alpha=[0.05]", "figures=[]",
                        f'pg.conditions=[{{scheme="{NAME}", beta=0.4}}, {{scheme="chain", beta=0.4}}]'])
     results, _ = sweep.run(cfg, progress=False)
     assert list(results["condition"].values) == [f"{NAME} beta=0.4", "chain beta=0.4"]
     assert np.all(np.isfinite(results["reward"].values))
+    assert CALLS["sampler"] > 0 and CALLS["scores"] > 0
 
 
 def test_a_reps_grid_runs_it_by_name(registered):
     tiny = ["trials=2", "iterations=2", "beta=[0.3]", "reps.initial_rollouts=6", "reps.new_rollouts=3",
-            "reps.horizon=10", "reps.num_features=10", "reps.reset_samples=20"]
-    ours = sweep.run(load_config(CONFIG_DIR / "fig3a_balance.toml", [*tiny, f"reps.scheme={NAME}"]),
-                     progress=False)[0]
-    chain = sweep.run(load_config(CONFIG_DIR / "fig3a_balance.toml", tiny), progress=False)[0]
-    assert np.all(np.isfinite(ours["reward"].values))
-    assert not np.allclose(ours["reward"].values, chain["reward"].values)
+            "reps.horizon=10", "reps.num_features=10", "reps.reset_samples=20", "figures=[]"]
+    results = sweep.run(load_config(CONFIG_DIR / "fig3a_balance.toml", [*tiny, f"reps.scheme={NAME}"]),
+                        progress=False)[0]
+    assert np.all(np.isfinite(results["reward"].values))
+    # the rollouts draw from its sampler, and the ML fit (dense: it has no Kalman whitening) takes its correlation
+    assert CALLS["sampler"] > 0 and CALLS["correlation"] > 0
 
 
 def test_a_name_taken_is_refused_unless_replaced(registered):

@@ -35,7 +35,7 @@ def test_parameter_scores_equal_autodiff_of_the_path_density(name):
         params = process.params(VALUES[name], jnp.float64, DT, 1)
         ep, mean, cov = _episode(process, params)
         got = process.scores(jax.tree.map(lambda x: x[None], ep), mean, cov, params, "parameter", 1e-6, None, None)[0]
-        want = jax.jacrev(lambda mu: process.path_log_density(ep.thetas, mu, cov, params))(mean)   # (T, D)
+        want = jax.jit(jax.jacrev(lambda mu: process.path_log_density(ep.thetas, mu, cov, params)))(mean)  # (T, D)
         np.testing.assert_allclose(np.asarray(got[0]), np.asarray(want), rtol=1e-8, atol=1e-10)
 
 
@@ -53,7 +53,7 @@ def test_action_scores_equal_autodiff_of_the_prefix_action_densities(name):
             return jnp.stack([jax.scipy.stats.multivariate_normal.logpdf(ep.actions[: t + 1], loc[: t + 1],
                                                                          cov_a[: t + 1, : t + 1]) for t in range(T)])
 
-        want = jax.jacrev(prefix_log_densities)(mean)        # (T, D): grad of log p(a_0..a_t)
+        want = jax.jit(jax.jacrev(prefix_log_densities))(mean)   # (T, D): grad of log p(a_0..a_t)
         np.testing.assert_allclose(np.cumsum(np.asarray(got[0]), axis=0), np.asarray(want), rtol=1e-6, atol=1e-8)
 
 
