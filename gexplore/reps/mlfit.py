@@ -235,7 +235,7 @@ def gls_mean(
       weights: (M, H) REPS weights w (mean one over valid samples; 0 allowed).
       mask: (M, H) valid steps.
       d_diag: (d,) diagonal of D. sigma: () noise std. beta: () coherence, or the
-        smooth chain's parameters (module docstring).
+        process at its parameters (module docstring).
       prior_mean: (d,) the current mean, the target of the tiny ridge.
       ridge: rho / (tr(M) / d).
       method: ``"kalman"``, ``"dense"``, ``"spectral"`` (D = lambda I, lambda the mean
@@ -433,7 +433,7 @@ class MLFit(NamedTuple):
 
 def covariance_clamped_pivots(features, mask, d_diag, sigma, beta, noise_floor: float = NOISE_FLOOR) -> jax.Array:
     """Pivots () clamped when factorising each rollout's C (Eq. 17); features (M, H, d), mask (M, H);
-    ``beta`` the chain's coherence or the smooth chain's parameters (:func:`temporal_correlation`)."""
+    ``beta`` the chain's coherence or a process at its parameters (:func:`temporal_correlation`)."""
     corr = temporal_correlation(beta, features.shape[1], features.dtype)
     cov = jax.vmap(action_covariance, in_axes=(0, None, None, None, 0, None))(
         features, d_diag, sigma, corr, mask, noise_floor
@@ -447,8 +447,8 @@ def weighted_ml(features, actions, weights, mask, beta, mean, d_diag, settings: 
 
     Args:
       features: (M, H, d) policy features; actions: (M, H); weights: (M, H);
-      mask: (M, H); beta: () coherence, or the smooth chain's
-      :class:`~gexplore.processes.smooth_chain.SmoothChainParams` (module docstring);
+      mask: (M, H); beta: () coherence, or a process at its parameters
+      (:class:`~gexplore.processes.base.Bound`, module docstring);
       mean: (d,) and d_diag: (d,) the current policy.
 
     Returns:
