@@ -69,6 +69,8 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State
 
+from gexplore.fields import check_fields, field
+
 XML_PATH = Path(__file__).resolve().parent / "pendulum.xml"
 BACKENDS = ("analytic", "mjx")
 # Inertia about the centre of mass (kg m^2); the MJCF needs a positive value, the
@@ -91,46 +93,27 @@ class PendulumConfig:
     backend: ``"analytic"`` or ``"mjx"``.
     """
 
-    mass: float = 10.0
-    length: float = 0.5
-    friction: float = 0.36
-    gravity: float = 9.81
-    dt: float = 0.05
-    substeps: int = 1
-    torque_limit: float = 40.0
-    termination_prob: float = 0.1
-    x0_mean: float = 0.0
-    x0_std: float = 0.2
-    v0_mean: float = 0.0
-    v0_std: float = 0.5
-    cost_weights: tuple[float, float, float] = (10.0, 0.1, 0.001)
-    backend: str = "analytic"
+    mass: float = field(10.0, low=0.0, low_open=True, unit="kg", doc="point mass m on a massless rod")
+    length: float = field(0.5, low=0.0, low_open=True, unit="m", doc="rod length l")
+    friction: float = field(0.36, low=0.0, unit="N m s/rad", doc="c of the friction torque -c xdot")
+    gravity: float = field(9.81, low=0.0, unit="m/s^2", doc="g")
+    dt: float = field(0.05, low=0.0, low_open=True, unit="s", doc="control step")
+    substeps: int = field(1, low=1, doc="Euler sub-steps per control step")
+    torque_limit: float = field(40.0, low=0.0, low_open=True, unit="N m",
+                                doc="actions are clipped to [-torque_limit, torque_limit]")
+    termination_prob: float = field(0.1, low=0.0, high=1.0, high_open=True,
+                                    doc="probability that a step ends the episode")
+    x0_mean: float = field(0.0, unit="rad", doc="mean of the initial angle")
+    x0_std: float = field(0.2, low=0.0, unit="rad", doc="std of the initial angle")
+    v0_mean: float = field(0.0, unit="rad/s", doc="mean of the initial angular velocity")
+    v0_std: float = field(0.5, low=0.0, unit="rad/s", doc="std of the initial angular velocity")
+    cost_weights: tuple[float, float, float] = field((10.0, 0.1, 0.001), low=0.0, length=3,
+                                                     doc="(w_x, w_v, w_a) of r = -(w_x d^2 + w_v xdot^2 + w_a a^2)")
+    backend: str = field("analytic", choices=BACKENDS, doc="physics: the analytic dynamics or MuJoCo MJX")
 
     def validate(self, prefix: str = "env") -> None:
-        """Raises ``ValueError`` naming the first field outside its allowed range."""
-        for name in ("mass", "length", "dt", "torque_limit"):
-            value = getattr(self, name)
-            if not (value > 0 and math.isfinite(value)):
-                raise ValueError(f"{prefix}.{name} must be a finite number > 0, got {value}")
-        for name in ("friction", "gravity", "x0_std", "v0_std"):
-            value = getattr(self, name)
-            if not (value >= 0 and math.isfinite(value)):
-                raise ValueError(f"{prefix}.{name} must be a finite number >= 0, got {value}")
-        for name in ("x0_mean", "v0_mean"):
-            if not math.isfinite(getattr(self, name)):
-                raise ValueError(f"{prefix}.{name} must be finite, got {getattr(self, name)}")
-        if isinstance(self.substeps, bool) or not isinstance(self.substeps, int) or self.substeps < 1:
-            raise ValueError(f"{prefix}.substeps must be an integer >= 1, got {self.substeps!r}")
-        p = self.termination_prob
-        if not 0.0 <= p < 1.0:
-            raise ValueError(f"{prefix}.termination_prob must lie in [0, 1), got {p}")
-        if len(self.cost_weights) != 3 or any(not (w >= 0) for w in self.cost_weights):
-            raise ValueError(
-                f"{prefix}.cost_weights must be three numbers >= 0 (angle, velocity, action), "
-                f"got {self.cost_weights}"
-            )
-        if self.backend not in BACKENDS:
-            raise ValueError(f"{prefix}.backend must be one of {BACKENDS}, got {self.backend!r}")
+        """Raises ``ConfigError`` naming the first field outside its allowed range."""
+        check_fields(self, prefix)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,26 +123,21 @@ class BalanceConfig(PendulumConfig):
     angle_limit: the stop (rad, > 0). delay: apply 0.5 a_t + 0.5 a_{t-1}.
     """
 
-    angle_limit: float = 1.0
-    delay: bool = False
-
-    def validate(self, prefix: str = "env") -> None:
-        super().validate(prefix)
-        if not (self.angle_limit > 0 and math.isfinite(self.angle_limit)):
-            raise ValueError(f"{prefix}.angle_limit must be a finite number > 0, got {self.angle_limit}")
-        if not isinstance(self.delay, bool):
-            raise ValueError(f"{prefix}.delay must be true or false, got {self.delay!r}")
+    angle_limit: float = field(1.0, low=0.0, low_open=True, unit="rad", doc="the hard stop at |x| = angle_limit")
+    delay: bool = field(False, doc="apply 0.5 a_t + 0.5 a_{t-1}")
 
 
 @dataclasses.dataclass(frozen=True)
 class SwingUpConfig(PendulumConfig):
     """Underpowered swing-up (Sec. 3.5): starts hanging, x wrapped onto [-pi/2, 3pi/2)."""
 
-    torque_limit: float = 30.0
-    termination_prob: float = 0.02
-    x0_mean: float = math.pi
-    x0_std: float = 0.2
-    v0_std: float = 0.0
+    torque_limit: float = field(30.0, low=0.0, low_open=True, unit="N m",
+                                doc="actions are clipped to [-torque_limit, torque_limit]")
+    termination_prob: float = field(0.02, low=0.0, high=1.0, high_open=True,
+                                    doc="probability that a step ends the episode")
+    x0_mean: float = field(math.pi, unit="rad", doc="mean of the initial angle (hanging)")
+    x0_std: float = field(0.2, low=0.0, unit="rad", doc="std of the initial angle")
+    v0_std: float = field(0.0, low=0.0, unit="rad/s", doc="std of the initial angular velocity")
 
 
 def wrap_angle(x: jax.Array, low: float = -0.5 * math.pi) -> jax.Array:

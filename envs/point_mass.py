@@ -21,31 +21,25 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State
 
+from gexplore.fields import check_fields, field
 
 
 @dataclasses.dataclass(frozen=True)
 class PointMassConfig:
     """Physical settings of the point mass (Sec. 3.1). Units SI."""
 
-    mass: float = 1.0
-    dt: float = 0.1
-    friction: float = 0.5
-    x_limit: float = 20.0
-    v_limit: float = 10.0
-    x0_mean: float = -7.5
-    x0_std: float = 5.0
-    v0_mean: float = 0.0
-    v0_std: float = 0.5
+    mass: float = field(1.0, low=0.0, low_open=True, unit="kg", doc="mass m")
+    dt: float = field(0.1, low=0.0, low_open=True, unit="s", doc="step of the semi-implicit Euler update")
+    friction: float = field(0.5, low=0.0, unit="N s/m", doc="c of the friction force -c xdot")
+    x_limit: float = field(20.0, low=0.0, low_open=True, unit="m", doc="x is clipped to [-x_limit, x_limit]")
+    v_limit: float = field(10.0, low=0.0, low_open=True, unit="m/s", doc="xdot is clipped to [-v_limit, v_limit]")
+    x0_mean: float = field(-7.5, unit="m", doc="mean of the initial x")
+    x0_std: float = field(5.0, low=0.0, unit="m", doc="std of the initial x")
+    v0_mean: float = field(0.0, unit="m/s", doc="mean of the initial xdot")
+    v0_std: float = field(0.5, low=0.0, unit="m/s", doc="std of the initial xdot")
 
     def validate(self, prefix: str = "env") -> None:
-        for name in ("mass", "dt", "x_limit", "v_limit"):
-            value = getattr(self, name)
-            if not value > 0:
-                raise ValueError(f"{prefix}.{name} must be > 0, got {value}")
-        for name in ("friction", "x0_std", "v0_std"):
-            value = getattr(self, name)
-            if not value >= 0:
-                raise ValueError(f"{prefix}.{name} must be >= 0, got {value}")
+        check_fields(self, prefix)
 
 
 def reward(s: jax.Array) -> jax.Array:

@@ -29,6 +29,7 @@ from typing import Any, Mapping
 
 from gexplore import registry
 from gexplore.errors import ConfigError
+from gexplore.fields import ReadWhen, check_fields, check_read, field
 from gexplore.records.plots import FIGURES
 
 # the shipped configs (package data of gexplore.configs; configs/ in the repository)
@@ -50,6 +51,22 @@ def learner_unused_fields(learner: str) -> Mapping[str, str]:
     return registry.learner(learner).unused_fields
 
 
+def _fig2(cfg) -> bool:
+    return bool({"fig2a", "fig2b"} & set(cfg.figures))
+
+
+def _conditions(cfg) -> bool:
+    return bool(getattr(getattr(cfg, cfg.learner, None), "conditions", ()))
+
+
+# the Fig. 2 analysis of the pg learner (gexplore.pg.analysis): the spread of x under the
+# initial policy with fig2a / fig2b, or per condition with pg.conditions; example paths with the former
+_FIG2 = ReadWhen(lambda a, cfg: _fig2(cfg) and not _conditions(cfg), "fig2a or fig2b in figures (no pg.conditions)",
+                 needs_config=True)
+_FIG2_OR_CONDITIONS = ReadWhen(lambda a, cfg: _fig2(cfg) or _conditions(cfg),
+                               "fig2a or fig2b in figures, or pg.conditions", needs_config=True)
+
+
 @dataclasses.dataclass(frozen=True)
 class AnalysisConfig:
     """Exploration under the initial policy (Fig. 2).
@@ -60,9 +77,12 @@ class AnalysisConfig:
     example_paths: example trajectories drawn per beta.
     """
 
-    episodes: int = 100
-    example_betas: tuple[float, ...] | None = None
-    example_paths: int = 5
+    episodes: int = field(100, low=1, read_when=_FIG2_OR_CONDITIONS,
+                          doc="episodes per (beta, trial) for the standard deviation of x_t (Fig. 2b)")
+    example_betas: tuple[float, ...] | None = field(None, low=0.0, high=1.0, read_when=_FIG2,
+                                                    doc="betas of the example trajectories (Fig. 2a), each in beta; "
+                                                        "unset: those of 0, 0.5 and 1 in beta")
+    example_paths: int = field(5, low=1, read_when=_FIG2, doc="example trajectories drawn per beta (Fig. 2a)")
 
     def examples(self, beta) -> tuple[float, ...]:
         """The example betas: ``example_betas``, or if unset those of 0, 0.5 and 1 in the
@@ -72,10 +92,7 @@ class AnalysisConfig:
         return tuple(b for b in (0.0, 0.5, 1.0) if b in beta) or (beta[0],)
 
     def validate(self, prefix: str = "analysis") -> None:
-        _positive_int(f"{prefix}.episodes", self.episodes)
-        _positive_int(f"{prefix}.example_paths", self.example_paths)
-        if self.example_betas is not None:
-            _unit_interval(f"{prefix}.example_betas", self.example_betas)
+        check_fields(self, prefix)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,18 +115,21 @@ class Config:
       (name, section) pair; read as ``cfg.<name>`` and written as the table ``[<name>]``.
     """
 
-    experiment: str = "fig1a_linear_pg"
-    task: str = "point_mass"
-    learner: str = "pg"
-    seed: int = 0
-    trials: int = 20
-    iterations: int = 15
-    episodes: int = 7
-    horizon: int = 50
-    beta: tuple[float, ...] = (0.0, 0.1, 0.3, 0.5, 0.7, 1.0)
-    alpha: tuple[float, ...] = (0.1, 0.03, 0.01, 0.003, 0.001)
-    x64: bool = False
-    figures: tuple[str, ...] = ("fig1a", "fig2a", "fig2b")
+    experiment: str = field("fig1a_linear_pg", doc="name, used in file names and the summary")
+    task: str = field("point_mass", doc="a registered task (gexplore.registry), \"custom\" or \"brax:<name>\"")
+    learner: str = field("pg", doc="a registered learner: \"pg\" or \"reps\"")
+    seed: int = field(0, low=0, doc="run seed; trial k's key is fold_in(PRNGKey(seed), k) in every cell")
+    trials: int = field(20, low=1, doc="trials per grid cell")
+    iterations: int = field(15, low=1, doc="learning iterations")
+    episodes: int = field(7, low=1, doc="episodes per iteration")
+    horizon: int = field(50, low=1, unit="steps", doc="steps per episode")
+    beta: tuple[float, ...] = field((0.0, 0.1, 0.3, 0.5, 0.7, 1.0), low=0.0, high=1.0, length=(1, None),
+                                    doc="coherence values (Eq. 5); a grid axis")
+    alpha: tuple[float, ...] = field((0.1, 0.03, 0.01, 0.003, 0.001), low=0.0, low_open=True, length=(1, None),
+                                     doc="step sizes; a grid axis")
+    x64: bool = field(False, doc="run in float64 (jax_enable_x64)")
+    figures: tuple[str, ...] = field(("fig1a", "fig2a", "fig2b"), choices=tuple(sorted(FIGURES)),
+                                     doc="figures to draw (gexplore.records.plots.FIGURES)")
     env: Any = None
     pg: Any = None
     reps: Any = None
@@ -131,21 +151,11 @@ class Config:
         if self.learner in RESERVED_NAMES:
             raise ConfigError(f"learner: the name {self.learner!r} is a field of the config; register the learner "
                               "under another name")
-        if self.seed < 0:
-            raise ConfigError(f"seed must be >= 0, got {self.seed}")
-        for name in ("trials", "iterations", "episodes", "horizon"):
-            _positive_int(name, getattr(self, name))
-        _unit_interval("beta", self.beta)
-        if len(self.beta) == 0:
-            raise ConfigError("beta must list at least one value in [0, 1]")
-        if len(self.alpha) == 0:
-            raise ConfigError("alpha must list at least one step size > 0")
-        for i, a in enumerate(self.alpha):
-            if not (a > 0.0 and a < float("inf")):
-                raise ConfigError(f"alpha[{i}] must be a finite step size > 0, got {a}")
-        for name in self.figures:
-            if name not in FIGURES:
-                raise ConfigError(f"figures: unknown figure {name!r}; allowed: {sorted(FIGURES)}")
+        defaults = Config()
+        for name in learner_unused_fields(self.learner):
+            if getattr(self, name) != getattr(defaults, name):
+                raise unused_field_error(self.learner, name, _to_plain(getattr(self, name)))
+        check_fields(self, "")
         for section in ("env", self.learner, "analysis"):
             value = getattr(self, section)
             try:
@@ -154,6 +164,8 @@ class Config:
                 raise
             except ValueError as err:
                 raise ConfigError(str(err)) from None
+            if dataclasses.is_dataclass(value):
+                check_read(value, section, self)
         conditions = getattr(getattr(self, self.learner), "conditions", ())
         if conditions and {"fig2a", "fig2b", "fig1a", "landscape"} & set(self.figures):
             raise ConfigError("figures: fig1a, fig2a, fig2b and landscape need a beta grid; "
@@ -171,10 +183,6 @@ class Config:
         missing = [b for b in self.analysis.examples(self.beta) if b not in self.beta]
         if missing and "fig2a" in self.figures:
             raise ConfigError(f"analysis.example_betas {missing} are not in beta {list(self.beta)}")
-        defaults = Config()
-        for name in learner_unused_fields(self.learner):
-            if getattr(self, name) != getattr(defaults, name):
-                raise unused_field_error(self.learner, name, _to_plain(getattr(self, name)))
 
     def to_dict(self) -> dict:
         """The config as plain data (lists for tuples), holding only the fields its
@@ -204,17 +212,6 @@ RESERVED_NAMES = frozenset(f.name for f in dataclasses.fields(Config)) - {"pg", 
 def unused_field_error(learner: str, name: str, value) -> ConfigError:
     hint = learner_unused_fields(learner)[name]
     return ConfigError(f"{name} must be left out: it is unused by the {learner} learner ({hint}), got {value!r}")
-
-
-def _positive_int(name: str, value) -> None:
-    if value < 1:
-        raise ConfigError(f"{name} must be an integer >= 1, got {value}")
-
-
-def _unit_interval(name: str, values) -> None:
-    for i, b in enumerate(values):
-        if not 0.0 <= b <= 1.0:
-            raise ConfigError(f"{name}[{i}] must lie in [0, 1], got {b}")
 
 
 def _to_plain(obj):

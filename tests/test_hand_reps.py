@@ -245,7 +245,7 @@ def test_config_validation_names_the_field():
         hand.HandREPSConfig(bandwidths=(0.2, -1.0)).validate()
     from gexplore.envs.hand.env import HandConfig
 
-    with pytest.raises(ValueError, match=r"env\.kp_finger.*\(0\.0, 100\.0\]"):
+    with pytest.raises(ValueError, match=r"env\.kp_finger.*\(0, 100\]"):
         HandConfig(kp_finger=-1.0).validate()
     with pytest.raises(ValueError, match=r"env\.w_joint"):
         HandConfig(w_joint=-5.0).validate()

@@ -77,6 +77,7 @@ from mujoco import mjx
 
 from gexplore.envs.hand import grips as grips_lib
 from gexplore.envs.hand import tactile as tactile_lib
+from gexplore.fields import check_fields, field
 
 HORIZON = 30
 FINGERS = ("thumb", "index", "middle")
@@ -545,23 +546,36 @@ class HandConfig:
     The tactile constants stay at `TactileSettings()` (the grips are recorded with them).
     """
 
-    w_joint: float = 3000.0
-    w_contact: float = 150.0
-    kp_finger: float = HandPhysics.kp_finger
-    kd_finger: float = HandPhysics.kd_finger
-    kp_thumb: float = HandPhysics.kp_thumb
-    kd_thumb: float = HandPhysics.kd_thumb
-    thumb_target: float = HandPhysics.thumb_target
-    torque_limit: float = HandPhysics.torque_limit
-    physics_steps_per_tick: int = HandPhysics.physics_steps_per_tick
-    ticks_per_step: int = HandPhysics.ticks_per_step
-    action_low: float = HandPhysics.action_low
-    action_high: float = HandPhysics.action_high
-    drop_depth: float = HandPhysics.drop_depth
-    drop_radius: float = HandPhysics.drop_radius
-    max_block_speed: float = HandPhysics.max_block_speed
-    max_joint_speed: float = HandPhysics.max_joint_speed
-    strict_grips: bool = True
+    w_joint: float = field(3000.0, low=0.0, high=1e9, doc="joint-distance weight w_j of the reward (paper 3000)")
+    w_contact: float = field(150.0, low=0.0, high=1e9, doc="wrong-contact penalty w_c per tip (paper 150)")
+    kp_finger: float = field(HandPhysics.kp_finger, low=0.0, high=100.0, low_open=True, unit="N m/rad",
+                             doc="PD gain of the index and middle proximal joints")
+    kd_finger: float = field(HandPhysics.kd_finger, low=0.0, high=10.0, unit="N m s/rad",
+                             doc="PD damping of the index and middle proximal joints")
+    kp_thumb: float = field(HandPhysics.kp_thumb, low=0.0, high=100.0, low_open=True, unit="N m/rad",
+                            doc="PD gain of the thumb's proximal joint")
+    kd_thumb: float = field(HandPhysics.kd_thumb, low=0.0, high=10.0, unit="N m s/rad",
+                            doc="PD damping of the thumb's proximal joint")
+    thumb_target: float = field(HandPhysics.thumb_target, low=-0.3, high=1.0, unit="rad",
+                                doc="the thumb's fixed PD target")
+    torque_limit: float = field(HandPhysics.torque_limit, low=0.0, high=10.0, low_open=True, unit="N m",
+                                doc="|PD torque| cap")
+    physics_steps_per_tick: int = field(HandPhysics.physics_steps_per_tick, low=1, high=100,
+                                        doc="2 ms physics steps per PD tick")
+    ticks_per_step: int = field(HandPhysics.ticks_per_step, low=1, high=100, doc="PD ticks per policy step")
+    action_low: float = field(HandPhysics.action_low, low=-0.5, high=1.2, unit="rad",
+                              doc="lowest PD target of index and middle (< action_high)")
+    action_high: float = field(HandPhysics.action_high, low=-0.5, high=1.2, unit="rad",
+                               doc="highest PD target of index and middle")
+    drop_depth: float = field(HandPhysics.drop_depth, low=0.0, high=1.0, low_open=True, unit="m",
+                              doc="depth below the grasp centre at which the block counts as dropped")
+    drop_radius: float = field(HandPhysics.drop_radius, low=0.0, high=1.0, low_open=True, unit="m",
+                               doc="distance from the grasp centre at which the block counts as dropped")
+    max_block_speed: float = field(HandPhysics.max_block_speed, low=0.0, high=1e4, low_open=True, unit="m/s",
+                                   doc="block speed above which the state counts as unstable")
+    max_joint_speed: float = field(HandPhysics.max_joint_speed, low=0.0, high=1e5, low_open=True, unit="rad/s",
+                                   doc="hinge speed above which the state counts as unstable")
+    strict_grips: bool = field(True, doc="refuse grips recorded with other settings")
 
     def physics(self) -> HandPhysics:
         """The `HandPhysics` of these settings (raises ValueError naming the field)."""
@@ -569,9 +583,8 @@ class HandConfig:
         return HandPhysics(**{k: getattr(self, k) for k in names})
 
     def validate(self, prefix: str = "env") -> None:
-        """Raises ValueError naming `<prefix>.<field>` and its allowed range."""
-        _check_range(f"{prefix}.w_joint", self.w_joint, 0.0, 1e9)
-        _check_range(f"{prefix}.w_contact", self.w_contact, 0.0, 1e9)
+        """Raises ConfigError naming `<prefix>.<field>` and its allowed range."""
+        check_fields(self, prefix)
         try:
             physics = self.physics()
         except ValueError as err:  # HandPhysics messages start with the field name

@@ -4,10 +4,16 @@ from __future__ import annotations
 
 import dataclasses
 
+from gexplore.fields import ReadWhen, check_fields, field, read_when_equal, read_when_true
 from gexplore.processes import smooth_chain as smooth
 from gexplore.pg.conditions import Condition
 
 ESTIMATORS = ("action", "parameter")
+_LEARNS = read_when_true("learn_beta")
+# read by the action-noise conditions that set no noise_std of their own
+_READS_NOISE_STD = ReadWhen(
+    lambda pg, cfg: any("noise_std" in c.values(None) and c.noise_std is None for c in pg.conditions),
+    "an action-noise condition without its own noise_std in {prefix}.conditions")
 
 @dataclasses.dataclass(frozen=True)
 class PGConfig:
@@ -38,29 +44,30 @@ class PGConfig:
       or ``"smooth_chain"`` (:mod:`gexplore.processes.smooth_chain`, matched in correlation time).
     """
 
-    estimator: str = "action"
-    beta_switch: float = 1e-6
-    param_std: float = 1.0
-    mean_init: float = 0.0
-    action_noise_std: float = 9.03
-    conditions: tuple[Condition, ...] = ()
-    learn_beta: bool = False
-    beta_min: float = 0.01
-    beta_alpha: tuple[float, ...] = (0.01,)
-    beta_init_margin: float = 0.01
-    beta_per_parameter: bool = False
-    scheme: str = "chain"
+    estimator: str = field("action", choices=ESTIMATORS,
+                           doc="score function: prefix action likelihood (the paper's) or the parameter path")
+    beta_switch: float = field(1e-6, low=0.0, high=1.0, high_open=True, read_when=read_when_equal("estimator", "action"),
+                               doc="below this beta the action estimator uses the parameter-path scores")
+    param_std: float = field(1.0, low=0.0, low_open=True, doc="Sigma_theta = param_std^2 I (the paper: 1)")
+    mean_init: float = field(0.0, doc="initial value of every entry of mu (the paper: 0)")
+    action_noise_std: float = field(9.03, low=0.0, low_open=True, read_when=_READS_NOISE_STD,
+                                    doc="std of the action-noise conditions that set no noise_std")
+    conditions: tuple[Condition, ...] = field((), doc="exploration schemes to compare ([[pg.conditions]] tables); "
+                                                      "given, the grid is condition x alpha")
+    learn_beta: bool = field(False, doc="learn beta with mu (gexplore.pg.learned_beta); beta is then the initial value")
+    beta_min: float = field(0.01, low=0.0, high=1.0, low_open=True, high_open=True, read_when=_LEARNS,
+                            doc="lower bound of the learned beta = beta_min + (1 - beta_min) sigmoid(u)")
+    beta_alpha: tuple[float, ...] = field((0.01,), low=0.0, low_open=True, length=(1, None), traced=True,
+                                          read_when=_LEARNS, doc="step sizes of u (a grid axis)")
+    beta_init_margin: float = field(0.01, low=0.0, high=0.5, low_open=True, high_open=True, read_when=_LEARNS,
+                                    doc="an initial beta without a finite u (e.g. 1) is moved this far inside")
+    beta_per_parameter: bool = field(False, read_when=_LEARNS, doc="one learned beta per parameter dimension")
+    scheme: str = field("chain", doc="process of the plain beta grid: 'chain' (Eq. 5) or 'smooth_chain'")
 
     def validate(self, prefix: str = "pg") -> None:
-        if self.estimator not in ESTIMATORS:
-            raise ValueError(f"{prefix}.estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
-        if not 0.0 <= self.beta_switch < 1.0:
-            raise ValueError(f"{prefix}.beta_switch must lie in [0, 1), got {self.beta_switch}")
-        if not self.param_std > 0.0:
-            raise ValueError(f"{prefix}.param_std must be > 0, got {self.param_std}")
-        if not 0.0 < self.action_noise_std < float("inf"):
-            raise ValueError(f"{prefix}.action_noise_std must be finite and > 0, got {self.action_noise_std}")
-        _check_learned_beta(self, prefix)
+        check_fields(self, prefix)
+        if self.learn_beta and self.conditions:
+            raise ValueError(f"{prefix}.learn_beta learns the chain's beta; leave {prefix}.conditions empty")
         if self.scheme not in smooth.PARAMETER_CHAINS or self.scheme != "chain" and (self.conditions or self.learn_beta):
             raise ValueError(f"{prefix}.scheme must be one of {smooth.PARAMETER_CHAINS}, and 'chain' with conditions "
                              f"or learn_beta (each condition names its scheme), got {self.scheme!r}")
@@ -74,16 +81,3 @@ class PGConfig:
                 raise ValueError(f"{prefix}.conditions[{i}].label {label!r} repeats conditions[{seen[label]}]; "
                                  f"labels must be unique (set label = ...)")
             seen[label] = i
-
-
-def _check_learned_beta(c: PGConfig, prefix: str) -> None:
-    if not 0.0 < c.beta_min < 1.0:
-        raise ValueError(f"{prefix}.beta_min must lie in (0, 1), got {c.beta_min}")
-    if not 0.0 < c.beta_init_margin < 0.5:
-        raise ValueError(f"{prefix}.beta_init_margin must lie in (0, 0.5), got {c.beta_init_margin}")
-    if not c.beta_alpha or not all(0.0 < a < float("inf") for a in c.beta_alpha):
-        raise ValueError(f"{prefix}.beta_alpha must list step sizes, each finite and > 0, got {list(c.beta_alpha)}")
-    if c.beta_per_parameter and not c.learn_beta:
-        raise ValueError(f"{prefix}.beta_per_parameter needs {prefix}.learn_beta = true")
-    if c.learn_beta and c.conditions:
-        raise ValueError(f"{prefix}.learn_beta learns the chain's beta; leave {prefix}.conditions empty")

@@ -12,16 +12,17 @@ sizes, from the config and the env.
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Callable, NamedTuple
 
 from gexplore.core import features as feats
-from gexplore.reps.config import REPSConfig, policy_feature_fn
+from gexplore.fields import field
+from gexplore.reps.config import REPSConfig, fail_field, policy_feature_fn
 
 
 @dataclasses.dataclass(frozen=True)
 class AnyEnvREPSConfig(REPSConfig):
-    """:class:`REPSConfig` with defaults for any observation (the other fields as there).
+    """:class:`REPSConfig` with defaults for any observation (the other fields as there;
+    its checks too, the sizes aside: :meth:`check_sizes`).
 
     bandwidths: RFF bandwidths of the value features on the raw observation: one
       number for every entry of s, or one per entry (ds numbers) (1.0).
@@ -30,34 +31,21 @@ class AnyEnvREPSConfig(REPSConfig):
     policy: ``"linear"`` only (a = s^T theta).
     """
 
-    bandwidths: tuple[float, ...] = (1.0,)
-    d_init: tuple[float, ...] = (1.0,)
+    bandwidths: tuple[float, ...] = field((1.0,), low=0.0, low_open=True, length=(1, None),
+                                          doc="RFF bandwidths on the raw observation: one for all entries, or one each")
+    policy: str = field("linear", choices=("linear",), doc="a = s^T theta")
+    d_init: tuple[float, ...] = field((1.0,), low=0.0, low_open=True, length=(1, None),
+                                      doc="initial diagonal of D: one number for all entries of theta, or one each")
 
     @property
     def policy_dim(self) -> int:
         raise AttributeError("AnyEnvREPSConfig.policy_dim is the env's observation_size (env_features)")
 
-    def validate(self, prefix: str = "reps") -> None:
-        """Raises ``ValueError`` naming the first field outside its allowed range; the
-        lengths of ``bandwidths`` and ``d_init`` are checked against the env in
-        :func:`env_features`."""
-        if self.policy != "linear":
-            raise ValueError(f"{prefix}.policy must be 'linear' (a = s^T theta) on this task, got {self.policy!r}")
-        if not isinstance(self.bandwidths, tuple) or len(self.bandwidths) < 1 or any(
-                not (b > 0 and math.isfinite(b)) for b in self.bandwidths):
-            raise ValueError(f"{prefix}.bandwidths must be one or more finite numbers > 0, got {self.bandwidths!r}")
-        if not isinstance(self.d_init, tuple) or len(self.d_init) < 1:
-            raise ValueError(f"{prefix}.d_init must be one or more finite numbers > 0, got {self.d_init!r}")
+    def check_sizes(self, prefix: str = "reps") -> None:
+        """A spherical D has one ``d_init`` entry; the lengths of ``bandwidths`` and
+        ``d_init`` are checked against the env in :func:`env_features`."""
         if self.d_form == "spherical" and len(self.d_init) != 1:
-            raise ValueError(f"{prefix}.d_init must be 1 finite number > 0 with d_form = 'spherical', got {self.d_init!r}")
-        # every other field as REPSConfig checks it (its pendulum-sized fields stood in)
-        values = {f.name: getattr(self, f.name) for f in dataclasses.fields(REPSConfig)}
-        REPSConfig(**{**values, "bandwidths": (1.0, 1.0, 1.0), "d_init": (self.d_init[0],)}).validate(prefix)
-        lo, hi = self.log_d_bounds
-        for d in self.d_init:
-            if not (d > 0 and math.isfinite(d)) or not lo <= math.log(d) <= hi:
-                raise ValueError(f"{prefix}.d_init must be finite numbers > 0 within exp(log_d_bounds) = "
-                                 f"[{math.exp(lo):.3g}, {math.exp(hi):.3g}], got {self.d_init!r}")
+            fail_field(prefix, "d_init", "1 finite number > 0 with d_form = 'spherical'", self.d_init)
 
 
 class EnvFeatures(NamedTuple):

@@ -8,6 +8,7 @@ and the policy they describe (:func:`make_policy`, :func:`initial_d`).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Callable
 
@@ -16,6 +17,8 @@ import jax.numpy as jnp
 
 from gexplore.core import features as feats
 from gexplore.core import policies
+from gexplore.errors import ConfigError
+from gexplore.fields import check_fields, field, read_when_true, read_when_unset
 from gexplore.processes.smooth_chain import PARAMETER_CHAINS
 from gexplore.reps.mlfit import D_FORMS, LIKELIHOODS, METHODS, MLSettings
 
@@ -25,20 +28,25 @@ POLICIES = ("linear", "rbf")
 # ================================================================== config and update
 
 
-def field_checks(cfg, prefix: str):
-    """``(fail, integer)`` for a config's ``validate``: ``fail(name, allowed, value)``
-    raises ``ValueError("<prefix>.<name> must be <allowed>, got <value>")``;
-    ``integer(name, low)`` fails unless ``cfg.<name>`` is an integer >= low."""
+def fail_field(prefix: str, name: str, allowed: str, value):
+    """Raises ``ConfigError("<prefix>.<name> must be <allowed>, got <value>")``: a rule
+    between fields that the field metadata cannot state."""
+    raise ConfigError(f"{prefix}.{name} must be {allowed}, got {_plain(value)!r}")
 
-    def fail(name, allowed, value):
-        raise ValueError(f"{prefix}.{name} must be {allowed}, got {value!r}")
 
-    def integer(name, low):
-        value = getattr(cfg, name)
-        if isinstance(value, bool) or not isinstance(value, int) or value < low:
-            fail(name, f"an integer >= {low}", value)
+def _plain(value):
+    return list(value) if isinstance(value, tuple) else value
 
-    return fail, integer
+
+def check_bounds(cfg, prefix: str) -> None:
+    """The rules of ``eta_bounds`` (0 < low < 1 < high) and ``log_d_bounds`` (low < high),
+    shared by every REPS section."""
+    lo, hi = cfg.eta_bounds
+    if not (lo < 1 < hi):
+        fail_field(prefix, "eta_bounds", "(low, high) with 0 < low < 1 < high < inf", cfg.eta_bounds)
+    lo, hi = cfg.log_d_bounds
+    if not lo < hi:
+        fail_field(prefix, "log_d_bounds", "(low, high) finite with low < high", cfg.log_d_bounds)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,40 +129,53 @@ class REPSConfig:
       so above ``d_tol`` is counted in ``health_ml_unconverged`` too.
     """
 
-    epsilon: float = 0.5
-    initial_rollouts: int = 60
-    new_rollouts: int = 20
-    horizon: int = 50
-    num_features: int = 100
-    bandwidths: tuple[float, ...] = feats.PENDULUM_RFF_BANDWIDTHS
-    policy: str = "linear"
-    d_form: str = "diag"
-    d_init: tuple[float, ...] = (120.0**2, 9.0**2)
-    sigma: float = 1.0
-    sigma_scale: float | None = None
-    likelihood: str = "paper"
-    ml_rounds: int = 1
-    scheme: str = "chain"
-    method: str = "auto"
-    reset_samples: int = 1000
-    dual_maxiter: int = 30
-    d_maxiter: int = 50
-    eta_bounds: tuple[float, float] = (1e-4, 1e4)
-    dual_ridge: float = 1e-3
-    standardise_rewards: bool = True
-    whiten_floor: float = 1e-6
-    dual_tol: float = 1e-3
-    dual_eta_steps: int = 5
-    mean_ridge: float = 1e-6
-    noise_floor: float = 100.0
-    log_d_bounds: tuple[float, float] = (-15.0, 15.0)
-    d_tol: float = 1e-4
-    d_max_rejections: int = 10
-    d_min_step: float = 1e-6
-    solver_group: int = 0
-    fit_beta: bool = False
-    beta_min: float = 0.01
-    beta_margin: float = 1e-3
+    epsilon: float | tuple[float, ...] = field(
+        0.5, low=0.0, low_open=True, length=(1, None), traced=True,
+        doc="KL bound of each update (the paper: 0.5); a list is a grid axis")
+    initial_rollouts: int = field(60, low=1, doc="rollouts before the first update = replay size R")
+    new_rollouts: int = field(20, low=1, doc="rollouts per iteration replacing the oldest, <= initial_rollouts")
+    horizon: int = field(50, low=2, unit="steps", doc="cap H on the rollout length")
+    num_features: int = field(100, low=1, doc="random Fourier features of the value function")
+    bandwidths: tuple[float, ...] = field(feats.PENDULUM_RFF_BANDWIDTHS, low=0.0, low_open=True, length=3,
+                                          doc="RFF bandwidths for [cos x, sin x, xdot]")
+    policy: str = field("linear", choices=POLICIES, doc="a = s^T theta, or the 9 x 7 RBF grid of Sec. 3.5")
+    d_form: str = field("diag", choices=D_FORMS, doc="D diagonal, or spherical D = lambda I")
+    d_init: tuple[float, ...] = field((120.0**2, 9.0**2), low=0.0, low_open=True, length=(1, None),
+                                      doc="initial diagonal of D: one entry, one per policy feature or per parameter")
+    sigma: float = field(1.0, low=0.0, low_open=True, read_when=read_when_unset("sigma_scale"),
+                         doc="action-noise std of Eq. 15")
+    sigma_scale: float | None = field(None, low=0.0, low_open=True, doc="if set, sigma = sigma_scale x mean(D)")
+    likelihood: str = field("paper", choices=LIKELIHOODS,
+                            doc="D objective: unweighted log det (the paper's) or ordinary weighted ML")
+    ml_rounds: int = field(1, low=1, doc="mu / D alternation rounds of the ML fit")
+    scheme: str = field("chain", doc="process of theta: 'chain' (Eq. 5) or 'smooth_chain'")
+    method: str = field("auto", choices=METHODS, doc="how the ML fit evaluates the likelihood (the same numbers)")
+    reset_samples: int = field(1000, low=1, doc="draws of the initial state for E[phi(s0)]")
+    dual_maxiter: int = field(30, low=1, doc="the most Newton steps of the dual")
+    d_maxiter: int = field(50, low=1, doc="BFGS iteration cap of each D fit")
+    eta_bounds: tuple[float, float] = field((1e-4, 1e4), low=0.0, low_open=True, length=2,
+                                            doc="bounds (low < 1 < high) of eta in units of the rewards' std")
+    dual_ridge: float | tuple[float, ...] = field(
+        1e-3, low=0.0, length=(1, None), traced=True,
+        doc="ridge |v'|^2 / 2 on the dual's v in standardised, whitened units; a list is a grid axis")
+    standardise_rewards: bool = field(True, doc="solve the dual in units of the rewards' std")
+    whiten_floor: float = field(1e-6, low=0.0, doc="floor of the dual's whitening, relative to its largest entry")
+    dual_tol: float = field(1e-3, low=0.0, low_open=True, doc="gradient norm below which the dual is converged")
+    dual_eta_steps: int = field(5, low=1, doc="Newton steps re-solving eta for each line-search candidate")
+    mean_ridge: float = field(1e-6, low=0.0, doc="relative ridge of the GLS mean towards the current mean")
+    noise_floor: float = field(100.0, low=0.0, doc="floor of C's noise variance in float eps x mean f^T D f")
+    log_d_bounds: tuple[float, float] = field((-15.0, 15.0), length=2, doc="bounds (low < high) of log D")
+    d_tol: float = field(1e-4, low=0.0, low_open=True, doc="gradient tolerance of each D fit")
+    d_max_rejections: int = field(10, low=1, doc="a D fit stops after this many rejected trial steps")
+    d_min_step: float = field(1e-6, low=0.0, low_open=True,
+                              doc="a D fit stops after an accepted step that moves log D by less")
+    solver_group: int = field(0, low=0, doc="cells whose solver loops run together under a vmap (0: all)")
+    fit_beta: bool = field(False, doc="fit beta jointly with D in each ML step; beta is then the initial value")
+    beta_min: float = field(0.01, low=0.0, high=1.0, high_open=True, read_when=read_when_true("fit_beta"),
+                            doc="lower bound of the fitted beta = beta_min + (1 - beta_min) sigmoid(u)")
+    beta_margin: float = field(1e-3, low=0.0, high=0.5, low_open=True, high_open=True,
+                               read_when=read_when_true("fit_beta"),
+                               doc="u is kept where (beta - beta_min) / (1 - beta_min) lies in [m, 1 - m]")
 
     @property
     def policy_dim(self) -> int:
@@ -163,30 +184,14 @@ class REPSConfig:
         return 2 if self.policy == "linear" else math.prod(feats.SWING_UP_GRID)
 
     def validate(self, prefix: str = "reps") -> None:
-        """Raises ``ValueError`` naming the first field outside its allowed range."""
-
-        fail, integer = field_checks(self, prefix)
-        if not (self.epsilon > 0 and math.isfinite(self.epsilon)):
-            fail("epsilon", "a finite number > 0", self.epsilon)
-        for name, low in (("initial_rollouts", 1), ("new_rollouts", 1), ("horizon", 2), ("num_features", 1),
-                          ("ml_rounds", 1), ("reset_samples", 1), ("dual_maxiter", 1),
-                          ("dual_eta_steps", 1), ("d_maxiter", 1), ("d_max_rejections", 1),
-                          ("solver_group", 0)):
-            integer(name, low)
+        """Raises ``ConfigError`` naming the first field outside its allowed range
+        (:func:`gexplore.fields.check_fields`), then the rules between fields."""
+        check_fields(self, prefix)
+        fail = functools.partial(fail_field, prefix)
         if self.new_rollouts > self.initial_rollouts:
             fail("new_rollouts", f"<= initial_rollouts ({self.initial_rollouts})", self.new_rollouts)
-        if len(self.bandwidths) != 3 or any(not (b > 0) for b in self.bandwidths):
-            fail("bandwidths", "three numbers > 0 (for cos x, sin x, xdot)", self.bandwidths)
-        if self.policy not in POLICIES:
-            fail("policy", f"one of {POLICIES}", self.policy)
-        if self.d_form not in D_FORMS:
-            fail("d_form", f"one of {D_FORMS}", self.d_form)
-        if self.likelihood not in LIKELIHOODS:
-            fail("likelihood", f"one of {LIKELIHOODS}", self.likelihood)
         if self.scheme not in PARAMETER_CHAINS:
             fail("scheme", f"one of {PARAMETER_CHAINS}", self.scheme)
-        if self.method not in METHODS:
-            fail("method", f"one of {METHODS}", self.method)
         if self.scheme == "smooth_chain" and self.method == "kalman":
             fail("method", "'auto', 'dense' or 'spectral' with scheme = 'smooth_chain' (the Kalman form filters "
                  "the first-order chain)", self.method)
@@ -196,37 +201,20 @@ class REPSConfig:
         if self.scheme == "smooth_chain" and self.fit_beta:
             fail("fit_beta", "false with scheme = 'smooth_chain' (the fitted beta is the first-order chain's)",
                  self.fit_beta)
-        allowed_len = (1,) if self.d_form == "spherical" else (1, self.policy_dim)
-        if len(self.d_init) not in allowed_len or any(not (d > 0 and math.isfinite(d)) for d in self.d_init):
-            fail("d_init", f"{' or '.join(map(str, allowed_len))} finite numbers > 0", self.d_init)
-        if not (self.sigma > 0 and math.isfinite(self.sigma)):
-            fail("sigma", "a finite number > 0", self.sigma)
-        if self.sigma_scale is not None and not (self.sigma_scale > 0 and math.isfinite(self.sigma_scale)):
-            fail("sigma_scale", "None or a finite number > 0", self.sigma_scale)
-        for name in ("dual_ridge", "whiten_floor", "mean_ridge", "noise_floor"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not (value >= 0 and math.isfinite(value)):
-                fail(name, "a finite number >= 0", value)
-        for name in ("dual_tol", "d_tol", "d_min_step"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not (value > 0 and math.isfinite(value)):
-                fail(name, "a finite number > 0", value)
-        for name in ("standardise_rewards", "fit_beta"):
-            if not isinstance(getattr(self, name), bool):
-                fail(name, "true or false", getattr(self, name))
-        if isinstance(self.beta_min, bool) or not 0.0 <= self.beta_min < 1.0:
-            fail("beta_min", "a number in [0, 1)", self.beta_min)
-        if isinstance(self.beta_margin, bool) or not 0.0 < self.beta_margin < 0.5:
-            fail("beta_margin", "a number in (0, 0.5)", self.beta_margin)
-        lo, hi = self.eta_bounds
-        if not (0 < lo < 1 < hi < math.inf):
-            fail("eta_bounds", "(low, high) with 0 < low < 1 < high < inf", self.eta_bounds)
+        self.check_sizes(prefix)
+        check_bounds(self, prefix)
         lo, hi = self.log_d_bounds
-        if not (-math.inf < lo < hi < math.inf):
-            fail("log_d_bounds", "(low, high) finite with low < high", self.log_d_bounds)
         for d in self.d_init:
             if not lo <= math.log(d) <= hi:
-                fail("d_init", f"within exp(log_d_bounds) = [{math.exp(lo):.3g}, {math.exp(hi):.3g}]", self.d_init)
+                fail("d_init", f"within exp(log_d_bounds) = [{math.exp(lo):.3g}, {math.exp(hi):.3g}]",
+                     self.d_init)
+
+    def check_sizes(self, prefix: str = "reps") -> None:
+        """The pendulum's sizes: ``d_init`` has one entry, or one per policy feature
+        (2 linear, 63 RBF); a spherical D one entry."""
+        allowed_len = (1,) if self.d_form == "spherical" else (1, self.policy_dim)
+        if len(self.d_init) not in allowed_len:
+            fail_field(prefix, "d_init", f"{' or '.join(map(str, allowed_len))} finite numbers > 0", self.d_init)
 
     def ml_settings(self) -> MLSettings:
         return MLSettings(

@@ -37,12 +37,13 @@ from gexplore.core import policies
 from gexplore.core.experiment import Experiment, at_full_precision
 from gexplore.numerics.batching import grouped
 from gexplore.numerics.linalg import full_precision
+from gexplore.fields import check_fields, field
 from gexplore.reps.dual import DualSolution
 from gexplore.reps.hand_dual import solve_block_dual
 from gexplore.reps.hand_fit import HandFit, hand_ml, fit_health
 from gexplore.envs.hand.env import ConfiguredTactileHand
 from gexplore.envs.hand.grips import balanced_grip_pairs
-from gexplore.reps.config import field_checks
+from gexplore.reps.config import check_bounds, fail_field
 from gexplore.reps.learner import health_metrics
 from gexplore.core.rollout import average_reward, replay_push, rms_action_diff, rollout, zero_masked
 from gexplore.reps.mlfit import LIKELIHOODS
@@ -111,31 +112,38 @@ class HandREPSConfig:
       one), on an accelerator all of them.
     """
 
-    epsilon: float = 0.5
-    initial_rollouts: int = 90
-    new_rollouts: int = 30
-    horizon: int = 30
-    num_features: int = 500
-    bandwidths: tuple[float, float] = (0.25, 0.25)
-    d_init: float = 0.25
-    sigma_scale: float = 0.05
-    likelihood: str = "paper"
-    ml_rounds: int = 1
-    dual_maxiter: int = 100
-    d_maxiter: int = 20
-    d_max_rejections: int = 10
-    d_min_step: float = 1e-6
-    eta_bounds: tuple[float, float] = (1e-4, 1e4)
-    dual_ridge: float = 1e-3
-    whiten_floor: float = 1e-4
-    mean_ridge: float = 1e-4
-    log_d_bounds: tuple[float, float] = (-15.0, 15.0)
-    standardise_rewards: bool = True
-    noise_floor: float = 100.0
-    dual_tol: float = 1e-5
-    d_tol: float = 1e-4
-    reset_at_horizon: bool = True
-    rollout_group: int = 0
+    epsilon: float | tuple[float, ...] = field(
+        0.5, low=0.0, low_open=True, length=(1, None), traced=True,
+        doc="KL bound of each update; a list is a grid axis")
+    initial_rollouts: int = field(90, low=3, doc="rollouts before the first update = replay size R, a multiple of 3")
+    new_rollouts: int = field(30, low=3, doc="rollouts per iteration replacing the oldest, a multiple of 3")
+    horizon: int = field(30, low=2, high=1000, unit="steps", doc="policy steps per rollout (no termination inside)")
+    num_features: int = field(500, low=1, doc="K random Fourier features of the two joint angles (x 3 goals)")
+    bandwidths: tuple[float, float] = field((0.25, 0.25), low=0.0, low_open=True, length=2, unit="rad",
+                                            doc="RFF bandwidths of the (index, middle) angle")
+    d_init: float = field(0.25, low=0.0, low_open=True, doc="lambda_0 of D = lambda I per output")
+    sigma_scale: float = field(0.05, low=0.0, low_open=True, doc="sigma = sigma_scale x lambda")
+    likelihood: str = field("paper", choices=LIKELIHOODS,
+                            doc="lambda objective: unweighted log det (the paper's) or ordinary weighted ML")
+    ml_rounds: int = field(1, low=1, doc="mu / lambda alternation rounds")
+    dual_maxiter: int = field(100, low=1, doc="L-BFGS iterations of the block dual")
+    d_maxiter: int = field(20, low=1, doc="accepted steps of the lambda fit")
+    d_max_rejections: int = field(10, low=1, doc="the lambda fit stops after this many rejected trial steps")
+    d_min_step: float = field(1e-6, low=0.0, low_open=True,
+                              doc="the lambda fit stops after an accepted step shorter than this in log lambda")
+    eta_bounds: tuple[float, float] = field((1e-4, 1e4), low=0.0, low_open=True, length=2,
+                                            doc="bounds (low < 1 < high) of eta in units of the rewards' std")
+    dual_ridge: float | tuple[float, ...] = field(
+        1e-3, low=0.0, length=(1, None), traced=True, doc="ridge on the dual's v'; a list is a grid axis")
+    whiten_floor: float = field(1e-4, low=0.0, doc="relative floor of the dual's whitening")
+    mean_ridge: float = field(1e-4, low=0.0, doc="rho / (tr(M) / d) of the GLS mean")
+    log_d_bounds: tuple[float, float] = field((-15.0, 15.0), length=2, doc="bounds (low < high) of log lambda")
+    standardise_rewards: bool = field(True, doc="solve the dual in units of the rewards' std")
+    noise_floor: float = field(100.0, low=0.0, doc="relative floor of C's noise variance in float eps")
+    dual_tol: float = field(1e-5, low=0.0, low_open=True, doc="L-BFGS gradient tolerance of the dual")
+    d_tol: float = field(1e-4, low=0.0, low_open=True, doc="gradient tolerance of the lambda fit")
+    reset_at_horizon: bool = field(True, doc="treat the end of a rollout as a reset")
+    rollout_group: int = field(0, low=0, doc="cells whose rollouts run as one vmap (0: automatic); speed only")
 
     @property
     def policy_dim(self) -> int:
@@ -143,51 +151,20 @@ class HandREPSConfig:
         return NUM_GOALS * self.num_features
 
     def validate(self, prefix: str = "reps") -> None:
-        """Raises ``ValueError`` naming ``<prefix>.<field>`` and what is allowed."""
-
-        fail, integer = field_checks(self, prefix)
-
-        def positive(name):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
-                fail(name, "a finite number > 0", value)
-
-        positive("epsilon")
-        for name, low in (("initial_rollouts", 3), ("new_rollouts", 3), ("horizon", 2), ("num_features", 1),
-                          ("ml_rounds", 1), ("dual_maxiter", 1), ("d_maxiter", 1),
-                          ("d_max_rejections", 1), ("rollout_group", 0)):
-            integer(name, low)
+        """Raises ``ConfigError`` naming ``<prefix>.<field>`` and what is allowed
+        (:func:`gexplore.fields.check_fields`), then the rules between fields."""
+        check_fields(self, prefix)
         for name in ("initial_rollouts", "new_rollouts"):
             if getattr(self, name) % NUM_GOALS:
-                fail(name, f"a multiple of {NUM_GOALS} (each target grip equally often)", getattr(self, name))
+                fail_field(prefix, name, f"a multiple of {NUM_GOALS} (each target grip equally often)",
+                           getattr(self, name))
         if self.new_rollouts > self.initial_rollouts:
-            fail("new_rollouts", f"<= initial_rollouts ({self.initial_rollouts})", self.new_rollouts)
-        if self.horizon > 1000:
-            fail("horizon", "an integer in [2, 1000]", self.horizon)
-        if len(self.bandwidths) != 2 or any(not (b > 0 and math.isfinite(b)) for b in self.bandwidths):
-            fail("bandwidths", "two finite numbers > 0 (index and middle angle, rad)", self.bandwidths)
-        positive("d_init")
-        positive("sigma_scale")
-        if self.likelihood not in LIKELIHOODS:
-            fail("likelihood", f"one of {LIKELIHOODS}", self.likelihood)
-        lo, hi = self.eta_bounds
-        if not (0 < lo < 1 < hi < math.inf):
-            fail("eta_bounds", "(low, high) with 0 < low < 1 < high < inf", self.eta_bounds)
-        for name in ("dual_ridge", "whiten_floor", "mean_ridge", "noise_floor"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not (value >= 0 and math.isfinite(value)):
-                fail(name, "a finite number >= 0", value)
-        positive("dual_tol")
-        positive("d_tol")
-        positive("d_min_step")
-        for name in ("standardise_rewards", "reset_at_horizon"):
-            if not isinstance(getattr(self, name), bool):
-                fail(name, "true or false", getattr(self, name))
+            fail_field(prefix, "new_rollouts", f"<= initial_rollouts ({self.initial_rollouts})", self.new_rollouts)
+        check_bounds(self, prefix)
         lo, hi = self.log_d_bounds
-        if not (-math.inf < lo < hi < math.inf):
-            fail("log_d_bounds", "(low, high) finite with low < high", self.log_d_bounds)
         if not lo <= math.log(self.d_init) <= hi:
-            fail("d_init", f"within exp(log_d_bounds) = [{math.exp(lo):.3g}, {math.exp(hi):.3g}]", self.d_init)
+            fail_field(prefix, "d_init", f"within exp(log_d_bounds) = [{math.exp(lo):.3g}, {math.exp(hi):.3g}]",
+                       self.d_init)
 
 
 # ================================================================== features and chain
