@@ -36,6 +36,7 @@ from typing import Any, Callable, Mapping
 
 from gexplore.engine.xla_cpu import check as check_cpu_tuning
 from gexplore.errors import ConfigError
+from gexplore.fields import traced_fields
 
 Ref = Any  # an object, or "module:attribute" naming one
 
@@ -102,8 +103,9 @@ class Learner:
       (:data:`gexplore.engine.xla_cpu.TUNINGS`; ``GEXPLORE_XLA_CPU_TUNING`` overrides).
     cpu_chunk_cells: on a CPU, the most grid cells one chunk holds when the chunk size
       is chosen automatically (None: no cap; :func:`gexplore.engine.chunks.chunk_plan`).
-    traced_fields: fields of its section that are traced grid axes (compiled once for
-      all their values), blanked in the key of the compiled-program cache.
+
+    Its traced fields (:attr:`traced_fields`) are declared on the fields of its section
+    (``traced=True`` in their metadata, :func:`gexplore.fields.field`).
     """
 
     name: str
@@ -117,10 +119,15 @@ class Learner:
     max_action_size: int | None = None
     cpu_tuning: tuple[str, ...] = ("threefry",)
     cpu_chunk_cells: int | None = None
-    traced_fields: tuple[str, ...] = ()
 
     def resolved(self, field: str):
         return _resolve(getattr(self, field))
+
+    @property
+    def traced_fields(self) -> tuple[str, ...]:
+        """The fields of its section that are traced hyper-parameters (grid axes compiled
+        once for all their values): those its config class declares ``traced``."""
+        return traced_fields(_resolve(self.config_class))
 
 
 _TASKS: dict[str, Task] = {}
@@ -145,8 +152,7 @@ def register_learner(name: str, make_experiment: Ref, config_class: Ref, *,
                      unused_fields: Mapping[str, str] | None = None, env_steps_per_iteration: Ref = None,
                      summary_fields: Ref = None, summary_curves: Ref = (),
                      analysis: Ref = None, max_action_size: int | None = None,
-                     cpu_tuning: tuple[str, ...] = ("threefry",), cpu_chunk_cells: int | None = None,
-                     traced_fields: tuple[str, ...] = ()) -> Learner:
+                     cpu_tuning: tuple[str, ...] = ("threefry",), cpu_chunk_cells: int | None = None) -> Learner:
     """Registers (or replaces) learner ``name``; returns its :class:`Learner` (fields there)."""
     if not isinstance(name, str) or not name.isidentifier():
         raise ConfigError(f"learner name must be a Python identifier (it names a config section), got {name!r}")
@@ -156,7 +162,7 @@ def register_learner(name: str, make_experiment: Ref, config_class: Ref, *,
         raise ConfigError(str(err)) from None
     spec = Learner(name, make_experiment, config_class, dict(unused_fields or {}), env_steps_per_iteration,
                    summary_fields, summary_curves if isinstance(summary_curves, str) else tuple(summary_curves),
-                   analysis, max_action_size, cpu_tuning, cpu_chunk_cells, tuple(traced_fields))
+                   analysis, max_action_size, cpu_tuning, cpu_chunk_cells)
     _LEARNERS[name] = spec
     return spec
 
@@ -460,7 +466,7 @@ register_learner(
     "pg", "gexplore.pg.experiment:make_experiment", "gexplore.pg.config:PGConfig",
     env_steps_per_iteration="gexplore.pg.learner:env_steps_per_iteration",
     summary_fields="gexplore.pg.analysis:summary_fields", analysis="gexplore.pg.analysis:analysis",
-    cpu_tuning=("threefry", "no_ynn"), traced_fields=("beta_alpha",))
+    cpu_tuning=("threefry", "no_ynn"))
 register_learner(
     "reps", "gexplore.reps.learner:make_experiment", "gexplore.reps.learner:REPSConfig",
     unused_fields={

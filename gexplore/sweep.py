@@ -53,6 +53,7 @@ from gexplore.engine import chunks, xla_cpu
 from gexplore.engine.chunks import ChunkPlan, chunk_path, load_chunk, parse_bytes, save_chunk
 from gexplore.config import Config, ConfigError, load_config
 from gexplore.core.experiment import Experiment
+from gexplore.fields import traced_fields
 from gexplore.records.outputs import (default_out, make_summary, print_health_warnings, print_table, provenance, write_json,
                                       write_outputs)
 from gexplore.records.results import add_variables, make_results
@@ -69,10 +70,12 @@ def run_keys(seed: int) -> tuple[jax.Array, jax.Array]:
 
 @dataclasses.dataclass(frozen=True)
 class Grid:
-    """The flattened grid: ``axes`` name -> values, then trials, in C order."""
+    """The flattened grid: ``axes`` name -> values, then trials, in C order;
+    ``constants``: traced hyper-parameters with one value, the same in every cell."""
 
     axes: dict[str, tuple[float, ...]]
     trials: int
+    constants: dict[str, float] = dataclasses.field(default_factory=dict)
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -85,10 +88,12 @@ class Grid:
     def flat(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
         """(hyper name -> (C,) values, trial index (C,)) with C = ``size``.
 
-        A label axis (non-numeric coordinates) contributes the label's index.
+        A label axis (non-numeric coordinates) contributes the label's index; a constant
+        its value in every cell.
         """
         mesh = np.meshgrid(*[_numeric(v) for v in self.axes.values()], np.arange(self.trials), indexing="ij")
         hyper = {name: m.ravel() for name, m in zip(self.axes, mesh[:-1])}
+        hyper.update({name: np.full(self.size, value, float) for name, value in self.constants.items()})
         return hyper, mesh[-1].ravel().astype(np.int32)
 
 
@@ -99,10 +104,17 @@ def _numeric(values) -> np.ndarray:
 
 
 def make_grid(cfg: Config, experiment: Experiment) -> Grid:
-    axes = {}
+    """The grid of ``experiment``'s axes, then an axis for each of its ``hyper_fields``
+    that lists several values (a one-value one is a constant of every cell)."""
+    axes, constants = {}, {}
     for name in experiment.axes:
         axes[name] = tuple(experiment.coords[name]) if name in experiment.coords else tuple(getattr(cfg, name))
-    return Grid(axes=axes, trials=cfg.trials)
+    for name, values in experiment.hyper_fields.items():
+        if len(values) > 1:
+            axes[name] = tuple(values)
+        else:
+            constants[name] = values[0]
+    return Grid(axes=axes, trials=cfg.trials, constants=constants)
 
 
 # ----------------------------------------------------------------- the program
@@ -145,13 +157,19 @@ def static_part(cfg: Config) -> Config:
     """The config with its traced fields blanked: the key of the compilation cache.
 
     A learner whose static structure depends on other fields (e.g. a list of
-    conditions) keeps them: only ``beta``, ``alpha``, the section fields its learner
-    registers as traced (``traced_fields``, e.g. ``pg.beta_alpha``), ``seed`` and
-    presentation fields are blanked.
+    conditions) keeps them: only ``beta``, ``alpha``, the fields of its section
+    declared traced (:func:`gexplore.fields.traced_fields`: ``pg.beta_alpha``,
+    ``reps.epsilon``, ``reps.dual_ridge``), ``seed`` and presentation fields are blanked.
     """
-    fields = registry.learner(cfg.learner).traced_fields
     section = getattr(cfg, cfg.learner)
-    traced = {cfg.learner: dataclasses.replace(section, **{f: () for f in fields})} if fields else {}
+    names = traced_fields(type(section))
+    traced = {}
+    if names:
+        blank = dataclasses.replace(section, **{f: () for f in names})
+        if cfg.learner in {f.name for f in dataclasses.fields(cfg)}:
+            traced = {cfg.learner: blank}
+        else:  # the section of a learner registered by third-party code
+            traced = {"sections": tuple((k, blank if k == cfg.learner else v) for k, v in cfg.sections)}
     return dataclasses.replace(cfg, experiment="", beta=(), alpha=(), seed=0, figures=(),
                                analysis=type(cfg.analysis)(), **traced)
 
@@ -189,7 +207,7 @@ def compiled_program(cfg: Config, num_cells: int, progress: bool = True):
     experiment = registry.make_experiment(cfg)
     dtype = jnp.float64 if cfg.x64 else jnp.float32
     keys = jax.ShapeDtypeStruct((num_cells, 2), jnp.uint32)
-    hyper = {name: jax.ShapeDtypeStruct((num_cells,), dtype) for name in experiment.axes}
+    hyper = {name: jax.ShapeDtypeStruct((num_cells,), dtype) for name in (*experiment.axes, *experiment.hyper_fields)}
     program = grid_program(experiment, progress)
     if mesh is None:
         jitted = jax.jit(program)

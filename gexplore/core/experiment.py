@@ -14,7 +14,9 @@ from __future__ import annotations
 from typing import Any, Callable, Mapping, NamedTuple
 
 import jax
+import jax.numpy as jnp
 
+from gexplore.errors import ConfigError
 from gexplore.numerics.linalg import full_precision
 
 Hyper = dict[str, jax.Array]
@@ -38,6 +40,11 @@ class Experiment(NamedTuple):
         (as a float scalar); numeric axes take their values from ``cfg.<axis>``.
       condition_fields: optional ``condition_fields(index: dict axis -> int) -> dict``
         of extra per-condition entries for ``summary.json`` (e.g. ``{"scheme": ...}``).
+      hyper_fields: optional traced fields of the learner's section that ``init`` and
+        ``iteration`` read from ``hyper`` (e.g. REPS's ``epsilon``) -> their values. The
+        sweep makes a grid axis (after ``axes``) of each that lists several values and
+        gives a one-value one to every cell; ``hyper`` holds one scalar per name either
+        way, so grids that differ only in these values share one compiled program.
     """
 
     axes: tuple[str, ...]
@@ -46,6 +53,19 @@ class Experiment(NamedTuple):
     num_iterations: int
     coords: Mapping[str, tuple] = {}
     condition_fields: Callable[[dict], dict] | None = None
+    hyper_fields: Mapping[str, tuple[float, ...]] = {}
+
+
+def hyper_value(hyper: Hyper, name: str, values: tuple[float, ...], dtype) -> jax.Array:
+    """The traced hyper-parameter ``name`` () of one cell: ``hyper[name]``, or where the
+    caller passes none (e.g. ``run_trial(exp, key, {"beta": b})``) the one value of its
+    field, ``values``; a :class:`ConfigError` if that field lists several."""
+    if name in hyper:
+        return jnp.asarray(hyper[name], dtype)
+    if len(values) != 1:
+        raise ConfigError(f"{name}: the config lists {len(values)} values {list(values)} (a grid axis); "
+                          f"pass the cell's value as hyper[{name!r}]")
+    return jnp.asarray(values[0], dtype)
 
 
 def run_trial(experiment: Experiment, key: jax.Array, hyper: Hyper) -> Metrics:

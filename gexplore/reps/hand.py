@@ -34,10 +34,10 @@ import jax.numpy as jnp
 
 from gexplore.core import features as feats
 from gexplore.core import policies
-from gexplore.core.experiment import Experiment, at_full_precision
+from gexplore.core.experiment import Experiment, at_full_precision, hyper_value
 from gexplore.numerics.batching import grouped
 from gexplore.numerics.linalg import full_precision
-from gexplore.fields import check_fields, field
+from gexplore.fields import check_fields, field, field_values, one_value, traced_fields
 from gexplore.reps.dual import DualSolution
 from gexplore.reps.hand_dual import solve_block_dual
 from gexplore.reps.hand_fit import HandFit, hand_ml, fit_health
@@ -321,28 +321,33 @@ def update_inputs(replay: HandRollouts, rff_params, cfg: HandREPSConfig) -> Upda
 
 
 @full_precision
-def hand_dual(inputs: UpdateInputs, cfg: HandREPSConfig) -> DualSolution:
-    """The block dual on the update's inputs: :func:`solve_block_dual`, weights (G, M H)."""
+def hand_dual(inputs: UpdateInputs, cfg: HandREPSConfig, epsilon=None, dual_ridge=None) -> DualSolution:
+    """The block dual on the update's inputs: :func:`solve_block_dual`, weights (G, M H).
+    ``epsilon``, ``dual_ridge``: () the cell's traced values; None: the config's (one value)."""
     G = inputs.mask.shape[0]
+    epsilon = one_value(cfg, "epsilon") if epsilon is None else epsilon
+    dual_ridge = one_value(cfg, "dual_ridge") if dual_ridge is None else dual_ridge
     return solve_block_dual(
-        inputs.rewards, inputs.dphi, cfg.epsilon, inputs.mask.reshape(G, -1), eta_bounds=cfg.eta_bounds,
-        dual_ridge=cfg.dual_ridge, whiten_floor=cfg.whiten_floor, maxiter=cfg.dual_maxiter, reset=inputs.reset,
+        inputs.rewards, inputs.dphi, epsilon, inputs.mask.reshape(G, -1), eta_bounds=cfg.eta_bounds,
+        dual_ridge=dual_ridge, whiten_floor=cfg.whiten_floor, maxiter=cfg.dual_maxiter, reset=inputs.reset,
         start_features=inputs.start_features, standardise=cfg.standardise_rewards, tol=cfg.dual_tol,
     )
 
 
 @full_precision
-def hand_update(replay: HandRollouts, rff_params, beta, mean, lam, cfg: HandREPSConfig) -> HandUpdate:
+def hand_update(replay: HandRollouts, rff_params, beta, mean, lam, cfg: HandREPSConfig, epsilon=None,
+                dual_ridge=None) -> HandUpdate:
     """One REPS update on the grouped replay: dual, then the ML fit of both outputs.
 
     Args:
       replay: (G, M, H, ...) rollouts. rff_params: the K features. beta: ().
       mean: (2, G, K) mu per output. lam: (2,) lambda per output.
+      epsilon, dual_ridge: () the traced KL bound and ridge; None: the config's (one value).
 
     Masked samples (unstable rollouts) are zeroed before use: NaN there cannot leak.
     """
     inp = update_inputs(replay, rff_params, cfg)
-    dual = hand_dual(inp, cfg)
+    dual = hand_dual(inp, cfg, epsilon, dual_ridge)
     weights = dual.weights.reshape(inp.mask.shape)
     fit = jax.vmap(lambda a, mu, l: hand_ml(inp.phi, inp.gram, a, weights, inp.mask, beta, mu, l, cfg))(
         inp.actions, mean, lam)
@@ -365,7 +370,8 @@ class HandState(NamedTuple):
 
 
 def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experiment:
-    """REPS with the beta chain on the tactile hand as an :class:`Experiment` (axes ("beta",)).
+    """REPS with the beta chain on the tactile hand as an :class:`Experiment` (axes ("beta",);
+    the traced ``epsilon`` and ``dual_ridge`` from ``hyper``, ``hyper_fields``).
 
     Args:
       cfg: a :class:`HandREPSConfig`, or a full config (task "tactile_hand", its ``reps``
@@ -414,7 +420,9 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
 
     def iteration(state: HandState, hyper):
         beta = jnp.asarray(hyper["beta"], dtype)
-        upd = hand_update(state.replay, state.rff, beta, state.mean, state.lam, cfg)
+        epsilon = hyper_value(hyper, "epsilon", field_values(cfg, "epsilon"), dtype)
+        ridge = hyper_value(hyper, "dual_ridge", field_values(cfg, "dual_ridge"), dtype)
+        upd = hand_update(state.replay, state.rff, beta, state.mean, state.lam, cfg, epsilon, ridge)
         key, k_new = jax.random.split(state.key)
         new = sample(k_new, beta, upd.fit.mean, upd.fit.lam, cfg.new_rollouts, state.rff)
         kept = (1.0 - new.unstable) * (1.0 - new.dropped)
@@ -435,4 +443,5 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
                                replay=replay_push(state.replay, new, axis=1))
         return carry, metrics
 
-    return at_full_precision(Experiment(axes=("beta",), init=init, iteration=iteration, num_iterations=num_iterations))
+    return at_full_precision(Experiment(axes=("beta",), init=init, iteration=iteration, num_iterations=num_iterations,
+                                        hyper_fields={name: field_values(cfg, name) for name in traced_fields(type(cfg))}))

@@ -40,7 +40,8 @@ from gexplore.core import features as feats
 from gexplore.numerics.batching import grouped
 from gexplore.core import policies
 from gexplore.processes.smooth_chain import parameter_chain
-from gexplore.core.experiment import Experiment, at_full_precision
+from gexplore.core.experiment import Experiment, at_full_precision, hyper_value
+from gexplore.fields import field_values, one_value, traced_fields
 from gexplore.processes.diagonal_chain import beta_from_logit, logit_from_beta
 from gexplore.reps.beta_fit import CoherenceFit, weighted_ml_beta
 from gexplore.reps.dual import DualSolution, reset_aware_next_features, solve_dual
@@ -96,7 +97,7 @@ class UpdateResult(NamedTuple):
 
 def reps_update(
     value_features, next_value_features, rewards, policy_features, actions, mask,
-    beta, mean, d_diag, epsilon, cfg: REPSConfig, logit=None,
+    beta, mean, d_diag, epsilon, cfg: REPSConfig, logit=None, dual_ridge=None,
 ) -> UpdateResult:
     """One REPS policy update (dual, then generalized weighted ML) on a replay.
 
@@ -110,6 +111,7 @@ def reps_update(
       cfg: static settings.
       logit: () the current u of beta; with ``cfg.fit_beta`` (then required) beta is
         fitted with D from there (``beta`` is unused).
+      dual_ridge: () the dual's ridge; None: ``cfg.dual_ridge`` (one value).
 
     Returns:
       :class:`UpdateResult`; ``dual.weights`` has shape (R, H).
@@ -117,19 +119,21 @@ def reps_update(
     Under a vmap over cells it runs in groups of ``cfg.solver_group`` cells
     (:func:`gexplore.numerics.batching.grouped`).
     """
+    if dual_ridge is None:
+        dual_ridge = one_value(cfg, "dual_ridge")
     update = grouped(functools.partial(_update, cfg=cfg), cfg.solver_group)
     return update(value_features, next_value_features, rewards, policy_features, actions, mask, beta, mean,
-                  d_diag, epsilon, logit)
+                  d_diag, epsilon, logit, dual_ridge)
 
 
 def _update(value_features, next_value_features, rewards, policy_features, actions, mask, beta, mean, d_diag,
-            epsilon, logit, cfg: REPSConfig) -> UpdateResult:
+            epsilon, logit, dual_ridge, cfg: REPSConfig) -> UpdateResult:
     """:func:`reps_update` for one cell."""
     shape = rewards.shape
     k = value_features.shape[-1]
     dual = solve_dual(
         rewards.reshape(-1), value_features.reshape(-1, k), next_value_features.reshape(-1, k),
-        epsilon, mask.reshape(-1), eta_bounds=cfg.eta_bounds, dual_ridge=cfg.dual_ridge,
+        epsilon, mask.reshape(-1), eta_bounds=cfg.eta_bounds, dual_ridge=dual_ridge,
         whiten_floor=cfg.whiten_floor, maxiter=cfg.dual_maxiter, standardise=cfg.standardise_rewards,
         tol=cfg.dual_tol, eta_steps=cfg.dual_eta_steps,
     )
@@ -222,7 +226,9 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
       num_iterations: learning iterations; required with a bare :class:`REPSConfig`.
 
     Returns:
-      ``Experiment(axes=("beta",), init, iteration, num_iterations)``. ``init(key,
+      ``Experiment(axes=("beta",), init, iteration, num_iterations, hyper_fields)``: the
+      traced ``epsilon`` and ``dual_ridge`` come from ``hyper`` (a grid axis each where
+      the config lists several values; :attr:`Experiment.hyper_fields`). ``init(key,
       hyper)`` draws the value features, E_{s0}[phi(s0)] and the initial R rollouts
       from the initial policy (mean 0, D = d_init). ``iteration(carry, hyper)``
       updates the policy on the replay, then samples ``new_rollouts`` with the new
@@ -287,13 +293,15 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
 
     def iteration(state: REPSState, hyper):
         beta = jnp.asarray(hyper["beta"], dtype)
+        epsilon = hyper_value(hyper, "epsilon", field_values(cfg, "epsilon"), dtype)
+        ridge = hyper_value(hyper, "dual_ridge", field_values(cfg, "dual_ridge"), dtype)
         params = parameter_chain(cfg.scheme, beta)[1]
         rp = state.replay
         phi = value_features(state.rff, rp.obs)
         phi_next = reset_aware_next_features(value_features(state.rff, rp.next_obs), state.phi0, p)
         upd = reps_update(
             phi, phi_next, rp.rewards, f_policy(rp.obs),
-            rp.actions, rp.mask, params, state.mean, state.d, cfg.epsilon, cfg, state.logit,
+            rp.actions, rp.mask, params, state.mean, state.d, epsilon, cfg, state.logit, ridge,
         )
         fitted = {}
         if cfg.fit_beta:
@@ -320,4 +328,5 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
         carry = state._replace(key=key, mean=upd.ml.mean, d=upd.ml.d, replay=replay_push(rp, new))
         return carry, metrics
 
-    return at_full_precision(Experiment(axes=("beta",), init=init, iteration=iteration, num_iterations=num_iterations))
+    return at_full_precision(Experiment(axes=("beta",), init=init, iteration=iteration, num_iterations=num_iterations,
+                                        hyper_fields={name: field_values(cfg, name) for name in traced_fields(type(cfg))}))
