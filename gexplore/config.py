@@ -21,6 +21,7 @@ import importlib
 import importlib.resources
 import json
 import math
+import sys
 import tomllib
 import types
 import typing
@@ -29,7 +30,7 @@ from typing import Any, Mapping
 
 from gexplore import registry
 from gexplore.errors import ConfigError
-from gexplore.fields import ReadWhen, check_fields, check_read, field
+from gexplore.fields import ReadWhen, check_fields, check_read, config_markdown, field
 from gexplore.records.plots import FIGURES
 
 # the shipped configs (package data of gexplore.configs; configs/ in the repository)
@@ -116,7 +117,7 @@ class Config:
     """
 
     experiment: str = field("fig1a_linear_pg", doc="name, used in file names and the summary")
-    task: str = field("point_mass", doc="a registered task (gexplore.registry), \"custom\" or \"brax:<name>\"")
+    task: str = field("point_mass", doc="a registered task (gexplore.registry), `custom`, `brax:<name>` or `playground:<name>`")
     learner: str = field("pg", doc="a registered learner: \"pg\" or \"reps\"")
     seed: int = field(0, low=0, doc="run seed; trial k's key is fold_in(PRNGKey(seed), k) in every cell")
     trials: int = field(20, low=1, doc="trials per grid cell")
@@ -432,3 +433,57 @@ def make_config(**fields) -> Config:
 def make_env(cfg: Config):
     """The brax ``Env`` of ``cfg.task`` built from ``cfg.env`` (:func:`gexplore.registry.make_env`)."""
     return registry.make_env(cfg)
+
+
+# ------------------------------------------------------------------- docs
+
+# the config tables of the docs, generated from the field metadata (gexplore.fields)
+CONFIG_MD = Path(__file__).resolve().parent.parent / "docs" / "CONFIG.md"
+
+
+def doc_sections() -> list[tuple[str, str, type, str | None]]:
+    """The sections of ``docs/CONFIG.md``: (title, prefix, class, note) for the top level
+    and the section classes of the built-in tasks and learners."""
+    reps_any = "point_mass, custom, `brax:<name>` and `playground:<name>`"
+    return [
+        ("Top level", "", Config, "Keys above the first table. The reps learner reads no episodes, horizon, "
+                                  "alpha or analysis (its [reps] section holds its own)."),
+        ("[pg]", "pg", learner_config_class("pg"), "The policy-gradient learner (Sec. 2.1, 3.1); "
+                                                    "[[pg.conditions]] tables: gexplore.pg.conditions."),
+        ("[analysis]", "analysis", AnalysisConfig, "The pg learner's exploration analysis under the initial "
+                                                   "policy (Fig. 2)."),
+        ("[reps] on pendulum_balance and pendulum_swingup", "reps", learner_config_class("reps", "pendulum_balance"),
+         "Generalized REPS (Sec. 2.2, 3.3, 3.5); defaults: balancing. Safeguards and solver settings: "
+         "gexplore.reps.config."),
+        (f"[reps] on {reps_any}", "reps", learner_config_class("reps", "point_mass"),
+         "As on the pendulum tasks, with sizes taken from the env's observation."),
+        ("[reps] on tactile_hand", "reps", learner_config_class("reps", "tactile_hand"),
+         "REPS on the tactile hand (Sec. 3.7; docs/HAND_REPS.md)."),
+        ("[env] of point_mass", "env", task_config_class("point_mass"), "Sec. 3.1."),
+        ("[env] of pendulum_balance", "env", task_config_class("pendulum_balance"), "Sec. 3.3."),
+        ("[env] of pendulum_swingup", "env", task_config_class("pendulum_swingup"), "Sec. 3.5."),
+        ("[env] of tactile_hand", "env", task_config_class("tactile_hand"), "Sec. 3.7. Those that shape the "
+         "recorded grips must equal the values grips.json was recorded with while strict_grips is true."),
+    ]
+
+
+def config_tables() -> str:
+    """The text of ``docs/CONFIG.md`` (:func:`gexplore.fields.config_markdown`)."""
+    return config_markdown(doc_sections())
+
+
+def main(argv=None) -> int:
+    """``python -m gexplore.config --fields [PATH]``: writes the config tables to PATH
+    (default ``docs/CONFIG.md``)."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] != "--fields" or len(args) > 2:
+        print("usage: python -m gexplore.config --fields [PATH]", file=sys.stderr)
+        return 2
+    path = Path(args[1]) if len(args) == 2 else CONFIG_MD
+    path.write_text(config_tables())
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
