@@ -30,7 +30,7 @@ from typing import Any, Mapping
 
 from gexplore import registry
 from gexplore.errors import ConfigError
-from gexplore.fields import ReadWhen, check_fields, check_read, config_markdown, field
+from gexplore.fields import ReadWhen, check_fields, check_read, config_markdown, field, grid_axis_fields
 from gexplore.records.plots import FIGURES
 
 # the shipped configs (package data of gexplore.configs; configs/ in the repository)
@@ -181,6 +181,10 @@ class Config:
                               "use fig1a or learned_beta")
         if "landscape" in self.figures and getattr(section, "fit_beta", False):
             raise ConfigError(f"figures: landscape is the fixed-beta landscape; leave {self.learner}.fit_beta false")
+        axes = grid_axis_fields(section)
+        if axes and {"landscape", "learned_beta"} & set(self.figures):
+            raise ConfigError(f"figures: landscape and learned_beta draw one value of {self.learner}.{axes[0]}; "
+                              f"with several values (a grid axis) draw the learning curves (e.g. fig3a)")
         missing = [b for b in self.analysis.examples(self.beta) if b not in self.beta]
         if missing and "fig2a" in self.figures:
             raise ConfigError(f"analysis.example_betas {missing} are not in beta {list(self.beta)}")

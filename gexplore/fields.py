@@ -26,7 +26,7 @@ from typing import Any, Callable
 from gexplore.errors import ConfigError
 
 __all__ = ["ReadWhen", "field", "check_fields", "check_read", "read_when_true", "read_when_unset",
-           "read_when_equal", "traced_fields", "field_values", "one_value", "range_text", "markdown_table",
+           "read_when_equal", "traced_fields", "grid_axis_fields", "hyper_fields", "field_values", "one_value", "range_text", "markdown_table",
            "config_markdown"]
 
 MISSING = dataclasses.MISSING
@@ -68,7 +68,7 @@ def read_when_equal(name: str, value) -> ReadWhen:
 def field(default=MISSING, *, doc: str, unit: str | None = None, low: float | None = None,
           high: float | None = None, low_open: bool = False, high_open: bool = False, integer: bool = False,
           choices: tuple | None = None, length: int | tuple[int, int | None] | None = None,
-          traced: bool = False, read_when: ReadWhen | None = None, finite: bool = True,
+          traced: bool | str = False, read_when: ReadWhen | None = None, finite: bool = True,
           default_factory=MISSING, **extra):
     """A dataclass field with its metadata.
 
@@ -287,10 +287,34 @@ def _plain(value):
 
 def traced_fields(cls) -> tuple[str, ...]:
     """The fields of a section class declared ``traced`` (() for a class that is not a
-    dataclass): float hyper-parameters its learner reads from the traced ``hyper``."""
+    dataclass): float hyper-parameters that can be traced grid axes."""
     if not dataclasses.is_dataclass(cls):
         return ()
     return tuple(f.name for f in dataclasses.fields(cls) if f.metadata.get("traced"))
+
+
+def grid_axis_fields(obj) -> tuple[str, ...]:
+    """The fields of ``obj`` declared ``traced="axis"`` that list several values: the grid
+    axes they add beyond those of its learner."""
+    if not dataclasses.is_dataclass(obj):
+        return ()
+    return tuple(f.name for f in dataclasses.fields(obj)
+                 if f.metadata.get("traced") == "axis" and len(field_values(obj, f.name)) > 1)
+
+
+def hyper_fields(obj) -> dict[str, tuple]:
+    """The traced fields that the learner reads from ``hyper`` for the section ``obj``,
+    name -> values: those declared ``traced=True``, and those declared ``"axis"`` that
+    list several values. These are blanked in the key of the compiled-program cache;
+    every other field is static."""
+    if not dataclasses.is_dataclass(obj):
+        return {}
+    out = {}
+    for f in dataclasses.fields(obj):
+        kind = f.metadata.get("traced")
+        if kind is True or (kind == "axis" and len(field_values(obj, f.name)) > 1):
+            out[f.name] = field_values(obj, f.name)
+    return out
 
 
 def field_values(obj, name: str) -> tuple:
@@ -376,7 +400,7 @@ def markdown_table(cls, prefix: str) -> str:
         read = "always" if rule is None else rule.text.replace("{prefix}", prefix).lstrip(".")
         name = f"{prefix}.{f.name}" if prefix else f.name
         cells = [f"`{name}`", _type_text(hints[f.name]), f"`{_default_text(f)}`", rng, meta.get("unit") or "",
-                 "yes" if meta.get("traced") else "", read, meta["doc"]]
+                 {True: "yes", "axis": "a list"}.get(meta.get("traced"), ""), read, meta["doc"]]
         rows.append("| " + " | ".join(_cell(c) for c in cells) + " |")
     return "\n".join(rows) + "\n"
 
@@ -388,8 +412,9 @@ def config_markdown(sections) -> str:
              "(`gexplore/fields.py`); do not edit by hand: `tests/test_fields.py` fails when this file\n"
              "is not what the generator writes. Each table is one section of a TOML config: the\n"
              "top-level keys, then `[pg]`, `[analysis]`, `[reps]` per task and `[env]` per task.\n"
-             "*range* applies to every entry of a list; *traced* fields are grid axes compiled once for\n"
-             "all their values (a list of values is an axis of the grid); *read when* says which options\n"
+             "*range* applies to every entry of a list. *traced*: yes, a grid axis compiled once for all\n"
+             "its values; a list, given a list of several values the field is a grid axis compiled once\n"
+             "for all of them (one value is a constant of the program). *read when* says which options\n"
              "read the field: set anywhere else to a value other than its default, it is an error.\n"]
     for title, prefix, cls, note in sections:
         parts.append(f"\n## {title}\n")

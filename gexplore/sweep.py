@@ -53,7 +53,7 @@ from gexplore.engine import chunks, xla_cpu
 from gexplore.engine.chunks import ChunkPlan, chunk_path, load_chunk, parse_bytes, save_chunk
 from gexplore.config import Config, ConfigError, load_config
 from gexplore.core.experiment import Experiment
-from gexplore.fields import traced_fields
+from gexplore.fields import hyper_fields
 from gexplore.records.outputs import (default_out, make_summary, print_health_warnings, print_table, provenance, write_json,
                                       write_outputs)
 from gexplore.records.results import add_variables, make_results
@@ -157,12 +157,13 @@ def static_part(cfg: Config) -> Config:
     """The config with its traced fields blanked: the key of the compilation cache.
 
     A learner whose static structure depends on other fields (e.g. a list of
-    conditions) keeps them: only ``beta``, ``alpha``, the fields of its section
-    declared traced (:func:`gexplore.fields.traced_fields`: ``pg.beta_alpha``,
-    ``reps.epsilon``, ``reps.dual_ridge``), ``seed`` and presentation fields are blanked.
+    conditions) keeps them: only ``beta``, ``alpha``, the fields of its section that
+    its learner reads from ``hyper`` (:func:`gexplore.fields.hyper_fields`:
+    ``pg.beta_alpha``, ``reps.epsilon`` and ``reps.dual_ridge`` where they list several
+    values), ``seed`` and presentation fields are blanked.
     """
     section = getattr(cfg, cfg.learner)
-    names = traced_fields(type(section))
+    names = tuple(hyper_fields(section))
     traced = {}
     if names:
         blank = dataclasses.replace(section, **{f: () for f in names})

@@ -9,6 +9,7 @@ import pytest
 from gexplore import fields, registry, sweep
 from gexplore.config import CONFIG_MD, ConfigError, config_tables, load_config, make_config
 from gexplore.pg.config import PGConfig
+from gexplore.records.plots import fig3a
 from gexplore.reps.any_env import AnyEnvREPSConfig
 from gexplore.reps.config import REPSConfig
 from gexplore.reps.hand import HandREPSConfig
@@ -92,11 +93,19 @@ def test_the_traced_fields_of_a_learner_are_those_its_config_class_declares_trac
     assert fields.traced_fields(AnyEnvREPSConfig) == fields.traced_fields(HandREPSConfig) == ("epsilon", "dual_ridge")
 
 
-def test_the_static_part_of_a_config_blanks_its_traced_fields():
-    a = load_config(FIG3A, ["reps.epsilon=[0.3, 0.5]", "reps.dual_ridge=0.01"])
-    b = load_config(FIG3A, ["reps.epsilon=0.7"])
-    assert sweep.static_part(a) == sweep.static_part(b)
-    assert sweep.static_part(a) != sweep.static_part(load_config(FIG3A, ["reps.whiten_floor=1e-5"]))
+def test_a_reps_field_traced_as_an_axis_is_read_from_hyper_only_where_it_lists_several_values():
+    assert fields.hyper_fields(load_config(FIG3A).reps) == {}
+    listed = load_config(FIG3A, ["reps.epsilon=[0.3, 0.5]", "reps.dual_ridge=[0.001]"]).reps
+    assert fields.hyper_fields(listed) == {"epsilon": (0.3, 0.5)}
+    assert fields.hyper_fields(load_config(None, ["pg.learn_beta=true", "figures=[\"fig1a\"]"]).pg) == \
+        {"beta_alpha": (0.01,)}  # traced=True: always read from hyper
+
+
+def test_the_static_part_of_a_config_blanks_the_fields_read_from_hyper_and_keeps_one_values():
+    part = lambda *o: sweep.static_part(load_config(FIG3A, list(o)))
+    assert part("reps.epsilon=[0.3, 0.5]") == part("reps.epsilon=[0.2, 0.7]", "seed=3")
+    assert part("reps.epsilon=0.5") != part("reps.epsilon=0.7")  # a constant of the program
+    assert part("reps.epsilon=[0.3, 0.5]") != part("reps.epsilon=[0.3, 0.5]", "reps.whiten_floor=1e-5")
 
 
 def test_docs_config_md_is_what_the_generator_writes():
@@ -129,12 +138,15 @@ def test_a_reps_grid_over_epsilon_is_one_program_with_an_epsilon_axis(epsilon_gr
     np.testing.assert_allclose(grid["kl"].sel(beta=0.5).values[:, 0, -1], [0.3, 0.5], rtol=1e-3)
 
 
-def test_reps_grids_of_one_size_that_differ_only_in_epsilon_or_dual_ridge_share_that_program(epsilon_grid):
+def test_reps_grids_that_differ_only_in_the_values_of_a_traced_axis_share_one_program(epsilon_grid):
     before = sweep.COMPILE_COUNT["grid"]
-    for overrides in (["beta=[0.5, 0.9]", "reps.epsilon=0.3"], ["beta=[0.5, 0.9]", "reps.epsilon=0.5"],
-                      ["beta=[0.5]", "reps.dual_ridge=[1e-3, 1e-2]"]):
-        sweep.run(load_config(FIG3A, TINY_REPS + overrides), progress=False)
+    sweep.run(load_config(FIG3A, TINY_REPS + ["beta=[0.5]", "reps.epsilon=[0.2, 0.7]", "seed=1"]), progress=False)
     assert sweep.COMPILE_COUNT["grid"] == before
+    sweep.run(load_config(FIG3A, TINY_REPS + ["beta=[0.5]", "reps.dual_ridge=[1e-3, 1e-2]"]), progress=False)
+    ridge = sweep.COMPILE_COUNT["grid"]
+    assert ridge <= before + 1
+    sweep.run(load_config(FIG3A, TINY_REPS + ["beta=[0.5]", "reps.dual_ridge=[1e-4, 1e-1]"]), progress=False)
+    assert sweep.COMPILE_COUNT["grid"] == ridge
 
 
 def test_each_cell_of_an_epsilon_grid_gives_the_numbers_of_its_one_value_run(epsilon_grid):
@@ -146,3 +158,14 @@ def test_each_cell_of_an_epsilon_grid_gives_the_numbers_of_its_one_value_run(eps
         for name in ("reward", "kl", "eta", "policy_mean"):
             np.testing.assert_array_equal(grid[name].sel(beta=0.5, epsilon=eps).values,
                                           alone[name].sel(beta=0.5).values, err_msg=f"{name} at epsilon {eps}")
+
+
+def test_the_learning_curves_of_an_epsilon_grid_draw_one_line_per_beta_and_epsilon(epsilon_grid, tmp_path):
+    grid, _ = epsilon_grid
+    fig3a(grid, tmp_path / "fig3a.png")
+    assert (tmp_path / "fig3a.png").stat().st_size > 0
+
+
+def test_a_figure_that_draws_one_epsilon_is_an_error_with_an_epsilon_axis():
+    with pytest.raises(ConfigError, match=r"^figures: landscape and learned_beta draw one value of reps\.epsilon"):
+        load_config("landscape_fig3a", ["reps.epsilon=[0.3, 0.5]"])

@@ -56,16 +56,18 @@ class Experiment(NamedTuple):
     hyper_fields: Mapping[str, tuple[float, ...]] = {}
 
 
-def hyper_value(hyper: Hyper, name: str, values: tuple[float, ...], dtype) -> jax.Array:
-    """The traced hyper-parameter ``name`` () of one cell: ``hyper[name]``, or where the
-    caller passes none (e.g. ``run_trial(exp, key, {"beta": b})``) the one value of its
-    field, ``values``; a :class:`ConfigError` if that field lists several."""
+def hyper_value(hyper: Hyper, name: str, values: tuple[float, ...], dtype):
+    """The hyper-parameter ``name`` of one cell: ``hyper[name]`` as a () array of
+    ``dtype``, or where ``hyper`` holds none (a one-value field, not a grid axis; or
+    ``run_trial(exp, key, {"beta": b})``) the one value of its field, ``values``, as the
+    Python number it is, a constant of the program. A :class:`ConfigError` if that
+    field lists several values."""
     if name in hyper:
         return jnp.asarray(hyper[name], dtype)
     if len(values) != 1:
         raise ConfigError(f"{name}: the config lists {len(values)} values {list(values)} (a grid axis); "
                           f"pass the cell's value as hyper[{name!r}]")
-    return jnp.asarray(values[0], dtype)
+    return values[0]
 
 
 def run_trial(experiment: Experiment, key: jax.Array, hyper: Hyper) -> Metrics:

@@ -8,6 +8,7 @@ the names used in configs (``figures = [...]``) to them.
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 from typing import Callable
 
@@ -18,7 +19,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
 from gexplore.envs.hand import grips as grips_lib
-from gexplore.records.results import at_best_step_size, best_alpha_curves, best_cell, config_of, se
+from gexplore.records.results import STEP_SIZE_DIMS, at_best_step_size, best_alpha_curves, best_cell, config_of, se
 
 
 def _subplots(*args, **kwargs):
@@ -38,16 +39,26 @@ def learning_curves(
     results: xr.Dataset, path: Path, *, metric: str = "reward", ylabel: str = "average reward",
     title: str = "", error_scale: float = 1.0, xlabel: str = "iteration", dim: str = "beta",
 ) -> None:
-    """Mean over trials of ``metric`` per iteration, best alpha per ``dim``, ± error_scale SE."""
+    """Mean over trials of ``metric`` per iteration, best alpha per ``dim``, ± error_scale SE.
+
+    A grid axis other than ``dim`` and the step sizes (e.g. ``epsilon``, a traced field
+    given several values) draws one line per value, in its own line style."""
     arr = results[metric]
-    curves = best_alpha_curves(arr, dim)
-    colors = _beta_colors(list(curves))
+    extra = [d for d in arr.dims if d in results.coords and d not in (dim, "trial", "iteration", *STEP_SIZE_DIMS)]
+    points = list(itertools.product(*(arr[d].values.tolist() for d in extra)))
+    styles = ("-", "--", ":", "-.")
     fig, ax = _subplots(figsize=(6, 4))
-    for beta, (alpha, mean, err) in curves.items():
-        x = np.arange(1, len(mean) + 1)
-        name = f"beta={beta:g}" if isinstance(beta, float) else str(beta)
-        label = name + (f" (alpha={alpha:g})" if alpha is not None else "")
-        ax.errorbar(x, mean, yerr=error_scale * err, color=colors[beta], label=label, capsize=2, lw=1.5)
+    for j, point in enumerate(points):
+        at = dict(zip(extra, point))
+        curves = best_alpha_curves(arr.sel(at) if at else arr, dim)
+        colors = _beta_colors(list(curves))
+        suffix = "".join(f" {k}={v:g}" for k, v in at.items())
+        for beta, (alpha, mean, err) in curves.items():
+            x = np.arange(1, len(mean) + 1)
+            name = f"beta={beta:g}" if isinstance(beta, float) else str(beta)
+            label = name + suffix + (f" (alpha={alpha:g})" if alpha is not None else "")
+            ax.errorbar(x, mean, yerr=error_scale * err, color=colors[beta], ls=styles[j % len(styles)], label=label,
+                        capsize=2, lw=1.5)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     n = arr.sizes["trial"]

@@ -130,7 +130,7 @@ class REPSConfig:
     """
 
     epsilon: float | tuple[float, ...] = field(
-        0.5, low=0.0, low_open=True, length=(1, None), traced=True,
+        0.5, low=0.0, low_open=True, length=(1, None), traced="axis",
         doc="KL bound of each update (the paper: 0.5); a list is a grid axis")
     initial_rollouts: int = field(60, low=1, doc="rollouts before the first update = replay size R")
     new_rollouts: int = field(20, low=1, doc="rollouts per iteration replacing the oldest, <= initial_rollouts")
@@ -156,7 +156,7 @@ class REPSConfig:
     eta_bounds: tuple[float, float] = field((1e-4, 1e4), low=0.0, low_open=True, length=2,
                                             doc="bounds (low < 1 < high) of eta in units of the rewards' std")
     dual_ridge: float | tuple[float, ...] = field(
-        1e-3, low=0.0, length=(1, None), traced=True,
+        1e-3, low=0.0, length=(1, None), traced="axis",
         doc="ridge |v'|^2 / 2 on the dual's v in standardised, whitened units; a list is a grid axis")
     standardise_rewards: bool = field(True, doc="solve the dual in units of the rewards' std")
     whiten_floor: float = field(1e-6, low=0.0, doc="floor of the dual's whitening, relative to its largest entry")

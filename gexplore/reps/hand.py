@@ -37,7 +37,7 @@ from gexplore.core import policies
 from gexplore.core.experiment import Experiment, at_full_precision, hyper_value
 from gexplore.numerics.batching import grouped
 from gexplore.numerics.linalg import full_precision
-from gexplore.fields import check_fields, field, field_values, one_value, traced_fields
+from gexplore.fields import check_fields, field, field_values, hyper_fields, one_value
 from gexplore.reps.dual import DualSolution
 from gexplore.reps.hand_dual import solve_block_dual
 from gexplore.reps.hand_fit import HandFit, hand_ml, fit_health
@@ -113,7 +113,7 @@ class HandREPSConfig:
     """
 
     epsilon: float | tuple[float, ...] = field(
-        0.5, low=0.0, low_open=True, length=(1, None), traced=True,
+        0.5, low=0.0, low_open=True, length=(1, None), traced="axis",
         doc="KL bound of each update; a list is a grid axis")
     initial_rollouts: int = field(90, low=3, doc="rollouts before the first update = replay size R, a multiple of 3")
     new_rollouts: int = field(30, low=3, doc="rollouts per iteration replacing the oldest, a multiple of 3")
@@ -134,7 +134,7 @@ class HandREPSConfig:
     eta_bounds: tuple[float, float] = field((1e-4, 1e4), low=0.0, low_open=True, length=2,
                                             doc="bounds (low < 1 < high) of eta in units of the rewards' std")
     dual_ridge: float | tuple[float, ...] = field(
-        1e-3, low=0.0, length=(1, None), traced=True, doc="ridge on the dual's v'; a list is a grid axis")
+        1e-3, low=0.0, length=(1, None), traced="axis", doc="ridge on the dual's v'; a list is a grid axis")
     whiten_floor: float = field(1e-4, low=0.0, doc="relative floor of the dual's whitening")
     mean_ridge: float = field(1e-4, low=0.0, doc="rho / (tr(M) / d) of the GLS mean")
     log_d_bounds: tuple[float, float] = field((-15.0, 15.0), length=2, doc="bounds (low < high) of log lambda")
@@ -370,8 +370,8 @@ class HandState(NamedTuple):
 
 
 def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experiment:
-    """REPS with the beta chain on the tactile hand as an :class:`Experiment` (axes ("beta",);
-    the traced ``epsilon`` and ``dual_ridge`` from ``hyper``, ``hyper_fields``).
+    """REPS with the beta chain on the tactile hand as an :class:`Experiment` (axes ("beta",),
+    and ``epsilon`` and ``dual_ridge`` where they list several values: ``hyper_fields``).
 
     Args:
       cfg: a :class:`HandREPSConfig`, or a full config (task "tactile_hand", its ``reps``
@@ -444,4 +444,4 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
         return carry, metrics
 
     return at_full_precision(Experiment(axes=("beta",), init=init, iteration=iteration, num_iterations=num_iterations,
-                                        hyper_fields={name: field_values(cfg, name) for name in traced_fields(type(cfg))}))
+                                        hyper_fields=hyper_fields(cfg)))

@@ -41,7 +41,7 @@ from gexplore.numerics.batching import grouped
 from gexplore.core import policies
 from gexplore.processes.smooth_chain import parameter_chain
 from gexplore.core.experiment import Experiment, at_full_precision, hyper_value
-from gexplore.fields import field_values, one_value, traced_fields
+from gexplore.fields import field_values, one_value, hyper_fields
 from gexplore.processes.diagonal_chain import beta_from_logit, logit_from_beta
 from gexplore.reps.beta_fit import CoherenceFit, weighted_ml_beta
 from gexplore.reps.dual import DualSolution, reset_aware_next_features, solve_dual
@@ -119,8 +119,6 @@ def reps_update(
     Under a vmap over cells it runs in groups of ``cfg.solver_group`` cells
     (:func:`gexplore.numerics.batching.grouped`).
     """
-    if dual_ridge is None:
-        dual_ridge = one_value(cfg, "dual_ridge")
     update = grouped(functools.partial(_update, cfg=cfg), cfg.solver_group)
     return update(value_features, next_value_features, rewards, policy_features, actions, mask, beta, mean,
                   d_diag, epsilon, logit, dual_ridge)
@@ -129,6 +127,7 @@ def reps_update(
 def _update(value_features, next_value_features, rewards, policy_features, actions, mask, beta, mean, d_diag,
             epsilon, logit, dual_ridge, cfg: REPSConfig) -> UpdateResult:
     """:func:`reps_update` for one cell."""
+    dual_ridge = one_value(cfg, "dual_ridge") if dual_ridge is None else dual_ridge
     shape = rewards.shape
     k = value_features.shape[-1]
     dual = solve_dual(
@@ -227,8 +226,9 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
 
     Returns:
       ``Experiment(axes=("beta",), init, iteration, num_iterations, hyper_fields)``: the
-      traced ``epsilon`` and ``dual_ridge`` come from ``hyper`` (a grid axis each where
-      the config lists several values; :attr:`Experiment.hyper_fields`). ``init(key,
+      ``epsilon`` and ``dual_ridge`` that list several values are grid axes, read from
+      ``hyper`` (:func:`gexplore.fields.hyper_fields`); one value is a constant of the
+      program. ``init(key,
       hyper)`` draws the value features, E_{s0}[phi(s0)] and the initial R rollouts
       from the initial policy (mean 0, D = d_init). ``iteration(carry, hyper)``
       updates the policy on the replay, then samples ``new_rollouts`` with the new
@@ -294,7 +294,8 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
     def iteration(state: REPSState, hyper):
         beta = jnp.asarray(hyper["beta"], dtype)
         epsilon = hyper_value(hyper, "epsilon", field_values(cfg, "epsilon"), dtype)
-        ridge = hyper_value(hyper, "dual_ridge", field_values(cfg, "dual_ridge"), dtype)
+        # dual_ridge of one value: read in the update, a constant of the program
+        ridge = jnp.asarray(hyper["dual_ridge"], dtype) if "dual_ridge" in hyper else None
         params = parameter_chain(cfg.scheme, beta)[1]
         rp = state.replay
         phi = value_features(state.rff, rp.obs)
@@ -329,4 +330,4 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
         return carry, metrics
 
     return at_full_precision(Experiment(axes=("beta",), init=init, iteration=iteration, num_iterations=num_iterations,
-                                        hyper_fields={name: field_values(cfg, name) for name in traced_fields(type(cfg))}))
+                                        hyper_fields=hyper_fields(cfg)))
