@@ -9,9 +9,16 @@ field another learner reads (the learner's registered ``unused_fields``: e.g. ``
 ``alpha`` with learner ``"reps"``, which reads ``reps.horizon`` and has no step size) is an error, and
 :meth:`Config.to_dict` (the ``config.toml`` / ``config.json`` of a run) leaves it out.
 
+Every field is declared once, with its range, unit and a one-line doc
+(:func:`gexplore.fields.field`): the checks and their messages come from that metadata,
+as do the tables of ``docs/CONFIG.md`` (``python -m gexplore.config --fields``). A
+field set where the chosen options never read it (``pg.beta_alpha`` without
+``pg.learn_beta``) is an error naming when it is read.
+
 Static fields (counts, shapes, names) are closed over when a grid is compiled; the
-grid axes (``beta``, ``alpha``) and ``seed`` are traced, so grids that differ only in
-them share one compiled program.
+grid axes (``beta``, ``alpha``), ``seed`` and the section fields declared traced
+(``pg.beta_alpha``; ``reps.epsilon`` and ``reps.dual_ridge`` given several values) are
+traced, so grids that differ only in them share one compiled program.
 """
 
 from __future__ import annotations
