@@ -9,9 +9,16 @@ field another learner reads (the learner's registered ``unused_fields``: e.g. ``
 ``alpha`` with learner ``"reps"``, which reads ``reps.horizon`` and has no step size) is an error, and
 :meth:`Config.to_dict` (the ``config.toml`` / ``config.json`` of a run) leaves it out.
 
+Every field is declared once, with its range, unit and a one-line doc
+(:func:`gexplore.fields.field`): the checks and their messages come from that metadata,
+as do the tables of ``docs/CONFIG.md`` (``python -m gexplore.config --fields``). A
+field set where the chosen options never read it (``pg.beta_alpha`` without
+``pg.learn_beta``) is an error naming when it is read.
+
 Static fields (counts, shapes, names) are closed over when a grid is compiled; the
-grid axes (``beta``, ``alpha``) and ``seed`` are traced, so grids that differ only in
-them share one compiled program.
+grid axes (``beta``, ``alpha``), ``seed`` and the section fields declared traced
+(``pg.beta_alpha``; ``reps.epsilon`` and ``reps.dual_ridge`` given several values) are
+traced, so grids that differ only in them share one compiled program.
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ import importlib
 import importlib.resources
 import json
 import math
+import sys
 import tomllib
 import types
 import typing
@@ -29,6 +37,7 @@ from typing import Any, Mapping
 
 from gexplore import registry
 from gexplore.errors import ConfigError
+from gexplore.fields import ReadWhen, check_fields, check_read, config_markdown, field, grid_axis_fields
 from gexplore.records.plots import FIGURES
 
 # the shipped configs (package data of gexplore.configs; configs/ in the repository)
@@ -50,6 +59,22 @@ def learner_unused_fields(learner: str) -> Mapping[str, str]:
     return registry.learner(learner).unused_fields
 
 
+def _fig2(cfg) -> bool:
+    return bool({"fig2a", "fig2b"} & set(cfg.figures))
+
+
+def _conditions(cfg) -> bool:
+    return bool(getattr(getattr(cfg, cfg.learner, None), "conditions", ()))
+
+
+# the Fig. 2 analysis of the pg learner (gexplore.pg.analysis): the spread of x under the
+# initial policy with fig2a / fig2b, or per condition with pg.conditions; example paths with the former
+_FIG2 = ReadWhen(lambda a, cfg: _fig2(cfg) and not _conditions(cfg), "fig2a or fig2b in figures (no pg.conditions)",
+                 needs_config=True)
+_FIG2_OR_CONDITIONS = ReadWhen(lambda a, cfg: _fig2(cfg) or _conditions(cfg),
+                               "fig2a or fig2b in figures, or pg.conditions", needs_config=True)
+
+
 @dataclasses.dataclass(frozen=True)
 class AnalysisConfig:
     """Exploration under the initial policy (Fig. 2).
@@ -60,9 +85,12 @@ class AnalysisConfig:
     example_paths: example trajectories drawn per beta.
     """
 
-    episodes: int = 100
-    example_betas: tuple[float, ...] | None = None
-    example_paths: int = 5
+    episodes: int = field(100, low=1, read_when=_FIG2_OR_CONDITIONS,
+                          doc="episodes per (beta, trial) for the standard deviation of x_t (Fig. 2b)")
+    example_betas: tuple[float, ...] | None = field(None, low=0.0, high=1.0, read_when=_FIG2,
+                                                    doc="betas of the example trajectories (Fig. 2a), each in beta; "
+                                                        "unset: those of 0, 0.5 and 1 in beta")
+    example_paths: int = field(5, low=1, read_when=_FIG2, doc="example trajectories drawn per beta (Fig. 2a)")
 
     def examples(self, beta) -> tuple[float, ...]:
         """The example betas: ``example_betas``, or if unset those of 0, 0.5 and 1 in the
@@ -72,10 +100,7 @@ class AnalysisConfig:
         return tuple(b for b in (0.0, 0.5, 1.0) if b in beta) or (beta[0],)
 
     def validate(self, prefix: str = "analysis") -> None:
-        _positive_int(f"{prefix}.episodes", self.episodes)
-        _positive_int(f"{prefix}.example_paths", self.example_paths)
-        if self.example_betas is not None:
-            _unit_interval(f"{prefix}.example_betas", self.example_betas)
+        check_fields(self, prefix)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,19 +129,24 @@ class Config:
       (name, section) pair; read as ``cfg.<name>`` and written as the table ``[<name>]``.
     """
 
-    experiment: str = "fig1a_linear_pg"
-    task: str = "point_mass"
-    learner: str = "pg"
-    seed: int = 0
-    trials: int = 20
-    iterations: int = 15
-    episodes: int = 7
-    horizon: int = 50
-    beta: tuple[float, ...] = (0.0, 0.1, 0.3, 0.5, 0.7, 1.0)
-    alpha: tuple[float, ...] = (0.1, 0.03, 0.01, 0.003, 0.001)
-    x64: bool = False
-    divergence_factor: float = 1e3
-    figures: tuple[str, ...] = ("fig1a", "fig2a", "fig2b")
+    experiment: str = field("fig1a_linear_pg", doc="name, used in file names and the summary")
+    task: str = field("point_mass", doc="a registered task (gexplore.registry), `custom`, `brax:<name>` or `playground:<name>`")
+    learner: str = field("pg", doc="a registered learner: \"pg\" or \"reps\"")
+    seed: int = field(0, low=0, doc="run seed; trial k's key is fold_in(PRNGKey(seed), k) in every cell")
+    trials: int = field(20, low=1, doc="trials per grid cell")
+    iterations: int = field(15, low=1, doc="learning iterations")
+    episodes: int = field(7, low=1, doc="episodes per iteration")
+    horizon: int = field(50, low=1, unit="steps", doc="steps per episode")
+    beta: tuple[float, ...] = field((0.0, 0.1, 0.3, 0.5, 0.7, 1.0), low=0.0, high=1.0, length=(1, None),
+                                    doc="coherence values (Eq. 5); a grid axis")
+    alpha: tuple[float, ...] = field((0.1, 0.03, 0.01, 0.003, 0.001), low=0.0, low_open=True, length=(1, None),
+                                     doc="step sizes; a grid axis")
+    x64: bool = field(False, doc="run in float64 (jax_enable_x64)")
+    divergence_factor: float = field(1e3, low=1.0, low_open=True, finite=False,
+                                     doc="an update diverged where |reward| or |grad_norm| exceeds this times the "
+                                         "first iteration's largest (inf: no check; read after the run)")
+    figures: tuple[str, ...] = field(("fig1a", "fig2a", "fig2b"), choices=tuple(sorted(FIGURES)),
+                                     doc="figures to draw (gexplore.records.plots.FIGURES)")
     env: Any = None
     pg: Any = None
     reps: Any = None
@@ -138,23 +168,11 @@ class Config:
         if self.learner in RESERVED_NAMES:
             raise ConfigError(f"learner: the name {self.learner!r} is a field of the config; register the learner "
                               "under another name")
-        if self.seed < 0:
-            raise ConfigError(f"seed must be >= 0, got {self.seed}")
-        for name in ("trials", "iterations", "episodes", "horizon"):
-            _positive_int(name, getattr(self, name))
-        _unit_interval("beta", self.beta)
-        if len(self.beta) == 0:
-            raise ConfigError("beta must list at least one value in [0, 1]")
-        if len(self.alpha) == 0:
-            raise ConfigError("alpha must list at least one step size > 0")
-        for i, a in enumerate(self.alpha):
-            if not (a > 0.0 and a < float("inf")):
-                raise ConfigError(f"alpha[{i}] must be a finite step size > 0, got {a}")
-        if not self.divergence_factor > 1.0:
-            raise ConfigError(f"divergence_factor must be > 1 (inf: no divergence check), got {self.divergence_factor}")
-        for name in self.figures:
-            if name not in FIGURES:
-                raise ConfigError(f"figures: unknown figure {name!r}; allowed: {sorted(FIGURES)}")
+        defaults = Config()
+        for name in learner_unused_fields(self.learner):
+            if getattr(self, name) != getattr(defaults, name):
+                raise unused_field_error(self.learner, name, _to_plain(getattr(self, name)))
+        check_fields(self, "")
         for section in ("env", self.learner, "analysis"):
             value = getattr(self, section)
             try:
@@ -163,6 +181,8 @@ class Config:
                 raise
             except ValueError as err:
                 raise ConfigError(str(err)) from None
+            if dataclasses.is_dataclass(value):
+                check_read(value, section, self)
         conditions = getattr(getattr(self, self.learner), "conditions", ())
         if conditions and {"fig2a", "fig2b", "fig1a", "landscape"} & set(self.figures):
             raise ConfigError("figures: fig1a, fig2a, fig2b and landscape need a beta grid; "
@@ -177,13 +197,13 @@ class Config:
                               "use fig1a or learned_beta")
         if "landscape" in self.figures and getattr(section, "fit_beta", False):
             raise ConfigError(f"figures: landscape is the fixed-beta landscape; leave {self.learner}.fit_beta false")
+        axes = grid_axis_fields(section)
+        if axes and {"landscape", "learned_beta"} & set(self.figures):
+            raise ConfigError(f"figures: landscape and learned_beta draw one value of {self.learner}.{axes[0]}; "
+                              f"with several values (a grid axis) draw the learning curves (e.g. fig3a)")
         missing = [b for b in self.analysis.examples(self.beta) if b not in self.beta]
         if missing and "fig2a" in self.figures:
             raise ConfigError(f"analysis.example_betas {missing} are not in beta {list(self.beta)}")
-        defaults = Config()
-        for name in learner_unused_fields(self.learner):
-            if getattr(self, name) != getattr(defaults, name):
-                raise unused_field_error(self.learner, name, _to_plain(getattr(self, name)))
 
     def to_dict(self) -> dict:
         """The config as plain data (lists for tuples), holding only the fields its
@@ -213,17 +233,6 @@ RESERVED_NAMES = frozenset(f.name for f in dataclasses.fields(Config)) - {"pg", 
 def unused_field_error(learner: str, name: str, value) -> ConfigError:
     hint = learner_unused_fields(learner)[name]
     return ConfigError(f"{name} must be left out: it is unused by the {learner} learner ({hint}), got {value!r}")
-
-
-def _positive_int(name: str, value) -> None:
-    if value < 1:
-        raise ConfigError(f"{name} must be an integer >= 1, got {value}")
-
-
-def _unit_interval(name: str, values) -> None:
-    for i, b in enumerate(values):
-        if not 0.0 <= b <= 1.0:
-            raise ConfigError(f"{name}[{i}] must lie in [0, 1], got {b}")
 
 
 def _to_plain(obj):
@@ -469,3 +478,57 @@ def make_config(**fields) -> Config:
 def make_env(cfg: Config):
     """The brax ``Env`` of ``cfg.task`` built from ``cfg.env`` (:func:`gexplore.registry.make_env`)."""
     return registry.make_env(cfg)
+
+
+# ------------------------------------------------------------------- docs
+
+# the config tables of the docs, generated from the field metadata (gexplore.fields)
+CONFIG_MD = Path(__file__).resolve().parent.parent / "docs" / "CONFIG.md"
+
+
+def doc_sections() -> list[tuple[str, str, type, str | None]]:
+    """The sections of ``docs/CONFIG.md``: (title, prefix, class, note) for the top level
+    and the section classes of the built-in tasks and learners."""
+    reps_any = "point_mass, custom, `brax:<name>` and `playground:<name>`"
+    return [
+        ("Top level", "", Config, "Keys above the first table. The reps learner reads no episodes, horizon, "
+                                  "alpha or analysis (its [reps] section holds its own)."),
+        ("[pg]", "pg", learner_config_class("pg"), "The policy-gradient learner (Sec. 2.1, 3.1); "
+                                                    "[[pg.conditions]] tables: gexplore.pg.conditions."),
+        ("[analysis]", "analysis", AnalysisConfig, "The pg learner's exploration analysis under the initial "
+                                                   "policy (Fig. 2)."),
+        ("[reps] on pendulum_balance and pendulum_swingup", "reps", learner_config_class("reps", "pendulum_balance"),
+         "Generalized REPS (Sec. 2.2, 3.3, 3.5); defaults: balancing. Safeguards and solver settings: "
+         "gexplore.reps.config."),
+        (f"[reps] on {reps_any}", "reps", learner_config_class("reps", "point_mass"),
+         "As on the pendulum tasks, with sizes taken from the env's observation."),
+        ("[reps] on tactile_hand", "reps", learner_config_class("reps", "tactile_hand"),
+         "REPS on the tactile hand (Sec. 3.7; docs/HAND_REPS.md)."),
+        ("[env] of point_mass", "env", task_config_class("point_mass"), "Sec. 3.1."),
+        ("[env] of pendulum_balance", "env", task_config_class("pendulum_balance"), "Sec. 3.3."),
+        ("[env] of pendulum_swingup", "env", task_config_class("pendulum_swingup"), "Sec. 3.5."),
+        ("[env] of tactile_hand", "env", task_config_class("tactile_hand"), "Sec. 3.7. Those that shape the "
+         "recorded grips must equal the values grips.json was recorded with while strict_grips is true."),
+    ]
+
+
+def config_tables() -> str:
+    """The text of ``docs/CONFIG.md`` (:func:`gexplore.fields.config_markdown`)."""
+    return config_markdown(doc_sections())
+
+
+def main(argv=None) -> int:
+    """``python -m gexplore.config --fields [PATH]``: writes the config tables to PATH
+    (default ``docs/CONFIG.md``)."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] != "--fields" or len(args) > 2:
+        print("usage: python -m gexplore.config --fields [PATH]", file=sys.stderr)
+        return 2
+    path = Path(args[1]) if len(args) == 2 else CONFIG_MD
+    path.write_text(config_tables())
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

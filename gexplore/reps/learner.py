@@ -41,7 +41,8 @@ from gexplore.numerics.batching import grouped
 from gexplore.core import policies
 from gexplore.processes.base import Bound, at_beta
 from gexplore.processes.table import get_process
-from gexplore.core.experiment import Experiment, at_full_precision
+from gexplore.core.experiment import Experiment, at_full_precision, hyper_value
+from gexplore.fields import field_values, one_value, hyper_fields
 from gexplore.processes.diagonal_chain import beta_from_logit, logit_from_beta
 from gexplore.reps.beta_fit import CoherenceFit, weighted_ml_beta
 from gexplore.reps.dual import DualSolution, reset_aware_next_features, solve_dual
@@ -97,7 +98,7 @@ class UpdateResult(NamedTuple):
 
 def reps_update(
     value_features, next_value_features, rewards, policy_features, actions, mask,
-    beta, mean, d_diag, epsilon, cfg: REPSConfig, logit=None,
+    beta, mean, d_diag, epsilon, cfg: REPSConfig, logit=None, dual_ridge=None,
 ) -> UpdateResult:
     """One REPS policy update (dual, then generalized weighted ML) on a replay.
 
@@ -112,6 +113,7 @@ def reps_update(
       cfg: static settings.
       logit: () the current u of beta; with ``cfg.fit_beta`` (then required) beta is
         fitted with D from there (``beta`` is unused).
+      dual_ridge: () the dual's ridge; None: ``cfg.dual_ridge`` (one value).
 
     Returns:
       :class:`UpdateResult`; ``dual.weights`` has shape (R, H).
@@ -121,17 +123,18 @@ def reps_update(
     """
     update = grouped(functools.partial(_update, cfg=cfg), cfg.solver_group)
     return update(value_features, next_value_features, rewards, policy_features, actions, mask, beta, mean,
-                  d_diag, epsilon, logit)
+                  d_diag, epsilon, logit, dual_ridge)
 
 
 def _update(value_features, next_value_features, rewards, policy_features, actions, mask, beta, mean, d_diag,
-            epsilon, logit, cfg: REPSConfig) -> UpdateResult:
+            epsilon, logit, dual_ridge, cfg: REPSConfig) -> UpdateResult:
     """:func:`reps_update` for one cell."""
+    dual_ridge = one_value(cfg, "dual_ridge") if dual_ridge is None else dual_ridge
     shape = rewards.shape
     k = value_features.shape[-1]
     dual = solve_dual(
         rewards.reshape(-1), value_features.reshape(-1, k), next_value_features.reshape(-1, k),
-        epsilon, mask.reshape(-1), eta_bounds=cfg.eta_bounds, dual_ridge=cfg.dual_ridge,
+        epsilon, mask.reshape(-1), eta_bounds=cfg.eta_bounds, dual_ridge=dual_ridge,
         whiten_floor=cfg.whiten_floor, maxiter=cfg.dual_maxiter, standardise=cfg.standardise_rewards,
         tol=cfg.dual_tol, eta_steps=cfg.dual_eta_steps,
     )
@@ -224,7 +227,10 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
       num_iterations: learning iterations; required with a bare :class:`REPSConfig`.
 
     Returns:
-      ``Experiment(axes=("beta",), init, iteration, num_iterations)``. ``init(key,
+      ``Experiment(axes=("beta",), init, iteration, num_iterations, hyper_fields)``: the
+      ``epsilon`` and ``dual_ridge`` that list several values are grid axes, read from
+      ``hyper`` (:func:`gexplore.fields.hyper_fields`); one value is a constant of the
+      program. ``init(key,
       hyper)`` draws the value features, E_{s0}[phi(s0)] and the initial R rollouts
       from the initial policy (mean 0, D = d_init). ``iteration(carry, hyper)``
       updates the policy on the replay, then samples ``new_rollouts`` with the new
@@ -289,6 +295,9 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
 
     def iteration(state: REPSState, hyper):
         beta = jnp.asarray(hyper["beta"], dtype)
+        epsilon = hyper_value(hyper, "epsilon", field_values(cfg, "epsilon"), dtype)
+        # dual_ridge of one value: read in the update, a constant of the program
+        ridge = jnp.asarray(hyper["dual_ridge"], dtype) if "dual_ridge" in hyper else None
         process = get_process(cfg.scheme)
         params = Bound(process, at_beta(process, beta, dtype))
         rp = state.replay
@@ -296,7 +305,7 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
         phi_next = reset_aware_next_features(value_features(state.rff, rp.next_obs), state.phi0, p)
         upd = reps_update(
             phi, phi_next, rp.rewards, f_policy(rp.obs),
-            rp.actions, rp.mask, params, state.mean, state.d, cfg.epsilon, cfg, state.logit,
+            rp.actions, rp.mask, params, state.mean, state.d, epsilon, cfg, state.logit, ridge,
         )
         fitted = {}
         if cfg.fit_beta:
@@ -323,4 +332,5 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
         carry = state._replace(key=key, mean=upd.ml.mean, d=upd.ml.d, replay=replay_push(rp, new))
         return carry, metrics
 
-    return at_full_precision(Experiment(axes=("beta",), init=init, iteration=iteration, num_iterations=num_iterations))
+    return at_full_precision(Experiment(axes=("beta",), init=init, iteration=iteration, num_iterations=num_iterations,
+                                        hyper_fields=hyper_fields(cfg)))
