@@ -93,7 +93,7 @@ def test_a_clean_run_has_no_warning():
 
 @pytest.mark.parametrize("value", [1.0, 0.5, -3.0, float("nan")])
 def test_a_divergence_factor_of_at_most_one_is_an_error_naming_the_field(value):
-    with pytest.raises(ConfigError, match=r"divergence_factor must be > 1"):
+    with pytest.raises(ConfigError, match=r"divergence_factor must be a number > 1"):
         make_config(divergence_factor=value)
 
 
