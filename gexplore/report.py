@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from gexplore.records import plots
-from gexplore.records.results import best_cell, config_of, diverged_cells, load_results, provenance_of, standard_error
+from gexplore.records.results import best_cell, config_of, diverged_cells, format_se, load_results, provenance_of, se_value
 
 
 def best_cells(results, metrics=()) -> list[tuple]:
@@ -63,12 +63,12 @@ def best_rows(results, metrics=()) -> list[dict]:
     for label, alpha, v, extra in best_cells(results, metrics):  # v: (trial, iteration)
         auc = v.mean(axis=-1)
         row = {lead: label, "alpha": alpha,
-               "final": float(v[:, -1].mean()), "final_se": float(standard_error(v[:, -1], 0)),
-               "mean_over_iterations": float(auc.mean()), "mean_over_iterations_se": float(standard_error(auc, 0))}
+               "final": float(v[:, -1].mean()), "final_se": se_value(v[:, -1]),
+               "mean_over_iterations": float(auc.mean()), "mean_over_iterations_se": se_value(auc)}
         for name, e in zip(metrics, extra):
             for tag, col in (("first", 0), ("last", -1)):
                 row[f"{name}_{tag}"] = float(e[:, col].mean())
-                row[f"{name}_{tag}_se"] = float(standard_error(e[:, col], 0))
+                row[f"{name}_{tag}_se"] = se_value(e[:, col])
         rows.append(row)
     return rows
 
@@ -84,13 +84,27 @@ def spread_rows(results) -> list[dict]:
         growth = v[:, -1] - v[:, 0]
         rows.append({lead: label.item() if hasattr(label, "item") else label,
                      "x_std_first": float(v[:, 0].mean()), "x_std_last": float(v[:, -1].mean()),
-                     "x_std_last_se": float(standard_error(v[:, -1], 0)),
-                     "growth": float(growth.mean()), "growth_se": float(standard_error(growth, 0))})
+                     "x_std_last_se": se_value(v[:, -1]),
+                     "growth": float(growth.mean()), "growth_se": se_value(growth)})
     return rows
 
 
-def _z(diff: float, se: float) -> float:
-    return diff / se if se > 0 else float("nan")
+def _z(diff: float, se: float | None) -> float | None:
+    """diff / se; None where the SE is undefined (one trial); 0 for a zero difference
+    of zero SE (identical runs), +-inf for a non-zero one."""
+    if se is None or not np.isfinite(se) or not np.isfinite(diff):
+        return None if se is None else float("nan")
+    if se > 0:
+        return diff / se
+    return 0.0 if diff == 0 else float(np.copysign(np.inf, diff))
+
+
+def _format_z(z: float | None) -> str:
+    return "n/a" if z is None else f"{z:+.2f}"
+
+
+def _combined_se(a: float | None, b: float | None) -> float | None:
+    return None if a is None or b is None else float(np.hypot(a, b))
 
 
 def check_same_grid(results, other) -> None:
@@ -146,7 +160,7 @@ def compare_rows(rows: list[dict], other: list[dict], reason: str = "per-trial v
                "pairing": "unpaired", "pairing_reason": reason}
         for key in ("final", "mean_over_iterations"):
             diff = a[key] - b[key]
-            se = float(np.hypot(a[key + "_se"], b[key + "_se"]))
+            se = _combined_se(a[key + "_se"], b[key + "_se"])
             row[key + "_diff"] = diff
             row[key + "_diff_se"] = se
             row[key + "_z"] = _z(diff, se)
@@ -167,7 +181,7 @@ def paired_rows(results, other) -> list[dict]:
         row = {lead: label, "alpha": alpha, "other_alpha": other_alpha, "pairing": "paired",
                "pairing_reason": None, "trials": int(va.shape[0])}
         for key, da in (("final", va[:, -1] - vb[:, -1]), ("mean_over_iterations", va.mean(-1) - vb.mean(-1))):
-            diff, se = float(da.mean()), float(standard_error(da, 0))
+            diff, se = float(da.mean()), se_value(da)
             row[key + "_diff"] = diff
             row[key + "_diff_se"] = se
             row[key + "_z"] = _z(diff, se)
@@ -187,7 +201,7 @@ def within_run_pairs(results) -> list[dict]:
     for label, alpha, v, _ in cells:
         row = {lead: label, "alpha": alpha, "reference": ref_label, "pairing": "paired", "trials": int(v.shape[0])}
         for key, d in (("final", v[:, -1] - ref[:, -1]), ("mean_over_iterations", v.mean(-1) - ref.mean(-1))):
-            diff, se = float(d.mean()), float(standard_error(d, 0))
+            diff, se = float(d.mean()), se_value(d)
             row[key + "_diff"], row[key + "_diff_se"], row[key + "_z"] = diff, se, _z(diff, se)
         out.append(row)
     return out
@@ -237,16 +251,16 @@ def main(argv=None) -> int:
     for row in rows:
         lead = next(iter(row))
         alpha = f" alpha={row['alpha']:g}" if row["alpha"] is not None else ""
-        line = (f"{lead}={row[lead]}{alpha}: final {row['final']:+.3f} ± {row['final_se']:.3f}, "
-                f"mean over iterations {row['mean_over_iterations']:+.3f} ± {row['mean_over_iterations_se']:.3f}")
+        line = (f"{lead}={row[lead]}{alpha}: final {row['final']:+.3f} ± {format_se(row['final_se'], '.3f')}, "
+                f"mean over iterations {row['mean_over_iterations']:+.3f} ± {format_se(row['mean_over_iterations_se'], '.3f')}")
         for name in args.metric:
-            line += (f", {name} first {row[name + '_first']:.3f} ± {row[name + '_first_se']:.3f}"
-                     f" last {row[name + '_last']:.3f} ± {row[name + '_last_se']:.3f}")
+            line += (f", {name} first {row[name + '_first']:.3f} ± {format_se(row[name + '_first_se'], '.3f')}"
+                     f" last {row[name + '_last']:.3f} ± {format_se(row[name + '_last_se'], '.3f')}")
         print(line)
     for row in spread:
         lead = next(iter(row))
         print(f"{lead}={row[lead]}: std of x under the initial policy {row['x_std_first']:.2f} -> "
-              f"{row['x_std_last']:.2f} ± {row['x_std_last_se']:.2f} (growth {row['growth']:.2f} ± {row['growth_se']:.2f})")
+              f"{row['x_std_last']:.2f} ± {format_se(row['x_std_last_se'], '.2f')} (growth {row['growth']:.2f} ± {format_se(row['growth_se'], '.2f')})")
     for row in diffs:
         lead = next(iter(row))
         kind = (f"paired over {row['trials']} trials" if row["pairing"] == "paired"
@@ -254,15 +268,15 @@ def main(argv=None) -> int:
         alphas = (f" alpha={row['alpha']:g} vs {row['other_alpha']:g}"
                   if row["alpha"] is not None and row["other_alpha"] is not None else "")
         print(f"{lead}={row[lead]}{alphas}: minus {args.compare} ({kind}): "
-              f"final {row['final_diff']:+.3f} ± {row['final_diff_se']:.3f} (z {row['final_z']:+.2f}), "
-              f"mean over iterations {row['mean_over_iterations_diff']:+.3f} ± {row['mean_over_iterations_diff_se']:.3f} "
-              f"(z {row['mean_over_iterations_z']:+.2f})")
+              f"final {row['final_diff']:+.3f} ± {format_se(row['final_diff_se'], '.3f')} (z {_format_z(row['final_z'])}), "
+              f"mean over iterations {row['mean_over_iterations_diff']:+.3f} ± {format_se(row['mean_over_iterations_diff_se'], '.3f')} "
+              f"(z {_format_z(row['mean_over_iterations_z'])})")
     for row in pairs:
         lead = next(iter(row))
         print(f"{lead}={row[lead]}: minus {lead}={row['reference']} (paired over {row['trials']} trials): "
-              f"final {row['final_diff']:+.3f} ± {row['final_diff_se']:.3f} (z {row['final_z']:+.2f}), "
-              f"mean over iterations {row['mean_over_iterations_diff']:+.3f} ± {row['mean_over_iterations_diff_se']:.3f} "
-              f"(z {row['mean_over_iterations_z']:+.2f})")
+              f"final {row['final_diff']:+.3f} ± {format_se(row['final_diff_se'], '.3f')} (z {_format_z(row['final_z'])}), "
+              f"mean over iterations {row['mean_over_iterations_diff']:+.3f} ± {format_se(row['mean_over_iterations_diff_se'], '.3f')} "
+              f"(z {_format_z(row['mean_over_iterations_z'])})")
     return 0
 
 

@@ -1,5 +1,6 @@
 """report --compare: paired trial-by-trial differences where two runs share seed and trials."""
 
+import io
 import json
 import math
 
@@ -8,6 +9,7 @@ import pytest
 
 from gexplore import report, sweep
 from gexplore.config import make_config
+from gexplore.records.outputs import print_table
 from gexplore.records.results import load_results
 
 SMALL = dict(trials=5, iterations=3, episodes=3, horizon=10, beta=[0.0, 1.0], figures=[])
@@ -124,3 +126,31 @@ def test_draw_refuses_an_unknown_figure_naming_the_choices(runs, capsys):
     with pytest.raises(SystemExit):
         report.main([str(runs["a"]), "--draw", "fig9"])
     assert "unknown figure(s) ['fig9']" in capsys.readouterr().err
+
+
+def test_a_run_compared_with_itself_differs_by_zero_with_no_nan(runs, capsys):
+    rows = _compare(capsys, runs["a"], runs["a"])
+    assert rows and all(r["pairing"] == "paired" for r in rows)
+    for row in rows:
+        for key in ("final", "mean_over_iterations"):
+            assert (row[key + "_diff"], row[key + "_diff_se"], row[key + "_z"]) == (0.0, 0.0, 0.0)
+    report.main([str(runs["a"]), "--compare", str(runs["a"])])
+    printed = [line for line in capsys.readouterr().out.splitlines() if "minus" in line]
+    assert len(printed) == 2 and all("final +0.000 ± 0.000 (z +0.00)" in line for line in printed)
+    assert not any("nan" in line.lower() for line in printed)
+
+
+def test_the_standard_error_of_one_trial_prints_as_undefined(tmp_path, capsys):
+    one = _write_run(tmp_path / "one", alpha=[0.01], trials=1)
+    assert report.main([str(one), "--json"]) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert rows and all(r["final_se"] is None and r["mean_over_iterations_se"] is None for r in rows if "final" in r)
+    report.main([str(one)])
+    lines = [line for line in capsys.readouterr().out.splitlines() if "final" in line]
+    assert lines and all("± n/a" in line and "± 0.000" not in line for line in lines)
+    summary = json.loads((one / "summary.json").read_text())
+    assert {c["final_se"] for c in summary["conditions"]} == {None}
+    printed = io.StringIO()
+    print_table(summary, file=printed)
+    table = [line for line in printed.getvalue().splitlines() if "final" in line]
+    assert table and all("± n/a" in line for line in table)

@@ -28,8 +28,9 @@ from gexplore.engine import xla_cpu
 from gexplore.config import Config
 from gexplore.core.experiment import Experiment
 from gexplore.records.plots import draw
-from gexplore.records.results import (SUMMARY_CSV, diverged_cells, health_summary, health_warnings, plain_value,
-                                      provenance_of, save_results, summarize_conditions, write_summary_csv)
+from gexplore.records.results import (SUMMARY_CSV, diverged_cells, format_se, health_summary, health_warnings,
+                                      plain_value, provenance_of, save_results, summarize_conditions,
+                                      write_summary_csv)
 
 if TYPE_CHECKING:
     from gexplore.sweep import Grid
@@ -181,7 +182,7 @@ def print_table(summary: dict, file=sys.stdout) -> None:
     for c in best:
         axes = [k for k in summary["grid_shape"] if k != "trial"]
         tag = " ".join(f"{k}={c[k]:g}" if isinstance(c[k], float) else str(c[k]) for k in axes if k in c)
-        print(f"  {tag:<28} final {c['final_mean']:+.4f} ± {c['final_se']:.4f}   "
+        print(f"  {tag:<28} final {c['final_mean']:+.4f} ± {format_se(c['final_se'])}   "
               f"mean over iterations {c['mean_over_iterations']:+.4f}", file=file)
     if summary["nonfinite"]:
         print(f"  WARNING: non-finite values in {len(summary['nonfinite'])} metric/cell pairs; "

@@ -125,18 +125,34 @@ def convert_legacy_results(folder: str | Path) -> Path:
 
 
 def standard_error(values: np.ndarray, axis: int) -> np.ndarray:
-    """std (ddof 1) / sqrt(n) over ``axis``; 0 for n = 1; NaN propagates."""
+    """std (ddof 1) / sqrt(n) over ``axis``; NaN propagates. Undefined for n = 1: NaN
+    then (one trial says nothing of the spread), never 0."""
+    values = np.asarray(values)
     n = values.shape[axis]
     if n < 2:
-        return np.zeros(np.delete(values.shape, axis))
+        return np.full(np.delete(values.shape, axis), np.nan)
     return np.std(values, axis=axis, ddof=1) / math.sqrt(n)
 
 
 def se(arr: xr.DataArray, dim: str = "trial") -> xr.DataArray:
-    """Standard error over ``dim`` (:func:`standard_error`), NaN kept."""
+    """Standard error over ``dim`` (:func:`standard_error`), NaN kept; NaN for one entry."""
     if arr.sizes[dim] < 2:
-        return xr.zeros_like(arr.isel({dim: 0}, drop=True), dtype=float)
+        return xr.full_like(arr.isel({dim: 0}, drop=True), np.nan, dtype=float)
     return arr.std(dim, ddof=1, skipna=False) / math.sqrt(arr.sizes[dim])
+
+
+def se_value(values: np.ndarray) -> float | None:
+    """The standard error of the 1-d ``values`` as a summary records it: None (JSON
+    ``null``, an empty cell of ``summary.csv``) where it is undefined, with fewer than
+    two values; NaN where a value is not finite."""
+    values = np.asarray(values).ravel()
+    return None if values.size < 2 else float(standard_error(values, 0))
+
+
+def format_se(value: float | None, spec: str = ".4f") -> str:
+    """A standard error as the command lines print it: ``n/a`` where it is undefined
+    (None: one trial)."""
+    return "n/a" if value is None else format(value, spec)
 
 
 def final_mean(reward: xr.DataArray) -> xr.DataArray:
@@ -208,7 +224,8 @@ def summarize_conditions(reward: xr.DataArray, condition_fields=None, diverged: 
     """Per-condition statistics of ``reward`` with dims (*axes, trial, iteration).
 
     For each cell of the axes: ``final_mean`` / ``final_se`` (mean and standard error
-    over trials of the last iteration), ``mean_over_iterations`` (mean over trials and
+    over trials of the last iteration; ``final_se`` is None with one trial, where it is
+    undefined), ``mean_over_iterations`` (mean over trials and
     iterations), and ``best_alpha_for_beta`` (this cell's step sizes are
     :func:`best_step_size` among the cells sharing its other coordinates; always true
     without a step-size axis; never a cell of ``diverged``, :func:`diverged_cells`).
@@ -220,6 +237,7 @@ def summarize_conditions(reward: xr.DataArray, condition_fields=None, diverged: 
     final_mean_ = final.mean("trial", skipna=False)
     final_m = final_mean_.transpose(*axes).values
     final_se = se(final, "trial").transpose(*axes).values
+    one_trial = reward.sizes["trial"] < 2  # the SE is undefined: None, never 0
     overall = reward.mean(("trial", "iteration"), skipna=False).transpose(*axes).values
     best = xr.DataArray(True)
     for dim, value in best_step_size(reward, excluded=diverged).items():
@@ -234,7 +252,7 @@ def summarize_conditions(reward: xr.DataArray, condition_fields=None, diverged: 
             cond.update(condition_fields(dict(zip(axes, map(int, idx)))))
         cond.update(
             final_mean=float(final_m[idx]),
-            final_se=float(final_se[idx]),
+            final_se=None if one_trial else float(final_se[idx]),
             mean_over_iterations=float(overall[idx]),
             best_alpha_for_beta=bool(best[idx]),
         )
