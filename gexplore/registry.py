@@ -29,9 +29,12 @@ built-in entries below import nothing.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import importlib
+import io
 import math
+import sys
 from typing import Any, Callable, Mapping
 
 from gexplore.engine.xla_cpu import check as check_cpu_tuning
@@ -40,10 +43,36 @@ from gexplore.errors import ConfigError
 Ref = Any  # an object, or "module:attribute" naming one
 
 
+# what mujoco.mjx prints to stdout when it is first imported without NVIDIA Warp (its
+# optional GPU backend, which gexplore does not use): "Failed to import warp: No module
+# named 'warp'" and the same of mujoco_warp; harmless, and dropped by :func:`quiet_warp`
+WARP_MESSAGES = ("Failed to import warp:", "Failed to import mujoco_warp:")
+
+
+@contextlib.contextmanager
+def quiet_warp():
+    """Drops mujoco.mjx's lines of :data:`WARP_MESSAGES` from what the block prints to
+    stdout (the block imports modules that may import mujoco.mjx for the first time);
+    everything else it prints is passed on when the block ends. ``sys.stdout`` is the
+    caller's again afterwards; once mujoco.mjx's warp module is loaded, nothing is caught."""
+    if "mujoco.mjx.warp" in sys.modules:
+        yield
+        return
+    caught = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(caught):
+            yield
+    finally:
+        kept = [line for line in caught.getvalue().splitlines(keepends=True) if not line.startswith(WARP_MESSAGES)]
+        if kept:
+            sys.stdout.write("".join(kept))
+
+
 def _resolve(ref: Ref):
     if isinstance(ref, str):
         module, _, name = ref.partition(":")
-        obj = importlib.import_module(module)
+        with quiet_warp():
+            obj = importlib.import_module(module)
         for part in name.split(".") if name else ():
             obj = getattr(obj, part)
         return obj
@@ -402,7 +431,8 @@ class Absorbing:
 
 
 def _brax_env(name: str, env_cfg: EnvKwargs):
-    import brax.envs
+    with quiet_warp():
+        import brax.envs
 
     try:
         env = brax.envs.get_environment(name, **env_cfg.kwargs())
@@ -413,14 +443,16 @@ def _brax_env(name: str, env_cfg: EnvKwargs):
 
 
 def _brax_names():
-    import brax.envs
+    with quiet_warp():
+        import brax.envs
 
     return set(brax.envs._envs)  # brax keeps its registry in this dict (no public listing)
 
 
 def _playground_env(name: str, env_cfg: EnvKwargs):
     try:
-        from mujoco_playground import registry as pg_registry
+        with quiet_warp():
+            from mujoco_playground import registry as pg_registry
     except ImportError:
         raise ConfigError("task 'playground:...' needs MuJoCo Playground: pip install playground") from None
     overrides = env_cfg.kwargs() or None
@@ -433,7 +465,8 @@ def _playground_env(name: str, env_cfg: EnvKwargs):
 
 def _playground_names():
     try:
-        from mujoco_playground import registry as pg_registry
+        with quiet_warp():
+            from mujoco_playground import registry as pg_registry
     except ImportError:
         raise ConfigError("task 'playground:...' needs MuJoCo Playground: pip install playground") from None
     return set(pg_registry.ALL_ENVS)

@@ -66,3 +66,22 @@ def test_the_compiled_program_cache_keeps_at_most_its_size(monkeypatch):
         sweep.compiled_program(make_config(trials=1, iterations=1, episodes=2, horizon=horizon, beta=[0.5],
                                            alpha=[0.1], figures=[]), 1, progress=False)
     assert [key[0].horizon for key in sweep._COMPILED] == [4, 5]
+
+
+def _python(code: str) -> subprocess.CompletedProcess:
+    env = {"PATH": "/usr/bin:/bin", "JAX_PLATFORMS": "cpu"}
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+
+
+def test_building_a_task_env_prints_none_of_mjx_s_warp_messages_and_restores_stdout():
+    out = _python("import sys; before = sys.stdout; from gexplore.config import make_config; "
+                  "from gexplore import registry; registry.make_env(make_config()); "
+                  "print('mujoco.mjx.warp' in sys.modules, sys.stdout is before)")
+    assert out.stdout == "True True\n", out.stdout + out.stderr
+
+
+def test_the_warp_filter_passes_on_everything_else_the_import_prints():
+    out = _python("from gexplore.registry import quiet_warp\n"
+                  "with quiet_warp():\n    print('before the import')\n    import mujoco.mjx\n"
+                  "print('after the import')")
+    assert out.stdout == "before the import\nafter the import\n", out.stdout + out.stderr
