@@ -259,7 +259,7 @@ def main(argv=None) -> int:
         print(line)
     for row in spread:
         lead = next(iter(row))
-        print(f"{lead}={row[lead]}: std of x under the initial policy {row['x_std_first']:.2f} -> "
+        print(f"{lead}={row[lead]}: std of {plots.observed_entry(results)} under the initial policy {row['x_std_first']:.2f} -> "
               f"{row['x_std_last']:.2f} ± {format_se(row['x_std_last_se'], '.2f')} (growth {row['growth']:.2f} ± {format_se(row['growth_se'], '.2f')})")
     for row in diffs:
         lead = next(iter(row))

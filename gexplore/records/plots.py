@@ -4,10 +4,20 @@ switched for the process).
 
 Each figure function takes ``(results, path)`` and writes one PNG; ``FIGURES`` maps
 the names used in configs (``figures = [...]``) to them.
+
+Titles and axis labels say what the run was: its learner, task (an env object's class
+for task ``"custom"``), exploration process and the metric drawn (:func:`run_label`).
+A title names the paper's figure ("Fig. 3a: ...") only when the run is that figure's
+shipped config (:func:`paper_figure`): the run's ``experiment`` is the name of the
+shipped config the figure belongs to (:data:`PAPER_CONFIGS`) and it keeps that file's
+task, learner, exploration process and ``[env]`` settings (the physics ``backend``
+aside); grid, trials and iterations may differ (a smaller run of the same figure).
 """
 
 from __future__ import annotations
 
+import importlib.resources
+import tomllib
 from pathlib import Path
 from typing import Callable
 
@@ -18,7 +28,116 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
 from gexplore.envs.hand import grips as grips_lib
+from gexplore.processes.table import PROCESSES
 from gexplore.records.results import at_best_step_size, best_alpha_curves, best_cell, config_of, diverged_cells, se
+
+
+# the shipped config (configs/NAME.toml) of each of the paper's figures
+PAPER_CONFIGS = {
+    "fig1a": "fig1a_linear_pg", "fig2a": "fig1a_linear_pg", "fig2b": "fig1a_linear_pg",
+    "fig1b": "fig1b_baselines", "fig3a": "fig3a_balance", "fig3b": "fig3b_balance_delay",
+    "fig4a": "fig4_swingup", "fig4b": "fig4_swingup", "fig5": "fig6_hand", "fig6": "fig6_hand",
+}
+
+# how the paper's figures name them: the figure of each name of FIGURES
+PAPER_FIGURES = {name: f"Fig. {name[3:]}" for name in PAPER_CONFIGS}
+
+# the learners' names in titles (another learner is named as registered)
+LEARNER_NAMES = {"pg": "generalized PG", "reps": "REPS"}
+
+# the metrics' names on axes (another metric is named as recorded)
+METRIC_NAMES = {"reward": "average reward per step", "rms_action_diff": "RMS of a(t+1) - a(t)",
+                "return": "return", "episode_length": "episode length (steps)"}
+
+# Fig. 1b's left panel: the schemes the paper compared with its chain (van Hoof et al.
+# 2017, Fig. 1b: white and coherent action noise, piecewise-constant parameters at the
+# best n); the right panel draws every condition of the run
+PAPER_FIG1B_SCHEMES = ("chain", "white", "coherent")
+PAPER_FIG1B_BEST_OF = "piecewise"  # the scheme drawn at its best condition only (best n)
+
+
+def _shipped(name: str) -> dict | None:
+    """The TOML of the shipped config ``name`` as a dict, None where there is none."""
+    try:
+        return tomllib.loads(importlib.resources.files("gexplore.configs").joinpath(f"{name}.toml").read_text())
+    except (FileNotFoundError, ModuleNotFoundError, tomllib.TOMLDecodeError):
+        return None
+
+
+def _scheme(cfg: dict) -> str:
+    """The exploration process a run's config names for its learner ("chain" unless set)."""
+    section = cfg.get(cfg.get("learner", ""), {})
+    return section.get("scheme", "chain") if isinstance(section, dict) else "chain"
+
+
+def paper_figure(results: xr.Dataset, figure: str) -> str | None:
+    """"Fig. 1a" etc. where the run is the shipped config of the paper's ``figure`` (a
+    name of :data:`PAPER_CONFIGS`): same ``experiment`` name, task, learner, process and
+    ``[env]`` settings (but ``backend``) as that file; None otherwise."""
+    name = PAPER_CONFIGS.get(figure)
+    shipped = _shipped(name) if name else None
+    cfg = config_of(results)
+    if shipped is None or cfg.get("experiment") != name:
+        return None
+    same = all(cfg.get(k) == shipped.get(k, cfg.get(k)) for k in ("task", "learner"))
+    same = same and _scheme(cfg) == _scheme(shipped)
+    env = cfg.get("env", {}) if isinstance(cfg.get("env"), dict) else {}
+    same = same and all(env.get(k) == v for k, v in shipped.get("env", {}).items() if k != "backend")
+    return PAPER_FIGURES[figure] if same else None
+
+
+def _task_name(cfg: dict) -> str:
+    task = cfg.get("task", "")
+    if task == "custom":
+        env_class = (cfg.get("env") or {}).get("env_class", "")
+        return f"custom env {env_class.rsplit('.', 1)[-1]}" if env_class else "custom env"
+    return task.replace("_", " ") if ":" not in task else task
+
+
+def run_label(results: xr.Dataset, *, scheme: bool = True) -> str:
+    """What the run was, for a title: "generalized PG (chain) on point mass"; the
+    process is left out with ``scheme=False`` (a run of several processes)."""
+    cfg = config_of(results)
+    learner = LEARNER_NAMES.get(cfg.get("learner", ""), cfg.get("learner", ""))
+    process = f" ({_scheme(cfg)})" if scheme else ""
+    return f"{learner}{process} on {_task_name(cfg)}"
+
+
+def metric_label(metric: str) -> str:
+    return METRIC_NAMES.get(metric, metric.replace("_", " "))
+
+
+def figure_title(results: xr.Dataset, figure: str, what: str = "", *, scheme: bool = True) -> str:
+    """``"Fig. 3a: REPS (chain) on pendulum balance"`` for a run of the figure's shipped
+    config, else the run's label alone; ``what`` is added on a second line."""
+    paper = paper_figure(results, figure)
+    label = run_label(results, scheme=scheme) + (f"\n{what}" if what else "")
+    return f"{paper}: {label}" if paper else label
+
+
+# the task whose observation's first entry is a position x: the Fig. 2 analysis
+# (gexplore.pg.analysis) records obs[..., 0] of any task, the position only on this one
+POSITION_TASK = "point_mass"
+
+
+def observed_entry(results: xr.Dataset) -> str:
+    """What the Fig. 2 arrays (``x_examples``, ``x_std_initial``: obs[..., 0] under the
+    initial policy) hold on the run's task: "position x" on the point mass, else
+    "obs[0]" (the observation's first entry, whatever it means there)."""
+    return "position x" if config_of(results).get("task") == POSITION_TASK else "obs[0]"
+
+
+def _error_note(n: int, error_scale: float = 1.0) -> str:
+    """The error bars a title quotes: none for one trial, whose SE is undefined."""
+    if n < 2:
+        return "one trial: no error bars"
+    scale = "" if error_scale == 1 else f"{error_scale:g} x "
+    return f"± {scale}SE over {n} trials"
+
+
+def _errors(err, n: int, error_scale: float = 1.0):
+    """The ``yerr`` of a curve: None for one trial (no error bars)."""
+    return None if n < 2 else error_scale * np.asarray(err)
 
 
 def _subplots(*args, **kwargs):
@@ -35,12 +154,16 @@ def _beta_colors(betas):
 
 
 def learning_curves(
-    results: xr.Dataset, path: Path, *, metric: str = "reward", ylabel: str = "average reward",
+    results: xr.Dataset, path: Path, *, metric: str = "reward", ylabel: str = "",
     title: str = "", error_scale: float = 1.0, xlabel: str = "iteration", dim: str = "beta",
+    figure: str = "",
 ) -> None:
     """Mean over trials of ``metric`` per iteration, best alpha per ``dim`` (never a
-    cell that diverged), ± error_scale SE."""
+    cell that diverged), ± error_scale SE. The title is ``title`` if given, else
+    :func:`figure_title` of the paper's ``figure`` (the run's label where it is not that
+    figure's config) with the error bars drawn; ``ylabel`` defaults to the metric's name."""
     arr = results[metric]
+    n = arr.sizes["trial"]
     curves = best_alpha_curves(arr, dim, diverged_cells(results))
     colors = _beta_colors(list(curves))
     fig, ax = _subplots(figsize=(6, 4))
@@ -48,12 +171,11 @@ def learning_curves(
         x = np.arange(1, len(mean) + 1)
         name = f"beta={beta:g}" if isinstance(beta, float) else str(beta)
         label = name + (f" (alpha={alpha:g})" if alpha is not None else "")
-        ax.errorbar(x, mean, yerr=error_scale * err, color=colors[beta], label=label, capsize=2, lw=1.5)
+        ax.errorbar(x, mean, yerr=_errors(err, n, error_scale), color=colors[beta], label=label, capsize=2, lw=1.5)
     ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    n = arr.sizes["trial"]
-    scale = "" if error_scale == 1 else f"{error_scale:g} x "
-    ax.set_title(title or f"{config_of(results).get('experiment', '')}: error bars {scale}SE over {n} trials")
+    ax.set_ylabel(ylabel or metric_label(metric))
+    ax.set_title(title or figure_title(results, figure, f"{metric_label(metric)} ({_error_note(n, error_scale)})"),
+                 fontsize=9)
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -61,7 +183,7 @@ def learning_curves(
 
 def fig1a(results: xr.Dataset, path: Path) -> None:
     """Fig. 1a: average reward per iteration, best step size per beta, ± SE."""
-    learning_curves(results, path, title="Fig. 1a: generalized PG on the point mass (± SE)")
+    learning_curves(results, path, figure="fig1a")
 
 
 def fig2a(results: xr.Dataset, path: Path) -> None:
@@ -75,8 +197,9 @@ def fig2a(results: xr.Dataset, path: Path) -> None:
             ax.plot(np.arange(len(p)), p, lw=1)
         ax.set_title(f"beta={float(beta):g}")
         ax.set_xlabel("time step")
-    axes[0][0].set_ylabel("position x")
-    fig.suptitle("Fig. 2a: trajectories under the initial policy")
+    entry = observed_entry(results)
+    axes[0][0].set_ylabel(entry)
+    fig.suptitle(figure_title(results, "fig2a", f"{entry} under the initial policy"), fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
 
@@ -84,28 +207,41 @@ def fig2a(results: xr.Dataset, path: Path) -> None:
 def fig2b(results: xr.Dataset, path: Path) -> None:
     """Fig. 2b: standard deviation of x over time under the initial policy, ± SE over trials."""
     std = results["x_std_initial"]  # (beta, trial, step)
+    n, entry = std.sizes["trial"], observed_entry(results)
     colors = _beta_colors(std["beta"].values)
     fig, ax = _subplots(figsize=(6, 4))
     for beta in std["beta"].values:
         per = std.sel(beta=beta)
         mean, err = per.mean("trial", skipna=False).values, se(per, "trial").values
-        ax.errorbar(np.arange(len(mean)), mean, yerr=err, color=colors[float(beta)], label=f"beta={float(beta):g}",
-                    capsize=1.5, lw=1.2, errorevery=5)
+        ax.errorbar(np.arange(len(mean)), mean, yerr=_errors(err, n), color=colors[float(beta)],
+                    label=f"beta={float(beta):g}", capsize=1.5, lw=1.2, errorevery=5)
     ax.set_xlabel("time step")
-    ax.set_ylabel("std of position x")
-    ax.set_title("Fig. 2b: spread of x under the initial policy (± SE)")
+    ax.set_ylabel(f"std of {entry}")
+    ax.set_title(figure_title(results, "fig2b", f"spread of {entry} under the initial policy ({_error_note(n)})"),
+                 fontsize=9)
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
 
 
+def line_style(scheme: str) -> str:
+    """Solid for a parameter-space process, dashed for an action-space one, dotted for
+    a name this process has not registered."""
+    process = PROCESSES.get(scheme)
+    return ":" if process is None else {"parameter": "-", "action": "--"}.get(process.space, ":")
+
+
 def fig1b(results: xr.Dataset, path: Path) -> None:
     """Fig. 1b: the proposed method against the exploration baselines, ± SE.
 
-    Left: the paper's comparison, one curve per scheme (the chain, white and coherent
-    action noise, and piecewise constant at its best n), each at its best step size
-    (highest final mean reward). Right: every condition, the extra colored and OU
-    noise rows included. Reads the ``scheme`` of each condition from the run's config.
+    Left: the paper's comparison, one curve per scheme of :data:`PAPER_FIG1B_SCHEMES`
+    (the chain, white and coherent action noise) and the best condition of
+    :data:`PAPER_FIG1B_BEST_OF` (piecewise constant at its best n), each at its best step
+    size (highest final mean reward). Right: every condition, the extra colored and OU
+    noise rows included. Reads the ``scheme`` of each condition from the run's config;
+    parameter-space processes are drawn solid, action-space ones dashed (the process's
+    ``space`` in :data:`gexplore.processes.table.PROCESSES`; a scheme not registered in
+    this process, dotted).
     """
     reward = results["reward"]
     curves = best_alpha_curves(reward, "condition", diverged_cells(results))
@@ -113,9 +249,9 @@ def fig1b(results: xr.Dataset, path: Path) -> None:
     conditions = config_of(results).get("pg", {}).get("conditions", [])
     scheme_of = {lab: (conditions[i]["scheme"] if i < len(conditions) else "") for i, lab in enumerate(labels)}
     finals = {lab: curves[lab][1][-1] for lab in labels}
-    piecewise = [lab for lab in labels if scheme_of[lab] == "piecewise"]
-    best_piecewise = max(piecewise, key=lambda lab: finals[lab]) if piecewise else None
-    paper = [lab for lab in labels if scheme_of[lab] in ("chain", "white", "coherent") or lab == best_piecewise]
+    best_of = [lab for lab in labels if scheme_of[lab] == PAPER_FIG1B_BEST_OF]
+    best = max(best_of, key=lambda lab: finals[lab]) if best_of else None
+    paper = [lab for lab in labels if scheme_of[lab] in PAPER_FIG1B_SCHEMES or lab == best]
     palette = matplotlib.colormaps.get_cmap("tab10")  # qualitative: conditions are categories, not a scale
     colors = {lab: palette(i % 10) for i, lab in enumerate(labels)}
     n = reward.sizes["trial"]
@@ -125,37 +261,36 @@ def fig1b(results: xr.Dataset, path: Path) -> None:
         for lab in chosen:
             alpha, mean, err = curves[lab]
             x = np.arange(1, len(mean) + 1)
-            style = "-" if scheme_of[lab] in ("chain", "piecewise") else "--"
-            ax.errorbar(x, mean, yerr=err, color=colors[lab], ls=style, capsize=2, lw=1.5,
+            ax.errorbar(x, mean, yerr=_errors(err, n), color=colors[lab], ls=line_style(scheme_of[lab]), capsize=2, lw=1.5,
                         label=f"{lab} (alpha={alpha:g})")
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("iteration")
         ax.legend(fontsize=6.5)
-    axes[0].set_ylabel("average reward")
-    fig.suptitle(f"Fig. 1b: exploration baselines on the point mass (± SE over {n} trials)")
+    axes[0].set_ylabel(metric_label("reward"))
+    fig.suptitle(figure_title(results, "fig1b", f"exploration processes ({_error_note(n)})", scheme=False),
+                 fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
 
 
 def fig3a(results: xr.Dataset, path: Path) -> None:
     """Fig. 3a: REPS on pendulum balancing, average reward per iteration, ± 2 SE."""
-    learning_curves(results, path, error_scale=2.0, title="Fig. 3a: REPS, pendulum balancing (± 2 SE)")
+    learning_curves(results, path, error_scale=2.0, figure="fig3a")
 
 
 def fig3b(results: xr.Dataset, path: Path) -> None:
     """Fig. 3b: balancing with a half-step control delay, ± 2 SE."""
-    learning_curves(results, path, error_scale=2.0, title="Fig. 3b: REPS, balancing with delay (± 2 SE)")
+    learning_curves(results, path, error_scale=2.0, figure="fig3b")
 
 
 def fig4a(results: xr.Dataset, path: Path) -> None:
     """Fig. 4a: REPS on the underpowered swing-up, ± 2 SE."""
-    learning_curves(results, path, error_scale=2.0, title="Fig. 4a: REPS, pendulum swing-up (± 2 SE)")
+    learning_curves(results, path, error_scale=2.0, figure="fig4a")
 
 
 def fig4b(results: xr.Dataset, path: Path) -> None:
     """Fig. 4b: RMS of a_{t+1} - a_t of each iteration's rollouts on the swing-up, ± 2 SE."""
-    learning_curves(results, path, metric="rms_action_diff", ylabel="RMS of a(t+1) - a(t)", error_scale=2.0,
-                    title="Fig. 4b: action differences, swing-up (± 2 SE)")
+    learning_curves(results, path, metric="rms_action_diff", error_scale=2.0, figure="fig4b")
 
 
 def landscape(results: xr.Dataset, path: Path) -> None:
@@ -167,12 +302,12 @@ def landscape(results: xr.Dataset, path: Path) -> None:
     final, final_se = final.mean("trial", skipna=False).values, se(final, "trial").values
     auc, auc_se = auc.mean("trial", skipna=False).values, se(auc, "trial").values
     fig, ax = _subplots(figsize=(6.5, 4))
-    ax.errorbar(betas, final, yerr=final_se, marker="o", ms=3, capsize=2, label="final iteration")
-    ax.errorbar(betas, auc, yerr=auc_se, marker="s", ms=3, capsize=2, label="mean over iterations")
-    ax.set_xlabel("coherence beta")
-    ax.set_ylabel("average reward (best step size per beta)")
     n = reward.sizes["trial"]
-    ax.set_title(f"Reward landscape over beta (± SE over {n} trials)")
+    ax.errorbar(betas, final, yerr=_errors(final_se, n), marker="o", ms=3, capsize=2, label="final iteration")
+    ax.errorbar(betas, auc, yerr=_errors(auc_se, n), marker="s", ms=3, capsize=2, label="mean over iterations")
+    ax.set_xlabel("coherence beta")
+    ax.set_ylabel(f"{metric_label('reward')} (best step size per beta)")
+    ax.set_title(f"{run_label(results)}\nreward over beta ({_error_note(n)})", fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -243,7 +378,7 @@ def draw(results: xr.Dataset, names, directory: Path) -> list[Path]:
 
 def fig6(results: xr.Dataset, path: Path) -> None:
     """Fig. 6: REPS on the tactile hand, average reward per iteration per beta, ± 2 SE."""
-    learning_curves(results, path, error_scale=2.0, title="Fig. 6: REPS, tactile hand grip switching (± 2 SE)")
+    learning_curves(results, path, error_scale=2.0, figure="fig6")
 
 
 _HAND_VIEW = {"lookat": (0.0, 0.0, 0.16), "distance": 0.32, "azimuth": 90.0, "elevation": -10.0}
