@@ -32,6 +32,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import importlib
+import importlib.resources
 import io
 import math
 import sys
@@ -315,11 +316,24 @@ def _given_env(env_cfg: GivenEnv):
     return env_cfg.instance.obj
 
 
+def shipped_experiments() -> frozenset[str]:
+    """The ``experiment`` names of the shipped configs (``configs/NAME.toml`` is
+    experiment ``NAME``), the default config's among them."""
+    try:
+        files = importlib.resources.files("gexplore.configs").iterdir()
+        return frozenset(f.name[: -len(".toml")] for f in files if f.name.endswith(".toml"))
+    except ModuleNotFoundError:
+        return frozenset()
+
+
 def bind_env(cfg, env):
     """``cfg`` for the env object ``env``: task ``"custom"``, its ``[env]`` a
     :class:`GivenEnv` recording the env's class. The settings of the task ``cfg``
     named before (its ``[env]`` table) are dropped: they configured another env; the
-    learner's section is kept as it is."""
+    learner's section is kept as it is. An ``experiment`` named after a shipped config
+    (the default's ``fig1a_linear_pg`` included, :func:`shipped_experiments`) named
+    another task's run: it becomes ``custom_<env class>`` (``custom_Cart``); a name of
+    the caller's own is kept."""
     if not (hasattr(env, "reset") and hasattr(env, "step")):
         raise ConfigError(f"env must be a brax Env (reset, step, observation_size, action_size), "
                           f"got {type(env).__name__}")
@@ -327,7 +341,9 @@ def bind_env(cfg, env):
             and cfg.env.instance.obj is env:
         return cfg
     name = f"{type(env).__module__}.{type(env).__qualname__}"
-    return dataclasses.replace(cfg, task="custom", env=GivenEnv(env_class=name, instance=_Identity(env)))
+    experiment = f"custom_{type(env).__name__}" if cfg.experiment in shipped_experiments() else cfg.experiment
+    return dataclasses.replace(cfg, experiment=experiment, task="custom",
+                               env=GivenEnv(env_class=name, instance=_Identity(env)))
 
 
 # ------------------------------------------------------- brax: and playground: tasks

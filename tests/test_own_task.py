@@ -92,6 +92,16 @@ def test_a_run_on_an_env_object_names_its_task_custom_and_records_the_envs_class
     assert '"custom"' in saved and "test_own_task.Point" in saved
 
 
+def test_a_run_on_an_env_object_names_its_experiment_after_the_envs_class():
+    results, summary = run(make_config(**PG), env=Point(dims=1), progress=False)
+    assert summary["experiment"] == "custom_Point" and '"experiment": "custom_Point"' in results.attrs["config"]
+
+
+def test_a_run_on_an_env_object_keeps_an_experiment_name_of_the_callers_own():
+    _, summary = run(make_config(**PG, experiment="my_point"), env=Point(dims=1), progress=False)
+    assert summary["experiment"] == "my_point"
+
+
 def test_a_custom_config_loaded_from_a_file_asks_for_the_env_object(tmp_path):
     path = tmp_path / "c.toml"
     path.write_text('task = "custom"\nlearner = "pg"\nfigures = []\n\n[env]\nenv_class = "mine.Cart"\n')
