@@ -407,6 +407,10 @@ class Absorbing:
     () is 1 from the ending step on. Shapes are those of the wrapped env.
     """
 
+    # its ``done`` is never set: a rollout's mask cannot tell where the episode ended, so
+    # learners report no episode length on it (gexplore.reps.learner)
+    absorbs_done = True
+
     def __init__(self, env):
         self.env = env
 

@@ -241,3 +241,27 @@ def test_an_absorbing_env_stays_at_its_ending_state_with_reward_zero_and_no_done
     assert obs == [1.0, 2.0, 3.0, 3.0, 3.0]
     assert rewards == [1.0, 1.0, 1.0, 0.0, 0.0]
     assert dones == [0.0] * 5 and float(state.info["absorbed"]) == 1.0
+
+
+def _reps_metric_names(env) -> set:
+    """The metrics of one REPS iteration on ``env``, traced (not compiled)."""
+    from gexplore.registry import make_experiment
+
+    experiment = make_experiment(make_config(**REPS), env=env)
+    hyper = {"beta": jnp.float32(0.5)}
+    carry = jax.eval_shape(experiment.init, jax.random.PRNGKey(0), hyper)
+    return set(jax.eval_shape(experiment.iteration, carry, hyper)[1])
+
+
+def test_reps_reports_the_episode_length_where_done_ends_episodes_and_not_behind_an_absorbing_wrapper():
+    from gexplore.registry import Absorbing
+
+    assert "episode_length" in _reps_metric_names(Countdown())
+    assert "episode_length" not in _reps_metric_names(Absorbing(Countdown()))
+
+
+@pytest.mark.slow  # the REPS program compiles for about a minute on two cores
+def test_reps_episode_length_counts_the_steps_up_to_the_one_that_set_done():
+    results, summary = run(make_config(**REPS), env=Countdown(), progress=False)
+    np.testing.assert_array_equal(results["episode_length"].values, 3.0)
+    assert summary["per_iteration"]["episode_length"] == {"0": [3.0], "0.5": [3.0]}

@@ -231,7 +231,9 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
       policy and pushes them into the replay. Metrics (all per iteration):
       ``reward`` (average reward per step of the new rollouts), ``kl``, ``eta``,
       ``rms_action_diff`` (of the new rollouts), ``episode_length`` (mean valid steps of
-      the new rollouts), ``policy_mean`` (P,), ``policy_var`` (P,) the new D,
+      the new rollouts: the steps up to the one that set ``done``; not reported on an
+      env whose ``absorbs_done`` is true, such as ``gexplore.registry.Absorbing``, which
+      hides ``done`` and so would report the horizon for every rollout), ``policy_mean`` (P,), ``policy_var`` (P,) the new D,
       ``ml_objective``, ``ml_ok`` (1 if the fit was finite) and ``initial_reward``
       (the same value every iteration: the initial rollouts' average reward). With
       ``fit_beta``: the initial rollouts draw with the grid's beta (moved into the
@@ -260,6 +262,7 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
     if num_iterations < 1:
         raise ValueError(f"num_iterations must be an integer >= 1, got {num_iterations}")
     p = float(getattr(env, "termination_prob", 0.0))
+    counts_length = not getattr(env, "absorbs_done", False)  # its mask marks where done ended the episode
     dtype = jnp.result_type(float)
     value = env_features(cfg, env, dtype)  # the value features (RFF) and their bandwidths
     bandwidths, value_features = value.bandwidths, value.value
@@ -311,7 +314,6 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
             "kl": upd.dual.kl,
             "eta": upd.dual.eta,
             "rms_action_diff": rms_action_diff(new.applied, new.mask),
-            "episode_length": jnp.mean(jnp.sum(new.mask, axis=-1)),
             "policy_mean": upd.ml.mean,
             "policy_var": upd.ml.d,
             "ml_objective": upd.ml.objective,
@@ -320,6 +322,8 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
             **health_metrics(upd.dual, upd.ml),
             **fitted,
         }
+        if counts_length:
+            metrics["episode_length"] = jnp.mean(jnp.sum(new.mask, axis=-1))
         carry = state._replace(key=key, mean=upd.ml.mean, d=upd.ml.d, replay=replay_push(rp, new))
         return carry, metrics
 
