@@ -37,6 +37,24 @@ def test_cli_help_lists_the_options():
         assert opt in proc.stdout
 
 
+def test_cli_help_lists_every_shipped_config_and_where_the_fields_are_documented():
+    proc = run_cli("--help")
+    text = " ".join(proc.stdout.split())
+    assert proc.returncode == 0
+    for config in sorted((ROOT / "configs").glob("*.toml")):
+        assert config.stem in text, config.stem
+    assert "docs/CONFIG.md" in text and "--list-fields" in text
+
+
+def test_cli_list_fields_prints_each_sections_fields_with_type_and_default():
+    proc = run_cli("--list-fields")
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert "  trials: int = 20" in lines and "  scheme: str = 'chain'" in lines
+    assert any(line.startswith("[reps] (REPSConfig; tasks pendulum_balance") for line in lines)
+    assert any(line.startswith("[env] of task point_mass (PointMassConfig)") for line in lines)
+
+
 def test_cli_bad_value_exits_with_an_error_naming_the_field(tmp_path):
     proc = run_cli("--set", "beta=[1.5]", "--out", str(tmp_path / "x"))
     assert proc.returncode == 2
