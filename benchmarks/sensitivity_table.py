@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from gexplore.report import best_rows
-from gexplore.records.results import load_results
+from gexplore.records.results import format_se, load_results
 
 EVENTS = ("health_d_at_bound", "health_dual_unconverged", "health_dual_fallback", "health_ml_unconverged")
 
@@ -31,8 +31,8 @@ def run_rows(folder: Path) -> list[str]:
     results = load_results(folder)
     rows = []
     for i, row in enumerate(best_rows(results)):
-        cells = [folder.name, f"{row['beta']:g}", f"{row['final']:+.3f} ± {row['final_se']:.3f}",
-                 f"{row['mean_over_iterations']:+.3f} ± {row['mean_over_iterations_se']:.3f}"]
+        cells = [folder.name, f"{row['beta']:g}", f"{row['final']:+.3f} ± {format_se(row['final_se'], '.3f')}",
+                 f"{row['mean_over_iterations']:+.3f} ± {format_se(row['mean_over_iterations_se'], '.3f')}"]
         for name in EVENTS:
             cells.append(f"{np.mean(_per_beta(results, name, i) > 0):.2f}" if name in results.data_vars else "-")
         cells.append(f"{np.nanmean(_per_beta(results, 'dual_residual', i)):.3f}"
