@@ -29,9 +29,13 @@ built-in entries below import nothing.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import importlib
+import importlib.resources
+import io
 import math
+import sys
 from typing import Any, Callable, Mapping
 
 from gexplore.engine.xla_cpu import check as check_cpu_tuning
@@ -41,10 +45,36 @@ from gexplore.fields import traced_fields
 Ref = Any  # an object, or "module:attribute" naming one
 
 
+# what mujoco.mjx prints to stdout when it is first imported without NVIDIA Warp (its
+# optional GPU backend, which gexplore does not use): "Failed to import warp: No module
+# named 'warp'" and the same of mujoco_warp; harmless, and dropped by :func:`quiet_warp`
+WARP_MESSAGES = ("Failed to import warp:", "Failed to import mujoco_warp:")
+
+
+@contextlib.contextmanager
+def quiet_warp():
+    """Drops mujoco.mjx's lines of :data:`WARP_MESSAGES` from what the block prints to
+    stdout (the block imports modules that may import mujoco.mjx for the first time);
+    everything else it prints is passed on when the block ends. ``sys.stdout`` is the
+    caller's again afterwards; once mujoco.mjx's warp module is loaded, nothing is caught."""
+    if "mujoco.mjx.warp" in sys.modules:
+        yield
+        return
+    caught = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(caught):
+            yield
+    finally:
+        kept = [line for line in caught.getvalue().splitlines(keepends=True) if not line.startswith(WARP_MESSAGES)]
+        if kept:
+            sys.stdout.write("".join(kept))
+
+
 def _resolve(ref: Ref):
     if isinstance(ref, str):
         module, _, name = ref.partition(":")
-        obj = importlib.import_module(module)
+        with quiet_warp():
+            obj = importlib.import_module(module)
         for part in name.split(".") if name else ():
             obj = getattr(obj, part)
         return obj
@@ -292,11 +322,24 @@ def _given_env(env_cfg: GivenEnv):
     return env_cfg.instance.obj
 
 
+def shipped_experiments() -> frozenset[str]:
+    """The ``experiment`` names of the shipped configs (``configs/NAME.toml`` is
+    experiment ``NAME``), the default config's among them."""
+    try:
+        files = importlib.resources.files("gexplore.configs").iterdir()
+        return frozenset(f.name[: -len(".toml")] for f in files if f.name.endswith(".toml"))
+    except ModuleNotFoundError:
+        return frozenset()
+
+
 def bind_env(cfg, env):
     """``cfg`` for the env object ``env``: task ``"custom"``, its ``[env]`` a
     :class:`GivenEnv` recording the env's class. The settings of the task ``cfg``
     named before (its ``[env]`` table) are dropped: they configured another env; the
-    learner's section is kept as it is."""
+    learner's section is kept as it is. An ``experiment`` named after a shipped config
+    (the default's ``fig1a_linear_pg`` included, :func:`shipped_experiments`) named
+    another task's run: it becomes ``custom_<env class>`` (``custom_Cart``); a name of
+    the caller's own is kept."""
     if not (hasattr(env, "reset") and hasattr(env, "step")):
         raise ConfigError(f"env must be a brax Env (reset, step, observation_size, action_size), "
                           f"got {type(env).__name__}")
@@ -304,7 +347,9 @@ def bind_env(cfg, env):
             and cfg.env.instance.obj is env:
         return cfg
     name = f"{type(env).__module__}.{type(env).__qualname__}"
-    return dataclasses.replace(cfg, task="custom", env=GivenEnv(env_class=name, instance=_Identity(env)))
+    experiment = f"custom_{type(env).__name__}" if cfg.experiment in shipped_experiments() else cfg.experiment
+    return dataclasses.replace(cfg, experiment=experiment, task="custom",
+                               env=GivenEnv(env_class=name, instance=_Identity(env)))
 
 
 # ------------------------------------------------------- brax: and playground: tasks
@@ -368,6 +413,10 @@ class Absorbing:
     () is 1 from the ending step on. Shapes are those of the wrapped env.
     """
 
+    # its ``done`` is never set: a rollout's mask cannot tell where the episode ended, so
+    # learners report no episode length on it (gexplore.reps.learner)
+    absorbs_done = True
+
     def __init__(self, env):
         self.env = env
 
@@ -408,7 +457,8 @@ class Absorbing:
 
 
 def _brax_env(name: str, env_cfg: EnvKwargs):
-    import brax.envs
+    with quiet_warp():
+        import brax.envs
 
     try:
         env = brax.envs.get_environment(name, **env_cfg.kwargs())
@@ -419,14 +469,16 @@ def _brax_env(name: str, env_cfg: EnvKwargs):
 
 
 def _brax_names():
-    import brax.envs
+    with quiet_warp():
+        import brax.envs
 
     return set(brax.envs._envs)  # brax keeps its registry in this dict (no public listing)
 
 
 def _playground_env(name: str, env_cfg: EnvKwargs):
     try:
-        from mujoco_playground import registry as pg_registry
+        with quiet_warp():
+            from mujoco_playground import registry as pg_registry
     except ImportError:
         raise ConfigError("task 'playground:...' needs MuJoCo Playground: pip install playground") from None
     overrides = env_cfg.kwargs() or None
@@ -439,7 +491,8 @@ def _playground_env(name: str, env_cfg: EnvKwargs):
 
 def _playground_names():
     try:
-        from mujoco_playground import registry as pg_registry
+        with quiet_warp():
+            from mujoco_playground import registry as pg_registry
     except ImportError:
         raise ConfigError("task 'playground:...' needs MuJoCo Playground: pip install playground") from None
     return set(pg_registry.ALL_ENVS)
