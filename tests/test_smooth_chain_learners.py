@@ -9,7 +9,7 @@ import scipy.stats
 
 from gexplore import registry
 from gexplore import reps
-from gexplore.processes.base import sample_scheme
+from gexplore.processes.base import Bound, sample_scheme
 from gexplore.processes import smooth_chain as sc
 from gexplore.config import CONFIG_DIR, ConfigError, load_config, make_config
 from gexplore.envs.pendulum import PendulumBalance
@@ -54,7 +54,7 @@ def test_the_ml_objective_under_the_smooth_chain_is_the_dense_gaussian_with_its_
         features, actions, mask, mean, d_diag = _reps_case()
         weights = jnp.ones((M, H), jnp.float64)
         smooth = mlfit.ml_objective(d_diag, jnp.float64(SIGMA), features, actions, weights, mask, mean,
-                                    sc.SmoothChainParams(jnp.float64(0.3)))
+                                    Bound(sc.SMOOTH_CHAIN, sc.SmoothChainParams(jnp.float64(0.3))))
         chain = mlfit.ml_objective(d_diag, jnp.float64(SIGMA), features, actions, weights, mask, mean,
                                    jnp.float64(0.3))
         count = sum(LENGTHS)
@@ -67,7 +67,8 @@ def test_the_gls_mean_under_the_smooth_chain_maximises_the_dense_gaussian_likeli
     with jax.enable_x64(True):
         features, actions, mask, mean, d_diag = _reps_case()
         mu = mlfit.gls_mean(features, actions, jnp.ones((M, H), jnp.float64), mask, d_diag, jnp.float64(SIGMA),
-                            sc.SmoothChainParams(jnp.float64(0.3)), jnp.zeros(D, jnp.float64), ridge=0.0)
+                            Bound(sc.SMOOTH_CHAIN, sc.SmoothChainParams(jnp.float64(0.3))), jnp.zeros(D, jnp.float64),
+                            ridge=0.0)
         def log_likelihood(m):   # the dense Gaussian of each rollout's valid steps
             return sum(jax.scipy.stats.multivariate_normal.logpdf(
                 a[:n], f[:n] @ m, (f[:n] * d_diag) @ f[:n].T * sc.correlation_matrix(0.3, n) + SIGMA**2 * jnp.eye(n))
@@ -79,9 +80,9 @@ def test_the_gls_mean_under_the_smooth_chain_maximises_the_dense_gaussian_likeli
 
 def test_the_kalman_method_refuses_the_smooth_chain():
     features, actions, mask, mean, d_diag = _reps_case(dtype=jnp.float32)
-    with pytest.raises(ValueError, match="method 'kalman' filters the first-order chain"):
+    with pytest.raises(ValueError, match="method 'kalman' needs a process with a Kalman whitening"):
         mlfit.ml_objective(d_diag, 0.7, features, actions, jnp.ones((M, H)), mask, mean,
-                           sc.SmoothChainParams(jnp.float32(0.3)), method="kalman")
+                           Bound(sc.SMOOTH_CHAIN, sc.SmoothChainParams(jnp.float32(0.3))), method="kalman")
 
 
 SMALL_FIG4 = ["trials=1", "iterations=2", "beta=[0.3]", "reps.initial_rollouts=6", "reps.new_rollouts=3",
