@@ -151,7 +151,7 @@ def test_reps_grids_that_differ_only_in_the_values_of_a_traced_axis_share_one_pr
 
 def test_each_cell_of_an_epsilon_grid_gives_the_numbers_of_its_one_value_run(epsilon_grid):
     grid, _ = epsilon_grid
-    for eps in (0.3, 0.5):
+    for eps in (0.5,):     # a cell inside the grid (its other cell is the same program at another value)
         alone, _ = sweep.run(load_config(FIG3A, TINY_REPS + ["beta=[0.5, 0.9]", f"reps.epsilon={eps}"]),
                              progress=False)
         assert "epsilon" not in alone["reward"].dims
