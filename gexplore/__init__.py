@@ -10,7 +10,8 @@ The packages, from the ground up: :mod:`gexplore.numerics`, :mod:`gexplore.proce
 (the exploration processes), :mod:`gexplore.core` (experiment contract, rollout,
 policies, features), the learners :mod:`gexplore.pg` and :mod:`gexplore.reps`, then
 :mod:`gexplore.engine` and :mod:`gexplore.records`; at the top :mod:`gexplore.registry`,
-:mod:`gexplore.config` and the command lines :mod:`gexplore.sweep` and :mod:`gexplore.report`.
+:mod:`gexplore.config`, :mod:`gexplore.catalog` and the command lines :mod:`gexplore.sweep` and
+:mod:`gexplore.report`.
 """
 
 from gexplore.processes.table import register_process
