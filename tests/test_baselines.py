@@ -23,7 +23,6 @@ from gexplore.core import policies
 from gexplore.core.rollout import Rollouts
 from gexplore.core import rollout as _ro
 from gexplore.processes.chain import beta_chain
-from gexplore.processes import likelihood
 from gexplore import processes
 from gexplore.processes import action_noise
 
@@ -178,29 +177,6 @@ def _action_prefix_logp(features, actions, cov_a):
         m = features[: t + 1] @ mean
         return jax.scipy.stats.multivariate_normal.logpdf(actions[: t + 1], m, cov_a[: t + 1, : t + 1])
     return logp
-
-
-ACTION_FORMS = {
-    "white": ex.WhiteNoiseParams(1.5),
-    "coherent": ex.CoherentNoiseParams(1.5, 0.25),
-    "ou": ex.OUParams(1.5, 0.8, 0.1),
-    "colored": ex.ColoredNoiseParams(1.5, 1.0),
-    "chain": 0.4,
-}
-
-
-@pytest.mark.parametrize("name", list(ACTION_FORMS))
-def test_prefix_scores_equal_autodiff_of_the_prefix_action_log_density(name):
-    with jax.enable_x64(True):
-        params = jax.tree.map(lambda v: jnp.asarray(v, jnp.float64), ACTION_FORMS[name])
-        ep, mean, cov = _small_case(name, params)
-        g = pg.scheme_scores(name, ep, mean, cov, params)[0]
-        cov_a = processes.action_covariance(processes.get_process(name), params, ep.features[0], cov)
-        logp = _action_prefix_logp(ep.features[0], ep.actions[0], cov_a)
-        want = np.stack([jax.grad(logp)(mean, t) for t in range(TG)])
-        np.testing.assert_allclose(np.cumsum(np.asarray(g), axis=0), want, rtol=1e-8, atol=1e-10)
-        general = likelihood.prefix_scores_gaussian(ep.features[0], ep.actions[0], mean, cov_a)
-        np.testing.assert_allclose(g, general, rtol=1e-8, atol=1e-10)
 
 
 def test_colored_scores_from_a_precomputed_whitener_equal_the_in_program_factorisation():

@@ -1,5 +1,6 @@
 """The generalized policy gradient (Sec. 2.1): prefix forms, limits, unbiasedness."""
 
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -40,12 +41,16 @@ def prefix_logdensity(mu, S, a, cov, beta, t):
     return jax.scipy.stats.multivariate_normal.logpdf(a_t, S_t @ mu, sigma)
 
 
+# grad_mu log p(a_0..a_t | s_0..s_t), one program per t for every beta
+_prefix_score = jax.jit(jax.grad(prefix_logdensity), static_argnums=5)
+
+
 @pytest.mark.parametrize("beta", [0.2, 0.7, 1.0])
 def test_cholesky_prefix_form_equals_autodiff_of_prefix_log_densities(beta):
     ep = episode(beta, T=6)
     g = chain_process.prefix_scores_cholesky(ep.features, ep.actions, MEAN, COV, beta)
     for t in range(6):
-        auto = jax.grad(prefix_logdensity)(MEAN, ep.features, ep.actions, COV, beta, t)
+        auto = _prefix_score(MEAN, ep.features, ep.actions, COV, jnp.float32(beta), t)
         np.testing.assert_allclose(g[: t + 1].sum(0), auto, rtol=2e-3, atol=2e-3)
 
 
@@ -136,8 +141,10 @@ HORIZON = 5
 BATCHES, PER_BATCH = 200, 500
 
 
+@functools.partial(jax.jit, static_argnames="estimator")
 def _batch_estimates(beta, estimator):
-    """Score-function estimates, one per batch of PER_BATCH episodes: (BATCHES, 2)."""
+    """Score-function estimates, one per batch of PER_BATCH episodes: (BATCHES, 2); one
+    program for every beta."""
     env = PointMass()
 
     def one(key):
@@ -145,26 +152,27 @@ def _batch_estimates(beta, estimator):
         eps = jax.vmap(lambda k: rollout(env, k, beta, MEAN, COV, HORIZON))(keys)
         return pg.gradient(eps, MEAN, COV, beta, estimator, 1e-6)
 
-    return np.asarray(jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(11), BATCHES)))
+    return jax.vmap(one)(jax.random.split(jax.random.PRNGKey(11), BATCHES))
 
 
-def _pathwise_gradients(beta, n=100_000):
+@jax.jit
+def _pathwise_gradients(beta):
     """Independent estimate: the chain is mu + a zero-mean chain, so grad J is the mean
-    of autodiff gradients of the episode return through the dynamics (reparameterised)."""
+    of autodiff gradients of the episode return through the dynamics (reparameterised);
+    100 000 episodes, one program for every beta."""
     env = PointMass()
 
     def ret(mu, key):
         ep = rollout(env, key, beta, mu, COV, HORIZON)
         return ep.rewards.sum()
 
-    grads = jax.jit(jax.vmap(jax.grad(ret), in_axes=(None, 0)))(MEAN, jax.random.split(jax.random.PRNGKey(7), n))
-    return np.asarray(grads)
+    return jax.vmap(jax.grad(ret), in_axes=(None, 0))(MEAN, jax.random.split(jax.random.PRNGKey(7), 100_000))
 
 
 @pytest.mark.parametrize("beta,estimator", [(0.3, "action"), (1.0, "action"), (0.3, "parameter"), (0.0, "action")])
 def test_estimator_is_unbiased_for_the_true_gradient_on_a_short_horizon(beta, estimator):
-    score = _batch_estimates(jnp.float32(beta), estimator)
-    path = _pathwise_gradients(jnp.float32(beta))
+    score = np.asarray(_batch_estimates(jnp.float32(beta), estimator))
+    path = np.asarray(_pathwise_gradients(jnp.float32(beta)))
     diff = score.mean(0) - path.mean(0)
     se = np.sqrt(score.var(0, ddof=1) / len(score) + path.var(0, ddof=1) / len(path))
     # the per-batch baseline costs a bias of order 1/PER_BATCH, far below 1 SE here

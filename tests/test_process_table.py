@@ -7,6 +7,7 @@ import pytest
 
 from gexplore import processes
 from gexplore.core.rollout import Rollouts
+from gexplore.processes import likelihood
 
 VALUES = {"chain": {"beta": 0.4}, "smooth_chain": {"beta": 0.4}, "piecewise": {"n": 3},
           "white": {"noise_std": 0.7}, "coherent": {"noise_std": 0.7, "beta": 0.3},
@@ -55,6 +56,9 @@ def test_action_scores_equal_autodiff_of_the_prefix_action_densities(name):
 
         want = jax.jit(jax.jacrev(prefix_log_densities))(mean)   # (T, D): grad of log p(a_0..a_t)
         np.testing.assert_allclose(np.cumsum(np.asarray(got[0]), axis=0), np.asarray(want), rtol=1e-6, atol=1e-8)
+        # the process's fast form is the general Cholesky form of its action covariance
+        general = likelihood.prefix_scores_gaussian(ep.features, ep.actions, mean, cov_a)
+        np.testing.assert_allclose(np.asarray(got[0]), np.asarray(general), rtol=1e-8, atol=1e-10)
 
 
 def test_every_process_of_the_table_names_its_fields_with_a_range():

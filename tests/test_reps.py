@@ -442,17 +442,24 @@ def test_fit_covariance_finds_the_likelihood_maximum():
     assert obj(jnp.array([1.0, 1.0])) > best + 1e-3
 
 
+@jax.jit
+def _d_fit_and_lbfgs_reference(f, a, w, mask, beta):
+    """(the D fit, the jaxopt L-BFGS fit of the same objective, the objective) at ``beta``:
+    one program for every beta."""
+    mu = reps.gls_mean(f, a, w, mask, jnp.array([1.0, 1.0]), 1.0, beta, jnp.zeros(2))
+    d_star = reps.fit_covariance(f, a, w, mask, mu, beta, jnp.array([1.0, 1.0]), reps.MLSettings())
+    obj = lambda log_d: reps.ml_objective(jnp.exp(log_d), 1.0, f, a, w, mask, mu, beta)
+    ref = solvers.minimize(obj, jnp.zeros(2), jnp.full(2, -15.0), jnp.full(2, 15.0), 50, 1e-4)
+    return d_star, ref, obj(jnp.log(d_star))
+
+
 @pytest.mark.parametrize("beta", [0.0, 0.5, 1.0])
 def test_d_fit_reaches_the_objective_of_an_lbfgs_fit_with_a_zoom_line_search(beta):
     # the jaxopt L-BFGS (gexplore.numerics.solvers.minimize) that fitted D before minimize_few
     f, a, w, mask = ml_batch(m=12, h=10, seed=11)
-    mu = reps.gls_mean(f, a, w, mask, jnp.array([1.0, 1.0]), 1.0, beta, jnp.zeros(2))
-    settings = reps.MLSettings()
-    d_star = jax.jit(lambda: reps.fit_covariance(f, a, w, mask, mu, beta, jnp.array([1.0, 1.0]), settings))()
-    obj = lambda log_d: reps.ml_objective(jnp.exp(log_d), 1.0, f, a, w, mask, mu, beta)
-    ref = jax.jit(lambda: solvers.minimize(obj, jnp.zeros(2), jnp.full(2, -15.0), jnp.full(2, 15.0), 50, 1e-4))()
+    d_star, ref, value = _d_fit_and_lbfgs_reference(f, a, w, mask, jnp.float32(beta))
     assert bool(ref.converged)
-    assert float(obj(jnp.log(d_star))) <= float(ref.value) + 1e-6 * abs(float(ref.value))
+    assert float(value) <= float(ref.value) + 1e-6 * abs(float(ref.value))
     np.testing.assert_allclose(np.log(np.asarray(d_star)), np.asarray(ref.params), atol=1e-2)
 
 

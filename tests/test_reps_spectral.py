@@ -2,6 +2,8 @@
 the same likelihood, GLS mean and D fit as the dense Cholesky form for D = lambda I,
 picked by ``method = "auto"`` where it applies, refused where it does not."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -34,6 +36,13 @@ def _process(beta, dtype):
     return beta
 
 
+@functools.partial(jax.jit, static_argnames="method")
+def _objective_and_gradient(ll, f, a, w, mask, mu, process, method):
+    """The paper's objective at D = exp(ll) I, sigma = 0.05 exp(ll), and its ll-derivative."""
+    return jax.value_and_grad(lambda x: mlfit.ml_objective(jnp.full(f.shape[-1], jnp.exp(x)), 0.05 * jnp.exp(x), f, a,
+                                                           w, mask, mu, process, "paper", method))(ll)
+
+
 @pytest.mark.parametrize("beta", PROCESSES)
 def test_spectral_objective_and_its_gradient_equal_the_dense_form(beta):
     with jax.enable_x64(True):
@@ -41,11 +50,8 @@ def test_spectral_objective_and_its_gradient_equal_the_dense_form(beta):
         process = _process(beta, jnp.float64)
         mu = jnp.linspace(0.5, -0.5, f.shape[-1])
         for lam in (0.05, 1.0, 20.0):
-            def objective(method):
-                return jax.value_and_grad(lambda ll: mlfit.ml_objective(
-                    jnp.full(f.shape[-1], jnp.exp(ll)), 0.05 * jnp.exp(ll), f, a, w, mask, mu, process, "paper",
-                    method))(jnp.log(lam))
-            (v1, g1), (v2, g2) = objective("spectral"), objective("dense")
+            ll = jnp.log(lam)
+            (v1, g1), (v2, g2) = (_objective_and_gradient(ll, f, a, w, mask, mu, process, m) for m in ("spectral", "dense"))
             assert float(v1) == pytest.approx(float(v2), rel=1e-9)
             assert float(g1) == pytest.approx(float(g2), rel=1e-7, abs=1e-10)
 
