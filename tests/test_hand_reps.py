@@ -130,10 +130,11 @@ def test_spherical_objective_equals_reps_ml_objective(likelihood):
     lam, beta = 0.5, 0.4
     resid = a - jnp.einsum("gmhk,gk->gmh", f, prior)
     gram = jnp.einsum("gmhk,gmjk->gmhj", f, f).reshape(G * M, H, H)
-    ours = hand_fit.spherical_objective(lam, 0.05 * lam, gram, resid.reshape(G * M, H), w.reshape(G * M, H),
-                                    mask.reshape(G * M, H), beta, likelihood)
-    ref = reps.ml_objective(jnp.full((G * K,), lam), 0.05 * lam, full, a.reshape(G * M, H), w.reshape(G * M, H),
-                            mask.reshape(G * M, H), prior.reshape(-1), beta, likelihood, "dense")
+    ours = jax.jit(hand_fit.spherical_objective, static_argnums=7)(
+        lam, 0.05 * lam, gram, resid.reshape(G * M, H), w.reshape(G * M, H), mask.reshape(G * M, H), beta, likelihood)
+    ref = jax.jit(reps.ml_objective, static_argnums=(8, 9))(
+        jnp.full((G * K,), lam), 0.05 * lam, full, a.reshape(G * M, H), w.reshape(G * M, H), mask.reshape(G * M, H),
+        prior.reshape(-1), beta, likelihood, "dense")
     np.testing.assert_allclose(ours, ref, rtol=1e-5)
 
 

@@ -26,13 +26,17 @@ def _rollouts(seed=0, M=6, H=8, K=20):
     return jnp.einsum("mhk,mjk->mhj", f, f), resid, w, mask
 
 
+_spectral_objective = jax.jit(hand_fit.spectral_objective)                    # one program for every lam
+_spherical_objective = jax.jit(hand_fit.spherical_objective, static_argnums=7)  # and beta
+
+
 @pytest.mark.parametrize("beta", [0.0, 0.5, 1.0])
 def test_spectral_objective_equals_the_cholesky_objective(beta):
     gram, resid, w, mask = _rollouts()
-    spectra = spectral.rollout_spectra(gram, mask, correlation_matrix(beta, gram.shape[-1]))
+    spectra = jax.jit(spectral.rollout_spectra)(gram, mask, correlation_matrix(beta, gram.shape[-1]))
     for lam in (1e-3, 0.25, 4.0):
-        ours = hand_fit.spectral_objective(lam, 0.05 * lam, spectra, resid, w, mask)
-        ref = hand_fit.spherical_objective(lam, 0.05 * lam, gram, resid, w, mask, beta, "paper")
+        ours = _spectral_objective(lam, 0.05 * lam, spectra, resid, w, mask)
+        ref = _spherical_objective(lam, 0.05 * lam, gram, resid, w, mask, beta, "paper")
         np.testing.assert_allclose(ours, ref, rtol=1e-4)
 
 
