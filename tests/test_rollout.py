@@ -132,6 +132,9 @@ def joint_logdensity(mu, features, actions, t, beta):
     return jax.scipy.stats.multivariate_normal.logpdf(actions[: t + 1].reshape(-1), (S @ mu).reshape(-1), cov)
 
 
+_joint_prefix_score = jax.jit(jax.grad(joint_logdensity), static_argnums=3)   # one program per t, for every beta
+
+
 @pytest.mark.parametrize("form", ["cholesky", "kalman"])
 @pytest.mark.parametrize("beta", [0.3, 1.0])
 def test_two_action_prefix_scores_equal_autodiff_of_the_joint_prefix_log_density(form, beta):
@@ -140,7 +143,7 @@ def test_two_action_prefix_scores_equal_autodiff_of_the_joint_prefix_log_density
     g = fn(ep.features, ep.actions, MEAN, COV, beta)
     assert g.shape == (T, P)
     for t in (0, 3, T - 1):
-        auto = jax.grad(joint_logdensity)(MEAN, ep.features, ep.actions, t, beta)
+        auto = _joint_prefix_score(MEAN, ep.features, ep.actions, t, jnp.float32(beta))
         np.testing.assert_allclose(g[: t + 1].sum(0), auto, rtol=3e-3, atol=3e-3 * float(jnp.abs(auto).max()))
 
 
