@@ -71,7 +71,7 @@ from gexplore import registry
 from gexplore.core import features as feats
 from gexplore import reps  # noqa: E402
 from gexplore.config import load_config, make_env  # noqa: E402
-from gexplore.numerics.linalg import householder_lower  # noqa: E402
+from gexplore.numerics.linalg import equilibrated, householder_lower  # noqa: E402
 
 STAGES = ("standardise", "whiten_chol", "whiten_rows", "newton", "bisection", "backsub", "finish")
 
@@ -177,14 +177,7 @@ def solve_lower(chol, b, transpose=False, mode="dot"):
 
 def solve_spd(a, b, mode="dot"):
     """gexplore.numerics.linalg.solve_spd, returning also the smallest raw pivot of its Cholesky."""
-    dtype = a.dtype
-    diag = jnp.diagonal(a)
-    floor = jnp.finfo(dtype).tiny + jnp.finfo(dtype).eps * jnp.max(jnp.abs(diag))
-    scale = jnp.where(diag > floor, jax.lax.rsqrt(jnp.maximum(diag, floor)), 0.0)
-    scaled = a * scale[:, None] * scale[None, :]
-    n = a.shape[-1]
-    jitter = 10.0 * jnp.finfo(dtype).eps
-    scaled = scaled + jnp.where(scale > 0, jitter, 1.0) * jnp.eye(n, dtype=dtype)
+    scaled, scale = equilibrated(a)
     chol, raw = cholesky_diag(scaled, mode=mode)
     rhs = b * (scale if b.ndim == 1 else scale[:, None])
     y = solve_lower(chol, solve_lower(chol, rhs, mode=mode), transpose=True, mode=mode)

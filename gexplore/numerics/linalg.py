@@ -329,18 +329,24 @@ def solve_spd_clamped(a: jax.Array, b: jax.Array) -> tuple[jax.Array, jax.Array]
     pivots lost to rounding. A zero diagonal entry (a feature the data never touch)
     gives 0 in the solution.
     """
+    scaled, scale = equilibrated(a)
+    chol, clamped = cholesky_clamped(scaled)
+    rhs = b * (scale if b.ndim == 1 else scale[:, None])
+    y = solve_lower(chol, solve_lower(chol, rhs), transpose=True)
+    return y * (scale if b.ndim == 1 else scale[:, None]), clamped
+
+
+def equilibrated(a: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(s a s + 10 eps on the diagonal, s (n,)) with s = diag(a)^{-1/2} for a symmetric
+    positive semi-definite ``a`` (n, n), the matrix :func:`solve_spd_clamped` factorises;
+    s = 0 (and a unit diagonal entry) where diag(a) is not above the float floor."""
     dtype = a.dtype
     diag = jnp.diagonal(a)
     floor = jnp.finfo(dtype).tiny + jnp.finfo(dtype).eps * jnp.max(jnp.abs(diag))
     scale = jnp.where(diag > floor, jax.lax.rsqrt(jnp.maximum(diag, floor)), 0.0)
     scaled = a * scale[:, None] * scale[None, :]
-    n = a.shape[-1]
     jitter = 10.0 * jnp.finfo(dtype).eps
-    scaled = scaled + jnp.where(scale > 0, jitter, 1.0) * jnp.eye(n, dtype=dtype)
-    chol, clamped = cholesky_clamped(scaled)
-    rhs = b * (scale if b.ndim == 1 else scale[:, None])
-    y = solve_lower(chol, solve_lower(chol, rhs), transpose=True)
-    return y * (scale if b.ndim == 1 else scale[:, None]), clamped
+    return scaled + jnp.where(scale > 0, jitter, 1.0) * jnp.eye(a.shape[-1], dtype=dtype), scale
 
 
 def solve_spd(a: jax.Array, b: jax.Array) -> jax.Array:
