@@ -4,6 +4,8 @@ import os
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
@@ -14,3 +16,21 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 from gexplore.sweep import add_cpu_scheduler_flag  # noqa: E402
 
 add_cpu_scheduler_flag()
+
+
+def pytest_collection_modifyitems(config, items):
+    """The tests of a module that share a module-scoped fixture run in one worker (the
+    ``xdist_group`` of pytest-xdist's ``--dist loadgroup``), so the programs the fixture
+    compiles are compiled once rather than in every worker; these groups are queued
+    first, largest first, so that no worker starts a long group while the others idle."""
+    groups: dict[str, list] = {}
+    rest = []
+    for item in items:
+        shared = any(defs[-1].scope == "module" for defs in item._fixtureinfo.name2fixturedefs.values())
+        if shared:
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+            groups.setdefault(item.module.__name__, []).append(item)
+        else:
+            rest.append(item)
+    ordered = sorted(groups.values(), key=len, reverse=True)
+    items[:] = [item for group in ordered for item in group] + rest
