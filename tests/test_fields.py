@@ -39,7 +39,7 @@ def test_an_out_of_range_value_is_an_error_naming_the_field_and_its_range(config
 @pytest.mark.parametrize("config,overrides,message", [
     (None, ["pg.beta_alpha=[0.1]"], r"^pg\.beta_alpha is read only with pg\.learn_beta = true"),
     (None, ["pg.beta_min=0.2"], r"^pg\.beta_min is read only with pg\.learn_beta = true"),
-    (None, ["pg.beta_init_margin=0.1"], r"^pg\.beta_init_margin is read only with pg\.learn_beta = true"),
+    (None, ["pg.beta_objective=\"lookahead\""], r"^pg\.beta_objective is read only with pg\.learn_beta = true"),
     (None, ["pg.beta_per_parameter=true"], r"^pg\.beta_per_parameter is read only with pg\.learn_beta = true"),
     (None, ["pg.estimator=\"parameter\"", "pg.beta_switch=0.1"],
      r"^pg\.beta_switch is read only with pg\.estimator = \"action\""),

@@ -18,6 +18,8 @@ def learned(pg=None, **kw):
     ("pg.beta_min=1", "pg.beta_min"),
     ("pg.beta_alpha=[0.1, -1]", "pg.beta_alpha"),
     ("pg.beta_init_margin=0.5", "pg.beta_init_margin"),
+    ("pg.beta_init_margin=0.2", "pg.beta_init_margin"),   # inert: only its default loads
+    ("pg.beta_objective=\"speed\"", "pg.beta_objective"),
     ("pg.beta_per_parameter=true", "pg.beta_per_parameter"),
 ])
 def test_bad_learned_beta_settings_are_an_error_naming_the_field(override, field):
@@ -49,9 +51,9 @@ def test_the_beta_axis_is_the_initial_value_of_the_learned_beta(scalar_run):
     np.testing.assert_array_equal(scalar_run["beta_init_moved"].sel(beta=0.3).values, 0.0)
 
 
-def test_an_initial_beta_below_beta_min_is_moved_inside_and_flagged(scalar_run):
+def test_an_initial_beta_below_beta_min_starts_at_beta_min_and_is_flagged(scalar_run):
     first = scalar_run["learned_beta"].sel(beta=0.0).values[..., 0]
-    np.testing.assert_allclose(first, 0.01 + 0.01 * 0.99, rtol=1e-5)
+    np.testing.assert_allclose(first, 0.01, rtol=1e-6)
     np.testing.assert_array_equal(scalar_run["beta_init_moved"].sel(beta=0.0).values, 1.0)
 
 

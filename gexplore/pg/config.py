@@ -9,7 +9,10 @@ from gexplore.processes.table import beta_processes, process_names
 from gexplore.pg.conditions import Condition
 
 ESTIMATORS = ("action", "parameter")
+BETA_OBJECTIVES = ("return", "lookahead", "hypergradient")
 _LEARNS = read_when_true("learn_beta")
+# pg.beta_init_margin moved an initial beta inside the logit's range; beta is now stepped itself
+_INERT = ReadWhen(lambda pg, cfg: False, "no option (inert: the learned beta is stepped on [beta_min, 1] itself)")
 # read by the action-noise conditions that set no noise_std of their own
 _READS_NOISE_STD = ReadWhen(
     lambda pg, cfg: any(c.scheme in process_names() and "noise_std" in c.values(None) and c.noise_std is None
@@ -35,11 +38,22 @@ class PGConfig:
       ``beta`` is not an axis, and each condition names its scheme and parameters.
     learn_beta: learn beta with mu (:mod:`gexplore.pg.learned_beta`); the grid is then
       beta x alpha x beta_alpha and its ``beta`` is the initial value.
-    beta_min: lower bound of the learned beta, in (0, 1): beta = beta_min +
-      (1 - beta_min) sigmoid(u) with u learned.
-    beta_alpha: step sizes > 0 of u (a grid axis with ``learn_beta``).
-    beta_init_margin: in (0, 0.5); an initial (beta - beta_min) / (1 - beta_min) outside
-      [m, 1 - m] (no finite u, e.g. beta = 1) is moved to it; metric ``beta_init_moved``.
+    beta_min: lower bound of the learned beta, in (0, 1): beta stays in [beta_min, 1].
+    beta_alpha: step sizes > 0 of beta's Adam step, projected on [beta_min, 1] (a grid
+      axis with ``learn_beta``; :mod:`gexplore.pg.learned_beta`).
+    beta_init_margin: inert; configs that give its default still load, another value is an
+      error: beta is stepped itself and projected on [beta_min, 1], so no initial value
+      needs moving inside; an initial beta below beta_min starts at beta_min (metric
+      ``beta_init_moved``; docs/HISTORY.md).
+    beta_objective: what beta ascends (:mod:`gexplore.pg.learned_beta`): ``"return"``
+      dJ/dbeta at fixed mu (the likelihood-ratio estimate, any env); ``"lookahead"``
+      dL/dbeta, L = J(mu + alpha g_beta, beta) the return after one update, by autodiff
+      through the chain's path, the rollout, the scores and the update (one extra batch
+      of episodes; :mod:`gexplore.pg.lookahead`); ``"hypergradient"`` the same quantity
+      for the previous update from this iteration's episodes, no extra rollouts
+      (:mod:`gexplore.pg.hypergradient`). The last two need a differentiable env step:
+      a task that steps MuJoCo MJX, or an env with ``differentiable = False``, is a
+      ConfigError. Default ``"return"``: the only one that runs on every env.
     beta_per_parameter: one learned beta per parameter dimension (needs ``learn_beta``).
     scheme: the process of the plain beta grid (no ``conditions``): ``"chain"`` (Eq. 5)
       or ``"smooth_chain"`` (:mod:`gexplore.processes.smooth_chain`, matched in correlation time).
@@ -59,9 +73,14 @@ class PGConfig:
     beta_min: float = field(0.01, low=0.0, high=1.0, low_open=True, high_open=True, read_when=_LEARNS,
                             doc="lower bound of the learned beta = beta_min + (1 - beta_min) sigmoid(u)")
     beta_alpha: tuple[float, ...] = field((0.01,), low=0.0, low_open=True, length=(1, None), traced=True,
-                                          read_when=_LEARNS, doc="step sizes of u (a grid axis)")
-    beta_init_margin: float = field(0.01, low=0.0, high=0.5, low_open=True, high_open=True, read_when=_LEARNS,
-                                    doc="an initial beta without a finite u (e.g. 1) is moved this far inside")
+                                          read_when=_LEARNS,
+                                          doc="step sizes of beta's Adam step, projected on [beta_min, 1] (a grid axis)")
+    beta_init_margin: float = field(0.01, low=0.0, high=0.5, low_open=True, high_open=True, read_when=_INERT,
+                                    doc="inert: beta is stepped itself and projected on [beta_min, 1] (configs that "
+                                        "give the default still load)")
+    beta_objective: str = field("return", choices=BETA_OBJECTIVES, read_when=_LEARNS,
+                                doc="what beta ascends: the return at fixed mu, the return after one update "
+                                    "(lookahead, autodiff) or its hypergradient (no extra rollouts)")
     beta_per_parameter: bool = field(False, read_when=_LEARNS, doc="one learned beta per parameter dimension")
     scheme: str = field("chain", doc="process of the plain beta grid: a parameter process whose one field is beta "
                                      "('chain' of Eq. 5, 'smooth_chain', or one registered)")
