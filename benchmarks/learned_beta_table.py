@@ -11,16 +11,21 @@ trials; the learned beta at the first and the last iteration (per parameter wher
 learned per parameter); and the difference in mean over iterations to the landscape's
 best fixed beta (at its best alpha) and to the fixed beta equal to the initial value,
 paired trial by trial (the same seed draws the same random numbers in trial k); only
-where both runs have the same trials and iterations.
+where both runs have the same trials and iterations. First it prints each run's
+objective (``pg.beta_objective``) and compute: run seconds (compile excluded, from
+``summary.json``) per grid cell and iteration, the learned run's against the first
+fixed run's.
 """
 
 from __future__ import annotations
 
+import json
 import sys
+from pathlib import Path
 
 import numpy as np
 
-from gexplore.records.results import best_cell, load_results
+from gexplore.records.results import best_cell, config_of, load_results
 
 
 def _se(v: np.ndarray) -> float:
@@ -47,8 +52,26 @@ def landscape_cells(fixed) -> dict:
     return out
 
 
+def cost_per_cell_iteration(folder: str) -> float | None:
+    """Run seconds (compile excluded) per grid cell and iteration of a run folder, from
+    its ``summary.json``; None where it has none."""
+    path = Path(folder) / "summary.json"
+    if not path.exists():
+        return None
+    summary = json.loads(path.read_text())
+    iterations = config_of(load_results(folder)).get("iterations", 1)
+    return summary["run_s"] / (summary["cells"] * iterations)
+
+
 def main(learned_dir: str, *fixed_dirs: str) -> None:
     learned, cells = load_results(learned_dir), {}
+    section = config_of(learned).get("pg", {})
+    objective = section.get("beta_objective", "return") if section.get("learn_beta") else "-"
+    ours, theirs = cost_per_cell_iteration(learned_dir), cost_per_cell_iteration(fixed_dirs[0])
+    ratio = f"{ours / theirs:.1f}x" if ours and theirs else "-"
+    print(f"objective {objective}; run seconds per cell and iteration: learned "
+          f"{ours if ours is None else f'{ours:.2e}'}, fixed {theirs if theirs is None else f'{theirs:.2e}'} "
+          f"({ratio})")
     for folder in fixed_dirs:
         cells.update(landscape_cells(load_results(folder)))
     best_beta = max(cells, key=lambda b: cells[b][1].mean())

@@ -173,3 +173,9 @@ def test_the_lookahead_learner_runs_in_the_sweep_and_keeps_beta_in_its_bounds():
                                             "beta_alpha": [0.05]}), progress=False)[0]
     lbeta = res["learned_beta"].values
     assert np.all((lbeta >= 0.01) & (lbeta <= 1.0)) and np.all(np.isfinite(res["reward"].values))
+
+
+def test_the_lookahead_counts_its_second_batch_of_episodes_in_the_env_steps():
+    steps = lambda objective: _pg.env_steps_per_iteration(
+        make_config(episodes=7, horizon=50, pg={"learn_beta": True, "beta_objective": objective}))
+    assert (steps("return"), steps("hypergradient"), steps("lookahead")) == (350, 350, 700)

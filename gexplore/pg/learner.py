@@ -309,8 +309,10 @@ def _condition_experiment(cfg, env, policy, init, cov, dtype) -> Experiment:
 
 
 def env_steps_per_iteration(cfg) -> int:
-    """Env steps one trial takes per iteration."""
-    return cfg.episodes * cfg.horizon
+    """Env steps one trial takes per iteration (twice the episodes with the learned
+    beta's ``"lookahead"`` objective: its second batch at the updated mean)."""
+    lookahead = cfg.pg.learn_beta and cfg.pg.beta_objective == "lookahead"
+    return cfg.episodes * cfg.horizon * (2 if lookahead else 1)
 
 
 # the Fig. 2 analysis and the summary extras (registered for the pg learner in gexplore.registry)
