@@ -1,6 +1,6 @@
 """Learned coherence against the fixed-beta landscape on one task (docs/BEYOND.md).
 
-    python -m benchmarks.learned_beta_table runs/learned_scalar runs/landscape_full [MORE_FIXED ...]
+    python -m benchmarks.learned_beta_table runs/learned_scalar runs/landscape_full [MORE_FIXED ...] [--alpha A]
 
 The first folder is a sweep with ``pg.learn_beta = true`` (axes beta, alpha, beta_alpha)
 or ``reps.fit_beta = true`` (axis beta only: no step sizes), the others fixed-beta sweeps of the same task, seed and trials (the landscape, and
@@ -11,7 +11,8 @@ trials; the learned beta at the first and the last iteration (per parameter wher
 learned per parameter); and the difference in mean over iterations to the landscape's
 best fixed beta (at its best alpha) and to the fixed beta equal to the initial value,
 paired trial by trial (the same seed draws the same random numbers in trial k); only
-where both runs have the same trials and iterations. First it prints each run's
+where both runs have the same trials and iterations. With ``--alpha A`` every run is
+read at the step size A instead of its best (learning speed compared at one alpha). First it prints each run's
 objective (``pg.beta_objective``) and compute: run seconds (compile excluded, from
 ``summary.json``) per grid cell and iteration, the learned run's against the first
 fixed run's.
@@ -32,10 +33,15 @@ def _se(v: np.ndarray) -> float:
     return float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else 0.0
 
 
+FIXED_ALPHA: list[float] = []   # --alpha A: read every run at A
+
+
 def _best_alpha(reward) -> dict:
-    """{"alpha": the alpha of the highest final mean reward} for an array with dims
-    (alpha, trial, iteration); {} where it has no alpha (REPS)."""
-    return best_cell(reward, ("alpha",)) if "alpha" in reward.dims else {}
+    """{"alpha": the alpha of the highest final mean reward (or the ``--alpha`` given)}
+    for an array with dims (alpha, trial, iteration); {} where it has no alpha (REPS)."""
+    if "alpha" not in reward.dims:
+        return {}
+    return {"alpha": FIXED_ALPHA[0]} if FIXED_ALPHA else best_cell(reward, ("alpha",))
 
 
 def _label(at: dict) -> str:
@@ -111,4 +117,9 @@ def main(learned_dir: str, *fixed_dirs: str) -> None:
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:])
+    args = sys.argv[1:]
+    if "--alpha" in args:
+        i = args.index("--alpha")
+        FIXED_ALPHA.append(float(args[i + 1]))
+        del args[i:i + 2]
+    main(*args)
