@@ -98,14 +98,17 @@ def _within(a, b, n_se=4.0):
     assert abs(diff.mean()) < n_se * se + 1e-9, (a.mean(), b.mean(), se)
 
 
+@pytest.mark.slow  # compiles the reverse pass through two batches (about 25 s on 2 cores)
 def test_the_mean_lookahead_gradient_matches_a_finite_difference_of_l_with_common_random_numbers(per_key):
     _within(per_key["look"], per_key["fd"])
 
 
+@pytest.mark.slow  # compiles the reverse pass through two batches (about 25 s on 2 cores)
 def test_the_hypergradient_has_the_mean_of_the_lookahead_gradient(per_key):
     _within(per_key["hyper"], per_key["look"])
 
 
+@pytest.mark.slow  # compiles the reverse pass through two batches (about 25 s on 2 cores)
 def test_the_lookahead_gradient_is_not_the_return_gradient_at_fixed_mu(per_key):
     """The look-ahead adds the effect of beta on the update: here it differs from
     dJ/dbeta at fixed mu (the "return" objective, pathwise) by many SE."""
