@@ -1,6 +1,6 @@
 """Learned coherence against the fixed-beta landscape on one task (docs/BEYOND.md).
 
-    python -m benchmarks.learned_beta_table runs/learned_scalar runs/landscape_full [MORE_FIXED ...]
+    python -m benchmarks.learned_beta_table runs/learned_scalar runs/landscape_full [MORE_FIXED ...] [--alpha A]
 
 The first folder is a sweep with ``pg.learn_beta = true`` (axes beta, alpha, beta_alpha)
 or ``reps.fit_beta = true`` (axis beta only: no step sizes), the others fixed-beta sweeps of the same task, seed and trials (the landscape, and
@@ -11,26 +11,37 @@ trials; the learned beta at the first and the last iteration (per parameter wher
 learned per parameter); and the difference in mean over iterations to the landscape's
 best fixed beta (at its best alpha) and to the fixed beta equal to the initial value,
 paired trial by trial (the same seed draws the same random numbers in trial k); only
-where both runs have the same trials and iterations.
+where both runs have the same trials and iterations. With ``--alpha A`` every run is
+read at the step size A instead of its best (learning speed compared at one alpha). First it prints each run's
+objective (``pg.beta_objective``) and compute: run seconds (compile excluded, from
+``summary.json``) per grid cell and iteration, the learned run's against the first
+fixed run's.
 """
 
 from __future__ import annotations
 
+import json
 import sys
+from pathlib import Path
 
 import numpy as np
 
-from gexplore.records.results import best_cell, load_results
+from gexplore.records.results import best_cell, config_of, load_results
 
 
 def _se(v: np.ndarray) -> float:
     return float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else 0.0
 
 
+FIXED_ALPHA: list[float] = []   # --alpha A: read every run at A
+
+
 def _best_alpha(reward) -> dict:
-    """{"alpha": the alpha of the highest final mean reward} for an array with dims
-    (alpha, trial, iteration); {} where it has no alpha (REPS)."""
-    return best_cell(reward, ("alpha",)) if "alpha" in reward.dims else {}
+    """{"alpha": the alpha of the highest final mean reward (or the ``--alpha`` given)}
+    for an array with dims (alpha, trial, iteration); {} where it has no alpha (REPS)."""
+    if "alpha" not in reward.dims:
+        return {}
+    return {"alpha": FIXED_ALPHA[0]} if FIXED_ALPHA else best_cell(reward, ("alpha",))
 
 
 def _label(at: dict) -> str:
@@ -47,8 +58,26 @@ def landscape_cells(fixed) -> dict:
     return out
 
 
+def cost_per_cell_iteration(folder: str) -> float | None:
+    """Run seconds (compile excluded) per grid cell and iteration of a run folder, from
+    its ``summary.json``; None where it has none."""
+    path = Path(folder) / "summary.json"
+    if not path.exists():
+        return None
+    summary = json.loads(path.read_text())
+    iterations = config_of(load_results(folder)).get("iterations", 1)
+    return summary["run_s"] / (summary["cells"] * iterations)
+
+
 def main(learned_dir: str, *fixed_dirs: str) -> None:
     learned, cells = load_results(learned_dir), {}
+    section = config_of(learned).get("pg", {})
+    objective = section.get("beta_objective", "return") if section.get("learn_beta") else "-"
+    ours, theirs = cost_per_cell_iteration(learned_dir), cost_per_cell_iteration(fixed_dirs[0])
+    ratio = f"{ours / theirs:.1f}x" if ours and theirs else "-"
+    print(f"objective {objective}; run seconds per cell and iteration: learned "
+          f"{ours if ours is None else f'{ours:.2e}'}, fixed {theirs if theirs is None else f'{theirs:.2e}'} "
+          f"({ratio})")
     for folder in fixed_dirs:
         cells.update(landscape_cells(load_results(folder)))
     best_beta = max(cells, key=lambda b: cells[b][1].mean())
@@ -88,4 +117,9 @@ def main(learned_dir: str, *fixed_dirs: str) -> None:
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:])
+    args = sys.argv[1:]
+    if "--alpha" in args:
+        i = args.index("--alpha")
+        FIXED_ALPHA.append(float(args[i + 1]))
+        del args[i:i + 2]
+    main(*args)
