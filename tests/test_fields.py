@@ -62,7 +62,7 @@ def test_a_field_the_chosen_options_never_read_is_an_error_naming_it_and_when_it
     (FIG3A, ["reps.fit_beta=true", "reps.beta_min=0.2"]),
     (FIG3A, ["reps.sigma=2.0"]),
     ("fig1b_baselines", ["analysis.episodes=10", "pg.action_noise_std=2.0"]),
-    (None, ["pg.beta_alpha=[0.01]"]),  # the default value, written out
+    (None, ["pg.beta_alpha=[0.05]"]),  # the default value, written out
 ])
 def test_the_same_fields_are_accepted_where_the_options_read_them(config, overrides):
     load_config(config, overrides)
@@ -98,7 +98,7 @@ def test_a_reps_field_traced_as_an_axis_is_read_from_hyper_only_where_it_lists_s
     listed = load_config(FIG3A, ["reps.epsilon=[0.3, 0.5]", "reps.dual_ridge=[0.001]"]).reps
     assert fields.hyper_fields(listed) == {"epsilon": (0.3, 0.5)}
     assert fields.hyper_fields(load_config(None, ["pg.learn_beta=true", "figures=[\"fig1a\"]"]).pg) == \
-        {"beta_alpha": (0.01,)}  # traced=True: always read from hyper
+        {"beta_alpha": (0.05,)}  # traced=True: always read from hyper
 
 
 def test_the_static_part_of_a_config_blanks_the_fields_read_from_hyper_and_keeps_one_values():

@@ -40,7 +40,9 @@ class PGConfig:
       beta x alpha x beta_alpha and its ``beta`` is the initial value.
     beta_min: lower bound of the learned beta, in (0, 1): beta stays in [beta_min, 1].
     beta_alpha: step sizes > 0 of beta's Adam step, projected on [beta_min, 1] (a grid
-      axis with ``learn_beta``; :mod:`gexplore.pg.learned_beta`).
+      axis with ``learn_beta``; :mod:`gexplore.pg.learned_beta`). Default 0.05: Adam
+      moves beta by at most about beta_alpha per iteration, and at 0.01 beta moved less
+      than 0.05 in Fig. 1a's 15 iterations from 1 (docs/BEYOND.md section 7).
     beta_init_margin: inert; configs that give its default still load, another value is an
       error: beta is stepped itself and projected on [beta_min, 1], so no initial value
       needs moving inside; an initial beta below beta_min starts at beta_min (metric
@@ -71,8 +73,8 @@ class PGConfig:
                                                       "given, the grid is condition x alpha")
     learn_beta: bool = field(False, doc="learn beta with mu (gexplore.pg.learned_beta); beta is then the initial value")
     beta_min: float = field(0.01, low=0.0, high=1.0, low_open=True, high_open=True, read_when=_LEARNS,
-                            doc="lower bound of the learned beta = beta_min + (1 - beta_min) sigmoid(u)")
-    beta_alpha: tuple[float, ...] = field((0.01,), low=0.0, low_open=True, length=(1, None), traced=True,
+                            doc="lower bound of the learned beta, which stays in [beta_min, 1]")
+    beta_alpha: tuple[float, ...] = field((0.05,), low=0.0, low_open=True, length=(1, None), traced=True,
                                           read_when=_LEARNS,
                                           doc="step sizes of beta's Adam step, projected on [beta_min, 1] (a grid axis)")
     beta_init_margin: float = field(0.01, low=0.0, high=0.5, low_open=True, high_open=True, read_when=_INERT,

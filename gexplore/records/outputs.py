@@ -28,8 +28,8 @@ from gexplore.engine import xla_cpu
 from gexplore.config import Config
 from gexplore.core.experiment import Experiment
 from gexplore.records.plots import draw
-from gexplore.records.results import (SUMMARY_CSV, diverged_cells, format_se, health_summary, health_warnings,
-                                      plain_value, provenance_of, save_results, summarize_conditions,
+from gexplore.records.results import (SUMMARY_CSV, add_final_learned_beta, diverged_cells, format_se,
+                                      health_summary, health_warnings, plain_value, provenance_of, save_results, summarize_conditions,
                                       write_summary_csv)
 
 if TYPE_CHECKING:
@@ -81,6 +81,8 @@ def make_summary(cfg, results, grid, experiment, wall_s, compile_s, run_s, analy
         "nonfinite": nonfinite_report(results),
         "health": health_summary(results, experiment.axes[0] if experiment.axes else None, cfg.divergence_factor),
     }
+    if "learned_beta" in results.data_vars:
+        add_final_learned_beta(summary["conditions"], results["learned_beta"])
     spec = registry.learner(cfg.learner)
     curves = spec.resolved("summary_curves")
     if curves:
@@ -182,8 +184,13 @@ def print_table(summary: dict, file=sys.stdout) -> None:
     for c in best:
         axes = [k for k in summary["grid_shape"] if k != "trial"]
         tag = " ".join(f"{k}={c[k]:g}" if isinstance(c[k], float) else str(c[k]) for k in axes if k in c)
+        learned = ""
+        if "learned_beta_final" in c:
+            values = np.atleast_1d(c["learned_beta_final"])
+            errors = np.atleast_1d(c["learned_beta_final_se"]) if c["learned_beta_final_se"] is not None else [None] * len(values)
+            learned = "   final learned beta " + ", ".join(f"{v:.3f} ± {format_se(e, '.3f')}" for v, e in zip(values, errors))
         print(f"  {tag:<28} final {c['final_mean']:+.4f} ± {format_se(c['final_se'])}   "
-              f"mean over iterations {c['mean_over_iterations']:+.4f}", file=file)
+              f"mean over iterations {c['mean_over_iterations']:+.4f}{learned}", file=file)
     if summary["nonfinite"]:
         print(f"  WARNING: non-finite values in {len(summary['nonfinite'])} metric/cell pairs; "
               f"see 'nonfinite' in summary.json", file=file)

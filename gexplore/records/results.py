@@ -220,6 +220,20 @@ def plain_value(value):
     return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else value
 
 
+def add_final_learned_beta(conditions: list[dict], learned_beta: xr.DataArray) -> None:
+    """Adds to each condition of :func:`summarize_conditions` its ``learned_beta_final``
+    and ``learned_beta_final_se``: the mean and standard error over trials of the beta the
+    last iteration's episodes were drawn with (``learned_beta`` with dims (*axes, trial,
+    iteration) or (*axes, trial, iteration, parameter); a list per parameter for the
+    latter; the SE is None with one trial)."""
+    last = learned_beta.isel(iteration=-1, drop=True)
+    for cond in conditions:
+        cell = last.sel({d: cond[d] for d in last.dims if d in cond})
+        mean, err = cell.mean("trial").values, se(cell, "trial").values
+        cond["learned_beta_final"] = mean.tolist()
+        cond["learned_beta_final_se"] = None if cell.sizes["trial"] < 2 else err.tolist()
+
+
 def summarize_conditions(reward: xr.DataArray, condition_fields=None, diverged: xr.DataArray | None = None) -> list[dict]:
     """Per-condition statistics of ``reward`` with dims (*axes, trial, iteration).
 
