@@ -16,6 +16,9 @@ where g_j is the increment of the prefix score at step j. The baseline b_t is th
 per-step mean of r_t over the iteration's episodes ("the average reward of that
 iteration", Sec. 3.1). The update is mu <- mu + alpha grad J, through optax with the
 step size injected as a traced hyper-parameter, so alpha is a grid axis like beta.
+With ``pg.gradient_scale = "return_std"`` the step is alpha grad J / sigma_R, sigma_R
+the standard deviation of the iteration's episode returns (:func:`scaled_gradient`, the
+step of Augmented Random Search).
 
 The estimators of the prefix scores (Cholesky, whitened, Kalman and parameter-path
 forms), when each is used and their numerics are derived in ``docs/PG.md``.
@@ -199,6 +202,33 @@ def update(state: PGState, key: jax.Array, episodes: Rollouts, grad: jax.Array, 
     return PGState(mean=mean, opt_state=opt_state, key=key), metrics
 
 
+def scaled_gradient(grad: jax.Array, rewards: jax.Array, pg: PGConfig) -> tuple[jax.Array, jax.Array | None]:
+    """The gradient the step applies, and whether the floor acted.
+
+    ``pg.gradient_scale = "none"``: (``grad``, None). ``"return_std"``: (``grad`` /
+    max(sigma_R, ``pg.return_std_floor``), () 1.0 where sigma_R was below the floor),
+    with sigma_R = std_e sum_t r_et the spread of the iteration's episode returns
+    (``rewards`` (E, T), masked), the step of Augmented Random Search (Mania et al.
+    2018, Alg. 1, V1-t): alpha then sets the step's size in units of the parameters'
+    noise, whatever the reward's scale. ``grad`` (P,).
+    """
+    if pg.gradient_scale == "none":
+        return grad, None
+    sigma = jnp.std(jnp.sum(rewards, axis=-1))
+    floored = sigma < pg.return_std_floor
+    return grad / jnp.maximum(sigma, pg.return_std_floor), floored.astype(grad.dtype)
+
+
+def _scaled_update(state, key, episodes, grad, alpha, pg, **kwargs):
+    """:func:`update` with the gradient of :func:`scaled_gradient`; with ``"return_std"``
+    the metrics gain ``health_return_std_floor`` (0/1)."""
+    grad, floored = scaled_gradient(grad, episodes.rewards, pg)
+    state, metrics = update(state, key, episodes, grad, alpha, **kwargs)
+    if floored is not None:
+        metrics = {**metrics, "health_return_std_floor": floored}
+    return state, metrics
+
+
 def _condition_index(hyper) -> jax.Array:
     return jnp.round(hyper["condition"]).astype(jnp.int32)
 
@@ -239,7 +269,8 @@ def fixed_beta_experiment(cfg, env) -> Experiment:
     (average episode return), ``grad_norm``, ``rms_action_diff`` (root-mean-square of
     a_{t+1} - a_t), ``used_parameter_scores`` (0/1), and the health measures
     ``health_nonfinite_grad`` (0/1: the step was skipped) and
-    ``health_innovation_floor`` (fraction of floored Kalman innovations); see
+    ``health_innovation_floor`` (fraction of floored Kalman innovations), and with
+    ``pg.gradient_scale = "return_std"`` ``health_return_std_floor`` (0/1); see
     :func:`update` and the module docstring. With ``cfg.pg.learn_beta`` the learner of
     :mod:`gexplore.pg.learned_beta` (axes beta, alpha, beta_alpha; beta learned).
     ``env`` (a brax ``Env``) replaces the env of ``cfg.task``; the policy has
@@ -270,14 +301,15 @@ def fixed_beta_experiment(cfg, env) -> Experiment:
             episodes, grad, stats = chain_iteration_gradient(env, sample_key, policy, params, state.mean, cov,
                                                              scale_tril, cfg.horizon, cfg.episodes, pg, precision,
                                                              process)
-            return update(state, key, episodes, grad, hyper["alpha"], used_parameter=used,
-                          innovation_floor=stats.pop("health_innovation_floor"), episode_metrics=stats)
+            return _scaled_update(state, key, episodes, grad, hyper["alpha"], pg, used_parameter=used,
+                                  innovation_floor=stats.pop("health_innovation_floor"), episode_metrics=stats)
         episodes = sample_episodes(env, sample_key, policy, params, state.mean, scale_tril, cfg.horizon,
                                    cfg.episodes, process)
         scores, floor = process.scores(episodes, state.mean, cov, params, pg.estimator, pg.beta_switch, precision,
                                        None)
         grad = gradient_from_scores(scores, episodes.rewards)
-        return update(state, key, episodes, grad, hyper["alpha"], used_parameter=used, innovation_floor=floor)
+        return _scaled_update(state, key, episodes, grad, hyper["alpha"], pg, used_parameter=used,
+                              innovation_floor=floor)
 
     return at_full_precision(
         Experiment(axes=("beta", "alpha"), init=init, iteration=iteration, num_iterations=cfg.iterations))
@@ -296,8 +328,8 @@ def _condition_experiment(cfg, env, policy, init, cov, dtype) -> Experiment:
                                    cfg.episodes, conds.sampling)
         scores, floor = conds.scores_and_floor(episodes, state.mean, c)
         grad = gradient_from_scores(scores, episodes.rewards)
-        return update(state, key, episodes, grad, hyper["alpha"], used_parameter=conds.used_parameter(c),
-                      innovation_floor=floor)
+        return _scaled_update(state, key, episodes, grad, hyper["alpha"], pg, used_parameter=conds.used_parameter(c),
+                              innovation_floor=floor)
 
     def condition_fields(index: dict) -> dict:
         cond = pg.conditions[index["condition"]]
