@@ -1,0 +1,146 @@
+"""The linear-policy anchor of the brax tasks: brax's Augmented Random Search.
+
+Runs ``brax.training.agents.ars`` (Mania et al. 2018; a = s^T W, W (observation size,
+action size) from zeros, the policy class of gexplore's PG, with beta = 0 by
+construction: one perturbation of W per episode) on a brax env with the episode length
+and env-step budget of a gexplore config, one trainer run per seed, and prints one
+JSON line per setting: the final evaluation return (brax's evaluator: ``num_eval_envs``
+episodes of the mean policy, no noise) as mean and standard error over the seeds, its
+per-step value (return / episode length), the env steps to reach 90 % of the final
+mean, and the wall time. ``docs/BEYOND.md`` section 3 quotes it beside gexplore's best
+cell::
+
+    python -m benchmarks.ars_anchor --env inverted_pendulum --episode-length 100 \\
+        --num-timesteps 30000 --seeds 10
+
+``--gexplore-run RUN`` prints instead, for a finished gexplore run folder, one JSON line
+per beta at its best step size (``gexplore.report``'s choice): the final per-step reward
+and return (mean, SE over trials), the paired difference of the final reward to the
+best beta's (trial k of every cell draws the same keys), and the env steps per trial
+until the mean curve first reaches 90 % of the best beta's final reward: the learning
+speed of ``docs/BEYOND.md`` section 3, and gexplore's side of the anchor::
+
+    python -m benchmarks.ars_anchor --gexplore-run runs/brax_ip_pg
+
+``--num-timesteps`` counts env steps as brax's trainer does: the steps of its training
+episodes before each one's ``done`` (an episode that falls early costs fewer steps),
+whereas a gexplore trial counts episodes x horizon (its envs are absorbing). Each
+seed is one call of brax's trainer, which compiles its programs anew (about 1-2 minutes
+a seed on a shared 2-core CPU; a GPU job for 30 seeds).
+
+brax 0.14.2's ARS trainer does not call ``jax.device_put_replicated`` (its PPO, SAC and
+APG do, and fail with jax >= 0.10.2: ``benchmarks/investigations/brax_device_put_replicated.py``),
+so no workaround is needed for this anchor.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import time
+
+import jax
+import numpy as np
+
+
+def parse(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--env", default="inverted_pendulum", help="brax env name (backend mjx)")
+    p.add_argument("--backend", default="mjx")
+    p.add_argument("--episode-length", type=int, default=100, help="the gexplore config's horizon")
+    p.add_argument("--num-timesteps", type=int, default=30000, help="env steps per run (gexplore: iterations x episodes x horizon)")
+    p.add_argument("--directions", type=int, default=5, help="perturbations per epoch (2 episodes each, +/-)")
+    p.add_argument("--top", type=int, default=5, help="best directions used in the step")
+    p.add_argument("--step-size", type=float, nargs="+", default=[0.015], help="grid of ARS step sizes")
+    p.add_argument("--noise-std", type=float, nargs="+", default=[0.025], help="grid of perturbation stds")
+    p.add_argument("--normalize-observations", type=int, nargs="+", default=[1], choices=(0, 1),
+                   help="1: ARS V2 (running observation statistics), 0: V1")
+    p.add_argument("--seeds", type=int, default=10)
+    p.add_argument("--num-evals", type=int, default=6, help="evaluations over the run (the last at the end)")
+    p.add_argument("--num-eval-envs", type=int, default=128)
+    p.add_argument("--gexplore-run", default=None, help="a finished gexplore run folder: print its best cells instead")
+    return p.parse_args(argv)
+
+
+def steps_to_fraction(curves: np.ndarray, steps: np.ndarray, fraction: float = 0.9) -> float:
+    """Env steps at which the mean over seeds of ``curves`` (seeds, evals) first reaches
+    ``fraction`` of its final value; ``steps`` (evals,) the mean steps of each evaluation."""
+    mean = curves.mean(axis=0)
+    hit = np.nonzero(mean >= fraction * mean[-1])[0]
+    return float(steps[hit[0]]) if len(hit) else float("nan")
+
+
+def gexplore_rows(run: str, fraction: float = 0.9) -> list[dict]:
+    """Per beta (the run's leading axis) at its best step size: final per-step reward and
+    return, paired final difference to the best beta, env steps to ``fraction`` of the
+    best final (module docstring)."""
+    from pathlib import Path
+
+    from gexplore import registry
+    from gexplore.config import load_config
+    from gexplore.records.results import load_results
+    from gexplore.report import best_cells
+
+    cfg = load_config(Path(run) / "config.toml")
+    per_iteration = registry.learner(cfg.learner).resolved("env_steps_per_iteration")(cfg)
+    horizon = cfg.reps.horizon if cfg.learner == "reps" else cfg.horizon
+    cells = best_cells(load_results(run))
+    finals = [reward[:, -1].mean() for _, _, reward, _ in cells]
+    best = int(np.argmax(finals))
+    best_reward = cells[best][2]
+    rows = []
+    for label, alpha, reward, _ in cells:
+        curve = reward.mean(axis=0)
+        hit = np.nonzero(curve >= fraction * finals[best])[0]
+        diff = reward[:, -1] - best_reward[:, -1]
+        n = reward.shape[0]
+        se = lambda x: float(np.std(x, ddof=1) / np.sqrt(n)) if n > 1 else float("nan")
+        rows.append({"beta": label, "alpha": alpha, "trials": n, "final_per_step": float(curve[-1]),
+                     "final_per_step_se": se(reward[:, -1]), "final_return": float(curve[-1] * horizon),
+                     "final_minus_best": float(diff.mean()), "final_minus_best_se": se(diff),
+                     "mean_over_iterations": float(curve.mean()),
+                     f"steps_to_{round(100 * fraction)}pct_best_final": int((hit[0] + 1) * per_iteration) if len(hit) else None,
+                     "env_steps_per_trial": int(reward.shape[1] * per_iteration)})
+    return rows
+
+
+def main(argv=None):
+    args = parse(argv)
+    if args.gexplore_run is not None:
+        for row in gexplore_rows(args.gexplore_run):
+            print(json.dumps(row))
+        return
+    import brax.envs
+    from brax.training.agents.ars import train as ars
+
+    env = brax.envs.get_environment(args.env, backend=args.backend)
+    for step_size, noise_std, norm in itertools.product(args.step_size, args.noise_std, args.normalize_observations):
+        finals, curves, steps, t0 = [], [], [], time.time()
+        for seed in range(args.seeds):
+            seen = []
+            ars.train(env, num_timesteps=args.num_timesteps, episode_length=args.episode_length,
+                      number_of_directions=args.directions, top_directions=args.top, step_size=step_size,
+                      exploration_noise_std=noise_std, normalize_observations=bool(norm), seed=seed,
+                      num_evals=args.num_evals, num_eval_envs=args.num_eval_envs,
+                      progress_fn=lambda n, m: seen.append((n, float(m["eval/episode_reward"]))))
+            steps.append([n for n, _ in seen])
+            curves.append([r for _, r in seen])
+            finals.append(seen[-1][1])
+        finals, curves = np.asarray(finals), np.asarray(curves)
+        mean_steps = np.asarray(steps, float).mean(axis=0)
+        se = float(finals.std(ddof=1) / np.sqrt(len(finals))) if len(finals) > 1 else float("nan")
+        print(json.dumps({
+            "env": args.env, "episode_length": args.episode_length, "num_timesteps": args.num_timesteps,
+            "directions": args.directions, "top": args.top, "step_size": step_size, "noise_std": noise_std,
+            "normalize_observations": bool(norm), "seeds": args.seeds,
+            "final_return": float(finals.mean()), "final_return_se": se,
+            "final_per_step": float(finals.mean() / args.episode_length),
+            "eval_steps": mean_steps.round().tolist(), "eval_return_mean": curves.mean(axis=0).round(2).tolist(),
+            "steps_to_90pct_final": steps_to_fraction(curves, mean_steps),
+            "wall_s": round(time.time() - t0, 1), "device": str(jax.devices()[0].platform),
+        }), flush=True)
+
+
+if __name__ == "__main__":
+    main()
