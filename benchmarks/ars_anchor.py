@@ -7,8 +7,8 @@ and env-step budget of a gexplore config, one trainer run per seed, and prints o
 JSON line per setting: the final evaluation return (brax's evaluator: ``num_eval_envs``
 episodes of the mean policy, no noise) as mean and standard error over the seeds, its
 per-step value (return / episode length), the env steps to reach 90 % of the final
-mean, and the wall time. ``docs/BEYOND.md`` section 3 quotes it beside gexplore's best
-cell::
+mean (:func:`threshold`), and the wall time. ``docs/BEYOND.md`` section 3 quotes it
+beside gexplore's best cell::
 
     python -m benchmarks.ars_anchor --env inverted_pendulum --episode-length 100 \\
         --num-timesteps 30000 --seeds 10
@@ -17,10 +17,15 @@ cell::
 per beta at its best step size (``gexplore.report``'s choice): the final per-step reward
 and return (mean, SE over trials), the paired difference of the final reward to the
 best beta's (trial k of every cell draws the same keys), and the env steps per trial
-until the mean curve first reaches 90 % of the best beta's final reward: the learning
-speed of ``docs/BEYOND.md`` section 3, and gexplore's side of the anchor::
+until the mean curve first reaches 90 % of the best beta's final reward (for a final
+reward <= 0, 90 % of the way to it from the first iteration's, :func:`threshold`): the
+learning speed of ``docs/BEYOND.md`` section 3, and gexplore's side of the anchor::
 
-    python -m benchmarks.ars_anchor --gexplore-run runs/brax_ip_pg
+    python -m benchmarks.ars_anchor --gexplore-run runs/brax_ip_pg [--select mean]
+
+``--select mean`` judges each beta at its step size of highest mean reward over
+iterations instead (where the final reward saturates, the best-final rule picks among
+step sizes that end alike).
 
 ``--num-timesteps`` counts env steps as brax's trainer does: the steps of its training
 episodes before each one's ``done`` (an episode that falls early costs fewer steps),
@@ -60,21 +65,49 @@ def parse(argv=None):
     p.add_argument("--num-evals", type=int, default=6, help="evaluations over the run (the last at the end)")
     p.add_argument("--num-eval-envs", type=int, default=128)
     p.add_argument("--gexplore-run", default=None, help="a finished gexplore run folder: print its best cells instead")
+    p.add_argument("--select", default="final", choices=("final", "mean"),
+                   help="with --gexplore-run: each beta's step size of highest final reward, or of highest mean over iterations")
     return p.parse_args(argv)
+
+
+def threshold(start: float, final: float, fraction: float = 0.9) -> float:
+    """The value a learning curve must reach: ``fraction`` of ``final`` where ``final`` > 0
+    (inverted_pendulum); for a final return <= 0 (reacher's rewards are negative) the
+    same fraction of the way from ``start`` (the first value) to ``final``."""
+    return fraction * final if final > 0 else start + fraction * (final - start)
 
 
 def steps_to_fraction(curves: np.ndarray, steps: np.ndarray, fraction: float = 0.9) -> float:
     """Env steps at which the mean over seeds of ``curves`` (seeds, evals) first reaches
-    ``fraction`` of its final value; ``steps`` (evals,) the mean steps of each evaluation."""
+    :func:`threshold` of its final value; ``steps`` (evals,) the mean steps of each evaluation."""
     mean = curves.mean(axis=0)
-    hit = np.nonzero(mean >= fraction * mean[-1])[0]
+    hit = np.nonzero(mean >= threshold(mean[0], mean[-1], fraction))[0]
     return float(steps[hit[0]]) if len(hit) else float("nan")
 
 
-def gexplore_rows(run: str, fraction: float = 0.9) -> list[dict]:
-    """Per beta (the run's leading axis) at its best step size: final per-step reward and
-    return, paired final difference to the best beta, env steps to ``fraction`` of the
-    best final (module docstring)."""
+def speed_cells(results) -> list[tuple]:
+    """:func:`gexplore.report.best_cells`' tuples, each beta (leading axis) at its step
+    size of highest mean reward over trials and iterations (the learning speed) instead
+    of highest final; cells with a non-finite mean are never chosen."""
+    reward = results["reward"]
+    lead = reward.dims[0]
+    cells = []
+    for i, label in enumerate(reward[lead].values):
+        per = reward.isel({lead: i})
+        speed = per.mean(("trial", "iteration")).values
+        j = int(np.argmax(np.where(np.isfinite(speed), speed, -np.inf)))
+        alpha = float(per["alpha"].values[j])
+        cells.append((label.item(), alpha, per.isel(alpha=j).transpose("trial", "iteration").values, []))
+    return cells
+
+
+def gexplore_rows(run: str, fraction: float = 0.9, select: str = "final") -> list[dict]:
+    """Per beta (the run's leading axis) at its best step size (``select``: ``"final"``,
+    gexplore.report's rule, or ``"mean"``, :func:`speed_cells`): final per-step reward and
+    return, the paired final difference to the beta of best final, the paired
+    difference in mean over iterations to the beta of the highest mean, and env steps
+    to :func:`threshold` of the best final (``start`` the mean first-iteration reward
+    over the betas; module docstring)."""
     from pathlib import Path
 
     from gexplore import registry
@@ -85,21 +118,28 @@ def gexplore_rows(run: str, fraction: float = 0.9) -> list[dict]:
     cfg = load_config(Path(run) / "config.toml")
     per_iteration = registry.learner(cfg.learner).resolved("env_steps_per_iteration")(cfg)
     horizon = cfg.reps.horizon if cfg.learner == "reps" else cfg.horizon
-    cells = best_cells(load_results(run))
+    results = load_results(run)
+    cells = best_cells(results) if select == "final" else speed_cells(results)
     finals = [reward[:, -1].mean() for _, _, reward, _ in cells]
     best = int(np.argmax(finals))
     best_reward = cells[best][2]
+    fastest_reward = cells[int(np.argmax([reward.mean() for _, _, reward, _ in cells]))][2]
+    start = float(np.mean([reward[:, 0].mean() for _, _, reward, _ in cells]))
+    level = threshold(start, finals[best], fraction)
     rows = []
     for label, alpha, reward, _ in cells:
         curve = reward.mean(axis=0)
-        hit = np.nonzero(curve >= fraction * finals[best])[0]
+        hit = np.nonzero(curve >= level)[0]
         diff = reward[:, -1] - best_reward[:, -1]
+        speed_diff = reward.mean(axis=1) - fastest_reward.mean(axis=1)
         n = reward.shape[0]
         se = lambda x: float(np.std(x, ddof=1) / np.sqrt(n)) if n > 1 else float("nan")
-        rows.append({"beta": label, "alpha": alpha, "trials": n, "final_per_step": float(curve[-1]),
-                     "final_per_step_se": se(reward[:, -1]), "final_return": float(curve[-1] * horizon),
+        rows.append({"beta": label, "alpha": alpha, "select": select, "trials": n,
+                     "final_per_step": float(curve[-1]), "final_per_step_se": se(reward[:, -1]),
+                     "final_return": float(curve[-1] * horizon),
                      "final_minus_best": float(diff.mean()), "final_minus_best_se": se(diff),
-                     "mean_over_iterations": float(curve.mean()),
+                     "mean_over_iterations": float(curve.mean()), "mean_over_iterations_se": se(reward.mean(axis=1)),
+                     "mean_minus_fastest": float(speed_diff.mean()), "mean_minus_fastest_se": se(speed_diff),
                      f"steps_to_{round(100 * fraction)}pct_best_final": int((hit[0] + 1) * per_iteration) if len(hit) else None,
                      "env_steps_per_trial": int(reward.shape[1] * per_iteration)})
     return rows
@@ -108,7 +148,7 @@ def gexplore_rows(run: str, fraction: float = 0.9) -> list[dict]:
 def main(argv=None):
     args = parse(argv)
     if args.gexplore_run is not None:
-        for row in gexplore_rows(args.gexplore_run):
+        for row in gexplore_rows(args.gexplore_run, select=args.select):
             print(json.dumps(row))
         return
     import brax.envs
