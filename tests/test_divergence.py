@@ -105,8 +105,10 @@ def test_the_default_fig1a_run_does_not_diverge():
 
 @pytest.mark.slow  # brax's MJX reacher compiles for over a minute on two cores
 def test_the_reacher_config_diverges_at_the_largest_step_size():
-    # brax's reacher at alpha = 1e-2: reward and gradient norm grow without bound, every value finite
-    cfg = load_config("brax_reacher_pg", ["trials=2", "iterations=3", "beta=[0]", "alpha=[1e-2, 1e-4]"])
+    # brax's reacher at alpha = 1e-2 under its first settings (Sigma_theta = I, the paper's
+    # step): reward and gradient norm grow without bound, every value finite
+    cfg = load_config("brax_reacher_pg", ["trials=2", "iterations=3", "beta=[0]", "alpha=[1e-2, 1e-4]",
+                                          "pg.param_std=1.0", "pg.gradient_scale=none"])
     _, summary = sweep.run(cfg, progress=False)
     (cond,) = summary["health"]["conditions"]
     assert cond["diverged"]["events"] >= 1 and cond["diverged"]["cells"] == [{"alpha": 0.01}]
