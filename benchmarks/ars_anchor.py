@@ -45,8 +45,15 @@ import itertools
 import json
 import time
 
+from pathlib import Path
+
 import jax
 import numpy as np
+
+from gexplore import registry
+from gexplore.config import load_config
+from gexplore.records.results import load_results
+from gexplore.report import best_cells
 
 
 def parse(argv=None):
@@ -108,13 +115,6 @@ def gexplore_rows(run: str, fraction: float = 0.9, select: str = "final") -> lis
     difference in mean over iterations to the beta of the highest mean, and env steps
     to :func:`threshold` of the best final (``start`` the mean first-iteration reward
     over the betas; module docstring)."""
-    from pathlib import Path
-
-    from gexplore import registry
-    from gexplore.config import load_config
-    from gexplore.records.results import load_results
-    from gexplore.report import best_cells
-
     cfg = load_config(Path(run) / "config.toml")
     per_iteration = registry.learner(cfg.learner).resolved("env_steps_per_iteration")(cfg)
     horizon = cfg.reps.horizon if cfg.learner == "reps" else cfg.horizon
