@@ -43,28 +43,46 @@ Measured, all in one run:
   tolerances, so the matched NumPy tolerances follow from the accuracy, not from
   copying the tolerance values. The chosen values, the ladders' errors and both
   accuracies are in the JSON.
-* ``agreement``: gexplore against the reference on the first ``--agreement-cells``
-  cells (7, one per beta, as before), maxima over those cells: |KL_jax - KL_np|;
-  eta, |v| (``v_rel``, no tolerance) and the policy mean relative to NumPy's
-  (``mean_in_sd``: the mean's difference in units of sqrt(D_np)); weights as
-  ``weights_rel_max`` = max |w_jax - w_np| / max w_np and ``weights_l1_rel`` =
-  sum |w_jax - w_np| / sum w_np (``weights_max_abs``, in units of the mean weight 1,
-  is reported without a tolerance); D as |log D_jax - log D_np|; ``ml_objective_gap``:
-  the NumPy objective J (per valid step) at JAX's (mu, D) minus at NumPy's, both with
-  NumPy's weights. ``same_weights_*`` isolate the ML fit: the reference's fit from
-  JAX's own weights against JAX's fit. ``per_beta`` lists the main differences per
-  cell; ``failed`` names the metrics outside ``TOLERANCES``, ``ok`` is true if none is.
+* ``agreement``: gexplore (float32) against the float64 reference on the first
+  ``--agreement-cells`` cells (7, one per beta), maxima over those cells; ``failed``
+  names the metrics outside ``TOLERANCES``, ``ok`` is true if none is. Each tolerance
+  is in the unit in which the update's output is used:
 
-  Measured on the 2-core CPU (float32, 70 cells): the dual agrees to 3e-4 (median)
-  and 9e-4 (max) of the largest weight; with ``--x64`` JAX and NumPy agree to 1e-9 on
-  the weights, so the float32 gap is precision: the whitening covariance of the 100 RFF differences has condition
-  ~6e6 (``whiten_floor`` 1e-6 binds), float32 rounding of it moves the small-eigenvalue
-  directions in which the ridge acts, and the weights follow. At beta = 0 the D
-  likelihood is flat (theta is constant per rollout); before the Kalman filter's
-  Joseph-form update float32 evaluated it only to ~1e-4 relative, so the D fit stopped
-  early and log D was off by 0.1-0.25 there (``ok`` false). Now the first 7 cells
-  agree within every tolerance (log D to 1e-3), the largest log D error over 70 cells
-  is 0.06 (docs/PERFORMANCE.md, item 13).
+  - ``kl_abs`` |KL_jax - KL_np| <= 1e-3 nats: the reweighting's KL is the bound
+    epsilon = 0.5 at the optimum, so this is 0.2 % of the step the bound allows.
+  - ``eta_rel`` <= 1e-2, relative: eta scales every log weight.
+  - ``weights_rel_max`` = max |w_jax - w_np| / max w_np and ``weights_l1_rel`` =
+    sum |w_jax - w_np| / sum w_np, both <= 1e-2: the weights are what the ML fit sees,
+    to 1 % of their size.
+  - ``mean_in_sd`` = max |mu_jax - mu_np| / sqrt(D_np) <= 1e-2: the policy mean in units
+    of the exploration sd it is sampled with. (A relative error of the mean,
+    ``mean_rel``, is reported without a tolerance: entries of the mean near zero make it
+    large where the policies are the same, 0.083 at beta = 1 on one H100 with
+    ``mean_in_sd`` 2.8e-4.)
+  - ``log_sd_abs`` = max |log sqrt(D_jax) - log sqrt(D_np)| <= 1e-2 over the entries
+    where neither log D is within ``BOUND_MARGIN`` of a ``log_d_bounds`` edge: the
+    exploration sd to 1 % relative. At a bound the value is the bound's, not a fitted
+    one; ``d_bound_mismatch`` counts entries at a bound in one fit only (reported).
+    ``log_d_abs`` (log D over all entries) is reported without a tolerance.
+
+  Together the last two bound the KL between the two fitted policies to about
+  0.5 (1e-2)^2 + 2 (1e-2)^2 = 2.5e-4 nats per entry; ``policy_kl`` reports it (summed
+  over entries, no tolerance). eta, |v| (``v_rel``) and ``weights_max_abs`` (in units of
+  the mean weight 1) are reported without a tolerance; ``ml_objective_gap``: the NumPy
+  objective J (per valid step) at JAX's (mu, D) minus at NumPy's, both with NumPy's
+  weights. ``same_weights_*`` isolate the ML fit: the reference's fit from JAX's own
+  weights against JAX's fit. ``per_beta`` lists the main differences per cell.
+
+  Measured on the 2-core CPU (float32, 70 cells; ``python -m benchmarks.reps_speed``):
+  ``ok`` true, the largest value of each checked metric over the 7 cells ``kl_abs``
+  4.8e-7, ``eta_rel`` 2.2e-5, ``weights_rel_max`` 1.8e-4, ``weights_l1_rel`` 8.0e-5,
+  ``mean_in_sd`` 2.1e-4, ``log_sd_abs`` 6.6e-4 (no entry at a bound), ``policy_kl``
+  8.1e-7 nats; with ``--x64`` JAX and NumPy agree to 1e-9 on the weights, so the
+  float32 gap is precision: the whitening covariance of the 100 RFF differences has
+  condition ~6e6 (``whiten_floor`` 1e-6 binds), float32 rounding of it moves the
+  small-eigenvalue directions in which the ridge acts, and the weights follow. At
+  beta = 0 the D likelihood is flat (theta is constant per rollout), which is where
+  log D agrees least (docs/PERFORMANCE.md, item 13).
 
 ``--chunk N`` (not the default) runs ``jax.lax.map`` over chunks of N cells, each a
 vmap, instead of one vmap over all cells (both programs; ignored where N does not
@@ -110,15 +128,20 @@ from gexplore.config import load_config, make_env  # noqa: E402
 
 CONFIGS = {"balance": "configs/fig3a_balance.toml", "swingup": "configs/fig4_swingup.toml"}
 
-# Agreement tolerances (float32 JAX against float64 NumPy; see the module docstring).
+# Agreement tolerances (float32 JAX against the float64 NumPy reference), each in the
+# unit in which the update is used (the module docstring says what each compares):
+# weights relative to their own size, eta relative, KL in nats, and the fitted policy
+# N(mu, D) in units of its own exploration sd.
 TOLERANCES = {
-    "kl_abs": 1e-3,
-    "eta_rel": 1e-2,
-    "weights_rel_max": 1e-2,
-    "weights_l1_rel": 1e-2,
-    "mean_rel": 1e-2,
-    "log_d_abs": 1e-2,
+    "kl_abs": 1e-3,            # nats: 0.2 % of the bound epsilon = 0.5
+    "eta_rel": 1e-2,           # relative
+    "weights_rel_max": 1e-2,   # of the largest weight
+    "weights_l1_rel": 1e-2,    # sum |w - w_ref| / sum w_ref
+    "mean_in_sd": 1e-2,        # max |mu - mu_ref| / sqrt(D_ref): a hundredth of the exploration sd
+    "log_sd_abs": 1e-2,        # max |log sqrt(D) - log sqrt(D_ref)| over entries off the log D bounds
 }
+# log D within this distance of a log_d_bounds edge counts as at the bound
+BOUND_MARGIN = 1e-3
 
 
 def make_batches(task: str, cells: int, seed: int):
@@ -189,6 +212,29 @@ def ml_errors(mean, d, ref) -> dict:
     return {
         "mean_in_sd": float(np.max(np.abs(mean - ref["mean"]) / np.sqrt(ref["d"]))),
         "log_d_abs": float(np.max(np.abs(np.log(d) - np.log(ref["d"])))),
+    }
+
+
+def sd_agreement(mean, d, mean_ref, d_ref, log_d_bounds) -> dict:
+    """The fitted policy against the reference's in units of its exploration sd.
+
+    ``log_sd_abs``: max |log sqrt(D) - log sqrt(D_ref)| over the entries where neither
+    log D is within ``BOUND_MARGIN`` of a ``log_d_bounds`` edge (0 if there is none);
+    ``d_bound_mismatch``: entries at a bound in one fit and not in the other;
+    ``policy_kl``: KL(N(mu, D) || N(mu_ref, D_ref)) over all entries (nats).
+    """
+    mean, d, mean_ref, d_ref = (np.asarray(x, float) for x in (mean, d, mean_ref, d_ref))
+    lo, hi = log_d_bounds
+    at = lambda x: (np.log(x) <= lo + BOUND_MARGIN) | (np.log(x) >= hi - BOUND_MARGIN)
+    at_j, at_ref = at(np.broadcast_to(d, mean.shape)), at(np.broadcast_to(d_ref, mean.shape))
+    free = ~at_j & ~at_ref
+    diff = 0.5 * np.abs(np.log(np.broadcast_to(d, mean.shape)) - np.log(np.broadcast_to(d_ref, mean.shape)))
+    ratio = np.broadcast_to(d / d_ref, mean.shape)
+    kl = 0.5 * np.sum(ratio - 1.0 - np.log(ratio) + (mean - mean_ref) ** 2 / np.broadcast_to(d_ref, mean.shape))
+    return {
+        "log_sd_abs": float(np.max(diff[free])) if np.any(free) else 0.0,
+        "d_bound_mismatch": float(np.sum(at_j != at_ref)),
+        "policy_kl": float(kl),
     }
 
 
@@ -354,6 +400,7 @@ def main(argv=None) -> dict:
             "mean_rel": rel(mu_j, r["mean"]),
             "mean_in_sd": float(np.max(np.abs(mu_j - r["mean"]) / np.sqrt(r["d"]))),
             "log_d_abs": float(np.max(np.abs(np.log(d_j) - np.log(r["d"])))),
+            **sd_agreement(mu_j, d_j, r["mean"], r["d"], cfg.log_d_bounds),
             "ml_objective_gap": float(j_at(W, mu_j, d_j) - r["objective"]),
             "same_weights_mean_rel": rel(mu_j, same["mean"]),
             "same_weights_log_d_abs": float(np.max(np.abs(np.log(d_j) - np.log(same["d"])))),
@@ -365,8 +412,8 @@ def main(argv=None) -> dict:
     agreement["tolerances"] = TOLERANCES
     agreement["cells"] = n_agree
     agreement["per_beta"] = {
-        f"{cell_beta[c]:g}": {key: float(f"{per_cell[c][key]:.3g}") for key in ("weights_rel_max", "mean_rel", "log_d_abs",
-                                                                       "same_weights_log_d_abs")}
+        f"{cell_beta[c]:g}": {key: float(f"{per_cell[c][key]:.3g}") for key in ("weights_rel_max", "mean_in_sd", "log_sd_abs",
+                                                                       "policy_kl", "same_weights_log_d_abs")}
         for c in range(n_agree)
     }
 
