@@ -6,12 +6,13 @@ its own ``jax.jit(jax.vmap(...))`` over C cells, best of ``--repeats`` calls, on
 inputs it sees inside the solver (the whitened rows, the solved v):
 
 * ``whiten``: :func:`gexplore.reps.dual.whiten_rows` (the QR factor and the rows)
-* ``newton``: the whole Newton loop (``_newton_dual``)
+* ``newton``: the whole Newton loop (``newton_dual``)
 * ``dual_terms``: one value, gradient and Hessian (one Newton step's X^T P X)
 * ``spd_solve``: one (k x k) Schur system by ``solve_spd_clamped``
 * ``backtrack``: one line search at the Newton step from v = 0
 * ``eta_bisect``: the final eta by bisection (``log_eta_for_kl``, 60 halvings)
-* ``finish``: the projected gradient, the weights and the health
+* ``finish``: eta by bisection, the gradient, one more Newton step (the weight-error
+  estimate), the weights and the health
 * ``solve_dual``: the whole dual (one plain vmap)
 * ``solve_dual_grouped``: the same in groups of 7 cells (:func:`gexplore.numerics.batching.grouped`)
 
@@ -55,8 +56,11 @@ def phase_functions(cfg):
     lo, hi = (jnp.asarray(b, jnp.float32) for b in cfg.eta_bounds)
     ridge, floor = cfg.dual_ridge, cfg.whiten_floor
 
+    rows = lambda z, x, m: D.dense_rows(z, x, m, eps, ridge, lo, hi)
+
     def newton(z, x, m):
-        return D._newton_dual(z, x, m, eps, lo, hi, ridge, cfg.dual_maxiter, cfg.dual_tol, eta_steps=cfg.dual_eta_steps)
+        return D.newton_dual(z, rows(z, x, m), m, eps, lo, hi, ridge, cfg.dual_maxiter, cfg.dual_tol,
+                             eta_steps=cfg.dual_eta_steps)
 
     fns = {}
     fns["whiten"] = lambda z, dphi, m, x, v, eta: D.whiten_rows(dphi, m, floor)
@@ -74,17 +78,15 @@ def phase_functions(cfg):
         value, grad, hess = D._dual_terms(z, x, m, eta, v0, eps, ridge)
         step = grad[1:] / jnp.diagonal(hess)[1:]
         eta_of = lambda d, s: D.log_eta_newton(d, m, eps, jnp.log(lo), jnp.log(hi), s, cfg.dual_eta_steps)
-        return D._backtrack(z, x, m, eps, ridge, eta_of, eta, v0, value, step, 16, 4)
+        return D._backtrack(z, rows(z, x, m), m, eps, ridge, eta_of, eta, v0, value, step, 16, 4)
 
     fns["backtrack"] = backtrack
     fns["eta_bisect"] = lambda z, dphi, m, x, v, eta: D.log_eta_for_kl(z + x @ v, m, eps, jnp.log(lo), jnp.log(hi))
 
     def finish(z, dphi, m, x, v, eta):
-        delta = z + x @ v
-        log_eta = jnp.log(eta)
-        g = D._projected_grad_norm(z, x, m, eta, v, eps, ridge, lo, hi)
-        sol = D.finish_dual(delta, m, log_eta, 1.0, v, cfg.eta_bounds[1])
-        return D.dual_health(sol, x, m, log_eta, cfg.eta_bounds, g, 0, cfg.dual_tol, 0)
+        out = D.NewtonResult(v, eta, *(jnp.zeros((), jnp.int32),) * 2, jnp.zeros((), bool), jnp.zeros((), jnp.int32))
+        return D.solved_dual(z, rows(z, x, m), m, eps, out, 1.0, lambda w: w, cfg.eta_bounds, cfg.dual_weight_tol,
+                             0, cfg.dual_tol)
 
     fns["finish"] = finish
     return fns

@@ -1,6 +1,8 @@
 """The tactile hand's solvers (gexplore.reps.hand_fit, gexplore.reps.hand_dual): the
-eigenbasis form of the lambda likelihood against the Cholesky form, and the solvers
-against jaxopt's L-BFGS with a zoom line search on real Fig. 6 replay data."""
+eigenbasis form of the lambda likelihood against the Cholesky form; the block dual's
+Newton step against the dense one, its weights against a float64 SciPy reference on a
+real Fig. 6 replay (tests/data/hand_replay.npz, benchmarks/hand_replays.py) and its
+health there; the lambda fit against jaxopt's L-BFGS on real replay data."""
 
 from pathlib import Path
 
@@ -9,12 +11,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from benchmarks import hand_dual_reference, hand_replays
 from gexplore.config import load_config
 from gexplore.processes.chain import correlation_matrix
-from gexplore.reps import hand, hand_fit, spectral
+from gexplore.reps import dual, hand, hand_dual, hand_fit, spectral
 from gexplore.numerics.solvers import minimize
 
 ROOT = Path(__file__).resolve().parent.parent
+FIXTURE = ROOT / "tests" / "data" / "hand_replay.npz"
 
 
 def _rollouts(seed=0, M=6, H=8, K=20):
@@ -81,3 +85,78 @@ def test_hand_solvers_reach_the_objectives_of_lbfgs_on_fig6_replays():
 def test_lambda_fit_stopping_rules_are_validated_by_name(field, value):
     with pytest.raises(ValueError, match=rf"reps\.{field}"):
         hand.HandREPSConfig(**{field: value}).validate()
+
+
+def test_the_block_newton_step_equals_the_dense_one_on_the_full_features():
+    # the goal blocks plus the reset rows' shared start features, as one dense (n, G K) x
+    G, N, K = 3, 40, 6
+    k = jax.random.split(jax.random.PRNGKey(6), 4)
+    xw = jax.random.normal(k[0], (G, N, K))
+    rs = (jnp.arange(N) % 8 == 7).astype(jnp.float32)[None].repeat(G, 0)
+    cw = jax.random.normal(k[1], (G, K)) / G
+    m = jnp.ones(G * N)
+    z = dual.standardise_rewards(3.0 * jax.random.normal(k[2], (G * N,)) + xw[..., 0].reshape(-1), m)[0]
+    full = jnp.zeros((G, N, G, K))
+    for g in range(G):
+        full = full.at[g, :, g].set(xw[g])
+    full = full.reshape(G * N, G * K) + rs.reshape(-1, 1) * cw.reshape(1, -1)
+    args = (jnp.float32(0.5), 1e-3, jnp.float32(1e-4), jnp.float32(1e4))
+    dense, block = dual.dense_rows(z, full, m, *args), hand_dual.block_rows(z, xw, rs, cw, m, *args)
+    v, eta = 0.1 * jax.random.normal(k[3], (G * K,)), jnp.float32(0.7)
+    for ours, ref in zip(jax.jit(block.newton)(eta, v)[:3], jax.jit(dense.newton)(eta, v)[:3]):
+        np.testing.assert_allclose(ours, ref, rtol=1e-4, atol=1e-5 * float(jnp.max(jnp.abs(ref))))
+
+
+@pytest.fixture(scope="module")
+def real_replay():
+    """The update inputs of one real Fig. 6 replay, its dual, and the config."""
+    _, _, replays, rffs, cfg = hand_replays.load(FIXTURE)
+    inp = jax.jit(lambda rp, rff: hand.update_inputs(rp, rff, cfg))(replays[0], rffs[0])
+    return cfg, inp, jax.jit(lambda i: hand.hand_dual(i, cfg))(inp)
+
+
+@pytest.mark.slow  # the SciPy reference takes 20-40 s on 2 busy cores
+def test_the_block_dual_reaches_a_float64_scipy_reference_on_a_real_replay(real_replay):
+    cfg, inp, ours = real_replay
+    G = inp.mask.shape[0]
+    host = jax.tree.map(lambda a: np.asarray(a, float), inp)
+    ref = hand_dual_reference.solve(host.rewards, host.dphi, cfg.epsilon, host.mask.reshape(G, -1),
+                                    dual_ridge=cfg.dual_ridge, whiten_floor=cfg.whiten_floor,
+                                    eta_bounds=cfg.eta_bounds, reset=host.reset, start_features=host.start_features)
+    assert ref["grad_norm"] < 1e-7
+    assert hand_dual_reference.relative_l1(ours.weights, ref["weights"]) <= 1e-4
+
+
+def _perturbed(cfg, inp, size):
+    """The fixture's dual at its Newton solution with v' (whitened units) moved by
+    ``size`` x its norm along a fixed random direction, eta kept."""
+    G = inp.mask.shape[0]
+    prob = hand_dual.block_problem(inp.rewards, inp.dphi, cfg.epsilon, inp.mask.reshape(G, -1),
+                                   eta_bounds=cfg.eta_bounds, dual_ridge=cfg.dual_ridge,
+                                   whiten_floor=cfg.whiten_floor, reset=inp.reset,
+                                   start_features=inp.start_features)
+    out = dual.newton_dual(prob.z, prob.rows, prob.mask, prob.eps, prob.lo, prob.hi, cfg.dual_ridge,
+                           cfg.dual_maxiter, cfg.dual_tol)
+    direction = jax.random.normal(jax.random.PRNGKey(0), out.v.shape)
+    v = out.v + size * jnp.linalg.norm(out.v) * direction / jnp.linalg.norm(direction)
+    zero = jnp.zeros((), jnp.int32)
+    moved = dual.NewtonResult(v, out.eta, zero, zero, jnp.zeros((), bool), zero)
+    return hand_dual.finish_block_dual(prob, moved, cfg.eta_bounds, cfg.dual_weight_tol, cfg.dual_tol)
+
+
+@pytest.mark.slow  # compiles the block dual twice: ~90 s on 2 busy cores
+def test_dual_health_fires_on_weights_off_by_more_than_a_percent_and_not_on_the_solution(real_replay):
+    cfg, inp, ours = real_replay
+    assert float(ours.health.converged) == 1.0 and float(ours.health.weight_error) < 1e-3
+    at = jax.jit(lambda size: _perturbed(cfg, inp, size))
+    errors = []
+    for size in (0.01, 0.1, 1.0):
+        moved = at(size)
+        error = float(jnp.sum(jnp.abs(moved.weights - ours.weights)) / jnp.sum(ours.weights))
+        errors.append(error)
+        if error > 1e-2:
+            assert float(moved.health.converged) == 0.0, (size, error)
+        if error < 1e-3:
+            assert float(moved.health.converged) == 1.0, (size, error)
+        assert float(moved.health.weight_error) == pytest.approx(error, rel=0.5)
+    assert errors[0] < 1e-3 and errors[-1] > 1e-2, errors

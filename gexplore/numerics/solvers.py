@@ -1,7 +1,8 @@
 """The numerical optimisers behind REPS: bounded minimisers, jit- and vmap-able.
 
-:func:`minimize` (jaxopt's L-BFGS; the hand's block dual and lambda fit) is the only
-place where jaxopt (archived upstream) is used, so that a move to ``optax.lbfgs``
+:func:`minimize` (jaxopt's L-BFGS; no learner uses it now: it is the earlier solver of
+the hand's block dual and lambda fit that tests and benchmarks compare against) is the
+only place where jaxopt (archived upstream) is used, so that a move to ``optax.lbfgs``
 touches this file alone. :func:`minimize_few` (projected BFGS without nested loops,
 forward-mode gradients; the D fit of the weighted ML step) is for few parameters
 under a wide vmap.

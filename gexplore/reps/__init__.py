@@ -3,7 +3,7 @@
 One module per concept:
 
 * :mod:`gexplore.reps.dual`: the dual (Eq. 8-12) and the reweighting it gives,
-  :func:`solve_dual`.
+  :func:`solve_dual`; :mod:`gexplore.reps.eta` its temperature (KL = epsilon).
 * :mod:`gexplore.reps.mlfit`: the generalized weighted ML fit (Eq. 13-18),
   :func:`weighted_ml`.
 * :mod:`gexplore.reps.beta_fit`: the same fit with beta fitted jointly with D
@@ -24,15 +24,12 @@ from gexplore.reps.dual import (
     dual_health,
     dual_objective,
     finish_dual,
-    log_eta_for_kl,
-    log_eta_newton,
-    masked_log_mean_exp,
     reset_aware_next_features,
-    reweighting_kl,
     solve_dual,
     standardise_rewards,
     whiten_rows,
 )
+from gexplore.reps.eta import log_eta_for_kl, log_eta_newton, masked_log_mean_exp, reweighting_kl
 from gexplore.reps.config import (
     POLICIES,
     REPSConfig,

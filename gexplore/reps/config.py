@@ -106,9 +106,14 @@ class REPSConfig:
       that only an unattainable KL bound (eps > log n) or a vanishing drift reaches them.
     dual_maxiter: the most Newton steps of the dual (30; 5-25 are typical);
       ``health_dual_unconverged`` says when they were not enough.
-    dual_tol: gradient norm of the standardised dual below which it counts as
-      converged (1e-3); the Newton steps stop once it is ten times below (quadratic
-      convergence makes that one step more).
+    dual_tol: the Newton steps stop once the gradient norm of the standardised dual
+      is ten times below this (1e-3; quadratic convergence makes that one step more).
+    dual_weight_tol: the dual counts as converged when the estimated relative L1
+      error of its weights (``dual_weight_error``: their distance from the weights one
+      more Newton step gives) is at most this (3e-3); above it
+      ``health_dual_unconverged`` fires. Between 0.1 % and 1 %: on real replays the
+      estimate tells weights off by more than 1 % from those within 0.1 %
+      (docs/HAND_REPS.md, "Dual health").
     dual_eta_steps: safeguarded Newton steps that re-solve eta (KL = epsilon) for each
       line-search candidate of the dual, from the current eta (5; 3 reach float32
       resolution on the Fig. 3a replays); the returned eta is re-solved by bisection.
@@ -162,7 +167,11 @@ class REPSConfig:
         doc="ridge |v'|^2 / 2 on the dual's v in standardised, whitened units; a list is a grid axis")
     standardise_rewards: bool = field(True, doc="solve the dual in units of the rewards' std")
     whiten_floor: float = field(1e-6, low=0.0, doc="floor of the dual's whitening, relative to its largest entry")
-    dual_tol: float = field(1e-3, low=0.0, low_open=True, doc="gradient norm below which the dual is converged")
+    dual_tol: float = field(1e-3, low=0.0, low_open=True, doc="the dual's Newton steps stop ten times below this "
+                                                              "gradient norm")
+    dual_weight_tol: float = field(3e-3, low=0.0, low_open=True,
+                                   doc="estimated relative L1 error of the dual's weights above which it is "
+                                       "unconverged")
     dual_eta_steps: int = field(5, low=1, doc="Newton steps re-solving eta for each line-search candidate")
     mean_ridge: float = field(1e-6, low=0.0, doc="relative ridge of the GLS mean towards the current mean")
     noise_floor: float = field(100.0, low=0.0, doc="floor of C's noise variance in float eps x mean f^T D f")

@@ -14,7 +14,7 @@ is attainable.
 
 The solver works in standardised units (rewards centred and divided by their std s,
 feature differences whitened by the Cholesky factor of their covariance plus
-``whiten_floor`` x its largest diagonal entry), runs damped Newton steps on (eta', v')
+``whiten_floor`` x its largest diagonal entry), runs damped Newton steps on v'
 with a ridge ``dual_ridge`` |v'|^2 / 2: Newton steps on v with eta eliminated
 (eta(v) makes KL = eps: by safeguarded Newton steps from the current eta for each
 line-search candidate, by bisection for the result), at most ``maxiter`` of them,
@@ -26,12 +26,13 @@ system is in :func:`_dual_terms`.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from gexplore.numerics.linalg import cholesky_qr_lower, full_precision, inverse_lower, solve_lower, solve_spd_clamped
+from gexplore.reps.eta import log_eta_for_kl, log_eta_newton, masked_log_mean_exp
 
 # ================================================================== dual
 
@@ -46,7 +47,7 @@ class DualHealth(NamedTuple):
     grad_norm: norm of the gradient of the standardised, whitened dual (ridge
       included) at the returned (eta, v), the eta entry projected onto its bounds.
     iterations: solver iterations taken while the gradient norm was above ``tol``.
-    converged: grad_norm <= ``tol`` (1.0 or 0.0).
+    converged: weight_error <= ``weight_tol`` (1.0 or 0.0).
     eta_at_bound: 1.0 when eta sits at an ``eta_bounds`` edge (within 1e-3 in log).
     fallback: 1.0 when the result was not finite and uniform weights were returned.
     clamped_pivots: pivots clamped in the whitening and the Newton factorisations.
@@ -58,6 +59,12 @@ class DualHealth(NamedTuple):
       (:func:`log_eta_newton`, ``eta_steps`` steps) still moved log eta by more than
       1e-4 in its last step (the returned eta is re-solved by bisection). None where
       the solver does not report it.
+    weight_error: the estimated error of the returned weights, sum_i |w_i - w*_i| /
+      sum_i w_i with w* the weights one more Newton step (eta eliminated) gives
+      (:func:`newton_weight_error`): near the optimum Newton's step is the distance to it
+      up to its square, so this is the weights' relative L1 distance from the solved
+      dual's (docs/HAND_REPS.md, "Dual health", calibrates it). None where the solver
+      does not report it.
     """
 
     residual: jax.Array
@@ -69,6 +76,7 @@ class DualHealth(NamedTuple):
     clamped_pivots: jax.Array
     stalled: jax.Array | None = None
     eta_unsettled: jax.Array | None = None
+    weight_error: jax.Array | None = None
 
 
 class DualSolution(NamedTuple):
@@ -91,19 +99,6 @@ def _as_mask(mask, n, dtype):
     if mask is None:
         return jnp.ones((n,), dtype)
     return (jnp.asarray(mask) > 0).astype(dtype)
-
-
-def masked_log_mean_exp(a: jax.Array, mask: jax.Array) -> jax.Array:
-    """log( sum_i m_i exp(a_i) / sum_i m_i ) with a finite shift; (n,), (n,) -> ().
-
-    Masked entries contribute nothing, also to the gradient; -inf if no entry is valid.
-    """
-    valid = mask > 0
-    a = jnp.where(valid, a, -jnp.inf)
-    shift = jax.lax.stop_gradient(jnp.max(a))
-    shift = jnp.where(jnp.isfinite(shift), shift, 0.0)
-    total = jnp.sum(jnp.where(valid, jnp.exp(a - shift), 0.0))
-    return shift + jnp.log(total) - jnp.log(jnp.sum(mask))
 
 
 def dual_objective(eta, v, rewards, features, next_features, epsilon, mask=None) -> jax.Array:
@@ -136,6 +131,7 @@ def solve_dual(
     standardise: bool = True,
     tol: float = 1e-3,
     eta_steps: int = 5,
+    weight_tol: float = 3e-3,
 ) -> DualSolution:
     """Solves the REPS dual (Sec. 2.2, notes §4) and returns the sample reweighting.
 
@@ -154,12 +150,15 @@ def solve_dual(
         norm is below ``tol`` / 10 (under vmap: in every cell).
       standardise: centre the rewards and divide them by their std (eta_bounds and the
         ridge are then in those units); False works in the rewards' own units.
-      tol: gradient norm below which the dual counts as converged (health; the
-        Newton steps stop ten times below it).
+      tol: the Newton steps stop once the projected gradient norm is below ``tol`` / 10
+        (``health.iterations`` counts the steps taken above ``tol``).
       eta_steps: safeguarded Newton steps (:func:`log_eta_newton`) that re-solve eta
         for each line-search candidate, from the current eta; the eta returned is
         re-solved by bisection (``health.eta_unsettled`` counts the steps whose eta
         was still moving).
+      weight_tol: the dual counts as converged (``health.converged``) when the
+        estimated relative L1 error of its weights (``health.weight_error``) is at most
+        this.
 
     Returns:
       :class:`DualSolution` with eta (), v (k,), weights (n,), kl () and its
@@ -181,29 +180,128 @@ def solve_dual(
     chol, dphi, white_clamped = whiten_rows(dphi, m, whiten_floor, clamped=True)   # rows: L^{-1} (phi'_i - phi_i)
     eps = jnp.asarray(epsilon, dtype)
     lo, hi = (jnp.asarray(b, dtype) for b in eta_bounds)
-    v, eta, used, newton_clamped, stalled, unsettled = _newton_dual(z, dphi, m, eps, lo, hi, dual_ridge, maxiter, tol,
-                                                                   eta_steps=eta_steps)
-    delta = z + dphi @ v
-    log_eta = log_eta_for_kl(delta, m, eps, jnp.log(lo), jnp.log(hi))
-    grad_norm = _projected_grad_norm(z, dphi, m, jnp.exp(log_eta), v, eps, dual_ridge, lo, hi)
-    v = scale * solve_lower(chol, v, transpose=True)
-    sol = finish_dual(delta, m, log_eta, scale, v, eta_bounds[1])
-    health = dual_health(sol, dphi, m, log_eta, eta_bounds, grad_norm, used, tol, white_clamped + newton_clamped)
-    return sol._replace(health=health._replace(stalled=stalled.astype(dtype), eta_unsettled=unsettled.astype(dtype)))
+    rows = dense_rows(z, dphi, m, eps, dual_ridge, lo, hi)
+    out = newton_dual(z, rows, m, eps, lo, hi, dual_ridge, maxiter, tol, eta_steps=eta_steps)
+    return solved_dual(z, rows, m, eps, out, scale, lambda v: scale * solve_lower(chol, v, transpose=True),
+                       eta_bounds, weight_tol, white_clamped, tol)
 
 
-def dual_health(sol: DualSolution, x, mask, log_eta, eta_bounds, grad_norm, iterations, tol, clamped) -> DualHealth:
+class DualRows(NamedTuple):
+    """The whitened feature differences x (n, k) of one dual as its Newton solver reads them.
+
+    apply: v (k,) -> x v (n,). weighted: p (n,) -> x^T p (k,).
+    newton: (eta (), v (k,)) -> (value (), gradient (k+1,) in (eta, v), the Newton step
+      (k,) on v with eta eliminated, pivots clamped in its solve ()) of the standardised
+      dual with its ridge (:func:`_dual_terms`); the step solves the Schur system of
+      :func:`newton_dual`.
+
+    :func:`dense_rows` holds x as one (n, k) array; the tactile hand's goal blocks
+    (gexplore.reps.hand_dual.block_rows) exploit its structure.
+    """
+
+    apply: Callable
+    weighted: Callable
+    newton: Callable
+
+
+def schur_free(eta, h_ee, lo, hi):
+    """() True where eta lies inside its bounds and the dual is curved in it, so that the
+    Newton step eliminates eta (the Schur complement); False: eta held, H_vv alone."""
+    return (eta > lo * (1 + 1e-3)) & (eta < hi * (1 - 1e-3)) & (h_ee > 0)
+
+
+def dense_rows(z, x, mask, eps, ridge, lo, hi) -> DualRows:
+    """:class:`DualRows` of a dense x (n, k): the k x k Schur system by :func:`solve_spd_clamped`."""
+    k = x.shape[1]
+
+    def newton(eta, v):
+        value, grad, hess = _dual_terms(z, x, mask, eta, v, eps, ridge)
+        h_ee, h_ve, h_vv = hess[0, 0], hess[1:, 0], hess[1:, 1:]
+        free = schur_free(eta, h_ee, lo, hi)
+        schur = h_vv - jnp.where(free, 1.0, 0.0) * jnp.outer(h_ve, h_ve) / jnp.where(free, h_ee, 1.0)
+        jitter = 1e-7 * jnp.maximum(jnp.max(jnp.diagonal(h_vv)), jnp.finfo(x.dtype).tiny)
+        step, clamped = solve_spd_clamped(schur + jitter * jnp.eye(k, dtype=x.dtype), grad[1:])
+        return value, grad, step, clamped
+
+    return DualRows(apply=lambda v: x @ v, weighted=lambda p: x.T @ p, newton=newton)
+
+
+class NewtonResult(NamedTuple):
+    """What :func:`newton_dual` returns: v (k,), eta (), steps taken while the gradient
+    norm was above ``tol`` (), clamped pivots of its systems (), stalled () bool,
+    accepted steps whose eta solve was still moving ()."""
+
+    v: jax.Array
+    eta: jax.Array
+    used: jax.Array
+    clamped: jax.Array
+    stalled: jax.Array
+    unsettled: jax.Array
+
+
+def solved_dual(z, rows: DualRows, mask, eps, out: NewtonResult, scale, to_reward_units, eta_bounds, weight_tol,
+                clamped, tol) -> DualSolution:
+    """The :class:`DualSolution` and full :class:`DualHealth` at a Newton result.
+
+    eta is re-solved by bisection for the final v (KL = eps), the gradient and one more
+    Newton step are taken there (the step gives ``weight_error``,
+    :func:`newton_weight_error`), and v goes back to reward units by
+    ``to_reward_units`` (k,) -> (...). ``clamped``: pivots clamped before the solver
+    (the whitening). z, mask: (n,); eps, scale: ().
+    """
+    dtype = z.dtype
+    lo, hi = (jnp.asarray(b, dtype) for b in eta_bounds)
+    delta = z + rows.apply(out.v)
+    log_eta = log_eta_for_kl(delta, mask, eps, jnp.log(lo), jnp.log(hi))
+    eta = jnp.exp(log_eta)
+    _, grad, step, _ = rows.newton(eta, out.v)
+    grad_norm = _projected_norm(grad, eta, lo, hi)
+    step = jnp.where(jnp.all(jnp.isfinite(step)), step, 0.0)
+    error = newton_weight_error(delta, rows.apply(step), mask, log_eta, eps, jnp.log(lo), jnp.log(hi))
+    sol = finish_dual(delta, mask, log_eta, scale, to_reward_units(out.v), eta_bounds[1])
+    health = dual_health(sol, rows.weighted, mask, log_eta, eta_bounds, grad_norm, out.used, error, weight_tol,
+                         clamped + out.clamped)
+    return sol._replace(health=health._replace(stalled=out.stalled.astype(dtype),
+                                               eta_unsettled=out.unsettled.astype(dtype)))
+
+
+def newton_weight_error(delta, step_delta, mask, log_eta, eps, low, high) -> jax.Array:
+    """sum_i |w_i - w'_i| / sum_i w_i: the weights at delta (n,) against those one Newton
+    step on, at delta - step_delta (x times the step (n,)), eta re-solved there by
+    bisection (KL = eps); log_eta () is the one of delta, low / high bound log eta.
+
+    Near the optimum a Newton step lands within the square of the distance, so this
+    estimates the weights' relative L1 distance from the dual's solution (in exact
+    arithmetic; in float32 it has a floor of the gradient's rounding). ()
+    """
+    a = jnp.where(mask > 0, delta / jnp.exp(log_eta), -jnp.inf)
+    w = jnp.where(mask > 0, jnp.exp(a - masked_log_mean_exp(a, mask)), 0.0)
+    moved = delta - step_delta
+    t = log_eta_for_kl(moved, mask, eps, low, high)
+    b = jnp.where(mask > 0, moved / jnp.exp(t), -jnp.inf)
+    w_new = jnp.where(mask > 0, jnp.exp(b - masked_log_mean_exp(b, mask)), 0.0)
+    error = jnp.sum(jnp.abs(w - w_new)) / jnp.maximum(jnp.sum(w), jnp.finfo(delta.dtype).tiny)
+    return jnp.where(jnp.isfinite(error), error, jnp.asarray(jnp.inf, delta.dtype))
+
+
+def dual_health(sol: DualSolution, weighted, mask, log_eta, eta_bounds, grad_norm, iterations, weight_error,
+                weight_tol, clamped) -> DualHealth:
     """The :class:`DualHealth` of a finished dual.
 
-    sol: from :func:`finish_dual` (its ``health`` holds the fallback flag). x: (n, k)
-    whitened feature differences (0 at masked rows). mask: (n,). log_eta: () before
-    the fallback. Others (); ``eta_bounds`` a (low, high) pair of floats.
+    sol: from :func:`finish_dual` (its ``health`` holds the fallback flag). weighted:
+    p (n,) -> x^T p (k,) for the whitened feature differences x (0 at masked rows), or
+    x itself (n, k). mask: (n,). log_eta: () before the fallback. weight_error: ()
+    (:func:`newton_weight_error`); converged where it is <= ``weight_tol``. Others ();
+    ``eta_bounds`` a (low, high) pair of floats.
     """
-    dtype = x.dtype
+    if not callable(weighted):
+        x = weighted
+        weighted = lambda p: x.T @ p
+    dtype = sol.weights.dtype
     count = jnp.maximum(jnp.sum(mask), 1.0)
-    w = jnp.where(mask > 0, sol.weights, 0.0)
-    drift = jnp.linalg.norm(jnp.sum(x * mask[:, None], axis=0) / count)
-    left = jnp.linalg.norm(w @ x / count)
+    w = jnp.where(mask > 0, sol.weights, 0.0).reshape(-1)
+    drift = jnp.linalg.norm(weighted(mask.reshape(-1).astype(dtype)) / count)
+    left = jnp.linalg.norm(weighted(w) / count)
     residual = left / (drift + jnp.finfo(dtype).tiny)
     lo, hi = math.log(eta_bounds[0]), math.log(eta_bounds[1])
     at_bound = (log_eta <= lo + 1e-3) | (log_eta >= hi - 1e-3)
@@ -211,10 +309,11 @@ def dual_health(sol: DualSolution, x, mask, log_eta, eta_bounds, grad_norm, iter
         residual=residual.astype(dtype),
         grad_norm=jnp.asarray(grad_norm, dtype),
         iterations=jnp.asarray(iterations, dtype),
-        converged=(grad_norm <= tol).astype(dtype),
+        converged=(weight_error <= weight_tol).astype(dtype),
         eta_at_bound=at_bound.astype(dtype),
         fallback=sol.health.fallback,
         clamped_pivots=jnp.asarray(clamped, dtype),
+        weight_error=jnp.asarray(weight_error, dtype),
     )
 
 
@@ -223,12 +322,6 @@ def _projected_norm(grad, eta, lo, hi):
     g_eta = grad[0]
     held = ((eta <= lo * (1 + 1e-3)) & (g_eta > 0)) | ((eta >= hi * (1 - 1e-3)) & (g_eta < 0))
     return jnp.linalg.norm(grad.at[0].set(jnp.where(held, 0.0, g_eta)))
-
-
-def _projected_grad_norm(z, x, mask, eta, v, eps, ridge, lo, hi):
-    """|grad g| at (eta, v), the eta entry set to 0 where a bound holds eta against it."""
-    _, grad, _ = _dual_terms(z, x, mask, eta, v, eps, ridge)
-    return _projected_norm(grad, eta, lo, hi)
 
 
 def whiten_rows(x, mask, whiten_floor, factor=None, solve=None, clamped: bool = False):
@@ -354,7 +447,7 @@ def _dual_value(delta, mask, eta, v, eps, ridge):
     return eta * eps + eta * masked_log_mean_exp(delta / eta, mask) + 0.5 * ridge * jnp.sum(v**2)
 
 
-def _backtrack(z, x, mask, eps, ridge, eta_of, eta, v, value, step, steps: int, group: int):
+def _backtrack(z, rows: DualRows, mask, eps, ridge, eta_of, eta, v, value, step, steps: int, group: int):
     """The first of v - step, v - step / 2, ..., v - step / 2^(steps-1) whose dual value
     (eta re-solved by ``eta_of(delta, log eta) -> (log eta, last step)``) is finite and
     <= ``value``: (eta, v, True, its eta solve's last step), or (eta, v, False, 0) if
@@ -362,12 +455,12 @@ def _backtrack(z, x, mask, eps, ridge, eta_of, eta, v, value, step, steps: int, 
     read once per call; the candidates are tried ``group`` at a time (their eta solves
     side by side), in rounds until one is accepted; the choice is the one of trying
     them one by one."""
-    dtype = x.dtype
+    dtype = z.dtype
     rounds = -(-steps // group)
     lengths = 0.5 ** jnp.arange(rounds * group, dtype=dtype).reshape(rounds, group)
     in_range = (jnp.arange(rounds * group) < steps).reshape(rounds, group)
     log_eta = jnp.log(eta)
-    here, down = z + x @ v, x @ step                                          # (n,), (n,)
+    here, down = z + rows.apply(v), rows.apply(step)                          # (n,), (n,)
 
     def cond(carry):
         r, _, _, done, _ = carry
@@ -392,8 +485,8 @@ def _backtrack(z, x, mask, eps, ridge, eta_of, eta, v, value, step, steps: int, 
     return eta, v, ok, last
 
 
-def _newton_dual(z, x, mask, eps, lo, hi, ridge, iterations: int, tol: float, steps: int = 16,
-                 bisection: int = 40, eta_steps: int = 5, group: int = 4):
+def newton_dual(z, rows: DualRows, mask, eps, lo, hi, ridge, iterations: int, tol: float, steps: int = 16,
+                bisection: int = 40, eta_steps: int = 5, group: int = 4) -> NewtonResult:
     """Minimises the standardised dual over eta in [lo, hi] and v: Newton on v, eta eliminated.
 
     For fixed v the dual is convex in eta and minimal where KL(p) = eps (or at a bound),
@@ -411,13 +504,13 @@ def _newton_dual(z, x, mask, eps, lo, hi, ridge, iterations: int, tol: float, st
     (late updates): the quadratic model of g in eta is poor there, and they stall far
     from the optimum. At most ``iterations`` steps; the loop ends once the projected
     gradient norm is <= ``tol`` / 10 or the cell stalled (a vmapped loop runs until
-    every cell is there). Returns (v (k,), eta (), steps taken while the gradient norm
-    was above ``tol`` (), clamped pivots of the Newton systems (), stalled () bool,
-    accepted steps whose eta solve still moved log eta by more than 1e-4 in its last
-    step ()).
+    every cell is there). The Schur system is ``rows.newton``'s (:class:`DualRows`:
+    dense, or the hand's goal blocks). Returns a :class:`NewtonResult`; its
+    ``unsettled`` counts the accepted steps whose eta solve still moved log eta by more
+    than 1e-4 in its last step.
     """
-    dtype = x.dtype
-    k = x.shape[1]
+    dtype = z.dtype
+    k = rows.weighted(z).shape[0]
     log_lo, log_hi = jnp.log(lo), jnp.log(hi)
     eta_of = lambda delta, start: log_eta_newton(delta, mask, eps, log_lo, log_hi, start, eta_steps)
     v0 = jnp.zeros((k,), dtype)
@@ -429,15 +522,10 @@ def _newton_dual(z, x, mask, eps, lo, hi, ridge, iterations: int, tol: float, st
 
     def body(carry):
         i, eta, v, used, clamped, _, _, unsettled = carry
-        value, grad, hess = _dual_terms(z, x, mask, eta, v, eps, ridge)
+        value, grad, step, n_clamped = rows.newton(eta, v)
         gnorm = _projected_norm(grad, eta, lo, hi)
-        h_ee, h_ve, h_vv = hess[0, 0], hess[1:, 0], hess[1:, 1:]
-        free = (eta > lo * (1 + 1e-3)) & (eta < hi * (1 - 1e-3)) & (h_ee > 0)
-        schur = h_vv - jnp.where(free, 1.0, 0.0) * jnp.outer(h_ve, h_ve) / jnp.where(free, h_ee, 1.0)
-        jitter = 1e-7 * jnp.maximum(jnp.max(jnp.diagonal(h_vv)), jnp.finfo(dtype).tiny)
-        step, n_clamped = solve_spd_clamped(schur + jitter * jnp.eye(k, dtype=dtype), grad[1:])
         step = jnp.where(jnp.all(jnp.isfinite(step)), step, 0.0)
-        eta, v, moved, last = _backtrack(z, x, mask, eps, ridge, eta_of, eta, v, value, step, steps, group)
+        eta, v, moved, last = _backtrack(z, rows, mask, eps, ridge, eta_of, eta, v, value, step, steps, group)
         used = used + (jnp.linalg.norm(grad) > tol).astype(jnp.int32)
         unsettled = unsettled + (last > 1e-4).astype(jnp.int32)
         # no step length lowered g: the next step would start from the same point, take
@@ -451,92 +539,7 @@ def _newton_dual(z, x, mask, eps, lo, hi, ridge, iterations: int, tol: float, st
     eta0 = jnp.exp(log_eta_for_kl(z, mask, eps, log_lo, log_hi, bisection))
     init = (zero, eta0, v0, zero, zero, jnp.asarray(jnp.inf, dtype), jnp.zeros((), bool), zero)
     _, eta, v, used, clamped, _, stalled, unsettled = jax.lax.while_loop(cond, body, init)
-    return v, eta, used, clamped, stalled, unsettled
-
-
-def reweighting_kl(delta, mask, log_eta):
-    """KL of w ∝ exp(delta / eta) from uniform over the valid samples (Eq. 9).
-
-    delta, mask: (n,) (mask 1 for a valid sample); log_eta: () -> ().
-    """
-    a = jnp.where(mask > 0, delta / jnp.exp(log_eta), -jnp.inf)
-    log_w = jnp.where(mask > 0, a - masked_log_mean_exp(a, mask), 0.0)
-    return jnp.sum(jnp.where(mask > 0, jnp.exp(log_w) * log_w, 0.0)) / jnp.maximum(jnp.sum(mask), 1.0)
-
-
-def log_eta_for_kl(delta, mask, epsilon, low, high, steps: int = 60):
-    """The exact minimiser over log eta of the dual for fixed v: KL(eta) = eps by bisection.
-
-    KL(eta) falls monotonically from its eta -> 0 value to 0, so bisection on
-    [low, high] finds the root, or the bound when eps lies outside the attainable
-    range. 60 halvings of an interval of width ~18 reach float64 resolution.
-    Also the eta step of the hand's block dual (gexplore.reps.hand_dual).
-
-    delta, mask: (n,); epsilon, low, high: () (low, high bound log eta) -> ().
-    """
-
-    def body(_, bounds):
-        lo, hi = bounds
-        mid = 0.5 * (lo + hi)
-        too_peaked = reweighting_kl(delta, mask, mid) > epsilon
-        return jnp.where(too_peaked, mid, lo), jnp.where(too_peaked, hi, mid)
-
-    lo, hi = jax.lax.fori_loop(0, steps, body, (low, high))
-    return 0.5 * (lo + hi)
-
-
-_MAX_MOVE = 2.0   # the longest step of log_eta_newton in log eta
-
-
-def log_eta_newton(delta, mask, epsilon, low, high, start, steps: int = 5):
-    """log eta with KL(eta) = eps by safeguarded Newton steps from ``start``: (log eta, last step).
-
-    The root that :func:`log_eta_for_kl` brackets, found from a nearby start. With
-    t = log eta, u_i = delta_i / eta and p the normalised weights, KL(t) = E_p[u] -
-    log mean_i exp(u_i) falls monotonically with dKL/dt = -Var_p(u); each step is a
-    Newton step on log KL(t) - log eps (nearly linear in t where KL is small, where KL
-    itself is not), inside the bracket [low, high] that the signs of KL - eps narrow.
-    A step that leaves the bracket goes to its unevaluated end (a bound) or else to its
-    midpoint. ``steps`` evaluations of KL and Var_p(u) over the n samples, against
-    40-60 KL evaluations for the bisection; from a start within ~1 of the root in log
-    eta, 4-5 steps reach float32 resolution.
-
-    delta, mask: (n,); epsilon, low, high, start: () (low, high bound log eta).
-    Returns (log eta (), |the last step| () in log eta: the distance still moved by the
-    last evaluation, ~0 once converged).
-    """
-    valid = mask > 0
-    count = jnp.maximum(jnp.sum(mask), 1.0)
-    top = jnp.max(jnp.where(valid, delta, -jnp.inf))
-    centred = jnp.where(valid, delta - jnp.where(jnp.isfinite(top), top, 0.0), 0.0)
-    log_eps = jnp.log(epsilon)
-
-    def body(_, carry):
-        t, lo, hi, lo_seen, hi_seen, _ = carry
-        # centred <= 0 with max 0, so a's largest entry is 0 and exp(a) needs no shift:
-        # one exp per sample gives both the normaliser and the weights
-        a = jnp.where(valid, centred * jnp.exp(-t), 0.0)
-        e = jnp.where(valid, jnp.exp(a), 0.0)
-        total = jnp.sum(e)
-        p = e / total
-        log_w = jnp.where(valid, a - jnp.log(total / count), 0.0)
-        kl = jnp.sum(p * log_w)
-        var = p @ (a - p @ a) ** 2
-        peaked = kl > epsilon                    # the root lies above t
-        lo, lo_seen = jnp.where(peaked, t, lo), lo_seen | peaked
-        hi, hi_seen = jnp.where(peaked, hi, t), hi_seen | ~peaked
-        newton = t + jnp.clip((jnp.log(kl) - log_eps) * kl / var, -_MAX_MOVE, _MAX_MOVE)
-        inside = jnp.isfinite(newton) & (newton >= lo) & (newton <= hi)
-        mid = 0.5 * (lo + hi)
-        out = jnp.where(peaked, jnp.where(hi_seen, mid, hi), jnp.where(lo_seen, mid, lo))
-        nxt = jnp.where(inside, newton, out)
-        return nxt, lo, hi, lo_seen, hi_seen, jnp.abs(nxt - t)
-
-    start = jnp.clip(start, low, high)
-    false = jnp.zeros((), bool)
-    init = (start, low, high, false, false, jnp.zeros((), start.dtype))
-    t, _, _, _, _, last = jax.lax.fori_loop(0, steps, body, init)
-    return t, last
+    return NewtonResult(v, eta, used, clamped, stalled, unsettled)
 
 
 def reset_aware_next_features(next_phi: jax.Array, initial_phi_mean: jax.Array, termination_prob) -> jax.Array:

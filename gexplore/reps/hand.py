@@ -8,7 +8,8 @@ on the beta chain around N(mu_k, lambda_k I), sigma_k = 0.05 lambda_k).
 
 Every sample lies in its target's block, so the GLS mean is three 500-dimensional
 problems per output (:func:`gexplore.reps.hand_fit.block_gls_mean`) and the dual's v is
-(3, 500), solved by L-BFGS (:func:`gexplore.reps.hand_dual.solve_block_dual`); rollouts
+(3, 500), solved by the pendulums' Newton steps on its goal blocks
+(:func:`gexplore.reps.hand_dual.solve_block_dual`); rollouts
 are kept grouped by target, arrays (G = 3, M_g, H, ...). The end of a rollout is read as a reset by default
 (``reset_at_horizon``). Unstable rollouts get mask 0 and zeros in every number.
 
@@ -79,7 +80,7 @@ class HandREPSConfig:
     sigma_scale: sigma = sigma_scale x lambda (0.05, as for the swing-up).
     likelihood: ``"paper"`` (unweighted log det) or ``"weighted"`` (``reps`` docstring).
     ml_rounds: mu / lambda alternation rounds (1).
-    dual_maxiter: L-BFGS iterations of the dual (100); d_maxiter: accepted steps of the
+    dual_maxiter: the most Newton steps of the dual (30); d_maxiter: accepted steps of the
       lambda fit (20; projected BFGS in log lambda, :func:`gexplore.reps.hand_fit.fit_lambda`).
     d_max_rejections: the lambda fit stops after this many rejected trial steps in all
       (10); d_min_step: ... or after an accepted step shorter than this in log lambda
@@ -95,8 +96,9 @@ class HandREPSConfig:
       underflowed and every fit fell back (ml_ok = 0) in a first grid run.
     standardise_rewards: solve the dual in units of the rewards' std (True).
     noise_floor: relative floor of C's noise variance in float eps (100, as the pendulums).
-    dual_tol: L-BFGS gradient tolerance of the dual (1e-5); d_tol: of the lambda fit (1e-4,
-      |d objective / d log lambda|).
+    dual_tol: the dual's Newton steps stop once its gradient norm is ten times below
+      this (1e-4); dual_eta_steps, dual_weight_tol: as ``REPSConfig``'s (5, 3e-3);
+      d_tol: gradient tolerance of the lambda fit (1e-4, |d objective / d log lambda|).
       A fit that stops above its tolerance is counted (``health_*_unconverged``).
     reset_at_horizon: treat the end of a rollout (the horizon) as a reset (True): the
       expected next features of the last step are those of the start distribution,
@@ -126,7 +128,7 @@ class HandREPSConfig:
     likelihood: str = field("paper", choices=LIKELIHOODS,
                             doc="lambda objective: unweighted log det (the paper's) or ordinary weighted ML")
     ml_rounds: int = field(1, low=1, doc="mu / lambda alternation rounds")
-    dual_maxiter: int = field(100, low=1, doc="L-BFGS iterations of the block dual")
+    dual_maxiter: int = field(30, low=1, doc="the most Newton steps of the block dual")
     d_maxiter: int = field(20, low=1, doc="accepted steps of the lambda fit")
     d_max_rejections: int = field(10, low=1, doc="the lambda fit stops after this many rejected trial steps")
     d_min_step: float = field(1e-6, low=0.0, low_open=True,
@@ -140,7 +142,12 @@ class HandREPSConfig:
     log_d_bounds: tuple[float, float] = field((-15.0, 15.0), length=2, doc="bounds (low < high) of log lambda")
     standardise_rewards: bool = field(True, doc="solve the dual in units of the rewards' std")
     noise_floor: float = field(100.0, low=0.0, doc="relative floor of C's noise variance in float eps")
-    dual_tol: float = field(1e-5, low=0.0, low_open=True, doc="L-BFGS gradient tolerance of the dual")
+    dual_tol: float = field(1e-4, low=0.0, low_open=True, doc="the dual's Newton steps stop ten times below this "
+                                                              "gradient norm")
+    dual_eta_steps: int = field(5, low=1, doc="Newton steps re-solving eta for each line-search candidate")
+    dual_weight_tol: float = field(3e-3, low=0.0, low_open=True,
+                                   doc="estimated relative L1 error of the dual's weights above which it is "
+                                       "unconverged")
     d_tol: float = field(1e-4, low=0.0, low_open=True, doc="gradient tolerance of the lambda fit")
     reset_at_horizon: bool = field(True, doc="treat the end of a rollout as a reset")
     rollout_group: int = field(0, low=0, doc="cells whose rollouts run as one vmap (0: automatic); speed only")
@@ -331,6 +338,7 @@ def hand_dual(inputs: UpdateInputs, cfg: HandREPSConfig, epsilon=None, dual_ridg
         inputs.rewards, inputs.dphi, epsilon, inputs.mask.reshape(G, -1), eta_bounds=cfg.eta_bounds,
         dual_ridge=dual_ridge, whiten_floor=cfg.whiten_floor, maxiter=cfg.dual_maxiter, reset=inputs.reset,
         start_features=inputs.start_features, standardise=cfg.standardise_rewards, tol=cfg.dual_tol,
+        eta_steps=cfg.dual_eta_steps, weight_tol=cfg.dual_weight_tol,
     )
 
 

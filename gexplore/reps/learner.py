@@ -136,7 +136,7 @@ def _update(value_features, next_value_features, rewards, policy_features, actio
         rewards.reshape(-1), value_features.reshape(-1, k), next_value_features.reshape(-1, k),
         epsilon, mask.reshape(-1), eta_bounds=cfg.eta_bounds, dual_ridge=dual_ridge,
         whiten_floor=cfg.whiten_floor, maxiter=cfg.dual_maxiter, standardise=cfg.standardise_rewards,
-        tol=cfg.dual_tol, eta_steps=cfg.dual_eta_steps,
+        tol=cfg.dual_tol, eta_steps=cfg.dual_eta_steps, weight_tol=cfg.dual_weight_tol,
     )
     weights = dual.weights.reshape(shape)
     if cfg.fit_beta:
@@ -152,15 +152,16 @@ def health_metrics(dual: DualSolution, ml: MLFit) -> dict:
 
     ``health_*`` entries are event measures in [0, 1] that the sweep's summary counts
     (gexplore.records.results): ``health_dual_fallback`` (non-finite dual, uniform weights
-    used), ``health_dual_unconverged`` (gradient norm above ``dual_tol`` after the
-    fixed Newton steps), ``health_eta_at_bound``, ``health_ml_fallback`` (non-finite fit,
+    used), ``health_dual_unconverged`` (the estimated relative L1 error of the
+    weights, ``dual_weight_error``, above ``dual_weight_tol``), ``health_eta_at_bound``, ``health_ml_fallback`` (non-finite fit,
     previous policy kept), ``health_ml_unconverged`` (a D fit stopped above ``d_tol``),
     ``health_d_at_bound`` (fraction of log D entries at a ``log_d_bounds`` edge),
     ``health_noise_floor`` (fraction of the replay's rollouts whose action noise the
     ``noise_floor`` raised above sigma^2 in the final fit; present where the fit
     reports it) and ``health_clamped_pivots`` (1 if any Cholesky pivot was clamped). The continuous
-    diagnostics ``dual_residual`` (the feature constraint, :class:`DualHealth`),
-    ``dual_grad_norm``, ``dual_iterations``, ``dual_stalled`` (1 where the dual's Newton
+    diagnostics ``dual_residual`` (the feature constraint relative to the unweighted
+    drift, :class:`DualHealth`; not meaningful where that drift is ~0, as on the
+    tactile hand), ``dual_grad_norm``, ``dual_weight_error`` (where reported), ``dual_iterations``, ``dual_stalled`` (1 where the dual's Newton
     steps stopped because no step length lowered it) and ``dual_eta_unsettled`` (its
     steps whose eta solve had not settled; both where reported), ``ml_iterations``
     and ``clamped_pivots`` (their count) go beside them.
@@ -169,6 +170,7 @@ def health_metrics(dual: DualSolution, ml: MLFit) -> dict:
     clamped = h.clamped_pivots + ml.clamped_pivots
     floored = {} if ml.noise_floored is None else {"health_noise_floor": ml.noise_floored}
     stalled = {} if h.stalled is None else {"dual_stalled": h.stalled, "dual_eta_unsettled": h.eta_unsettled}
+    error = {} if h.weight_error is None else {"dual_weight_error": h.weight_error}
     return {
         "health_dual_fallback": h.fallback,
         "health_dual_unconverged": 1.0 - h.converged,
@@ -180,6 +182,7 @@ def health_metrics(dual: DualSolution, ml: MLFit) -> dict:
         "health_clamped_pivots": (clamped > 0).astype(clamped.dtype),
         "dual_residual": h.residual,
         "dual_grad_norm": h.grad_norm,
+        **error,
         "dual_iterations": h.iterations,
         **stalled,
         "ml_iterations": ml.iterations,
