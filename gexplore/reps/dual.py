@@ -18,9 +18,15 @@ feature differences whitened by the Cholesky factor of their covariance plus
 with a ridge ``dual_ridge`` |v'|^2 / 2: Newton steps on v with eta eliminated
 (eta(v) makes KL = eps: by safeguarded Newton steps from the current eta for each
 line-search candidate, by bisection for the result), at most ``maxiter`` of them,
-stopping once the gradient is ten times below ``tol`` or no step length lowers g. The safeguards and their defaults are listed in
-``docs/REPRODUCTION.md`` (deviations from the paper); the derivation of the Newton
-system is in :func:`_dual_terms`.
+stopping once the gradient is ten times below ``tol`` or no step length lowers g
+(:func:`newton_dual`). How the solver reads the whitened feature differences is a
+:class:`DualRows` value: one dense (n, k) array here (:func:`dense_rows`), the goal
+blocks of the tactile hand in :mod:`gexplore.reps.hand_dual`. The health
+(:class:`DualHealth`) says how far the returned weights are from the solution's by one
+more Newton step (:func:`newton_weight_error`). The safeguards and their defaults are
+listed in ``docs/REPRODUCTION.md`` (deviations from the paper); the derivation of the
+Newton system is in :func:`_dual_terms`; the temperature's root finding in
+:mod:`gexplore.reps.eta`.
 """
 
 from __future__ import annotations
@@ -44,6 +50,9 @@ class DualHealth(NamedTuple):
       x the whitened feature differences L^{-1}(phi'_i - phi_i), mean_w the weighted and
       mean the unweighted mean over valid samples (0: the constraint holds exactly; 1:
       the reweighting did not reduce the feature drift; the ridge keeps it above 0).
+      A ratio to the unweighted drift: it means little where that drift is itself ~0,
+      as on the tactile hand (~4e-6 there, the ratio 72-306 at weights that are right);
+      ``weight_error`` says how far the weights are off.
     grad_norm: norm of the gradient of the standardised, whitened dual (ridge
       included) at the returned (eta, v), the eta entry projected onto its bounds.
     iterations: solver iterations taken while the gradient norm was above ``tol``.
