@@ -20,7 +20,7 @@ points with a true error above 1 % where it does not fire (``missed``) and those
 0.1 % where it fires (``false_alarms``). The gradient norm, which the flag read before,
 is printed beside it.
 
-    python -m benchmarks.hand_dual_health --replays FILE.npz [--updates 0,2,5] [--ridge 1e-3]
+    python -m benchmarks.hand_dual_health --replays FILE.npz [--updates 0,2,5] [--ridge 1e-3] [--dual-tol 1e-3]
 
 with FILE.npz from ``python -m benchmarks.hand_replays --out FILE.npz --updates 6``.
 """
@@ -28,6 +28,7 @@ with FILE.npz from ``python -m benchmarks.hand_replays --out FILE.npz --updates 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import time
@@ -52,10 +53,13 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--replays", required=True)
     p.add_argument("--ridge", type=float, default=None, help="dual_ridge (default: the config's)")
+    p.add_argument("--dual-tol", type=float, default=None, help="dual_tol (default: the config's)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--updates", default=None, help="comma-separated update indices to check (default: all)")
     args = p.parse_args(argv)
     betas, updates, replays, rffs, cfg = load(args.replays)
+    if args.dual_tol is not None:
+        cfg = dataclasses.replace(cfg, dual_tol=args.dual_tol)
     ridge = float(cfg.dual_ridge if args.ridge is None else args.ridge)
     eps = float(cfg.epsilon)
     tol = cfg.dual_weight_tol

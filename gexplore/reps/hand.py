@@ -97,7 +97,9 @@ class HandREPSConfig:
     standardise_rewards: solve the dual in units of the rewards' std (True).
     noise_floor: relative floor of C's noise variance in float eps (100, as the pendulums).
     dual_tol: the dual's Newton steps stop once its gradient norm is ten times below
-      this (1e-4); dual_eta_steps, dual_weight_tol: as ``REPSConfig``'s (5, 3e-3);
+      this (1e-3, as the pendulums'; 1e-4 takes one step more for weights no closer
+      to the float64 solution, docs/HAND_REPS.md); dual_eta_steps, dual_weight_tol: as
+      ``REPSConfig``'s (5, 3e-3);
       d_tol: gradient tolerance of the lambda fit (1e-4, |d objective / d log lambda|).
       A fit that stops above its tolerance is counted (``health_*_unconverged``).
     reset_at_horizon: treat the end of a rollout (the horizon) as a reset (True): the
@@ -142,7 +144,7 @@ class HandREPSConfig:
     log_d_bounds: tuple[float, float] = field((-15.0, 15.0), length=2, doc="bounds (low < high) of log lambda")
     standardise_rewards: bool = field(True, doc="solve the dual in units of the rewards' std")
     noise_floor: float = field(100.0, low=0.0, doc="relative floor of C's noise variance in float eps")
-    dual_tol: float = field(1e-4, low=0.0, low_open=True, doc="the dual's Newton steps stop ten times below this "
+    dual_tol: float = field(1e-3, low=0.0, low_open=True, doc="the dual's Newton steps stop ten times below this "
                                                               "gradient norm")
     dual_eta_steps: int = field(5, low=1, doc="Newton steps re-solving eta for each line-search candidate")
     dual_weight_tol: float = field(3e-3, low=0.0, low_open=True,
