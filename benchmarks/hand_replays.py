@@ -21,20 +21,17 @@ replays from a file that the same command without ``--keep`` wrote. The test fix
 
 from __future__ import annotations
 
-from gexplore.sweep import add_cpu_scheduler_flag  # noqa: E402
+import argparse
+from pathlib import Path
 
-add_cpu_scheduler_flag()  # the MJX hand rollout needs it on the CPU (gexplore.sweep.cli_xla_flags)
+import jax
+import jax.numpy as jnp
+import numpy as np
 
-import argparse  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-from gexplore.config import load_config  # noqa: E402
-from gexplore.core import features as feats  # noqa: E402
-from gexplore.reps import hand  # noqa: E402
+from gexplore.config import load_config
+from gexplore.core import features as feats
+from gexplore.reps import hand
+from gexplore.sweep import add_cpu_scheduler_flag
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "fig6_hand.toml"
@@ -89,6 +86,9 @@ def load(path):
 
 
 def main(argv=None):
+    # the MJX hand rollout needs it on the CPU (gexplore.sweep.cli_xla_flags); set here,
+    # not at import, so that importing this module (the tests do) changes nothing
+    add_cpu_scheduler_flag()
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", required=True)
     p.add_argument("--betas", default="0,0.5,1")
