@@ -201,7 +201,7 @@ def test_unstable_rollout_is_masked_and_planted_nan_does_not_reach_the_update():
     np.testing.assert_array_equal(out.fit.mean, ref.fit.mean)
     # KL = epsilon unless the bound is not attainable: in this tiny replay (24 value
     # parameters, ~25 valid samples) the dual's minimum has eta at its lower bound, and
-    # the health says so (the L-BFGS once used here stopped far from it, gradient 5.4)
+    # the health says so (the L-BFGS once used here stopped far from that minimum)
     if float(out.dual.health.eta_at_bound) == 0.0:
         np.testing.assert_allclose(out.dual.kl, cfg.epsilon, atol=1e-3)
     else:
