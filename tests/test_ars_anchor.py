@@ -1,8 +1,7 @@
 """benchmarks/ars_anchor.py: learning speed as env steps to 90 % of a final return, and
 gexplore's side of the anchor read from a run folder."""
 
-import importlib.util
-from pathlib import Path
+import importlib
 
 import numpy as np
 import pytest
@@ -12,15 +11,9 @@ from gexplore.config import make_config
 from gexplore.records.outputs import write_outputs
 from gexplore.report import best_cells
 
-_PATH = Path(__file__).resolve().parent.parent / "benchmarks" / "ars_anchor.py"
-
-
 @pytest.fixture(scope="module")
 def anchor():
-    spec = importlib.util.spec_from_file_location("ars_anchor", _PATH)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return importlib.import_module("benchmarks.ars_anchor")
 
 
 def test_steps_to_fraction_is_the_first_evaluation_of_the_mean_curve_at_90_percent_of_its_end(anchor):

@@ -7,8 +7,7 @@ to float64 exactly, so any difference comes from JAX's float32 arithmetic alone.
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
+import importlib
 
 import jax.numpy as jnp
 import numpy as np
@@ -17,15 +16,9 @@ import pytest
 from gexplore import pg
 from gexplore.processes import chain as chain_process
 
-_PATH = Path(__file__).resolve().parent.parent / "benchmarks" / "numpy_fig1a.py"
-
-
 @pytest.fixture(scope="module")
 def ref():
-    spec = importlib.util.spec_from_file_location("numpy_fig1a", _PATH)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return importlib.import_module("benchmarks.numpy_fig1a")
 
 
 def _episode(seed: int, T: int = 12):
