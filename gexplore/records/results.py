@@ -363,7 +363,7 @@ def diverged_cells(results: xr.Dataset, factor: float | None = None) -> xr.DataA
 
 HEALTH_PREFIX = "health_"
 # continuous solver diagnostics summarised by their max and mean where a learner emits them
-HEALTH_DIAGNOSTICS = ("dual_residual", "dual_grad_norm")
+HEALTH_DIAGNOSTICS = ("dual_residual", "dual_grad_norm", "dual_weight_error")
 
 
 def _per_update(arr: xr.DataArray, axis: str | None) -> tuple[list, list[np.ndarray]]:
