@@ -62,18 +62,15 @@ class DualHealth(NamedTuple):
     clamped_pivots: pivots clamped in the whitening and the Newton factorisations.
     stalled: 1.0 when the Newton steps ended early, above the stop ``tol`` / 10, because
       no step length lowered the dual (in float32, a point at the dual's numerical
-      floor); the result is the one further steps would give. None where the solver
-      does not report it.
+      floor); the result is the one further steps would give.
     eta_unsettled: accepted Newton steps whose line-search eta solve
       (:func:`log_eta_newton`, ``eta_steps`` steps) still moved log eta by more than
-      1e-4 in its last step (the returned eta is re-solved by bisection). None where
-      the solver does not report it.
+      1e-4 in its last step (the returned eta is re-solved by bisection).
     weight_error: the estimated error of the returned weights, sum_i |w_i - w*_i| /
       sum_i w_i with w* the weights one more Newton step (eta eliminated) gives
       (:func:`newton_weight_error`): near the optimum Newton's step is the distance to it
       up to its square, so this is the weights' relative L1 distance from the solved
-      dual's (docs/HAND_REPS.md, "Dual health", calibrates it). None where the solver
-      does not report it.
+      dual's (docs/HAND_REPS.md, "Dual health", calibrates it).
     """
 
     residual: jax.Array
@@ -83,9 +80,9 @@ class DualHealth(NamedTuple):
     eta_at_bound: jax.Array
     fallback: jax.Array
     clamped_pivots: jax.Array
-    stalled: jax.Array | None = None
-    eta_unsettled: jax.Array | None = None
-    weight_error: jax.Array | None = None
+    stalled: jax.Array
+    eta_unsettled: jax.Array
+    weight_error: jax.Array
 
 
 class DualSolution(NamedTuple):
@@ -268,10 +265,9 @@ def solved_dual(z, rows: DualRows, mask, eps, out: NewtonResult, scale, to_rewar
     step = jnp.where(jnp.all(jnp.isfinite(step)), step, 0.0)
     error = newton_weight_error(delta, rows.apply(step), mask, log_eta, eps, jnp.log(lo), jnp.log(hi))
     sol = finish_dual(delta, mask, log_eta, scale, to_reward_units(out.v), eta_bounds[1])
-    health = dual_health(sol, rows.weighted, mask, log_eta, eta_bounds, grad_norm, out.used, error, weight_tol,
+    health = dual_health(sol, rows.weighted, mask, log_eta, eta_bounds, grad_norm, out, error, weight_tol,
                          clamped + out.clamped)
-    return sol._replace(health=health._replace(stalled=out.stalled.astype(dtype),
-                                               eta_unsettled=out.unsettled.astype(dtype)))
+    return sol._replace(health=health)
 
 
 def newton_weight_error(delta, step_delta, mask, log_eta, eps, low, high) -> jax.Array:
@@ -293,19 +289,17 @@ def newton_weight_error(delta, step_delta, mask, log_eta, eps, low, high) -> jax
     return jnp.where(jnp.isfinite(error), error, jnp.asarray(jnp.inf, delta.dtype))
 
 
-def dual_health(sol: DualSolution, weighted, mask, log_eta, eta_bounds, grad_norm, iterations, weight_error,
+def dual_health(sol: DualSolution, weighted, mask, log_eta, eta_bounds, grad_norm, out: NewtonResult, weight_error,
                 weight_tol, clamped) -> DualHealth:
     """The :class:`DualHealth` of a finished dual.
 
     sol: from :func:`finish_dual` (its ``health`` holds the fallback flag). weighted:
-    p (n,) -> x^T p (k,) for the whitened feature differences x (0 at masked rows), or
-    x itself (n, k). mask: (n,). log_eta: () before the fallback. weight_error: ()
+    p (n,) -> x^T p (k,) for the whitened feature differences x (0 at masked rows)
+    (:class:`DualRows`). mask: (n,). log_eta: () before the fallback. out: the Newton
+    loop's result (its step count, stall and eta-settling counts). weight_error: ()
     (:func:`newton_weight_error`); converged where it is <= ``weight_tol``. Others ();
     ``eta_bounds`` a (low, high) pair of floats.
     """
-    if not callable(weighted):
-        x = weighted
-        weighted = lambda p: x.T @ p
     dtype = sol.weights.dtype
     count = jnp.maximum(jnp.sum(mask), 1.0)
     w = jnp.where(mask > 0, sol.weights, 0.0).reshape(-1)
@@ -317,11 +311,13 @@ def dual_health(sol: DualSolution, weighted, mask, log_eta, eta_bounds, grad_nor
     return DualHealth(
         residual=residual.astype(dtype),
         grad_norm=jnp.asarray(grad_norm, dtype),
-        iterations=jnp.asarray(iterations, dtype),
+        iterations=jnp.asarray(out.used, dtype),
         converged=(weight_error <= weight_tol).astype(dtype),
         eta_at_bound=at_bound.astype(dtype),
         fallback=sol.health.fallback,
         clamped_pivots=jnp.asarray(clamped, dtype),
+        stalled=out.stalled.astype(dtype),
+        eta_unsettled=out.unsettled.astype(dtype),
         weight_error=jnp.asarray(weight_error, dtype),
     )
 
@@ -410,7 +406,7 @@ def finish_dual(delta, mask, log_eta, scale, v, eta_high) -> DualSolution:
     eta = scale * jnp.exp(log_eta)
     ok = jnp.isfinite(kl) & jnp.all(jnp.isfinite(weights)) & jnp.isfinite(eta) & jnp.all(jnp.isfinite(v))
     nan = jnp.full((), jnp.nan, eta.dtype)
-    health = DualHealth(nan, nan, nan, nan, nan, (~ok).astype(eta.dtype), nan)
+    health = DualHealth(nan, nan, nan, nan, nan, (~ok).astype(eta.dtype), nan, nan, nan, nan)
     return DualSolution(
         eta=jnp.where(ok, eta, scale * eta_high),
         v=jnp.where(ok, v, 0.0),

@@ -161,16 +161,14 @@ def health_metrics(dual: DualSolution, ml: MLFit) -> dict:
     reports it) and ``health_clamped_pivots`` (1 if any Cholesky pivot was clamped). The continuous
     diagnostics ``dual_residual`` (the feature constraint relative to the unweighted
     drift, :class:`DualHealth`; not meaningful where that drift is ~0, as on the
-    tactile hand), ``dual_grad_norm``, ``dual_weight_error`` (where reported), ``dual_iterations``, ``dual_stalled`` (1 where the dual's Newton
+    tactile hand), ``dual_grad_norm``, ``dual_weight_error``, ``dual_iterations``, ``dual_stalled`` (1 where the dual's Newton
     steps stopped because no step length lowered it) and ``dual_eta_unsettled`` (its
-    steps whose eta solve had not settled; both where reported), ``ml_iterations``
+    steps whose eta solve had not settled), ``ml_iterations``
     and ``clamped_pivots`` (their count) go beside them.
     """
     h = dual.health
     clamped = h.clamped_pivots + ml.clamped_pivots
     floored = {} if ml.noise_floored is None else {"health_noise_floor": ml.noise_floored}
-    stalled = {} if h.stalled is None else {"dual_stalled": h.stalled, "dual_eta_unsettled": h.eta_unsettled}
-    error = {} if h.weight_error is None else {"dual_weight_error": h.weight_error}
     return {
         "health_dual_fallback": h.fallback,
         "health_dual_unconverged": 1.0 - h.converged,
@@ -182,9 +180,10 @@ def health_metrics(dual: DualSolution, ml: MLFit) -> dict:
         "health_clamped_pivots": (clamped > 0).astype(clamped.dtype),
         "dual_residual": h.residual,
         "dual_grad_norm": h.grad_norm,
-        **error,
+        "dual_weight_error": h.weight_error,
         "dual_iterations": h.iterations,
-        **stalled,
+        "dual_stalled": h.stalled,
+        "dual_eta_unsettled": h.eta_unsettled,
         "ml_iterations": ml.iterations,
         "clamped_pivots": clamped,
     }
