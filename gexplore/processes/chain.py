@@ -309,7 +309,11 @@ def online_scores(mean, cov, beta, estimator: str, beta_switch: float, action_si
     """(init, step(carry, row) -> (carry, (g (P,), floored ()))): the increments of
     :func:`episode_scores_and_floor` one step at a time inside the rollout's loop
     (``row`` has ``features``, ``actions``, ``thetas`` of step t). ``precision``:
-    Sigma^{-1} (P, P), default inv(cov)."""
+    Sigma^{-1} (P, P), default inv(cov); or, for a diagonal Sigma, its inverse's
+    diagonal (P,) or one value (), so that a long parameter vector (the ES learner's
+    network weights, :mod:`gexplore.es`) needs no (P, P) matrix. With ``estimator =
+    "parameter"`` the step reads ``row.thetas`` only and ``cov`` may then be None when
+    ``precision`` is given."""
     dtype = mean.dtype
     beta = jnp.asarray(beta, dtype)
     precision = jnp.linalg.inv(cov) if precision is None else precision
@@ -321,7 +325,8 @@ def online_scores(mean, cov, beta, estimator: str, beta_switch: float, action_si
     def step(c: OnlineCarry, row):
         theta = row.thetas
         raw = jnp.where(c.t == 0, theta - mean, (theta - (1.0 - beta) * c.prev_theta - beta * mean) / (2.0 - beta))
-        g = small_vecmat(raw, precision)     # = precision raw (symmetric)
+        # = precision raw (symmetric); a diagonal precision scales entry by entry
+        g = raw * precision if jnp.ndim(precision) < 2 else small_vecmat(raw, precision)
         kc, floored = c.kalman, zero
         if kalman is not None:
             kc, (g_action, fl) = kalman[1](c.kalman, (row.features, row.actions))
