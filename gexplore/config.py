@@ -495,6 +495,8 @@ def doc_sections() -> list[tuple[str, str, type, str | None]]:
                                   "alpha or analysis (its [reps] section holds its own)."),
         ("[pg]", "pg", learner_config_class("pg"), "The policy-gradient learner (Sec. 2.1, 3.1); "
                                                     "[[pg.conditions]] tables: gexplore.pg.conditions."),
+        ("[es]", "es", learner_config_class("es"), "Parameter-space ES over all the weights of an MLP policy, "
+                                                    "the beta chain of Eq. 5 within the episode (gexplore.es)."),
         ("[analysis]", "analysis", AnalysisConfig, "The pg learner's exploration analysis under the initial "
                                                    "policy (Fig. 2)."),
         ("[reps] on pendulum_balance and pendulum_swingup", "reps", learner_config_class("reps", "pendulum_balance"),
