@@ -35,7 +35,7 @@ from gexplore.records.results import (SUMMARY_CSV, add_final_learned_beta, diver
 if TYPE_CHECKING:
     from gexplore.sweep import Grid
 
-PACKAGES = ("gexplore", "jax", "jaxlib", "optax", "chex", "jaxopt", "brax", "mujoco", "mujoco-mjx", "numpy",
+PACKAGES = ("gexplore", "jax", "jaxlib", "optax", "chex", "jaxopt", "brax", "flax", "mujoco", "mujoco-mjx", "numpy",
             "xarray", "h5netcdf", "h5py")
 
 
