@@ -440,7 +440,12 @@ class Absorbing:
 
     @property
     def observation_size(self):
-        return self.env.observation_size
+        # brax's Env.observation_size runs reset eagerly, op by op (for an MJX env hundreds
+        # of small compiles, 10-25 s on 2 CPU cores); the shape of a traced reset is the same
+        import jax
+
+        obs = jax.eval_shape(self.env.reset, jax.random.PRNGKey(0)).obs
+        return obs.shape[-1] if hasattr(obs, "shape") else self.env.observation_size
 
     @property
     def action_size(self):
