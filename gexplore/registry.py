@@ -544,4 +544,5 @@ register_learner(
 register_learner(
     "es", "gexplore.es.learner:make_experiment", "gexplore.es.config:ESConfig",
     unused_fields={"analysis": "the initial-policy analysis of Fig. 2 is run by the pg learner only"},
+    env_steps_per_iteration="gexplore.es.learner:env_steps_per_iteration",
     summary_curves="gexplore.es.learner:SUMMARY_CURVES")

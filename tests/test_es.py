@@ -123,15 +123,17 @@ def test_causal_credit_weighs_each_step_by_the_shaped_return_to_go_and_ended_ste
 
 def test_a_sweep_of_es_is_one_program_for_any_beta_alpha_and_noise_std_with_a_curve_per_beta():
     cfg = es_config(trials=2, beta=[0.0, 1.0], es={"hidden_sizes": [5], "output": "linear",
-                                                   "noise_std": [0.1, 0.3]})
+                                                   "noise_std": [0.1, 0.3], "eval_episodes": 2})
     before = sweep.COMPILE_COUNT["grid"]
     results, summary = sweep.run(cfg, progress=False, log=lambda *a, **k: None)
     again, _ = sweep.run(es_config(trials=2, beta=[0.3, 0.7], alpha=[0.2], seed=1,
-                                   es={"hidden_sizes": [5], "output": "linear", "noise_std": [0.05, 0.2]}),
+                                   es={"hidden_sizes": [5], "output": "linear", "noise_std": [0.05, 0.2],
+                                       "eval_episodes": 2}),
                          progress=False, log=lambda *a, **k: None)
     assert sweep.COMPILE_COUNT["grid"] - before == 1
     assert dict(results["reward"].sizes) == {"beta": 2, "alpha": 1, "noise_std": 2, "trial": 2, "iteration": 2}
-    assert set(summary["per_iteration"]["return"]) == {"0", "1"}
+    assert set(summary["per_iteration"]["return"]) == set(summary["per_iteration"]["eval_return"]) == {"0", "1"}
+    assert summary["env_steps"] == 8 * 2 * (8 + 2) * 12     # cells x iterations x (episodes + eval) x horizon
     assert np.isfinite(again["reward"].values).all() and not summary["nonfinite"]
 
 

@@ -18,7 +18,8 @@ from gexplore.es.gradient import (
     path_key,
     returns_to_go,
 )
-from gexplore.es.learner import ESState, es_gradient, es_network, make_experiment, optimizer, sample_episodes
+from gexplore.es.learner import (ESState, env_steps_per_iteration, es_gradient, es_network, evaluate, make_experiment,
+                                 optimizer, sample_episodes)
 from gexplore.es.network import MLP, Network, NetworkPolicy, network
 from gexplore.es.normalizer import ObsStats, init_stats, normaliser, update_stats
 from gexplore.es.shaping import centered_ranks, shaped
@@ -32,8 +33,10 @@ __all__ = [
     "path_key",
     "returns_to_go",
     "ESState",
+    "env_steps_per_iteration",
     "es_gradient",
     "es_network",
+    "evaluate",
     "make_experiment",
     "optimizer",
     "sample_episodes",

@@ -38,6 +38,9 @@ class ESConfig:
       iteration uses mean 0, std 1.
     obs_std_floor: a running standard deviation below this is taken as this (counted:
       ``health_obs_std_floor``, the fraction of observation entries floored).
+    eval_episodes: episodes per iteration of the mean policy theta_t = mu, without
+      exploration noise (the return ES reports; metrics ``eval_reward``, ``eval_return``);
+      0: none. They count in the run's env steps and never in the gradient.
     """
 
     hidden_sizes: tuple[int, ...] = field((32, 32), low=1, length=(0, None), integer=True,
@@ -57,6 +60,8 @@ class ESConfig:
     obs_norm: bool = field(True, doc="standardise observations by running mean and variance (as ARS V2)")
     obs_std_floor: float = field(1e-3, low=0.0, low_open=True, read_when=read_when_true("obs_norm"),
                                  doc="running std below this is taken as this (counted: health_obs_std_floor)")
+    eval_episodes: int = field(0, low=0, doc="episodes per iteration of the noise-free mean policy "
+                                             "(metrics eval_reward, eval_return); 0: none")
 
     def validate(self, prefix: str = "es") -> None:
         check_fields(self, prefix)

@@ -18,6 +18,10 @@ return), ``grad_norm``, ``rms_action_diff`` (root-mean-square of a_{t+1} - a_t, 
 paper's Fig. 4b measure), ``mean_norm`` (|mu|), ``health_nonfinite_grad`` (0/1: a
 gradient with a NaN or inf entry is not applied) and, with ``es.obs_norm``,
 ``health_obs_std_floor`` (fraction of observation entries whose running std was floored).
+With ``es.eval_episodes`` > 0, ``eval_reward`` and ``eval_return`` are those of as many
+episodes of the mean policy theta_t = mu before the update (no exploration noise; their
+env resets from ``fold_in`` of the iteration's sampling key, so that the exploring
+episodes' draws do not depend on them).
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ from gexplore.es.network import Network, NetworkPolicy, network
 from gexplore.es.normalizer import ObsStats, init_stats, normaliser, update_stats
 from gexplore.fields import field_values, hyper_fields
 
-SUMMARY_CURVES = ("return", "grad_norm", "rms_action_diff")
+SUMMARY_CURVES = ("return", "eval_return", "grad_norm", "rms_action_diff")
 OPTAX_RULES = {"adam": optax.adam, "sgd": optax.sgd}
 
 
@@ -91,6 +95,29 @@ def sample_episodes(env, key: jax.Array, net: Network, normalise, beta, mean: ja
                        keep_thetas=False)
 
     return jax.vmap(one)(keys, signs.astype(mean.dtype)), keys, signs.astype(mean.dtype)
+
+
+def evaluate(env, key: jax.Array, net: Network, normalise, mean: jax.Array, horizon: int, num_episodes: int):
+    """(mean reward per step, mean episode return) of ``num_episodes`` episodes of the
+    mean policy theta_t = mu (the chain's path at sigma = 0), steps after an episode's
+    end counting 0."""
+    zero = jnp.zeros_like(mean)
+    policy = NetworkPolicy(normalise, net)
+
+    def one(k):
+        driver = chain_path_driver(path_key(k), 1.0, mean, zero, horizon)
+        return rollout(env, k, policy, None, mean, zero, horizon, path=driver, keep_features=False,
+                       keep_thetas=False)
+
+    episodes = jax.vmap(one)(jax.random.split(key, num_episodes))
+    rewards = zero_masked(episodes.rewards, episodes.mask)
+    return jnp.mean(rewards), jnp.mean(jnp.sum(rewards, axis=-1))
+
+
+def env_steps_per_iteration(cfg) -> int:
+    """Env steps one trial takes per iteration: the exploring episodes and the
+    evaluation episodes of the mean policy (``es.eval_episodes``)."""
+    return (cfg.episodes + cfg.es.eval_episodes) * cfg.horizon
 
 
 def es_gradient(episodes, keys, signs, beta, mean, sigma, horizon: int, es: ESConfig) -> jax.Array:
@@ -151,6 +178,10 @@ def make_experiment(cfg, env) -> Experiment:
         }
         if floored is not None:
             metrics["health_obs_std_floor"] = jnp.mean(floored.astype(dtype))
+        if es.eval_episodes:
+            eval_key = jax.random.fold_in(sample_key, 1)    # the exploring episodes' keys are split from sample_key
+            metrics["eval_reward"], metrics["eval_return"] = evaluate(env, eval_key, net, normalise, state.mean,
+                                                                      horizon, es.eval_episodes)
         return ESState(mean, opt_state, obs, key), metrics
 
     return at_full_precision(Experiment(axes=("beta", "alpha"), init=init, iteration=iteration,
