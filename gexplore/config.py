@@ -131,7 +131,7 @@ class Config:
 
     experiment: str = field("fig1a_linear_pg", doc="name, used in file names and the summary")
     task: str = field("point_mass", doc="a registered task (gexplore.registry), `custom`, `brax:<name>` or `playground:<name>`")
-    learner: str = field("pg", doc="a registered learner: \"pg\" or \"reps\"")
+    learner: str = field("pg", doc="a registered learner: \"pg\", \"reps\", \"es\" or one registered by third-party code")
     seed: int = field(0, low=0, doc="run seed; trial k's key is fold_in(PRNGKey(seed), k) in every cell")
     trials: int = field(20, low=1, doc="trials per grid cell")
     iterations: int = field(15, low=1, doc="learning iterations")
