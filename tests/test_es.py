@@ -38,8 +38,8 @@ def batch():
     sigma = 0.3
 
     def one(beta):
-        episodes, keys, signs = sample_episodes(env, jax.random.PRNGKey(2), net, lambda s: s, beta, mean, sigma,
-                                                cfg.horizon, cfg.episodes, True)
+        episodes, keys, signs, _ = sample_episodes(env, jax.random.PRNGKey(2), net, lambda s: s, beta, mean, sigma,
+                                                   cfg.horizon, cfg.episodes, True)
         return episodes, keys, signs, es_gradient(episodes, keys, signs, beta, mean, sigma, cfg.horizon, cfg.es)
 
     out = jax.jit(one)(0.0)

@@ -18,7 +18,7 @@ from gexplore.es.gradient import (
     path_key,
     returns_to_go,
 )
-from gexplore.es.learner import (ESState, env_steps_per_iteration, es_gradient, es_network, evaluate, make_experiment,
+from gexplore.es.learner import (ESState, env_steps_per_iteration, es_gradient, es_network, make_experiment,
                                  optimizer, sample_episodes)
 from gexplore.es.network import MLP, Network, NetworkPolicy, network
 from gexplore.es.normalizer import ObsStats, init_stats, normaliser, update_stats
@@ -36,7 +36,6 @@ __all__ = [
     "env_steps_per_iteration",
     "es_gradient",
     "es_network",
-    "evaluate",
     "make_experiment",
     "optimizer",
     "sample_episodes",

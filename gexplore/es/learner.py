@@ -20,8 +20,8 @@ gradient with a NaN or inf entry is not applied) and, with ``es.obs_norm``,
 ``health_obs_std_floor`` (fraction of observation entries whose running std was floored).
 With ``es.eval_episodes`` > 0, ``eval_reward`` and ``eval_return`` are those of as many
 episodes of the mean policy theta_t = mu before the update (no exploration noise; their
-env resets from ``fold_in`` of the iteration's sampling key, so that the exploring
-episodes' draws do not depend on them).
+keys from ``fold_in`` of the iteration's sampling key, so that the exploring episodes'
+draws do not depend on them), run in the same vmapped rollout as the exploring ones.
 """
 
 from __future__ import annotations
@@ -80,38 +80,33 @@ def check_episodes(cfg) -> None:
 
 
 def sample_episodes(env, key: jax.Array, net: Network, normalise, beta, mean: jax.Array, sigma, horizon: int,
-                    num_episodes: int, antithetic: bool):
-    """(Rollouts with a leading (E,) axis, keys (E, 2), signs (E,)): the iteration's
-    episodes, the chain's path of each drawn inside its rollout from :func:`path_key`
-    of its key (:func:`gexplore.es.gradient.chain_path_driver`). ``normalise``: the
-    policy's phi(s)."""
+                    num_episodes: int, antithetic: bool, num_eval: int = 0):
+    """(Rollouts with a leading (E,) axis, keys (E, 2), signs (E,), evaluation Rollouts
+    (num_eval, ...) or None): the iteration's episodes, the chain's path of each drawn
+    inside its rollout from :func:`path_key` of its key
+    (:func:`gexplore.es.gradient.chain_path_driver`), and ``num_eval`` episodes of the
+    mean policy theta_t = mu (the same path at sigma = 0), their keys split from
+    ``fold_in(key, 1)``. Both run in one vmapped rollout (one compiled env step).
+    ``normalise``: the policy's phi(s)."""
     keys, signs = episode_keys(key, num_episodes, antithetic)
+    signs = signs.astype(mean.dtype)
+    stds = jnp.full((num_episodes,), sigma, mean.dtype)
+    if num_eval:
+        keys = jnp.concatenate([keys, jax.random.split(jax.random.fold_in(key, 1), num_eval)])
+        signs = jnp.concatenate([signs, jnp.ones((num_eval,), mean.dtype)])
+        stds = jnp.concatenate([stds, jnp.zeros((num_eval,), mean.dtype)])
     policy = NetworkPolicy(normalise, net)
-    scale = jnp.full(mean.shape, sigma, mean.dtype)
 
-    def one(k, sign):
+    def one(k, sign, std):
+        scale = jnp.full(mean.shape, std, mean.dtype)
         driver = chain_path_driver(path_key(k), beta, mean, scale, horizon, sign)
         return rollout(env, k, policy, None, mean, scale, horizon, path=driver, keep_features=False,
                        keep_thetas=False)
 
-    return jax.vmap(one)(keys, signs.astype(mean.dtype)), keys, signs.astype(mean.dtype)
-
-
-def evaluate(env, key: jax.Array, net: Network, normalise, mean: jax.Array, horizon: int, num_episodes: int):
-    """(mean reward per step, mean episode return) of ``num_episodes`` episodes of the
-    mean policy theta_t = mu (the chain's path at sigma = 0), steps after an episode's
-    end counting 0."""
-    zero = jnp.zeros_like(mean)
-    policy = NetworkPolicy(normalise, net)
-
-    def one(k):
-        driver = chain_path_driver(path_key(k), 1.0, mean, zero, horizon)
-        return rollout(env, k, policy, None, mean, zero, horizon, path=driver, keep_features=False,
-                       keep_thetas=False)
-
-    episodes = jax.vmap(one)(jax.random.split(key, num_episodes))
-    rewards = zero_masked(episodes.rewards, episodes.mask)
-    return jnp.mean(rewards), jnp.mean(jnp.sum(rewards, axis=-1))
+    episodes = jax.vmap(one)(keys, signs, stds)
+    part = lambda lo, hi: jax.tree.map(lambda x: x[lo:hi], episodes)
+    evaluation = part(num_episodes, num_episodes + num_eval) if num_eval else None
+    return part(0, num_episodes), keys[:num_episodes], signs[:num_episodes], evaluation
 
 
 def env_steps_per_iteration(cfg) -> int:
@@ -158,8 +153,8 @@ def make_experiment(cfg, env) -> Experiment:
             normalise = lambda s: (s - m) / sd
         else:
             floored, normalise = None, lambda s: s
-        episodes, keys, signs = sample_episodes(env, sample_key, net, normalise, beta, state.mean, sigma, horizon,
-                                                num_episodes, es.antithetic)
+        episodes, keys, signs, evaluation = sample_episodes(env, sample_key, net, normalise, beta, state.mean, sigma,
+                                                            horizon, num_episodes, es.antithetic, es.eval_episodes)
         grad = es_gradient(episodes, keys, signs, beta, state.mean, sigma, horizon, es)
         finite_entries = jnp.isfinite(grad)
         finite = jnp.all(finite_entries)
@@ -178,10 +173,10 @@ def make_experiment(cfg, env) -> Experiment:
         }
         if floored is not None:
             metrics["health_obs_std_floor"] = jnp.mean(floored.astype(dtype))
-        if es.eval_episodes:
-            eval_key = jax.random.fold_in(sample_key, 1)    # the exploring episodes' keys are split from sample_key
-            metrics["eval_reward"], metrics["eval_return"] = evaluate(env, eval_key, net, normalise, state.mean,
-                                                                      horizon, es.eval_episodes)
+        if evaluation is not None:
+            eval_rewards = zero_masked(evaluation.rewards, evaluation.mask)
+            metrics["eval_reward"] = jnp.mean(eval_rewards)
+            metrics["eval_return"] = jnp.mean(jnp.sum(eval_rewards, axis=-1))
         return ESState(mean, opt_state, obs, key), metrics
 
     return at_full_precision(Experiment(axes=("beta", "alpha"), init=init, iteration=iteration,
