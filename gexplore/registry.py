@@ -13,7 +13,7 @@ Playground's ``registry``::
 Names resolved here (:func:`task`, :func:`learner`):
 
 * the built-in tasks ``point_mass``, ``pendulum_balance``, ``pendulum_swingup``,
-  ``tactile_hand`` and the learners ``pg`` and ``reps``;
+  ``tactile_hand`` and the learners ``pg``, ``reps`` and ``ppo``;
 * ``custom``: the user's own env object, handed to ``gexplore.sweep.run(cfg, env=...)``
   or a learner's ``make_experiment(cfg, env=...)`` (:func:`bind_env`); its ``[env]``
   table only records the env's class;
@@ -536,3 +536,8 @@ register_learner(
     # the whole grid of 70; with the update's solver loops grouped by 7 inside any
     # program, gexplore.numerics.batching, the whole grid is as fast on Fig. 3a)
     cpu_chunk_cells=7)
+register_learner(
+    "ppo", "gexplore.ppo.learner:make_experiment", "gexplore.ppo.config:PPOConfig",
+    unused_fields={"analysis": "the initial-policy analysis of Fig. 2 is run by the pg learner only"},
+    env_steps_per_iteration="gexplore.ppo.learner:env_steps_per_iteration",
+    summary_curves="gexplore.ppo.learner:SUMMARY_CURVES")

@@ -104,11 +104,13 @@ def symmetrised(P):
     return jax.tree.map(lambda u, v: 0.5 * (u + v), P, transposed(P))
 
 
-def chain_filter_step(mean, cov, beta):
+def chain_filter_step(mean, cov, beta, noise=None):
     """(init carry, step(carry, (s (F,), a ())) -> (carry, (g (F,), logp (), floored ())))
     of the chain's filter of one output: the update of :func:`kalman_observe`, then the
     prediction theta_{t+1} = (1-beta) theta_t + beta mu + w_t. For F <= SMALL_STATE
-    the carry holds its state as entries (:func:`gexplore.numerics.linalg.entries`)."""
+    the carry holds its state as entries (:func:`gexplore.numerics.linalg.entries`).
+    ``noise`` (), if given: the actions are a_t = s_t^T theta_t + v_t with white
+    v_t ~ N(0, noise) (the PPO learner's ``ppo.base_std``); None: exact observations."""
     beta = jnp.asarray(beta, mean.dtype)
     eye = jnp.eye(mean.shape[0], dtype=mean.dtype)
     keep = 1.0 - beta
@@ -119,7 +121,7 @@ def chain_filter_step(mean, cov, beta):
 
     def step(c: FilterCarry, inputs):
         s, a = inputs
-        o = kalman_observe(as_state(s), a, c.m, c.P, c.M)
+        o = kalman_observe(as_state(s), a, c.m, c.P, c.M, noise)
         nxt = FilterCarry(
             m=jax.tree.map(lambda u, v: keep * u + beta * v, o.m, mean_s),
             P=jax.tree.map(lambda u, v: keep**2 * u + fresh * v, symmetrised(o.P), cov_s),
@@ -130,8 +132,9 @@ def chain_filter_step(mean, cov, beta):
     return FilterCarry(m=mean_s, P=cov_s, M=eye_s), step
 
 
-def chain_filter(features, actions, mean, cov, beta):
-    """The chain's filter of one output: (g (T, F), logp (T,), floored (T,))."""
-    init, step = chain_filter_step(mean, cov.astype(mean.dtype), jnp.asarray(beta, features.dtype))
+def chain_filter(features, actions, mean, cov, beta, noise=None):
+    """The chain's filter of one output: (g (T, F), logp (T,), floored (T,)); ``noise``
+    as in :func:`chain_filter_step`."""
+    init, step = chain_filter_step(mean, cov.astype(mean.dtype), jnp.asarray(beta, features.dtype), noise)
     _, (g, logp, floored) = jax.lax.scan(step, init, (features, actions))
     return g, logp, floored
