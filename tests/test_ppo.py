@@ -1,0 +1,206 @@
+"""The PPO learner's action densities, its settings and its registration.
+
+The exact density of an episode's actions (the Kalman filter of actions with z(s_t) as
+the observation row) is checked against the joint Gaussian density of all the
+episode's actions, evaluated directly from their covariance with NumPy (float64), and
+its gradients against those of the joint density's dense form.
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.stats import multivariate_normal
+
+from gexplore import registry
+from gexplore.config import make_config
+from gexplore.errors import ConfigError
+from gexplore.ppo.config import PPOConfig
+from gexplore.ppo.likelihood import colored_whitener, episode_log_prob
+from gexplore.ppo.networks import Actor, obs_norm_init, obs_norm_update
+from gexplore.processes.action_noise import colored_correlation
+from gexplore.processes.chain import correlation_matrix
+from gexplore.processes.piecewise import piecewise_correlation
+
+T, OBS, A = 7, 3, 2
+HIDDEN = (5, 3)            # F = 3 features z(s) per output
+
+
+@pytest.fixture(scope="module")
+def episode():
+    """A small actor and one episode: z (T, F), residuals a - mu (T, A), log_std (P,)."""
+    with jax.enable_x64(True):
+        actor = Actor(HIDDEN, A)
+        obs = jax.random.normal(jax.random.PRNGKey(0), (T, OBS), jnp.float64)
+        params = jax.jit(actor.init)(jax.random.PRNGKey(1), obs[0])
+        actions = jax.random.normal(jax.random.PRNGKey(2), (T, A), jnp.float64)
+        F = HIDDEN[-1]
+        log_std = jnp.log(jnp.linspace(0.5, 1.5, F * A))
+        return actor, params, obs, actions, log_std
+
+
+def _joint_cov(z, log_std, corr, base_std=0.0):
+    """Covariance (T, T) per output k of z_t^T theta_tk: (Z Sigma_k Z^T) o E (+ base^2 I)."""
+    F = z.shape[1]
+    sig2 = np.exp(2.0 * np.asarray(log_std)).reshape(A, F)
+    return [(z @ np.diag(sig2[k]) @ z.T) * corr + base_std**2 * np.eye(len(z)) for k in range(A)]
+
+
+def _direct_log_density(resid, covs, upto=None):
+    upto = len(resid) if upto is None else upto
+    return sum(multivariate_normal(np.zeros(upto), c[:upto, :upto]).logpdf(resid[:upto, k])
+               for k, c in enumerate(covs))
+
+
+def _parts(episode):
+    actor, params, obs, actions, log_std = episode
+    mu, z = jax.jit(actor.apply)(params, obs)
+    return np.asarray(z), np.asarray(actions - mu)
+
+
+CASES = [
+    ("chain", 0.3, {}, lambda beta, n: correlation_matrix(beta, n)),
+    ("chain", 1.0, {}, lambda beta, n: correlation_matrix(beta, n)),
+    ("chain", 0.05, {"base_std": 0.2}, lambda beta, n: correlation_matrix(beta, n)),
+    ("piecewise", 0.0, {"block_length": 3}, lambda beta, n: piecewise_correlation(3, n)),
+]
+
+
+@pytest.mark.parametrize("scheme,beta,extra,corr", CASES, ids=["chain0.3", "chain1", "chain_base", "piecewise3"])
+def test_exact_density_is_the_joint_gaussian_of_the_episode(episode, scheme, beta, extra, corr):
+    """Every prefix sum_{t<=tau} log p(a_t | a_<t) equals log N(a_0..a_tau) of the joint
+    Gaussian (its covariance built directly), so each term is the conditional density."""
+    ppo = PPOConfig(exploration=scheme, likelihood="exact", **extra)
+    with jax.enable_x64(True):
+        z, resid = _parts(episode)
+        logp, floored = jax.jit(lambda z, r, s: episode_log_prob(ppo, z, r, s, beta))(
+            jnp.asarray(z), jnp.asarray(resid), episode[4])
+        covs = _joint_cov(z, episode[4], np.asarray(corr(beta, T)), ppo.base_std)
+        prefix = np.cumsum(np.asarray(logp))
+        direct = [_direct_log_density(resid, covs, tau + 1) for tau in range(T)]
+    assert not np.any(np.asarray(floored))
+    np.testing.assert_allclose(prefix, direct, rtol=1e-9, atol=1e-9)
+
+
+def test_colored_exact_density_is_the_joint_gaussian(episode):
+    ppo = PPOConfig(exploration="colored", likelihood="exact")
+    with jax.enable_x64(True):
+        _, resid = _parts(episode)
+        log_std = jnp.log(jnp.asarray([0.7, 1.3]))
+        W = jnp.asarray(colored_whitener(ppo, T))
+        logp, _ = jax.jit(lambda r, s, w: episode_log_prob(ppo, jnp.zeros((T, 3)), r, s, 1.0, w))(
+            jnp.asarray(resid), log_std, W)
+        K = np.asarray(colored_correlation(1.0, T), np.float64)
+        covs = [np.exp(2 * float(s)) * K for s in log_std]
+    # rtol 1e-6: the whitener is float64, of the correlation gexplore builds in float32
+    np.testing.assert_allclose(np.sum(np.asarray(logp)), _direct_log_density(resid, covs), rtol=1e-6)
+
+
+def test_exact_density_gradients_agree_with_the_joint_density(episode):
+    """jax.grad of the Kalman form and of the dense joint Gaussian (Cholesky of the
+    episode's action covariance), w.r.t. the actor's parameters and log_std, agree;
+    z(s) has its gradient stopped in both, as in the PPO loss."""
+    actor, params, obs, actions, log_std = episode
+    ppo = PPOConfig(exploration="chain", likelihood="exact")
+    beta = 0.4
+
+    def kalman(params, log_std):
+        mu, z = actor.apply(params, obs)
+        z = jax.lax.stop_gradient(z)
+        return jnp.sum(episode_log_prob(ppo, z, actions - mu, log_std, beta)[0])
+
+    def dense(params, log_std):
+        mu, z = actor.apply(params, obs)
+        z = jax.lax.stop_gradient(z)
+        corr = correlation_matrix(beta, T)
+        sig2 = jnp.exp(2.0 * log_std).reshape(A, -1)
+        total = 0.0
+        for k in range(A):
+            cov = (z @ jnp.diag(sig2[k]) @ z.T) * corr
+            total += jax.scipy.stats.multivariate_normal.logpdf(actions[:, k] - mu[:, k], jnp.zeros(T), cov)
+        return total
+
+    with jax.enable_x64(True):
+        value_k, grad_k = jax.jit(jax.value_and_grad(kalman, argnums=(0, 1)))(params, log_std)
+        value_d, grad_d = jax.jit(jax.value_and_grad(dense, argnums=(0, 1)))(params, log_std)
+    np.testing.assert_allclose(value_k, value_d, rtol=1e-9)
+    for gk, gd in zip(jax.tree.leaves(grad_k), jax.tree.leaves(grad_d)):
+        np.testing.assert_allclose(gk, gd, rtol=1e-7, atol=1e-9)
+    assert float(jnp.max(jnp.abs(grad_k[1]))) > 0.0
+
+
+def test_exact_density_at_beta_one_is_the_marginal(episode):
+    """beta = 1 draws a fresh theta every step: the exact and the per-step (gSDE) forms agree."""
+    with jax.enable_x64(True):
+        z, resid = (jnp.asarray(x) for x in _parts(episode))
+
+        @jax.jit
+        def forms(z, resid, log_std):
+            exact, marginal = PPOConfig(likelihood="exact"), PPOConfig(likelihood="marginal")
+            return (episode_log_prob(exact, z, resid, log_std, 1.0)[0],
+                    episode_log_prob(marginal, z, resid, log_std, 1.0)[0],
+                    episode_log_prob(exact, z, resid, log_std, 0.2)[0])
+
+        exact, marginal, coherent = forms(z, resid, episode[4])
+    np.testing.assert_allclose(exact, marginal, rtol=1e-10)
+    assert np.max(np.abs(np.asarray(coherent - marginal))) > 1e-3
+
+
+def test_observation_statistics_match_numpy_over_batches():
+    rng = np.random.default_rng(0)
+    batches = [rng.normal(2.0, 3.0, (4, 5, 2)) for _ in range(3)]
+    masks = [np.ones((4, 5)), (rng.uniform(size=(4, 5)) > 0.3).astype(float), np.ones((4, 5))]
+    norm = obs_norm_init(2, jnp.float32)
+    for b, m in zip(batches, masks):
+        norm = obs_norm_update(norm, jnp.asarray(b, jnp.float32), jnp.asarray(m, jnp.float32))
+    seen = np.concatenate([b[m > 0] for b, m in zip(batches, masks)])
+    np.testing.assert_allclose(norm.mean, seen.mean(0), rtol=1e-5)
+    np.testing.assert_allclose(norm.var, seen.var(0), rtol=1e-4)
+    assert float(norm.count) == len(seen)
+
+
+# ----------------------------------------------------------------- settings
+
+PPO_CONFIG = dict(task="point_mass", learner="ppo", trials=1, iterations=1, episodes=4, horizon=5, beta=[0.5],
+                  alpha=[1e-3], figures=["fig1a"])
+
+
+@pytest.mark.parametrize("ppo,message", [
+    ({"exploration": "pink"}, "ppo.exploration"),
+    ({"likelihood": "joint"}, "ppo.likelihood"),
+    ({"clip": 0.0}, "ppo.clip"),
+    ({"discount": 1.5}, "ppo.discount"),
+    ({"hidden_sizes": []}, "ppo.hidden_sizes"),
+    ({"hidden_sizes": [0]}, "ppo.hidden_sizes"),
+    ({"epochs": 0}, "ppo.epochs"),
+    ({"init_std": -1.0}, "ppo.init_std"),
+    ({"exploration": "white", "likelihood": "marginal"}, "ppo.likelihood"),
+    ({"exploration": "chain", "block_length": 8}, "ppo.block_length"),
+    ({"exploration": "white", "base_std": 0.1}, "ppo.base_std"),
+    ({"exploration": "colored", "color_exponent": 3.0}, "ppo.color_exponent"),
+])
+def test_bad_fields_are_named(ppo, message):
+    with pytest.raises(ConfigError, match=message.replace(".", r"\.")):
+        make_config(**PPO_CONFIG, ppo=ppo)
+
+
+def test_minibatches_must_divide_the_episodes():
+    cfg = make_config(**PPO_CONFIG, ppo={"minibatches": 3})
+    with pytest.raises(ConfigError, match=r"ppo\.minibatches"):
+        registry.make_experiment(cfg)
+
+
+def test_a_beta_grid_needs_the_chain():
+    cfg = make_config(**{**PPO_CONFIG, "beta": [0.1, 1.0]}, ppo={"exploration": "white"})
+    with pytest.raises(ConfigError, match="beta: ppo.exploration = 'white'"):
+        registry.make_experiment(cfg)
+
+
+def test_ppo_is_a_registered_learner_with_its_section():
+    cfg = make_config(**PPO_CONFIG, ppo={"exploration": "piecewise", "block_length": 3})
+    assert "ppo" in registry.learner_names()
+    assert cfg.ppo == dataclasses.replace(PPOConfig(), exploration="piecewise", block_length=3)
+    with pytest.raises(ConfigError, match="analysis"):
+        make_config(**PPO_CONFIG, analysis={"episodes": 3})
