@@ -131,7 +131,7 @@ class Config:
 
     experiment: str = field("fig1a_linear_pg", doc="name, used in file names and the summary")
     task: str = field("point_mass", doc="a registered task (gexplore.registry), `custom`, `brax:<name>` or `playground:<name>`")
-    learner: str = field("pg", doc="a registered learner: \"pg\" or \"reps\"")
+    learner: str = field("pg", doc="a registered learner: \"pg\", \"reps\" or \"ppo\"")
     seed: int = field(0, low=0, doc="run seed; trial k's key is fold_in(PRNGKey(seed), k) in every cell")
     trials: int = field(20, low=1, doc="trials per grid cell")
     iterations: int = field(15, low=1, doc="learning iterations")
@@ -504,6 +504,9 @@ def doc_sections() -> list[tuple[str, str, type, str | None]]:
          "As on the pendulum tasks, with sizes taken from the env's observation."),
         ("[reps] on tactile_hand", "reps", learner_config_class("reps", "tactile_hand"),
          "REPS on the tactile hand (Sec. 3.7; docs/HAND_REPS.md)."),
+        ("[ppo]", "ppo", learner_config_class("ppo"), "PPO with the beta chain as its exploration "
+         "(gexplore.ppo; docs/BEYOND.md, PPO with the beta chain). alpha is its Adam step size, episodes its "
+         "parallel envs per iteration."),
         ("[env] of point_mass", "env", task_config_class("point_mass"), "Sec. 3.1."),
         ("[env] of pendulum_balance", "env", task_config_class("pendulum_balance"), "Sec. 3.3."),
         ("[env] of pendulum_swingup", "env", task_config_class("pendulum_swingup"), "Sec. 3.5."),

@@ -97,7 +97,7 @@ class PPOConfig:
                                  doc="global norm a minibatch gradient is clipped to (inf: none; counted: "
                                      "health_grad_clipped)")
     reward_scale: float = field(1.0, low=0.0, low_open=True, doc="rewards are multiplied by this in the losses")
-    normalize_advantages: bool = field(True, doc="standardise the advantages of each minibatch")
+    normalize_advantages: bool = field(True, doc="standardise the advantages of each minibatch: (A - mean) / (std + 1e-8)")
     normalize_observations: bool = field(True, doc="running mean/variance normalisation of the observations")
     obs_var_eps: float = field(1e-8, low=0.0, low_open=True, read_when=ReadWhen(
         lambda s, c: s.normalize_observations, "{prefix}.normalize_observations = true"),
