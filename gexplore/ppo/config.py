@@ -46,8 +46,9 @@ class PPOConfig:
     color_exponent: exponent c of the colored noise's power spectral density ~ 1/f^c.
     base_std: with ``"chain"`` / ``"piecewise"``, the std of an independent white action
       noise added to z^T theta (0: none, the actions are z^T theta alone, as in gSDE;
-      the exact density of an action is then degenerate once an episode's actions have
-      fixed theta, e.g. at beta = 0 after F steps: docs/BEYOND.md).
+      the exact density of an action is then degenerate where an episode's earlier
+      actions fix it: at beta = 0 after F steps, within a piecewise block where z(s_t)
+      changes slowly; the exact ratio of those needs base_std > 0: docs/BEYOND.md, section 8).
     hidden_sizes: widths of the hidden layers of the actor and of the critic (two MLPs).
     activation: their activation.
     init_std: the initial standard deviation of the action noise: sigma = init_std for
