@@ -8,7 +8,7 @@ one XLA CPU flag for its own process (:mod:`gexplore.sweep`).
 
 The packages, from the ground up: :mod:`gexplore.numerics`, :mod:`gexplore.processes`
 (the exploration processes), :mod:`gexplore.core` (experiment contract, rollout,
-policies, features), the learners :mod:`gexplore.pg` and :mod:`gexplore.reps`, then
+policies, features), the learners :mod:`gexplore.pg`, :mod:`gexplore.reps` and :mod:`gexplore.ppo`, then
 :mod:`gexplore.engine` and :mod:`gexplore.records`; at the top :mod:`gexplore.registry`,
 :mod:`gexplore.config`, :mod:`gexplore.catalog` and the command lines :mod:`gexplore.sweep` and
 :mod:`gexplore.report`.
