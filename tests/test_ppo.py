@@ -19,6 +19,7 @@ from gexplore.config import make_config
 from gexplore.errors import ConfigError
 from gexplore.ppo.config import PPOConfig
 from gexplore.ppo.likelihood import colored_whitener, episode_log_prob
+from gexplore.ppo.loss import gae
 from gexplore.ppo.networks import Actor, obs_norm_init, obs_norm_update
 from gexplore.processes.action_noise import colored_correlation
 from gexplore.processes.chain import correlation_matrix
@@ -204,3 +205,29 @@ def test_ppo_is_a_registered_learner_with_its_section():
     assert cfg.ppo == dataclasses.replace(PPOConfig(), exploration="piecewise", block_length=3)
     with pytest.raises(ConfigError, match="analysis"):
         make_config(**PPO_CONFIG, analysis={"episodes": 3})
+
+
+def test_gae_matches_the_direct_sums_and_does_not_bootstrap_past_an_end():
+    """A_t = sum_k (gamma lambda)^k delta_{t+k} within the episode; at the step that ended
+    it the next value is not used; at the horizon V(s_T) is."""
+    rng = np.random.default_rng(1)
+    r, v = rng.normal(size=6), rng.normal(size=6)
+    last, gamma, lam = 0.7, 0.9, 0.8
+    for end in (None, 3):
+        ended = np.zeros(6)
+        if end is not None:
+            ended[end] = 1.0
+        nxt = np.append(v[1:], last) * (1.0 - ended)
+        delta = r + gamma * nxt - v
+        expected = np.zeros(6)
+        for t in range(6):
+            acc, k = 0.0, t
+            while k < 6:
+                acc += (gamma * lam) ** (k - t) * delta[k]
+                if ended[k]:
+                    break
+                k += 1
+            expected[t] = acc
+        adv, targets = gae(jnp.asarray(r), jnp.asarray(v), jnp.asarray(last), jnp.asarray(ended), gamma, lam)
+        np.testing.assert_allclose(adv, expected, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(targets, expected + v, rtol=1e-5, atol=1e-6)
