@@ -64,7 +64,8 @@ class PPOConfig:
     max_grad_norm: the global norm the gradient of a minibatch is clipped to (inf: no
       clip); metric ``health_grad_clipped`` is the fraction of updates where it acted.
     reward_scale: rewards are multiplied by this in the losses (not in the metrics).
-    normalize_advantages: standardise the advantages of each minibatch.
+    normalize_advantages, advantage_eps: standardise the advantages of each minibatch,
+      (A - mean) / (std + advantage_eps).
     normalize_observations: feed the networks (s - m) / sqrt(v + obs_var_eps), m and v
       the running mean and variance of every observation seen in earlier iterations.
     obs_var_eps: the constant added to the running variance (always acts).
@@ -98,7 +99,11 @@ class PPOConfig:
                                  doc="global norm a minibatch gradient is clipped to (inf: none; counted: "
                                      "health_grad_clipped)")
     reward_scale: float = field(1.0, low=0.0, low_open=True, doc="rewards are multiplied by this in the losses")
-    normalize_advantages: bool = field(True, doc="standardise the advantages of each minibatch: (A - mean) / (std + 1e-8)")
+    normalize_advantages: bool = field(True, doc="standardise the advantages of each minibatch: (A - mean) / "
+                                                 "(std + advantage_eps)")
+    advantage_eps: float = field(1e-8, low=0.0, low_open=True, read_when=ReadWhen(
+        lambda s, c: s.normalize_advantages, "{prefix}.normalize_advantages = true"),
+        doc="added to the advantages' std where they are standardised (always acts)")
     normalize_observations: bool = field(True, doc="running mean/variance normalisation of the observations")
     obs_var_eps: float = field(1e-8, low=0.0, low_open=True, read_when=ReadWhen(
         lambda s, c: s.normalize_observations, "{prefix}.normalize_observations = true"),

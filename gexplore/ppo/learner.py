@@ -56,7 +56,6 @@ __all__ = ["PPOState", "Batch", "SUMMARY_CURVES", "make_experiment", "env_steps_
            "EndsAtDone"]
 
 SUMMARY_CURVES = ("reward", "return", "action_std", "approx_kl", "clip_fraction")
-ADVANTAGE_EPS = 1e-8   # added to the advantages' std when they are standardised
 
 
 class PPOState(NamedTuple):
@@ -208,7 +207,7 @@ def make_experiment(cfg, env) -> Experiment:
         if ppo.normalize_advantages:
             centre = masked_mean(adv, mb.mask)
             spread = jnp.sqrt(masked_mean((adv - centre) ** 2, mb.mask))
-            adv = (adv - centre) / (spread + ADVANTAGE_EPS)
+            adv = (adv - centre) / (spread + ppo.advantage_eps)
         policy_loss, clip_fraction, approx_kl = clipped_surrogate(log_ratio, adv, mb.mask, ppo.clip)
         value = critic.apply(params["critic"], mb.obs)
         value_loss = 0.5 * masked_mean((value - mb.targets) ** 2, mb.mask)
