@@ -13,7 +13,7 @@ Playground's ``registry``::
 Names resolved here (:func:`task`, :func:`learner`):
 
 * the built-in tasks ``point_mass``, ``pendulum_balance``, ``pendulum_swingup``,
-  ``tactile_hand`` and the learners ``pg``, ``reps`` and ``es``;
+  ``tactile_hand`` and the learners ``pg``, ``reps``, ``es`` and ``ppo``;
 * ``custom``: the user's own env object, handed to ``gexplore.sweep.run(cfg, env=...)``
   or a learner's ``make_experiment(cfg, env=...)`` (:func:`bind_env`); its ``[env]``
   table only records the env's class;
@@ -546,3 +546,8 @@ register_learner(
     unused_fields={"analysis": "the initial-policy analysis of Fig. 2 is run by the pg learner only"},
     env_steps_per_iteration="gexplore.es.learner:env_steps_per_iteration",
     summary_curves="gexplore.es.learner:SUMMARY_CURVES")
+register_learner(
+    "ppo", "gexplore.ppo.learner:make_experiment", "gexplore.ppo.config:PPOConfig",
+    unused_fields={"analysis": "the initial-policy analysis of Fig. 2 is run by the pg learner only"},
+    env_steps_per_iteration="gexplore.ppo.learner:env_steps_per_iteration",
+    summary_curves="gexplore.ppo.learner:SUMMARY_CURVES")
