@@ -190,16 +190,12 @@ def test_dual_weights_have_mean_one_over_valid_samples_and_zero_on_masked():
     assert w.max() > 2.0  # a real reweighting, not the uniform one
 
 
-def test_dual_converges_in_every_update_of_a_fig3a_trial():
+def test_dual_converges_in_every_update_of_a_fig3a_trial(balancing_runs):
     # late updates of Fig. 3a (small eta, weights on few samples) are where joint Newton
-    # steps in (eta, v) stalled far from the optimum; 12 updates at two betas
-    cfg = load_config(CONFIG_DIR / "fig3a_balance.toml", ["trials=1", "iterations=12", "beta=[0.5, 1.0]"])
-    experiment = registry.make_experiment(cfg)
-    keys = jax.random.split(jax.random.PRNGKey(3), 2)
-    hyper = {"beta": jnp.asarray([0.5, 1.0], jnp.float32)}
-    metrics = jax.jit(jax.vmap(partial(run_trial, experiment)))(keys, hyper)
-    assert np.all(np.asarray(metrics["dual_grad_norm"]) <= cfg.reps.dual_tol)
-    assert np.all(np.asarray(metrics["health_dual_fallback"]) == 0)
+    # steps in (eta, v) stalled far from the optimum; 12 updates at three betas, 3 seeds
+    m, _ = balancing_runs
+    assert np.all(m["dual_grad_norm"] <= reps.balancing_config().dual_tol)
+    assert np.all(m["health_dual_fallback"] == 0)
 
 
 @pytest.mark.slow  # moved out of the default run to keep it under 15 minutes on 2 cores
@@ -608,23 +604,34 @@ def test_unknown_backend_is_refused_naming_the_field():
 # ------------------------------------------------------------------ the learner
 
 
-ITERATIONS = 4
+ITERATIONS = 12
 BETAS = (0.0, 0.5, 1.0)
 SEEDS = 3
+# the control cells of the same program: beta = 1/2 with the KL bound at 1e-6, one per seed
+CONTROL_EPSILON = 1e-6
 
 
 @pytest.fixture(scope="module")
 def balancing_runs():
-    """One XLA program: balancing REPS for 3 betas x 3 seeds x 4 iterations."""
-    exp = reps.make_experiment(reps.balancing_config(), PendulumBalance(), ITERATIONS)
-    betas = jnp.tile(jnp.asarray(BETAS), SEEDS)
-    keys = jnp.repeat(jax.random.split(jax.random.PRNGKey(16), SEEDS), len(BETAS), axis=0)
-    metrics = jax.jit(jax.vmap(partial(run_trial, exp)))(keys, {"beta": betas})
-    return {k: np.asarray(v).reshape(SEEDS, len(BETAS), ITERATIONS, *v.shape[2:]) for k, v in metrics.items()}
+    """One XLA program: balancing REPS (Fig. 3a's settings) for 3 betas x 3 seeds x 12
+    iterations at epsilon = 0.5, and per seed one control cell at beta = 1/2 whose KL
+    bound is 1e-6 (epsilon traced, so both are one program). Returns (runs, controls),
+    their metrics (SEEDS, len(BETAS), ITERATIONS, ...) and (SEEDS, 1, ITERATIONS, ...)."""
+    cfg = reps.balancing_config()
+    exp = reps.make_experiment(cfg, PendulumBalance(), ITERATIONS)
+    betas = jnp.concatenate([jnp.tile(jnp.asarray(BETAS), SEEDS), jnp.full(SEEDS, 0.5)])
+    epsilon = jnp.concatenate([jnp.full(SEEDS * len(BETAS), cfg.epsilon), jnp.full(SEEDS, CONTROL_EPSILON)])
+    seed_keys = jax.random.split(jax.random.PRNGKey(16), SEEDS)
+    keys = jnp.concatenate([jnp.repeat(seed_keys, len(BETAS), axis=0), seed_keys])
+    metrics = jax.jit(jax.vmap(partial(run_trial, exp)))(keys, {"beta": betas, "epsilon": epsilon})
+    n = SEEDS * len(BETAS)
+    runs = {k: np.asarray(v)[:n].reshape(SEEDS, len(BETAS), ITERATIONS, *v.shape[2:]) for k, v in metrics.items()}
+    controls = {k: np.asarray(v)[n:].reshape(SEEDS, 1, ITERATIONS, *v.shape[2:]) for k, v in metrics.items()}
+    return runs, controls
 
 
 def test_reps_iterations_run_under_jit_and_vmap_over_beta(balancing_runs):
-    m = balancing_runs
+    m, _ = balancing_runs
     assert m["reward"].shape == (SEEDS, len(BETAS), ITERATIONS)
     assert m["policy_mean"].shape == (SEEDS, len(BETAS), ITERATIONS, 2)
     for name in ("reward", "kl", "eta", "rms_action_diff", "policy_mean", "policy_var", "ml_objective"):
@@ -639,20 +646,15 @@ def _balancing_gain(metrics, b: int) -> tuple[float, float]:
 
 
 def test_balancing_improves_at_beta_one_half(balancing_runs):
-    initial, final = _balancing_gain(balancing_runs, BETAS.index(0.5))
+    initial, final = _balancing_gain(balancing_runs[0], BETAS.index(0.5))
     # the initial policy (mu = 0, D = diag(120^2, 9^2)) earns about -4 per step; a third
-    # of that cost removed after four updates is far outside seed noise (~0.5)
+    # of that cost removed after eleven updates is far outside seed noise (~0.5)
     assert final > initial + abs(initial) / 3
 
 
-def test_the_balancing_margin_is_missed_by_updates_that_barely_move():
+def test_the_balancing_margin_is_missed_by_updates_that_barely_move(balancing_runs):
     # the same runs with the KL bound at 1e-6: each update stays at the old policy
-    cfg = dataclasses.replace(reps.balancing_config(), epsilon=1e-6)
-    exp = reps.make_experiment(cfg, PendulumBalance(), ITERATIONS)
-    keys = jax.random.split(jax.random.PRNGKey(16), SEEDS)
-    metrics = jax.jit(jax.vmap(partial(run_trial, exp)))(keys, {"beta": jnp.full(SEEDS, 0.5)})
-    metrics = {k: np.asarray(v)[:, None] for k, v in metrics.items()}
-    initial, final = _balancing_gain(metrics, 0)
+    initial, final = _balancing_gain(balancing_runs[1], 0)
     assert not final > initial + abs(initial) / 3
 
 
