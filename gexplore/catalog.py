@@ -51,6 +51,10 @@ def field_listing() -> str:
         for cls, on in by_class.items():
             if dataclasses.is_dataclass(cls):
                 out += ["", f"[{learner}] ({cls.__name__}; tasks {', '.join(on)})", *_field_lines(cls)]
+                for t in on:
+                    given = registry.task(t).learner_section_defaults(learner) if t in tasks else {}
+                    if given:
+                        out.append(f"  defaults on task {t}: " + ", ".join(f"{k} = {v!r}" for k, v in given.items()))
     for t in tasks:
         cls = registry.task(t).env_config_class()
         if dataclasses.is_dataclass(cls):

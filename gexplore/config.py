@@ -183,6 +183,14 @@ class Config:
                 raise ConfigError(str(err)) from None
             if dataclasses.is_dataclass(value):
                 check_read(value, section, self)
+        task_check = registry.task(self.task).learner_section_check(self.learner)
+        if task_check is not None:
+            try:
+                task_check(getattr(self, self.learner), self.learner)
+            except ConfigError:
+                raise
+            except ValueError as err:
+                raise ConfigError(str(err)) from None
         conditions = getattr(getattr(self, self.learner), "conditions", ())
         if conditions and {"fig2a", "fig2b", "fig1a", "landscape"} & set(self.figures):
             raise ConfigError("figures: fig1a, fig2a, fig2b and landscape need a beta grid; "
@@ -371,7 +379,11 @@ def config_from_dict(data: Mapping[str, Any]) -> Config:
     sections = {"env": env_cls, learner: learner_cls}
     built = {}
     for name, cls in sections.items():
-        built[name] = from_dict(cls, data.pop(name, {}), name)
+        table = data.pop(name, {})
+        if name == learner and isinstance(table, Mapping):
+            # the task's defaults of the learner's section (the hand's [reps]), then the file's
+            table = {**registry.task(task).learner_section_defaults(learner), **table}
+        built[name] = from_dict(cls, table, name)
     for other in set(registry.learner_names()) - {learner}:
         if other in data:
             raise ConfigError(f"section [{other}] given but learner is {learner!r}")
@@ -486,6 +498,12 @@ def make_env(cfg: Config):
 CONFIG_MD = Path(__file__).resolve().parent.parent / "docs" / "CONFIG.md"
 
 
+def _defaults_text(task: str, learner: str) -> str:
+    """The defaults ``task`` registers for ``learner``'s section, as TOML assignments."""
+    items = registry.task(task).learner_section_defaults(learner).items()
+    return ", ".join(f"`{k} = {_toml_value(k, list(v) if isinstance(v, tuple) else v)}`" for k, v in items)
+
+
 def doc_sections() -> list[tuple[str, str, type, str | None]]:
     """The sections of ``docs/CONFIG.md``: (title, prefix, class, note) for the top level
     and the section classes of the built-in tasks and learners."""
@@ -497,13 +515,15 @@ def doc_sections() -> list[tuple[str, str, type, str | None]]:
                                                     "[[pg.conditions]] tables: gexplore.pg.conditions."),
         ("[analysis]", "analysis", AnalysisConfig, "The pg learner's exploration analysis under the initial "
                                                    "policy (Fig. 2)."),
-        ("[reps] on pendulum_balance and pendulum_swingup", "reps", learner_config_class("reps", "pendulum_balance"),
-         "Generalized REPS (Sec. 2.2, 3.3, 3.5); defaults: balancing. Safeguards and solver settings: "
-         "gexplore.reps.config."),
+        ("[reps] on pendulum_balance, pendulum_swingup and tactile_hand", "reps",
+         learner_config_class("reps", "pendulum_balance"),
+         "Generalized REPS (Sec. 2.2, 3.3, 3.5, 3.7): one table whose safeguards and solver settings mean the "
+         "same on every task (gexplore.reps.config). Defaults: balancing. On tactile_hand (docs/HAND_REPS.md) "
+         f"the task's defaults are {_defaults_text('tactile_hand', 'reps')}; there bandwidths has 2 entries, "
+         "d_form is \"spherical\", sigma_scale is set and the rollout counts are multiples of 3 "
+         "(gexplore.reps.hand.check_hand_section). On the pendulum tasks bandwidths has 3 entries."),
         (f"[reps] on {reps_any}", "reps", learner_config_class("reps", "point_mass"),
          "As on the pendulum tasks, with sizes taken from the env's observation."),
-        ("[reps] on tactile_hand", "reps", learner_config_class("reps", "tactile_hand"),
-         "REPS on the tactile hand (Sec. 3.7; docs/HAND_REPS.md)."),
         ("[env] of point_mass", "env", task_config_class("point_mass"), "Sec. 3.1."),
         ("[env] of pendulum_balance", "env", task_config_class("pendulum_balance"), "Sec. 3.3."),
         ("[env] of pendulum_swingup", "env", task_config_class("pendulum_swingup"), "Sec. 3.5."),

@@ -90,10 +90,16 @@ class Task:
     config_class: the class of the ``[env]`` table (a frozen dataclass with
       ``validate(prefix)``, or a class with ``from_table(data, prefix)``).
     learner_configs: learner name -> class of that learner's section on this task,
-      where it differs from the learner's own (e.g. the hand's REPS settings).
+      where it differs from the learner's own (e.g. REPS on any env's observation).
     learner_experiments: learner name -> ``make_experiment(cfg, env=None)`` that
       builds that learner's experiment on this task instead of the learner's own.
     mjx: whether its rollouts step MuJoCo MJX (:func:`uses_mjx`).
+    learner_defaults: learner name -> a mapping of the defaults this task gives fields
+      of that learner's section (e.g. the hand's REPS settings,
+      ``gexplore.reps.hand:HAND_DEFAULTS``); a config file's table overrides them.
+    learner_checks: learner name -> ``check(section, prefix)``, raising ``ConfigError``
+      for what this task needs of the section beyond its own ``validate`` (sizes, the
+      forms it supports); run by :meth:`gexplore.config.Config.validate`.
     """
 
     name: str
@@ -102,12 +108,22 @@ class Task:
     learner_configs: Mapping[str, Ref] = dataclasses.field(default_factory=dict)
     learner_experiments: Mapping[str, Ref] = dataclasses.field(default_factory=dict)
     mjx: bool = False
+    learner_defaults: Mapping[str, Ref] = dataclasses.field(default_factory=dict)
+    learner_checks: Mapping[str, Ref] = dataclasses.field(default_factory=dict)
 
     def env_config_class(self):
         return _resolve(self.config_class)
 
     def learner_config_class(self, learner: str):
         return _resolve(self.learner_configs[learner]) if learner in self.learner_configs else None
+
+    def learner_section_defaults(self, learner: str) -> dict:
+        """The defaults this task gives the fields of ``learner``'s section ({} if none)."""
+        return dict(_resolve(self.learner_defaults[learner])) if learner in self.learner_defaults else {}
+
+    def learner_section_check(self, learner: str):
+        """This task's ``check(section, prefix)`` of ``learner``'s section, or None."""
+        return _resolve(self.learner_checks[learner]) if learner in self.learner_checks else None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -167,13 +183,16 @@ _FAMILIES: dict[str, tuple[Callable, Callable]] = {}
 
 
 def register_task(name: str, make_env: Ref, config_class: Ref, *, learner_configs: Mapping[str, Ref] | None = None,
-                  learner_experiments: Mapping[str, Ref] | None = None, mjx: bool = False) -> Task:
-    """Registers (or replaces) task ``name``; returns its :class:`Task`. Only this
-    module's registry changes. ``name`` may not contain ``":"`` (the prefixes
+                  learner_experiments: Mapping[str, Ref] | None = None, mjx: bool = False,
+                  learner_defaults: Mapping[str, Ref] | None = None,
+                  learner_checks: Mapping[str, Ref] | None = None) -> Task:
+    """Registers (or replaces) task ``name``; returns its :class:`Task` (fields there).
+    Only this module's registry changes. ``name`` may not contain ``":"`` (the prefixes
     ``brax:`` and ``playground:`` are reserved)."""
     if not isinstance(name, str) or not name or ":" in name:
         raise ConfigError(f"task name must be a non-empty string without ':', got {name!r}")
-    spec = Task(name, make_env, config_class, dict(learner_configs or {}), dict(learner_experiments or {}), bool(mjx))
+    spec = Task(name, make_env, config_class, dict(learner_configs or {}), dict(learner_experiments or {}), bool(mjx),
+                dict(learner_defaults or {}), dict(learner_checks or {}))
     _TASKS[name] = spec
     return spec
 
@@ -508,11 +527,15 @@ ANY_ENV_REPS = "gexplore.reps.any_env:AnyEnvREPSConfig"
 
 register_task("point_mass", "gexplore.envs.point_mass:PointMass", "gexplore.envs.point_mass:PointMassConfig",
               learner_configs={"reps": ANY_ENV_REPS})
-register_task("pendulum_balance", "gexplore.envs.pendulum:PendulumBalance", "gexplore.envs.pendulum:BalanceConfig")
-register_task("pendulum_swingup", "gexplore.envs.pendulum:PendulumSwingUp", "gexplore.envs.pendulum:SwingUpConfig")
+PENDULUM_REPS_CHECK = "gexplore.reps.config:check_pendulum_sizes"
+register_task("pendulum_balance", "gexplore.envs.pendulum:PendulumBalance", "gexplore.envs.pendulum:BalanceConfig",
+              learner_checks={"reps": PENDULUM_REPS_CHECK})
+register_task("pendulum_swingup", "gexplore.envs.pendulum:PendulumSwingUp", "gexplore.envs.pendulum:SwingUpConfig",
+              learner_checks={"reps": PENDULUM_REPS_CHECK})
 register_task("tactile_hand", "gexplore.envs.hand.env:ConfiguredTactileHand", "gexplore.envs.hand.env:HandConfig",
-              learner_configs={"reps": "gexplore.reps.hand:HandREPSConfig"},
-              learner_experiments={"reps": "gexplore.reps.hand:make_experiment"}, mjx=True)
+              learner_experiments={"reps": "gexplore.reps.hand:make_experiment"}, mjx=True,
+              learner_defaults={"reps": "gexplore.reps.hand:HAND_DEFAULTS"},
+              learner_checks={"reps": "gexplore.reps.hand:check_hand_section"})
 register_task("custom", _given_env, GivenEnv, learner_configs={"reps": ANY_ENV_REPS})
 
 register_learner(

@@ -73,10 +73,10 @@ def test_config_refuses_a_negative_solver_group():
 
 
 def test_hand_config_refuses_a_negative_rollout_group():
-    from gexplore.reps.hand import HandREPSConfig
+    from gexplore.reps.hand import hand_config
 
     with pytest.raises(ValueError, match="rollout_group"):
-        HandREPSConfig(rollout_group=-1).validate()
+        hand_config(rollout_group=-1).validate()
 
 
 def test_an_automatic_group_on_a_cpu_takes_the_given_cpu_size():

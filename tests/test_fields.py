@@ -11,8 +11,8 @@ from gexplore.config import CONFIG_MD, ConfigError, config_tables, load_config, 
 from gexplore.pg.config import PGConfig
 from gexplore.records.plots import fig3a
 from gexplore.reps.any_env import AnyEnvREPSConfig
-from gexplore.reps.config import REPSConfig
-from gexplore.reps.hand import HandREPSConfig
+from gexplore.reps.config import REPSConfig, check_pendulum_sizes
+from gexplore.reps.hand import hand_config
 
 FIG3A = "fig3a_balance"
 TINY_REPS = ["trials=1", "iterations=2", "reps.initial_rollouts=10", "reps.new_rollouts=5", "reps.horizon=10",
@@ -28,8 +28,11 @@ TINY_REPS = ["trials=1", "iterations=2", "reps.initial_rollouts=10", "reps.new_r
     (FIG3A, "reps.epsilon=[0.3, 0.0]", r"^reps\.epsilon\[1\] must be a finite number > 0, got 0\.0"),
     (FIG3A, "reps.beta_margin=0.5", r"^reps\.beta_margin must be a number in \(0, 0\.5\), got 0\.5"),
     (FIG3A, "env.termination_prob=1.0", r"^env\.termination_prob must be a number in \[0, 1\), got 1\.0"),
-    (FIG3A, "reps.bandwidths=[0.35, 6.5]", r"^reps\.bandwidths must have 3 entries, each a finite number > 0"),
-    ("fig6_hand", "reps.horizon=2000", r"^reps\.horizon must be an integer in \[2, 1000\], got 2000"),
+    (FIG3A, "reps.bandwidths=[0.35, 6.5]", r"^reps\.bandwidths must be a list of 3 finite numbers > 0 on the "
+                                           r"pendulum tasks"),
+    ("fig6_hand", "reps.bandwidths=[0.25]", r"^reps\.bandwidths must be a list of 2 finite numbers > 0 on task "
+                                           r"\"tactile_hand\""),
+    ("fig6_hand", "reps.horizon=1", r"^reps\.horizon must be an integer >= 2, got 1"),
 ])
 def test_an_out_of_range_value_is_an_error_naming_the_field_and_its_range(config, override, message):
     with pytest.raises(ConfigError, match=message):
@@ -47,6 +50,10 @@ def test_an_out_of_range_value_is_an_error_naming_the_field_and_its_range(config
     (FIG3A, ["reps.beta_min=0.2"], r"^reps\.beta_min is read only with reps\.fit_beta = true"),
     (FIG3A, ["reps.beta_margin=0.01"], r"^reps\.beta_margin is read only with reps\.fit_beta = true"),
     ("fig4_swingup", ["reps.sigma=2.0"], r"^reps\.sigma is read only with reps\.sigma_scale unset"),
+    ("fig6_hand", ["reps.policy=\"rbf\""], r"^reps\.policy is read only with a task other than \"tactile_hand\""),
+    ("fig6_hand", ["reps.solver_group=2"], r"^reps\.solver_group is read only with a task other than"),
+    (FIG3A, ["reps.reset_at_horizon=false"], r"^reps\.reset_at_horizon is read only with task = \"tactile_hand\""),
+    (FIG3A, ["reps.rollout_group=2"], r"^reps\.rollout_group is read only with task = \"tactile_hand\""),
     (None, ["figures=[\"fig1a\"]", "analysis.episodes=10"], r"^analysis\.episodes is read only with fig2a or fig2b"),
     (None, ["figures=[\"fig1a\"]", "analysis.example_paths=2"], r"^analysis\.example_paths is read only with fig2a"),
     (None, ["figures=[\"fig1a\"]", "analysis.example_betas=[0.0]"], r"^analysis\.example_betas is read only"),
@@ -62,6 +69,7 @@ def test_a_field_the_chosen_options_never_read_is_an_error_naming_it_and_when_it
     (FIG3A, ["reps.fit_beta=true", "reps.beta_min=0.2"]),
     (FIG3A, ["reps.sigma=2.0"]),
     ("fig1b_baselines", ["analysis.episodes=10", "pg.action_noise_std=2.0"]),
+    ("fig6_hand", ["reps.reset_at_horizon=false", "reps.rollout_group=2"]),
     (None, ["pg.beta_alpha=[0.05]"]),  # the default value, written out
 ])
 def test_the_same_fields_are_accepted_where_the_options_read_them(config, overrides):
@@ -77,8 +85,15 @@ def test_an_inert_field_is_an_error_in_a_section_validated_alone():
 
 def test_the_any_env_reps_config_takes_any_number_of_bandwidths_and_the_pendulums_three():
     AnyEnvREPSConfig(bandwidths=(0.5, 0.1, 1.0, 1.0)).validate()
-    with pytest.raises(ConfigError, match=r"^reps\.bandwidths must have 3 entries"):
-        REPSConfig(bandwidths=(0.5, 0.1, 1.0, 1.0)).validate()
+    with pytest.raises(ConfigError, match=r"^reps\.bandwidths must be a list of 3 finite numbers"):
+        check_pendulum_sizes(REPSConfig(bandwidths=(0.5, 0.1, 1.0, 1.0)))
+
+
+def test_a_task_given_section_defaults_fills_the_fields_its_table_leaves_out():
+    cfg = make_config(task="tactile_hand", learner="reps", figures=["fig6"], reps={"num_features": 40})
+    assert cfg.reps == hand_config(num_features=40)
+    assert type(cfg.reps) is REPSConfig
+    assert make_config(task="pendulum_balance", learner="reps", figures=["fig3a"]).reps == REPSConfig()
 
 
 def test_the_traced_fields_of_a_learner_are_those_its_config_class_declares_traced():
@@ -90,7 +105,7 @@ def test_the_traced_fields_of_a_learner_are_those_its_config_class_declares_trac
     assert fields.traced_fields(Section) == ("rate",)
     assert registry.learner("pg").traced_fields == fields.traced_fields(PGConfig) == ("beta_alpha",)
     assert registry.learner("reps").traced_fields == ("epsilon", "dual_ridge")
-    assert fields.traced_fields(AnyEnvREPSConfig) == fields.traced_fields(HandREPSConfig) == ("epsilon", "dual_ridge")
+    assert fields.traced_fields(AnyEnvREPSConfig) == fields.traced_fields(REPSConfig) == ("epsilon", "dual_ridge")
 
 
 def test_a_reps_field_traced_as_an_axis_is_read_from_hyper_only_where_it_lists_several_values():

@@ -53,8 +53,8 @@ class ToyHand:
         return ToyState(q, reward, info)
 
 
-TINY = hand.HandREPSConfig(initial_rollouts=6, new_rollouts=3, horizon=5, num_features=8,
-                           dual_maxiter=30, d_maxiter=20)
+TINY = hand.hand_config(initial_rollouts=6, new_rollouts=3, horizon=5, num_features=8,
+                        dual_maxiter=30, d_maxiter=20)
 
 
 _UPDATE = jax.jit(lambda rp, rff, beta, mean, lam: hand.hand_update(rp, rff, beta, mean, lam, TINY))
@@ -74,7 +74,6 @@ def test_features_are_rff_times_a_one_hot_of_the_target():
     goal = jnp.array([0, 1, 2, 1])[:, None] * jnp.ones((1, 7), jnp.int32)
     f = hand.hand_features(rff, obs, goal)
     assert f.shape == (4, 7, 1500)
-    assert hand.HandREPSConfig().policy_dim == 1500
     base = feats.rff(rff, obs)
     for i, g in enumerate([0, 1, 2, 1]):
         blocks = f[i].reshape(7, 3, 500)
@@ -247,9 +246,13 @@ def test_iteration_runs_under_jit_and_vmap_over_beta_with_finite_metrics():
 
 def test_config_validation_names_the_field():
     with pytest.raises(ValueError, match=r"reps\.new_rollouts.*multiple of 3"):
-        hand.HandREPSConfig(new_rollouts=4).validate()
+        hand.check_hand_section(hand.hand_config(new_rollouts=4))
     with pytest.raises(ValueError, match=r"reps\.bandwidths"):
-        hand.HandREPSConfig(bandwidths=(0.2, -1.0)).validate()
+        hand.hand_config(bandwidths=(0.2, -1.0)).validate()
+    with pytest.raises(ValueError, match=r"reps\.d_form must be \"spherical\""):
+        hand.check_hand_section(hand.hand_config(d_form="diag"))
+    with pytest.raises(ValueError, match=r"reps\.fit_beta is read only with a task other than"):
+        hand.check_hand_section(hand.hand_config(fit_beta=True))
     from gexplore.envs.hand.env import HandConfig
 
     with pytest.raises(ValueError, match=r"env\.kp_finger.*\(0, 100\]"):
@@ -259,6 +262,10 @@ def test_config_validation_names_the_field():
     with pytest.raises(ValueError, match=r"env\.kp_finger.*recorded"):
         HandConfig(kp_finger=2.0).validate()
     HandConfig(kp_finger=2.0, strict_grips=False).validate()
+    from gexplore.envs.hand.env import HandPhysics
+
+    # the physics fields are HandPhysics's, declared once: the env gets them as they are
+    assert HandConfig(kp_finger=2.0, strict_grips=False).physics() == HandPhysics(kp_finger=2.0)
     with pytest.raises(ConfigError, match=r"reps\.epsilon"):
         make_config(task="tactile_hand", learner="reps", reps={"epsilon": -1.0}, figures=["fig6"])
     with pytest.raises(ConfigError, match=r"env\.drop_depth"):
@@ -267,7 +274,7 @@ def test_config_validation_names_the_field():
 
 def test_fig6_config_loads_with_the_paper_settings():
     cfg = load_config(ROOT / "configs" / "fig6_hand.toml")
-    assert isinstance(cfg.reps, hand.HandREPSConfig)
+    assert cfg.reps == hand.hand_config()
     assert (cfg.trials, cfg.iterations, cfg.beta) == (5, 20, (0.0, 0.25, 0.5, 0.75, 1.0))
     r = cfg.reps
     assert (r.epsilon, r.initial_rollouts, r.new_rollouts, r.horizon, r.num_features) == (0.5, 90, 30, 30, 500)

@@ -84,7 +84,7 @@ def test_hand_solvers_reach_the_objectives_of_lbfgs_on_fig6_replays():
 @pytest.mark.parametrize("field, value", [("d_max_rejections", 0), ("d_min_step", 0.0)])
 def test_lambda_fit_stopping_rules_are_validated_by_name(field, value):
     with pytest.raises(ValueError, match=rf"reps\.{field}"):
-        hand.HandREPSConfig(**{field: value}).validate()
+        hand.hand_config(**{field: value}).validate()
 
 
 def test_the_block_newton_step_equals_the_dense_one_on_the_full_features():

@@ -77,6 +77,7 @@ from mujoco import mjx
 
 from gexplore.envs.hand import grips as grips_lib
 from gexplore.envs.hand import tactile as tactile_lib
+from gexplore.errors import ConfigError
 from gexplore.fields import check_fields, field
 
 HORIZON = 30
@@ -97,14 +98,11 @@ def _check_range(name, value, low, high, low_open=False, high_open=False):
         raise ValueError(f"{name} must be in {lb}{low}, {high}{rb}; got {value!r}")
 
 
-def _check_int(name, value, low, high):
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not low <= value <= high:
-        raise ValueError(f"{name} must be an integer in [{low}, {high}]; got {value!r}")
-
-
 @dataclasses.dataclass(frozen=True)
 class HandPhysics:
-    """Controller and safety constants of the hand (static: they shape the program).
+    """Controller and safety constants of the hand (static: they shape the program),
+    declared once: the env takes this, and the ``[env]`` table of a sweep
+    (:class:`HandConfig`) holds these fields beside the reward weights.
 
     Attributes:
       kp_finger, kd_finger: PD gains of the index and middle proximal joints
@@ -119,43 +117,41 @@ class HandPhysics:
       drop_depth, drop_radius: the `dropped` test (m, relative to the grasp centre).
       max_block_speed: block speed (m/s) above which the state counts as unstable.
       max_joint_speed: hinge speed (rad/s) above which the state counts as unstable.
+
+    Those in `GRIP_SHAPING_PHYSICS` shape the recorded grips (`check_grips_match`).
+    Checked by :meth:`validate` (the env calls it), not on construction.
     """
 
-    kp_finger: float = 1.5
-    kd_finger: float = 0.1
-    kp_thumb: float = 3.0
-    kd_thumb: float = 0.15
-    thumb_target: float = 0.6
-    torque_limit: float = 1.0
-    physics_steps_per_tick: int = 5
-    ticks_per_step: int = 5
-    action_low: float = -0.3
-    action_high: float = 1.0
-    drop_depth: float = 0.03
-    drop_radius: float = 0.05
-    max_block_speed: float = 25.0
-    max_joint_speed: float = 500.0
+    kp_finger: float = field(1.5, low=0.0, high=100.0, low_open=True, unit="N m/rad",
+                             doc="PD gain of the index and middle proximal joints")
+    kd_finger: float = field(0.1, low=0.0, high=10.0, unit="N m s/rad",
+                             doc="PD damping of the index and middle proximal joints")
+    kp_thumb: float = field(3.0, low=0.0, high=100.0, low_open=True, unit="N m/rad",
+                            doc="PD gain of the thumb's proximal joint")
+    kd_thumb: float = field(0.15, low=0.0, high=10.0, unit="N m s/rad", doc="PD damping of the thumb's proximal joint")
+    thumb_target: float = field(0.6, low=-0.3, high=1.0, unit="rad", doc="the thumb's fixed PD target")
+    torque_limit: float = field(1.0, low=0.0, high=10.0, low_open=True, unit="N m", doc="|PD torque| cap")
+    physics_steps_per_tick: int = field(5, low=1, high=100, doc="2 ms physics steps per PD tick")
+    ticks_per_step: int = field(5, low=1, high=100, doc="PD ticks per policy step")
+    action_low: float = field(-0.3, low=-0.5, high=1.2, unit="rad",
+                              doc="lowest PD target of index and middle (< action_high)")
+    action_high: float = field(1.0, low=-0.5, high=1.2, unit="rad", doc="highest PD target of index and middle")
+    drop_depth: float = field(0.03, low=0.0, high=1.0, low_open=True, unit="m",
+                              doc="depth below the grasp centre at which the block counts as dropped")
+    drop_radius: float = field(0.05, low=0.0, high=1.0, low_open=True, unit="m",
+                               doc="distance from the grasp centre at which the block counts as dropped")
+    max_block_speed: float = field(25.0, low=0.0, high=1e4, low_open=True, unit="m/s",
+                                   doc="block speed above which the state counts as unstable")
+    max_joint_speed: float = field(500.0, low=0.0, high=1e5, low_open=True, unit="rad/s",
+                                   doc="hinge speed above which the state counts as unstable")
 
-    def __post_init__(self):
-        _check_range("kp_finger", self.kp_finger, 0.0, 100.0, low_open=True)
-        _check_range("kd_finger", self.kd_finger, 0.0, 10.0)
-        _check_range("kp_thumb", self.kp_thumb, 0.0, 100.0, low_open=True)
-        _check_range("kd_thumb", self.kd_thumb, 0.0, 10.0)
-        _check_range("thumb_target", self.thumb_target, -0.3, 1.0)
-        _check_range("torque_limit", self.torque_limit, 0.0, 10.0, low_open=True)
-        _check_int("physics_steps_per_tick", self.physics_steps_per_tick, 1, 100)
-        _check_int("ticks_per_step", self.ticks_per_step, 1, 100)
-        _check_range("action_low", self.action_low, -0.5, 1.2)
-        _check_range("action_high", self.action_high, -0.5, 1.2)
+    def validate(self, prefix: str = "physics") -> None:
+        """Raises ConfigError naming `<prefix>.<field>` and its allowed range, or the
+        rule action_low < action_high."""
+        check_fields(self, prefix)
         if not self.action_low < self.action_high:
-            raise ValueError(
-                f"action_low must be < action_high; got action_low={self.action_low}, "
-                f"action_high={self.action_high}"
-            )
-        _check_range("drop_depth", self.drop_depth, 0.0, 1.0, low_open=True)
-        _check_range("drop_radius", self.drop_radius, 0.0, 1.0, low_open=True)
-        _check_range("max_block_speed", self.max_block_speed, 0.0, 1e4, low_open=True)
-        _check_range("max_joint_speed", self.max_joint_speed, 0.0, 1e5, low_open=True)
+            raise ConfigError(f"{prefix}.action_low must be < {prefix}.action_high ({self.action_high!r}), "
+                              f"got {self.action_low!r}")
 
     @property
     def physics_steps_per_policy_step(self) -> int:
@@ -339,6 +335,7 @@ class TactileHand(Env):
         self.tactile_settings = tactile_lib.TactileSettings() if tactile is None else tactile
         if not isinstance(self.physics, HandPhysics):
             raise ValueError(f"physics must be a HandPhysics; got {type(self.physics).__name__}")
+        self.physics.validate("physics")
         if not isinstance(self.tactile_settings, tactile_lib.TactileSettings):
             raise ValueError(f"tactile must be a TactileSettings; got {type(self.tactile_settings).__name__}")
         self.mj_model = load_mj_model()
@@ -527,74 +524,38 @@ def check_grips_match(
 
 
 @dataclasses.dataclass(frozen=True)
-class HandConfig:
-    """The `[env]` table of a tactile-hand experiment (task "tactile_hand").
+class HandConfig(HandPhysics):
+    """The `[env]` table of a tactile-hand experiment (task "tactile_hand"): the fields
+    of `HandPhysics` (the PD loop, the action range, the flag thresholds; declared
+    there once) and these.
 
-    Attributes (defaults: paper Sec. 3.7 and `HandPhysics`):
+    Attributes (defaults: paper Sec. 3.7):
       w_joint: joint-distance weight w_j of the reward (>= 0; paper 3000).
       w_contact: wrong-contact penalty w_c per tip (>= 0; paper 150).
-      kp_finger, kd_finger, kp_thumb, kd_thumb, thumb_target, torque_limit,
-      physics_steps_per_tick, ticks_per_step: the PD loop (see `HandPhysics`). Those
-        in `GRIP_SHAPING_PHYSICS` shape the recorded grips: with `strict_grips` they
-        must equal the values grips.json was recorded with (else re-record it with
-        `python -m gexplore.envs.hand.make_grips`).
-      action_low, action_high: the allowed PD targets of index and middle (rad).
-      drop_depth, drop_radius: the `dropped` test (m).
-      max_block_speed, max_joint_speed: the `unstable` test (m/s, rad/s).
-      strict_grips: refuse grips recorded with other settings.
+      strict_grips: refuse grips recorded with other settings: those of
+        `GRIP_SHAPING_PHYSICS` must then equal the values grips.json was recorded with
+        (else re-record it with `python -m gexplore.envs.hand.make_grips`).
 
     The tactile constants stay at `TactileSettings()` (the grips are recorded with them).
     """
 
     w_joint: float = field(3000.0, low=0.0, high=1e9, doc="joint-distance weight w_j of the reward (paper 3000)")
     w_contact: float = field(150.0, low=0.0, high=1e9, doc="wrong-contact penalty w_c per tip (paper 150)")
-    kp_finger: float = field(HandPhysics.kp_finger, low=0.0, high=100.0, low_open=True, unit="N m/rad",
-                             doc="PD gain of the index and middle proximal joints")
-    kd_finger: float = field(HandPhysics.kd_finger, low=0.0, high=10.0, unit="N m s/rad",
-                             doc="PD damping of the index and middle proximal joints")
-    kp_thumb: float = field(HandPhysics.kp_thumb, low=0.0, high=100.0, low_open=True, unit="N m/rad",
-                            doc="PD gain of the thumb's proximal joint")
-    kd_thumb: float = field(HandPhysics.kd_thumb, low=0.0, high=10.0, unit="N m s/rad",
-                            doc="PD damping of the thumb's proximal joint")
-    thumb_target: float = field(HandPhysics.thumb_target, low=-0.3, high=1.0, unit="rad",
-                                doc="the thumb's fixed PD target")
-    torque_limit: float = field(HandPhysics.torque_limit, low=0.0, high=10.0, low_open=True, unit="N m",
-                                doc="|PD torque| cap")
-    physics_steps_per_tick: int = field(HandPhysics.physics_steps_per_tick, low=1, high=100,
-                                        doc="2 ms physics steps per PD tick")
-    ticks_per_step: int = field(HandPhysics.ticks_per_step, low=1, high=100, doc="PD ticks per policy step")
-    action_low: float = field(HandPhysics.action_low, low=-0.5, high=1.2, unit="rad",
-                              doc="lowest PD target of index and middle (< action_high)")
-    action_high: float = field(HandPhysics.action_high, low=-0.5, high=1.2, unit="rad",
-                               doc="highest PD target of index and middle")
-    drop_depth: float = field(HandPhysics.drop_depth, low=0.0, high=1.0, low_open=True, unit="m",
-                              doc="depth below the grasp centre at which the block counts as dropped")
-    drop_radius: float = field(HandPhysics.drop_radius, low=0.0, high=1.0, low_open=True, unit="m",
-                               doc="distance from the grasp centre at which the block counts as dropped")
-    max_block_speed: float = field(HandPhysics.max_block_speed, low=0.0, high=1e4, low_open=True, unit="m/s",
-                                   doc="block speed above which the state counts as unstable")
-    max_joint_speed: float = field(HandPhysics.max_joint_speed, low=0.0, high=1e5, low_open=True, unit="rad/s",
-                                   doc="hinge speed above which the state counts as unstable")
     strict_grips: bool = field(True, doc="refuse grips recorded with other settings")
 
     def physics(self) -> HandPhysics:
-        """The `HandPhysics` of these settings (raises ValueError naming the field)."""
-        names = {f.name for f in dataclasses.fields(HandPhysics)}
-        return HandPhysics(**{k: getattr(self, k) for k in names})
+        """The `HandPhysics` of these settings."""
+        return HandPhysics(**{f.name: getattr(self, f.name) for f in dataclasses.fields(HandPhysics)})
 
     def validate(self, prefix: str = "env") -> None:
         """Raises ConfigError naming `<prefix>.<field>` and its allowed range."""
-        check_fields(self, prefix)
-        try:
-            physics = self.physics()
-        except ValueError as err:  # HandPhysics messages start with the field name
-            raise ValueError(f"{prefix}.{err}") from None
+        super().validate(prefix)
         if self.strict_grips:
             recorded = grips_lib.load_grips().settings.get("physics", {})
             for name in GRIP_SHAPING_PHYSICS:
-                have = getattr(physics, name)
+                have = getattr(self, name)
                 if name in recorded and recorded[name] != have:
-                    raise ValueError(
+                    raise ConfigError(
                         f"{prefix}.{name} must equal the value grips.json was recorded with "
                         f"({recorded[name]!r}) while {prefix}.strict_grips is true; got {have!r} "
                         "(re-record the grips with `python -m gexplore.envs.hand.make_grips`)"

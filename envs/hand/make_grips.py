@@ -46,6 +46,7 @@ def record_grips(
 ) -> grips_lib.GripSet:
     """Runs the scripted demonstrations and returns the recorded `GripSet`."""
     physics = env_lib.HandPhysics() if physics is None else physics
+    physics.validate("physics")
     tactile = tactile_lib.TactileSettings() if tactile is None else tactile
     mj = env_lib.load_mj_model()
     layout = env_lib.hand_layout(mj)

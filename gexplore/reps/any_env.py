@@ -1,6 +1,6 @@
 """REPS on an env gexplore knows nothing about: its settings and its features.
 
-The pendulum settings of :class:`~gexplore.reps.learner.REPSConfig` (value features of
+The pendulum settings of :class:`~gexplore.reps.config.REPSConfig` (value features of
 [cos x, sin x, xdot], a 2-entry D) fit one observation. :class:`AnyEnvREPSConfig` is
 the ``[reps]`` section of the tasks ``custom``, ``brax:<name>``, ``playground:<name>``
 and ``point_mass``: the policy is linear in the observation s (ds,) itself, a = s^T theta
@@ -16,7 +16,7 @@ from typing import Callable, NamedTuple
 
 from gexplore.core import features as feats
 from gexplore.fields import field
-from gexplore.reps.config import REPSConfig, fail_field, policy_feature_fn
+from gexplore.reps.config import REPSConfig, check_pendulum_sizes, fail_field, policy_feature_fn
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,6 +40,11 @@ class AnyEnvREPSConfig(REPSConfig):
     @property
     def policy_dim(self) -> int:
         raise AttributeError("AnyEnvREPSConfig.policy_dim is the env's observation_size (env_features)")
+
+    def validate(self, prefix: str = "reps") -> None:
+        """:meth:`REPSConfig.validate`, then :meth:`check_sizes`."""
+        super().validate(prefix)
+        self.check_sizes(prefix)
 
     def check_sizes(self, prefix: str = "reps") -> None:
         """A spherical D has one ``d_init`` entry; the lengths of ``bandwidths`` and
@@ -67,6 +72,7 @@ def env_features(cfg: REPSConfig, env, dtype=None) -> EnvFeatures:
     [cos x, sin x, xdot] (Sec. 3.3).
     """
     if not isinstance(cfg, AnyEnvREPSConfig):
+        check_pendulum_sizes(cfg)
         return EnvFeatures(policy_feature_fn(cfg, dtype), cfg.policy_dim, tuple(cfg.bandwidths), feats.pendulum_rff)
     ds = env.observation_size
     if not isinstance(ds, int):

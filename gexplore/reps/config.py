@@ -1,8 +1,16 @@
-"""The ``[reps]`` settings of the pendulum experiments (Fig. 3-4), :class:`REPSConfig`,
-and the policy they describe (:func:`make_policy`, :func:`initial_d`).
+"""The ``[reps]`` settings of every REPS experiment, :class:`REPSConfig`, the policy they
+describe on the pendulums (:func:`make_policy`, :func:`initial_d`) and the opening both
+REPS experiments share (:func:`experiment_inputs`).
 
-:class:`~gexplore.reps.any_env.AnyEnvREPSConfig` (any other env) and
-:class:`~gexplore.reps.hand.HandREPSConfig` (the tactile hand) build on its checks.
+One config for every task: its safeguards (``dual_ridge``, ``whiten_floor``,
+``mean_ridge``, ``noise_floor``, the bounds) and solver settings mean the same on the
+pendulums, on any env and on the tactile hand. What differs between tasks is a backend
+of the learner (the value features, the structure of the dual), the defaults a task
+registers for this table (``gexplore.registry.register_task``'s ``learner_defaults``:
+the hand's in :data:`gexplore.reps.hand.HAND_DEFAULTS`) and the sizes a task checks
+(its ``learner_checks``). A field that only some tasks read says so in its
+``read_when`` (:data:`READ_ON_HAND`, :data:`READ_OFF_HAND`).
+:class:`~gexplore.reps.any_env.AnyEnvREPSConfig` (any other env) changes three defaults.
 """
 
 from __future__ import annotations
@@ -10,7 +18,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from typing import Callable
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -18,11 +26,31 @@ import jax.numpy as jnp
 from gexplore.core import features as feats
 from gexplore.core import policies
 from gexplore.errors import ConfigError
-from gexplore.fields import check_fields, field, read_when_true, read_when_unset
+from gexplore.fields import ReadWhen, check_fields, check_read, field, read_when_true, read_when_unset
 from gexplore.processes.table import beta_processes, get_process
 from gexplore.reps.mlfit import D_FORMS, LIKELIHOODS, METHODS, MLSettings
 
 POLICIES = ("linear", "rbf")
+
+# the task whose REPS experiment is gexplore.reps.hand's (goal-blocked features and dual,
+# rollouts grouped by target grip)
+HAND_TASK = "tactile_hand"
+
+
+class TaskContext(NamedTuple):
+    """What the task-dependent ``read_when`` rules of :class:`REPSConfig` read of a full
+    config: its ``task``. Lets a learner check a bare section for the task it runs on."""
+
+    task: str
+
+
+def _on_hand(config) -> bool:
+    return getattr(config, "task", None) == HAND_TASK
+
+
+# fields read only by the tactile hand's experiment, and fields it never reads
+READ_ON_HAND = ReadWhen(lambda s, c: _on_hand(c), f'task = "{HAND_TASK}"', needs_config=True)
+READ_OFF_HAND = ReadWhen(lambda s, c: not _on_hand(c), f'a task other than "{HAND_TASK}"', needs_config=True)
 
 
 # ================================================================== config and update
@@ -51,16 +79,22 @@ def check_bounds(cfg, prefix: str) -> None:
 
 @dataclasses.dataclass(frozen=True)
 class REPSConfig:
-    """Settings of generalized REPS (Sec. 2.2, 3.3, 3.5). Defaults: balancing (Sec. 3.3).
+    """Settings of generalized REPS (Sec. 2.2, 3.3, 3.5, 3.7), the ``[reps]`` table of every
+    task. Defaults: balancing (Sec. 3.3); the tactile hand's (Sec. 3.7) are
+    :data:`gexplore.reps.hand.HAND_DEFAULTS`, registered with its task.
 
     epsilon: KL bound (> 0; the paper: 0.5).
     initial_rollouts: rollouts before the first update = replay size R (60; 75 swing-up).
     new_rollouts: rollouts per iteration replacing the oldest (20; 25), <= R.
     horizon: cap H on the rollout length (50; 200), see module docstring.
-    num_features: random Fourier features of the value function (100).
-    bandwidths: their bandwidths for [cos x, sin x, xdot] ((0.35, 0.35, 6.5)).
-    policy: ``"linear"`` (a = s^T theta) or ``"rbf"`` (the 9 x 7 grid of Sec. 3.5).
-    d_form: ``"diag"`` or ``"spherical"`` (D = lambda I).
+    num_features: random Fourier features of the value function (100; on the hand K per
+      goal block, 500).
+    bandwidths: their bandwidths, one per input: [cos x, sin x, xdot] on the pendulums
+      ((0.35, 0.35, 6.5)), the (index, middle) joint angle in rad on the hand
+      ((0.25, 0.25)); any other env: :class:`~gexplore.reps.any_env.AnyEnvREPSConfig`.
+    policy: ``"linear"`` (a = s^T theta) or ``"rbf"`` (the 9 x 7 grid of Sec. 3.5); not
+      read on the hand, whose policy is linear in rff(s) (x) onehot(g).
+    d_form: ``"diag"`` or ``"spherical"`` (D = lambda I per output; the hand's only form).
     d_init: initial diagonal of D: one entry per policy feature (shared by the actions),
       one per parameter of vec(Theta), or one entry for all (checked against the env's
       sizes by :func:`initial_d`)
@@ -81,7 +115,8 @@ class REPSConfig:
       else the dense Cholesky factor), ``"kalman"`` (the chain only), ``"dense"`` or
       ``"spectral"`` (:mod:`gexplore.reps.spectral`; spherical D, paper likelihood,
       no ``fit_beta``). With ``fit_beta`` the joint fit is Kalman or dense.
-    reset_samples: draws of the initial state for E_{s0}[phi(s0)].
+    reset_samples: draws of the initial state for E_{s0}[phi(s0)] (the hand takes it from
+      the replay's start states).
     fit_beta: fit beta jointly with D in each ML step (:mod:`gexplore.reps.beta_fit`);
       the next rollouts' chain draws with the fitted beta, recorded as ``learned_beta``,
       and the grid's ``beta`` is the initial value (False).
@@ -91,6 +126,14 @@ class REPSConfig:
       lies in [beta_margin, 1 - beta_margin] (1e-3: beta in [0.011, 0.999]): an
       initial beta outside is moved in (``beta_init_moved``), a fit that ends at an
       edge is counted in ``health_beta_at_bound``.
+    reset_at_horizon: the hand only: treat the end of a rollout (the horizon) as a reset
+      (True): the expected next features of the last step are those of the start
+      distribution, E[phi(s0, g0)] over the replay's start states and goals, as the
+      pendulums always treat their horizon cut (notes §4). False: the last step's
+      successor s_H enters like every other (the hand's behaviour before this option).
+    Scheme, method, reset_samples, solver_group and fit_beta are not read on the hand
+    (its chain is Eq. 5's, its fit :mod:`gexplore.reps.hand_fit`'s).
+
     Safeguards (each changes results; ``docs/REPRODUCTION.md`` lists them beside the
     paper's Eq. 12-18, and the per-update health metrics count when they act):
 
@@ -100,8 +143,8 @@ class REPSConfig:
     standardise_rewards: solve the dual in units of the rewards' std (True), so that
       eta_bounds and dual_ridge mean the same at every reward scale.
     whiten_floor: the whitening covariance of the feature differences gets
-      ``whiten_floor`` x its largest diagonal entry added (1e-6), so that features that
-      never change still factorise.
+      ``whiten_floor`` x its largest diagonal entry added (1e-6; per goal block on the
+      hand, 1e-4 there), so that features that never change still factorise.
     eta_bounds: bounds of eta in units of the rewards' std ((1e-4, 1e4)): wide enough
       that only an unattainable KL bound (eps > log n) or a vanishing drift reaches them.
     dual_maxiter: the most Newton steps of the dual (30; 5-25 are typical);
@@ -118,9 +161,11 @@ class REPSConfig:
       line-search candidate of the dual, from the current eta (5; 3 reach float32
       resolution on the Fig. 3a replays); the returned eta is re-solved by bisection.
       ``dual_eta_unsettled`` counts accepted steps whose eta was still moving.
-    mean_ridge: relative ridge of the GLS mean towards the current mean (1e-6):
-      negligible for a well-posed fit, it fixes directions the weighted data do not
-      determine.
+    mean_ridge: relative ridge of the GLS mean towards the current mean, rho / (tr(M) /
+      d) (1e-6): negligible for a well-posed fit, it fixes directions the weighted data
+      do not determine. The hand's 1e-4 (and its whiten_floor): the 500 RFF of two joint
+      angles that stay near a few grip poses are nearly collinear, and a float32
+      Cholesky of a 500 x 500 block needs a relative jitter well above n x float eps.
     noise_floor: the action-noise variance of C is at least noise_floor x float eps x
       the mean of f^T D f (100): keeps C factorisable for every D, inactive at the
       paper's settings; where it acts (D of order 1 / (noise_floor x eps) and above) it
@@ -132,7 +177,18 @@ class REPSConfig:
     d_max_rejections, d_min_step: the D fit also stops after this many rejected trial
       steps in all (10), or after an accepted step that moves no coordinate of log D
       by more than this (1e-6) (:func:`gexplore.numerics.solvers.minimize_few`); a fit stopped
-      so above ``d_tol`` is counted in ``health_ml_unconverged`` too.
+      so above ``d_tol`` is counted in ``health_ml_unconverged`` too (on the hand the
+      one-parameter lambda fit of :func:`gexplore.reps.hand_fit.fit_lambda`, 20 steps).
+
+    Speed only (results equal up to float rounding):
+
+    solver_group: cells whose solver loops run together under a vmap (0: all); not
+      read on the hand.
+    rollout_group: the hand only: cells whose rollouts run as one vmap when the
+      experiment is vmapped over cells (:func:`gexplore.numerics.batching.grouped`); 0
+      (default): automatic, on a CPU as many cells as give at most
+      :data:`gexplore.reps.hand.CPU_ROLLOUTS_PER_GROUP` rollouts (at least one), on an
+      accelerator all of them.
     """
 
     epsilon: float | tuple[float, ...] = field(
@@ -141,10 +197,13 @@ class REPSConfig:
     initial_rollouts: int = field(60, low=1, doc="rollouts before the first update = replay size R")
     new_rollouts: int = field(20, low=1, doc="rollouts per iteration replacing the oldest, <= initial_rollouts")
     horizon: int = field(50, low=2, unit="steps", doc="cap H on the rollout length")
-    num_features: int = field(100, low=1, doc="random Fourier features of the value function")
-    bandwidths: tuple[float, ...] = field(feats.PENDULUM_RFF_BANDWIDTHS, low=0.0, low_open=True, length=3,
-                                          doc="RFF bandwidths for [cos x, sin x, xdot]")
-    policy: str = field("linear", choices=POLICIES, doc="a = s^T theta, or the 9 x 7 RBF grid of Sec. 3.5")
+    num_features: int = field(100, low=1, doc="random Fourier features of the value function (per goal block on "
+                                              "the hand)")
+    bandwidths: tuple[float, ...] = field(feats.PENDULUM_RFF_BANDWIDTHS, low=0.0, low_open=True, length=(1, None),
+                                          doc="RFF bandwidths, one per input: [cos x, sin x, xdot] on the pendulums, "
+                                              "the (index, middle) angle in rad on the hand")
+    policy: str = field("linear", choices=POLICIES, read_when=READ_OFF_HAND,
+                        doc="a = s^T theta, or the 9 x 7 RBF grid of Sec. 3.5")
     d_form: str = field("diag", choices=D_FORMS, doc="D diagonal, or spherical D = lambda I")
     d_init: tuple[float, ...] = field((120.0**2, 9.0**2), low=0.0, low_open=True, length=(1, None),
                                       doc="initial diagonal of D: one entry, one per policy feature or per parameter")
@@ -154,10 +213,10 @@ class REPSConfig:
     likelihood: str = field("paper", choices=LIKELIHOODS,
                             doc="D objective: unweighted log det (the paper's) or ordinary weighted ML")
     ml_rounds: int = field(1, low=1, doc="mu / D alternation rounds of the ML fit")
-    scheme: str = field("chain", doc="process of theta: a parameter process whose one field is beta ('chain' of "
+    scheme: str = field("chain", read_when=READ_OFF_HAND, doc="process of theta: a parameter process whose one field is beta ('chain' of "
                                      "Eq. 5, 'smooth_chain', or one registered)")
-    method: str = field("auto", choices=METHODS, doc="how the ML fit evaluates the likelihood (the same numbers)")
-    reset_samples: int = field(1000, low=1, doc="draws of the initial state for E[phi(s0)]")
+    method: str = field("auto", choices=METHODS, read_when=READ_OFF_HAND, doc="how the ML fit evaluates the likelihood (the same numbers)")
+    reset_samples: int = field(1000, low=1, read_when=READ_OFF_HAND, doc="draws of the initial state for E[phi(s0)]")
     dual_maxiter: int = field(30, low=1, doc="the most Newton steps of the dual")
     d_maxiter: int = field(50, low=1, doc="BFGS iteration cap of each D fit")
     eta_bounds: tuple[float, float] = field((1e-4, 1e4), low=0.0, low_open=True, length=2,
@@ -166,7 +225,8 @@ class REPSConfig:
         1e-3, low=0.0, length=(1, None), traced="axis",
         doc="ridge |v'|^2 / 2 on the dual's v in standardised, whitened units; a list is a grid axis")
     standardise_rewards: bool = field(True, doc="solve the dual in units of the rewards' std")
-    whiten_floor: float = field(1e-6, low=0.0, doc="floor of the dual's whitening, relative to its largest entry")
+    whiten_floor: float = field(1e-6, low=0.0, doc="floor of the dual's whitening, relative to its largest entry "
+                                                   "(per goal block on the hand)")
     dual_tol: float = field(1e-3, low=0.0, low_open=True, doc="the dual's Newton steps stop ten times below this "
                                                               "gradient norm")
     dual_weight_tol: float = field(3e-3, low=0.0, low_open=True,
@@ -180,13 +240,18 @@ class REPSConfig:
     d_max_rejections: int = field(10, low=1, doc="a D fit stops after this many rejected trial steps")
     d_min_step: float = field(1e-6, low=0.0, low_open=True,
                               doc="a D fit stops after an accepted step that moves log D by less")
-    solver_group: int = field(0, low=0, doc="cells whose solver loops run together under a vmap (0: all)")
-    fit_beta: bool = field(False, doc="fit beta jointly with D in each ML step; beta is then the initial value")
+    solver_group: int = field(0, low=0, read_when=READ_OFF_HAND,
+                              doc="cells whose solver loops run together under a vmap (0: all); speed only")
+    fit_beta: bool = field(False, read_when=READ_OFF_HAND, doc="fit beta jointly with D in each ML step; beta is then the initial value")
     beta_min: float = field(0.01, low=0.0, high=1.0, high_open=True, read_when=read_when_true("fit_beta"),
                             doc="lower bound of the fitted beta = beta_min + (1 - beta_min) sigmoid(u)")
     beta_margin: float = field(1e-3, low=0.0, high=0.5, low_open=True, high_open=True,
                                read_when=read_when_true("fit_beta"),
                                doc="u is kept where (beta - beta_min) / (1 - beta_min) lies in [m, 1 - m]")
+    reset_at_horizon: bool = field(True, read_when=READ_ON_HAND,
+                                   doc="treat the end of a rollout as a reset (the pendulums always do)")
+    rollout_group: int = field(0, low=0, read_when=READ_ON_HAND,
+                               doc="cells whose rollouts run as one vmap (0: automatic); speed only")
 
     @property
     def policy_dim(self) -> int:
@@ -196,7 +261,10 @@ class REPSConfig:
 
     def validate(self, prefix: str = "reps") -> None:
         """Raises ``ConfigError`` naming the first field outside its allowed range
-        (:func:`gexplore.fields.check_fields`), then the rules between fields."""
+        (:func:`gexplore.fields.check_fields`), then the rules between fields that hold on
+        every task. The sizes a task's features and policy fix (the lengths of
+        ``bandwidths`` and ``d_init``) are its own check (:func:`check_pendulum_sizes`,
+        :func:`gexplore.reps.hand.check_hand_section`)."""
         check_fields(self, prefix)
         fail = functools.partial(fail_field, prefix)
         if self.new_rollouts > self.initial_rollouts:
@@ -209,20 +277,12 @@ class REPSConfig:
         if self.method == "spectral" and (self.d_form, self.likelihood, self.fit_beta) != ("spherical", "paper", False):
             fail("method", "'auto', 'kalman' or 'dense' unless d_form = 'spherical', likelihood = 'paper' and "
                  "fit_beta = false (the eigenbasis form needs D = lambda I and the unweighted log det)", self.method)
-        self.check_sizes(prefix)
         check_bounds(self, prefix)
         lo, hi = self.log_d_bounds
         for d in self.d_init:
             if not lo <= math.log(d) <= hi:
                 fail("d_init", f"within exp(log_d_bounds) = [{math.exp(lo):.3g}, {math.exp(hi):.3g}]",
                      self.d_init)
-
-    def check_sizes(self, prefix: str = "reps") -> None:
-        """The pendulum's sizes: ``d_init`` has one entry, or one per policy feature
-        (2 linear, 63 RBF); a spherical D one entry."""
-        allowed_len = (1,) if self.d_form == "spherical" else (1, self.policy_dim)
-        if len(self.d_init) not in allowed_len:
-            fail_field(prefix, "d_init", f"{' or '.join(map(str, allowed_len))} finite numbers > 0", self.d_init)
 
     def ml_settings(self) -> MLSettings:
         return MLSettings(
@@ -240,6 +300,66 @@ class REPSConfig:
             noise_floor=self.noise_floor,
             method=self.method,
         )
+
+
+def check_pendulum_sizes(cfg: REPSConfig, prefix: str = "reps") -> None:
+    """The pendulum tasks' sizes: ``bandwidths`` has 3 entries ([cos x, sin x, xdot]);
+    ``d_init`` one entry, or one per policy feature (2 linear, 63 RBF); a spherical D
+    one entry. Raises ``ConfigError`` naming the field."""
+    if len(cfg.bandwidths) != len(feats.PENDULUM_RFF_BANDWIDTHS):
+        fail_field(prefix, "bandwidths", "a list of 3 finite numbers > 0 on the pendulum tasks (for "
+                   "[cos x, sin x, xdot])", cfg.bandwidths)
+    allowed_len = (1,) if cfg.d_form == "spherical" else (1, cfg.policy_dim)
+    if len(cfg.d_init) not in allowed_len:
+        fail_field(prefix, "d_init", f"{' or '.join(map(str, allowed_len))} finite numbers > 0", cfg.d_init)
+
+
+class ExperimentInputs(NamedTuple):
+    """What a REPS ``make_experiment`` builds on: the checked section ``cfg``, the
+    ``env``, ``num_iterations`` (an int >= 1) and the full config's ``task`` (None for
+    a bare section)."""
+
+    cfg: REPSConfig
+    env: Any
+    num_iterations: int
+    task: str | None
+
+
+def experiment_inputs(cfg, env, num_iterations, *, task: str | None, default_env: Callable | None = None) -> ExperimentInputs:
+    """The opening every REPS ``make_experiment`` shares.
+
+    Args:
+      cfg: a :class:`REPSConfig`, or a full config with a ``reps`` section (then
+        ``num_iterations`` defaults to its top-level ``iterations``).
+      env: the env; None: ``default_env(full config or None)`` where given, else an error.
+      num_iterations: learning iterations, >= 1; required with a bare section.
+      task: the task the experiment runs, for the section's task-dependent ``read_when``
+        rules (:data:`READ_ON_HAND`): a bare section is checked as if on this task.
+
+    Raises ``TypeError`` for anything but a REPSConfig section, ``ValueError`` for a
+    missing env or iteration count, ``ConfigError`` for a field out of range or set
+    where this task never reads it.
+    """
+    full = None
+    if hasattr(cfg, "reps") and not isinstance(cfg, REPSConfig):
+        full, cfg = cfg, cfg.reps
+        task = full.task
+        if num_iterations is None:
+            num_iterations = full.iterations
+    if not isinstance(cfg, REPSConfig):
+        raise TypeError(f"make_experiment takes a REPSConfig, got {type(cfg).__name__}")
+    cfg.validate()
+    check_read(cfg, "reps", TaskContext(task))
+    if env is None:
+        if default_env is None:
+            raise ValueError("make_experiment: env is required (gexplore.registry.make_experiment(cfg) builds the "
+                             "config's task)")
+        env = default_env(full)
+    if num_iterations is None:
+        raise ValueError("make_experiment: num_iterations is required with a bare REPSConfig")
+    if isinstance(num_iterations, bool) or int(num_iterations) != num_iterations or int(num_iterations) < 1:
+        raise ValueError(f"num_iterations must be an integer >= 1, got {num_iterations}")
+    return ExperimentInputs(cfg, env, int(num_iterations), None if full is None else full.task)
 
 
 def balancing_config(**overrides) -> REPSConfig:

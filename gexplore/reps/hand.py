@@ -19,15 +19,16 @@ Metrics per iteration: ``reward``, ``kl``, ``eta``, ``kept_fraction``,
 :func:`gexplore.reps.learner.health_metrics`. The design in full (block structure,
 dual, fit, the reset, the choices of defaults): ``docs/HAND_REPS.md``.
 
-This module holds the config, the features, the grouped rollouts, the update and the
-experiment; the block dual is in :mod:`gexplore.reps.hand_dual`, the ML fit in
+The settings are the one :class:`~gexplore.reps.config.REPSConfig` with the hand's
+defaults (:data:`HAND_DEFAULTS`, :func:`hand_config`) and checks
+(:func:`check_hand_section`). This module holds those, the features, the grouped
+rollouts, the update and the experiment; the block dual is in :mod:`gexplore.reps.hand_dual`, the ML fit in
 :mod:`gexplore.reps.hand_fit`, the blocked Cholesky and solves in :mod:`gexplore.numerics.linalg`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import NamedTuple
 
 import jax
@@ -38,16 +39,15 @@ from gexplore.core import policies
 from gexplore.core.experiment import Experiment, at_full_precision, hyper_value
 from gexplore.numerics.batching import grouped
 from gexplore.numerics.linalg import full_precision
-from gexplore.fields import check_fields, field, field_values, hyper_fields, one_value
+from gexplore.fields import check_read, field_values, hyper_fields, one_value
 from gexplore.reps.dual import DualSolution
 from gexplore.reps.hand_dual import solve_block_dual
 from gexplore.reps.hand_fit import HandFit, hand_ml, fit_health
 from gexplore.envs.hand.env import ConfiguredTactileHand
 from gexplore.envs.hand.grips import balanced_grip_pairs
-from gexplore.reps.config import check_bounds, fail_field
+from gexplore.reps.config import HAND_TASK, REPSConfig, TaskContext, experiment_inputs, fail_field
 from gexplore.reps.learner import health_metrics
 from gexplore.core.rollout import average_reward, replay_push, rms_action_diff, rollout, zero_masked
-from gexplore.reps.mlfit import LIKELIHOODS
 
 NUM_GOALS = 3        # grips (envs.hand.grips.GRIP_NAMES)
 NUM_OUTPUTS = 2      # PD targets of index and middle
@@ -61,119 +61,56 @@ CPU_ROLLOUTS_PER_GROUP = 60
 # ================================================================== config
 
 
-@dataclasses.dataclass(frozen=True)
-class HandREPSConfig:
-    """The ``[reps]`` table of the tactile-hand task (Sec. 3.7; docs/HAND_REPS.md).
+# The hand's defaults of the one [reps] table (REPSConfig), registered with its task
+# (gexplore.registry: learner_defaults); each is discussed in docs/HAND_REPS.md.
+HAND_DEFAULTS = {
+    "initial_rollouts": 90,          # replay size R, a multiple of 3 (equal counts per target)
+    "new_rollouts": 30,              # fresh rollouts per iteration, a multiple of 3
+    "horizon": 30,                   # policy steps per rollout (1.5 s; no termination inside)
+    "num_features": 500,             # K RFF of the two joint angles, per goal block (x 3 goals)
+    # our choice (not printed in the paper): about a fifth of the joints' 1.3 rad range, so
+    # the policy can act differently at the grips' settled angles (0.6 and -0.1 rad targets)
+    "bandwidths": (0.25, 0.25),
+    "d_form": "spherical",           # D = lambda I per output, the hand's only form
+    "d_init": (0.25,),               # lambda_0 (initial actions ~ N(0, 0.5^2) rad)
+    "sigma_scale": 0.05,             # sigma = 0.05 lambda, as for the swing-up
+    "d_maxiter": 20,                 # accepted steps of the one-parameter lambda fit
+    # 100x the pendulums' 1e-6: the 500 RFF of two joint angles that stay near a few grip
+    # poses are nearly collinear, and a float32 Cholesky of a 500 x 500 block needs a
+    # relative jitter well above n x float eps (3e-5); with 1e-6 the GLS pivots
+    # underflowed and every fit fell back (ml_ok = 0) in a first grid run
+    "whiten_floor": 1e-4,
+    "mean_ridge": 1e-4,
+}
 
-    epsilon: KL bound (0.5).
-    initial_rollouts: rollouts before the first update = replay size R (90); a
-      multiple of 3 (equal counts per target).
-    new_rollouts: fresh rollouts per iteration replacing the oldest (30); a multiple of
-      3, <= initial_rollouts.
-    horizon: policy steps per rollout (30 = 1.5 s; no termination inside).
-    num_features: K random Fourier features of the two joint angles (500; x 3 goals).
-    bandwidths: RFF bandwidths of (index, middle) angle in rad (0.25, 0.25); our
-      choice (not printed in the paper): about a fifth of the joints' 1.3 rad range, so
-      the policy can act differently at the grips' settled angles (0.6 and -0.1 rad
-      targets).
-    d_init: lambda_0 of D = lambda I per output (0.25; docs/HAND_REPS.md).
-    sigma_scale: sigma = sigma_scale x lambda (0.05, as for the swing-up).
-    likelihood: ``"paper"`` (unweighted log det) or ``"weighted"`` (``reps`` docstring).
-    ml_rounds: mu / lambda alternation rounds (1).
-    dual_maxiter: the most Newton steps of the dual (30); d_maxiter: accepted steps of the
-      lambda fit (20; projected BFGS in log lambda, :func:`gexplore.reps.hand_fit.fit_lambda`).
-    d_max_rejections: the lambda fit stops after this many rejected trial steps in all
-      (10); d_min_step: ... or after an accepted step shorter than this in log lambda
-      (1e-6). Both act where rounding makes the objective's values disagree with its
-      derivative; a fit stopped by them above ``d_tol`` is counted unconverged
-      (``health_ml_unconverged``).
-    eta_bounds: eta in units of the rewards' std; dual_ridge: ridge on v' (1e-3);
-    whiten_floor: relative floor of the dual's whitening (1e-4);
-    mean_ridge: rho / (tr(M) / d) of the GLS mean (1e-4); log_d_bounds: bounds of log lambda.
-      Both are 100x the pendulum's 1e-6: the 500 RFF of two joint angles that stay near
-      a few grip poses are nearly collinear, and a float32 Cholesky of a 500 x 500 block
-      needs a relative jitter well above n x float eps (3e-5); with 1e-6 the GLS pivots
-      underflowed and every fit fell back (ml_ok = 0) in a first grid run.
-    standardise_rewards: solve the dual in units of the rewards' std (True).
-    noise_floor: relative floor of C's noise variance in float eps (100, as the pendulums).
-    dual_tol: the dual's Newton steps stop once its gradient norm is ten times below
-      this (1e-3, as the pendulums'; 1e-4 takes one step more for weights no closer
-      to the float64 solution, docs/HAND_REPS.md); dual_eta_steps, dual_weight_tol: as
-      ``REPSConfig``'s (5, 3e-3);
-      d_tol: gradient tolerance of the lambda fit (1e-4, |d objective / d log lambda|).
-      A fit that stops above its tolerance is counted (``health_*_unconverged``).
-    reset_at_horizon: treat the end of a rollout (the horizon) as a reset (True): the
-      expected next features of the last step are those of the start distribution,
-      E[phi(s0, g0)] over the replay's start states and goals, as the pendulums treat
-      their horizon cut (notes §4). False: the last step's successor s_H enters like
-      every other, phi' = phi(s_H, g) (the behaviour before this option).
 
-    Speed only (results equal up to float rounding):
+def hand_config(**overrides) -> REPSConfig:
+    """The tactile hand's ``[reps]`` settings: :class:`REPSConfig` with
+    :data:`HAND_DEFAULTS` and ``overrides``."""
+    return dataclasses.replace(REPSConfig(), **{**HAND_DEFAULTS, **overrides})
 
-    rollout_group: cells whose rollouts run as one vmap when the experiment is vmapped
-      over cells (:func:`gexplore.numerics.batching.grouped`); 0 (default): automatic, on a CPU
-      as many cells as give at most :data:`CPU_ROLLOUTS_PER_GROUP` rollouts (at least
-      one), on an accelerator all of them.
-    """
 
-    epsilon: float | tuple[float, ...] = field(
-        0.5, low=0.0, low_open=True, length=(1, None), traced="axis",
-        doc="KL bound of each update; a list is a grid axis")
-    initial_rollouts: int = field(90, low=3, doc="rollouts before the first update = replay size R, a multiple of 3")
-    new_rollouts: int = field(30, low=3, doc="rollouts per iteration replacing the oldest, a multiple of 3")
-    horizon: int = field(30, low=2, high=1000, unit="steps", doc="policy steps per rollout (no termination inside)")
-    num_features: int = field(500, low=1, doc="K random Fourier features of the two joint angles (x 3 goals)")
-    bandwidths: tuple[float, float] = field((0.25, 0.25), low=0.0, low_open=True, length=2, unit="rad",
-                                            doc="RFF bandwidths of the (index, middle) angle")
-    d_init: float = field(0.25, low=0.0, low_open=True, doc="lambda_0 of D = lambda I per output")
-    sigma_scale: float = field(0.05, low=0.0, low_open=True, doc="sigma = sigma_scale x lambda")
-    likelihood: str = field("paper", choices=LIKELIHOODS,
-                            doc="lambda objective: unweighted log det (the paper's) or ordinary weighted ML")
-    ml_rounds: int = field(1, low=1, doc="mu / lambda alternation rounds")
-    dual_maxiter: int = field(30, low=1, doc="the most Newton steps of the block dual")
-    d_maxiter: int = field(20, low=1, doc="accepted steps of the lambda fit")
-    d_max_rejections: int = field(10, low=1, doc="the lambda fit stops after this many rejected trial steps")
-    d_min_step: float = field(1e-6, low=0.0, low_open=True,
-                              doc="the lambda fit stops after an accepted step shorter than this in log lambda")
-    eta_bounds: tuple[float, float] = field((1e-4, 1e4), low=0.0, low_open=True, length=2,
-                                            doc="bounds (low < 1 < high) of eta in units of the rewards' std")
-    dual_ridge: float | tuple[float, ...] = field(
-        1e-3, low=0.0, length=(1, None), traced="axis", doc="ridge on the dual's v'; a list is a grid axis")
-    whiten_floor: float = field(1e-4, low=0.0, doc="relative floor of the dual's whitening")
-    mean_ridge: float = field(1e-4, low=0.0, doc="rho / (tr(M) / d) of the GLS mean")
-    log_d_bounds: tuple[float, float] = field((-15.0, 15.0), length=2, doc="bounds (low < high) of log lambda")
-    standardise_rewards: bool = field(True, doc="solve the dual in units of the rewards' std")
-    noise_floor: float = field(100.0, low=0.0, doc="relative floor of C's noise variance in float eps")
-    dual_tol: float = field(1e-3, low=0.0, low_open=True, doc="the dual's Newton steps stop ten times below this "
-                                                              "gradient norm")
-    dual_eta_steps: int = field(5, low=1, doc="Newton steps re-solving eta for each line-search candidate")
-    dual_weight_tol: float = field(3e-3, low=0.0, low_open=True,
-                                   doc="estimated relative L1 error of the dual's weights above which it is "
-                                       "unconverged")
-    d_tol: float = field(1e-4, low=0.0, low_open=True, doc="gradient tolerance of the lambda fit")
-    reset_at_horizon: bool = field(True, doc="treat the end of a rollout as a reset")
-    rollout_group: int = field(0, low=0, doc="cells whose rollouts run as one vmap (0: automatic); speed only")
-
-    @property
-    def policy_dim(self) -> int:
-        """Parameters per action output: 3 K (1500)."""
-        return NUM_GOALS * self.num_features
-
-    def validate(self, prefix: str = "reps") -> None:
-        """Raises ``ConfigError`` naming ``<prefix>.<field>`` and what is allowed
-        (:func:`gexplore.fields.check_fields`), then the rules between fields."""
-        check_fields(self, prefix)
-        for name in ("initial_rollouts", "new_rollouts"):
-            if getattr(self, name) % NUM_GOALS:
-                fail_field(prefix, name, f"a multiple of {NUM_GOALS} (each target grip equally often)",
-                           getattr(self, name))
-        if self.new_rollouts > self.initial_rollouts:
-            fail_field(prefix, "new_rollouts", f"<= initial_rollouts ({self.initial_rollouts})", self.new_rollouts)
-        check_bounds(self, prefix)
-        lo, hi = self.log_d_bounds
-        if not lo <= math.log(self.d_init) <= hi:
-            fail_field(prefix, "d_init", f"within exp(log_d_bounds) = [{math.exp(lo):.3g}, {math.exp(hi):.3g}]",
-                       self.d_init)
+def check_hand_section(cfg: REPSConfig, prefix: str = "reps") -> None:
+    """What the hand's experiment needs of the ``[reps]`` table beyond
+    :meth:`REPSConfig.validate`: D = lambda I per output (``d_form = "spherical"``, one
+    ``d_init``, ``sigma_scale`` set), 2 ``bandwidths`` (index, middle), rollout counts
+    that are multiples of 3 (each target grip equally often), and no field set that the
+    hand does not read (:data:`gexplore.reps.config.READ_OFF_HAND`). Raises
+    ``ConfigError`` naming the field."""
+    if cfg.d_form != "spherical":
+        fail_field(prefix, "d_form", f'"spherical" on task "{HAND_TASK}" (D = lambda I per output)', cfg.d_form)
+    if cfg.sigma_scale is None:
+        fail_field(prefix, "sigma_scale", f'set on task "{HAND_TASK}" (sigma = sigma_scale x lambda)', None)
+    if len(cfg.d_init) != 1:
+        fail_field(prefix, "d_init", f'1 finite number > 0 on task "{HAND_TASK}" (lambda_0 of both outputs)',
+                   cfg.d_init)
+    if len(cfg.bandwidths) != 2:
+        fail_field(prefix, "bandwidths", f'a list of 2 finite numbers > 0 on task "{HAND_TASK}" (for the index '
+                   "and middle angle)", cfg.bandwidths)
+    for name in ("initial_rollouts", "new_rollouts"):
+        if getattr(cfg, name) % NUM_GOALS:
+            fail_field(prefix, name, f"a multiple of {NUM_GOALS} (each target grip equally often)", getattr(cfg, name))
+    check_read(cfg, prefix, TaskContext(HAND_TASK))
 
 
 # ================================================================== features and chain
@@ -299,7 +236,7 @@ class UpdateInputs(NamedTuple):
 
 
 @full_precision
-def update_inputs(replay: HandRollouts, rff_params, cfg: HandREPSConfig) -> UpdateInputs:
+def update_inputs(replay: HandRollouts, rff_params, cfg: REPSConfig) -> UpdateInputs:
     """Features, feature differences and Gram matrices of the replay (:class:`UpdateInputs`).
 
     Masked samples (unstable rollouts) are zeroed before use: NaN there cannot leak.
@@ -330,7 +267,7 @@ def update_inputs(replay: HandRollouts, rff_params, cfg: HandREPSConfig) -> Upda
 
 
 @full_precision
-def hand_dual(inputs: UpdateInputs, cfg: HandREPSConfig, epsilon=None, dual_ridge=None) -> DualSolution:
+def hand_dual(inputs: UpdateInputs, cfg: REPSConfig, epsilon=None, dual_ridge=None) -> DualSolution:
     """The block dual on the update's inputs: :func:`solve_block_dual`, weights (G, M H).
     ``epsilon``, ``dual_ridge``: () the cell's traced values; None: the config's (one value)."""
     G = inputs.mask.shape[0]
@@ -345,7 +282,7 @@ def hand_dual(inputs: UpdateInputs, cfg: HandREPSConfig, epsilon=None, dual_ridg
 
 
 @full_precision
-def hand_update(replay: HandRollouts, rff_params, beta, mean, lam, cfg: HandREPSConfig, epsilon=None,
+def hand_update(replay: HandRollouts, rff_params, beta, mean, lam, cfg: REPSConfig, epsilon=None,
                 dual_ridge=None) -> HandUpdate:
     """One REPS update on the grouped replay: dual, then the ML fit of both outputs.
 
@@ -384,11 +321,13 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
     and ``epsilon`` and ``dual_ridge`` where they list several values: ``hyper_fields``).
 
     Args:
-      cfg: a :class:`HandREPSConfig`, or a full config (task "tactile_hand", its ``reps``
-        section a HandREPSConfig; then ``env`` defaults to ``registry.make_env(cfg)`` and
-        ``num_iterations`` to its top-level ``iterations``).
-      env: a TactileHand (or anything with its ``reset_with`` / ``step`` / info flags).
-      num_iterations: learning iterations (required with a bare HandREPSConfig).
+      cfg: a :class:`REPSConfig` with the hand's settings (:func:`hand_config`), or a full
+        config (task "tactile_hand"; then ``env`` defaults to the hand of its ``[env]``
+        table and ``num_iterations`` to its top-level ``iterations``); checked by
+        :func:`check_hand_section`.
+      env: a TactileHand (or anything with its ``reset_with`` / ``step`` / info flags);
+        None: ``ConfiguredTactileHand`` of the config's ``[env]`` (defaults for a bare section).
+      num_iterations: learning iterations (required with a bare section).
 
     Returns:
       ``Experiment``: ``init(key, hyper)`` draws the features and the initial R rollouts
@@ -396,21 +335,10 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
       samples ``new_rollouts`` with the new policy and pushes them (metrics: module
       docstring).
     """
-    if not isinstance(cfg, HandREPSConfig):
-        full = cfg
-        cfg = getattr(full, "reps", None)
-        if not isinstance(cfg, HandREPSConfig):
-            raise TypeError(f"hand.make_experiment takes a HandREPSConfig, got {type(cfg).__name__}")
-        if env is None:
-            env = ConfiguredTactileHand(full.env)
-        if num_iterations is None:
-            num_iterations = full.iterations
-    cfg.validate()
-    if env is None:
-        env = ConfiguredTactileHand()
-    if num_iterations is None or int(num_iterations) < 1:
-        raise ValueError(f"num_iterations must be an integer >= 1, got {num_iterations}")
-    num_iterations = int(num_iterations)
+    default_env = lambda full: ConfiguredTactileHand(None if full is None else full.env)
+    cfg, env, num_iterations, _ = experiment_inputs(cfg, env, num_iterations, task=HAND_TASK,
+                                                    default_env=default_env)
+    check_hand_section(cfg)
     dtype = jnp.result_type(float)
     K = cfg.num_features
 
@@ -424,7 +352,7 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
         k_rff, k_roll, key = jax.random.split(key, 3)
         rff_params = feats.init_rff(k_rff, K, cfg.bandwidths, dtype)
         mean = jnp.zeros((NUM_OUTPUTS, NUM_GOALS, K), dtype)
-        lam = jnp.full((NUM_OUTPUTS,), cfg.d_init, dtype)
+        lam = jnp.full((NUM_OUTPUTS,), cfg.d_init[0], dtype)
         replay = sample(k_roll, beta, mean, lam, cfg.initial_rollouts, rff_params)
         return HandState(key, mean, lam, rff_params, replay, average_reward(replay.rewards, replay.mask))
 

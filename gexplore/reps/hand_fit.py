@@ -11,7 +11,7 @@ rollout and evaluation, and the GLS whitening is one product with Q_i^T. Both ar
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -24,9 +24,7 @@ from gexplore.reps.mlfit import (
 from gexplore.reps.spectral import noise_floor_rel
 from gexplore.reps.spectral import Spectra, projections, spectral_value, whiten
 from gexplore.numerics.solvers import minimize_few
-
-if TYPE_CHECKING:
-    from gexplore.reps.hand import HandREPSConfig
+from gexplore.reps.config import REPSConfig
 
 
 @full_precision
@@ -131,7 +129,7 @@ class HandFit(NamedTuple):
     clamped_pivots: jax.Array
 
 
-def lambda_objective(features, gram, actions, weights, mask, beta, mu, cfg: HandREPSConfig,
+def lambda_objective(features, gram, actions, weights, mask, beta, mu, cfg: REPSConfig,
                      spectra: Spectra | None = None):
     """lam () -> the ML objective of one output at mean mu (G, K), :func:`spherical_objective`.
 
@@ -155,7 +153,7 @@ def lambda_objective(features, gram, actions, weights, mask, beta, mu, cfg: Hand
     return lambda l: spherical_objective(l, s * l, *args, beta, cfg.likelihood, cfg.noise_floor)
 
 
-def fit_lambda(objective, lam, cfg: HandREPSConfig):
+def fit_lambda(objective, lam, cfg: REPSConfig):
     """argmin over log lambda in ``log_d_bounds`` of ``objective(lambda)`` from ``lam`` ();
     returns (lambda (), converged () bool, iterations ()).
 
@@ -174,7 +172,7 @@ def fit_lambda(objective, lam, cfg: HandREPSConfig):
 
 
 @full_precision
-def hand_ml(features, gram, actions, weights, mask, beta, mean, lam, cfg: HandREPSConfig) -> HandFit:
+def hand_ml(features, gram, actions, weights, mask, beta, mean, lam, cfg: REPSConfig) -> HandFit:
     """Generalized weighted ML (Eq. 13-18) of one output: GLS mean, lambda fit, alternated.
 
     Args:

@@ -47,7 +47,7 @@ from gexplore.processes.diagonal_chain import beta_from_logit, logit_from_beta
 from gexplore.reps.beta_fit import CoherenceFit, weighted_ml_beta
 from gexplore.reps.dual import DualSolution, reset_aware_next_features, solve_dual
 from gexplore.reps.any_env import env_features
-from gexplore.reps.config import REPSConfig, initial_d, make_policy
+from gexplore.reps.config import REPSConfig, experiment_inputs, initial_d, make_policy
 from gexplore.reps.mlfit import MLFit, MLSettings, weighted_ml
 from gexplore.core.rollout import Rollouts, average_reward, replay_push, rms_action_diff, sample_rollouts
 
@@ -251,24 +251,7 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
       ``beta_init_moved`` (0/1, the same every iteration) whether the initial beta
       was moved.
     """
-    if hasattr(cfg, "reps") and not isinstance(cfg, REPSConfig):
-        full = cfg
-        cfg = full.reps
-        if env is None:
-            raise ValueError("make_experiment: env is required (gexplore.registry.make_experiment(cfg) builds the "
-                             "config's task)")
-        if num_iterations is None:
-            num_iterations = full.iterations
-    if not isinstance(cfg, REPSConfig):
-        raise TypeError(f"make_experiment takes a REPSConfig, got {type(cfg).__name__}")
-    cfg.validate()
-    if env is None:
-        raise ValueError("make_experiment: env is required with a bare REPSConfig")
-    if num_iterations is None:
-        raise ValueError("make_experiment: num_iterations is required with a bare REPSConfig")
-    num_iterations = int(num_iterations)
-    if num_iterations < 1:
-        raise ValueError(f"num_iterations must be an integer >= 1, got {num_iterations}")
+    cfg, env, num_iterations, _ = experiment_inputs(cfg, env, num_iterations, task=None)
     p = float(getattr(env, "termination_prob", 0.0))
     counts_length = not getattr(env, "absorbs_done", False)  # its mask marks where done ended the episode
     dtype = jnp.result_type(float)
