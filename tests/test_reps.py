@@ -565,7 +565,6 @@ def test_replay_push_drops_the_oldest_and_appends_the_newest():
         ({"epsilon": 0.0}, "epsilon"),
         ({"d_form": "full"}, "d_form"),
         ({"new_rollouts": 61}, "new_rollouts"),
-        ({"d_init": (1.0, 2.0, 3.0)}, "d_init"),
         ({"likelihood": "robust"}, "likelihood"),
         ({"sigma_scale": -1.0}, "sigma_scale"),
         ({"horizon": 1}, "horizon"),
@@ -574,6 +573,13 @@ def test_replay_push_drops_the_oldest_and_appends_the_newest():
 def test_config_validation_names_the_field(kwargs, field):
     with pytest.raises(ValueError, match=rf"reps\.{field}"):
         reps.balancing_config(**kwargs).validate()
+
+
+def test_the_pendulum_sizes_check_names_the_field():
+    with pytest.raises(ValueError, match=r"reps\.d_init"):
+        reps.check_pendulum_sizes(reps.balancing_config(d_init=(1.0, 2.0, 3.0)))
+    with pytest.raises(ValueError, match=r"reps\.bandwidths"):
+        reps.check_pendulum_sizes(reps.balancing_config(bandwidths=(0.35, 6.5)))
 
 
 def test_swing_up_preset_follows_the_paper():

@@ -8,11 +8,14 @@ One module per concept:
   :func:`weighted_ml`.
 * :mod:`gexplore.reps.beta_fit`: the same fit with beta fitted jointly with D
   (``reps.fit_beta``), :func:`weighted_ml_beta`.
-* :mod:`gexplore.reps.config`: :class:`REPSConfig`, the pendulums' settings and policy.
+* :mod:`gexplore.reps.config`: :class:`REPSConfig`, the one ``[reps]`` table of every
+  task (a task registers its defaults and checks), the pendulums' policy, and the
+  opening the REPS experiments share (:func:`experiment_inputs`).
 * :mod:`gexplore.reps.learner`: the replay of rollouts
   (:mod:`gexplore.core.rollout`), one update (:func:`reps_update`) and :func:`make_experiment`.
 * :mod:`gexplore.reps.any_env`: the settings and features of REPS on any other env.
-* :mod:`gexplore.reps.hand`: the tactile hand's learner, with its block-structured dual
+* :mod:`gexplore.reps.hand`: the tactile hand's experiment (its defaults of the one
+  config, its goal-block features), with its block-structured dual
   (:mod:`gexplore.reps.hand_dual`) and fit (:mod:`gexplore.reps.hand_fit`).
 
 This package offers the public names of all but the hand's modules.
@@ -34,6 +37,8 @@ from gexplore.reps.config import (
     POLICIES,
     REPSConfig,
     balancing_config,
+    check_pendulum_sizes,
+    experiment_inputs,
     fail_field,
     initial_d,
     make_policy,
@@ -101,6 +106,8 @@ __all__ = [
     "POLICIES",
     "REPSConfig",
     "balancing_config",
+    "check_pendulum_sizes",
+    "experiment_inputs",
     "fail_field",
     "initial_d",
     "make_policy",
