@@ -46,15 +46,16 @@ def field_listing() -> str:
     for learner in registry.learner_names():
         by_class: dict = {}
         for t in tasks + ["custom", "brax:reacher"]:
-            name = {"custom": "custom (an env object)", "brax:reacher": "brax:<name>, playground:<name>"}.get(t, t)
-            by_class.setdefault(registry.learner_config_class(learner, t), []).append(name)
+            by_class.setdefault(registry.learner_config_class(learner, t), []).append(t)
         for cls, on in by_class.items():
             if dataclasses.is_dataclass(cls):
-                out += ["", f"[{learner}] ({cls.__name__}; tasks {', '.join(on)})", *_field_lines(cls)]
+                names = [_SHOWN.get(t, t) for t in on]
+                out += ["", f"[{learner}] ({cls.__name__}; tasks {', '.join(names)})", *_field_lines(cls)]
                 for t in on:
-                    given = registry.task(t).learner_section_defaults(learner) if t in tasks else {}
+                    given = registry.task(t).learner_section_defaults(learner)
                     if given:
-                        out.append(f"  defaults on task {t}: " + ", ".join(f"{k} = {v!r}" for k, v in given.items()))
+                        out.append(f"  defaults on task {_SHOWN.get(t, t)}: "
+                                   + ", ".join(f"{k} = {v!r}" for k, v in given.items()))
     for t in tasks:
         cls = registry.task(t).env_config_class()
         if dataclasses.is_dataclass(cls):
@@ -63,6 +64,9 @@ def field_listing() -> str:
             f"each field's meaning and range: {FIELDS_DOC}"]
     return "\n".join(out)
 
+
+# how the listing names the tasks that stand for many
+_SHOWN = {"custom": "custom (an env object)", "brax:reacher": "brax:<name>, playground:<name>"}
 
 # the fields of Config that are sections, listed under their own headings
 SECTION_FIELDS = ("env", "pg", "reps", "analysis", "sections")

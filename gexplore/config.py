@@ -515,15 +515,15 @@ def doc_sections() -> list[tuple[str, str, type, str | None]]:
                                                     "[[pg.conditions]] tables: gexplore.pg.conditions."),
         ("[analysis]", "analysis", AnalysisConfig, "The pg learner's exploration analysis under the initial "
                                                    "policy (Fig. 2)."),
-        ("[reps] on pendulum_balance, pendulum_swingup and tactile_hand", "reps",
-         learner_config_class("reps", "pendulum_balance"),
-         "Generalized REPS (Sec. 2.2, 3.3, 3.5, 3.7): one table whose safeguards and solver settings mean the "
-         "same on every task (gexplore.reps.config). Defaults: balancing. On tactile_hand (docs/HAND_REPS.md) "
-         f"the task's defaults are {_defaults_text('tactile_hand', 'reps')}; there bandwidths has 2 entries, "
-         "d_form is \"spherical\", sigma_scale is set and the rollout counts are multiples of 3 "
-         "(gexplore.reps.hand.check_hand_section). On the pendulum tasks bandwidths has 3 entries."),
-        (f"[reps] on {reps_any}", "reps", learner_config_class("reps", "point_mass"),
-         "As on the pendulum tasks, with sizes taken from the env's observation."),
+        ("[reps]", "reps", learner_config_class("reps", "pendulum_balance"),
+         "Generalized REPS (Sec. 2.2, 3.3, 3.5, 3.7): one table for every task, whose safeguards and solver "
+         "settings mean the same on every task (gexplore.reps.config). Defaults: balancing (the pendulum tasks; "
+         "bandwidths has 3 entries there). "
+         f"On {reps_any} the task's defaults are {_defaults_text('point_mass', 'reps')} (gexplore.reps.any_env; "
+         "bandwidths and d_init have 1 entry or one per observation entry, the policy is linear). "
+         f"On tactile_hand (docs/HAND_REPS.md) they are {_defaults_text('tactile_hand', 'reps')}; there "
+         "bandwidths has 2 entries, d_form is \"spherical\", sigma_scale is set and the rollout counts are "
+         "multiples of 3 (gexplore.reps.hand.check_hand_section)."),
         ("[env] of point_mass", "env", task_config_class("point_mass"), "Sec. 3.1."),
         ("[env] of pendulum_balance", "env", task_config_class("pendulum_balance"), "Sec. 3.3."),
         ("[env] of pendulum_swingup", "env", task_config_class("pendulum_swingup"), "Sec. 3.5."),

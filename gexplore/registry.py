@@ -240,7 +240,7 @@ def task(name: str) -> Task:
             raise ConfigError(f"task {name!r}: {prefix} has no environment {rest!r}; "
                               f"{prefix}'s registry holds: {sorted(known) if known is not None else '?'}")
         return Task(name, lambda env_cfg, _make=make, _rest=rest: _make(_rest, env_cfg), EnvKwargs,
-                    learner_configs={"reps": ANY_ENV_REPS})
+                    learner_defaults={"reps": ANY_ENV_REPS}, learner_checks={"reps": REPS_CHECK})
     raise ConfigError(f"task must be a registered task, got {name!r}; registered: {task_names()}")
 
 
@@ -523,20 +523,22 @@ _FAMILIES["playground"] = (_playground_env, _playground_names)
 
 # ------------------------------------------------------------------- built-ins
 
-ANY_ENV_REPS = "gexplore.reps.any_env:AnyEnvREPSConfig"
+# REPS on any env: the defaults of its [reps] table, and the check of every task but the hand
+ANY_ENV_REPS = "gexplore.reps.any_env:ANY_ENV_DEFAULTS"
+REPS_CHECK = "gexplore.reps.any_env:check_features_section"
 
 register_task("point_mass", "gexplore.envs.point_mass:PointMass", "gexplore.envs.point_mass:PointMassConfig",
-              learner_configs={"reps": ANY_ENV_REPS})
-PENDULUM_REPS_CHECK = "gexplore.reps.config:check_pendulum_sizes"
+              learner_defaults={"reps": ANY_ENV_REPS}, learner_checks={"reps": REPS_CHECK})
 register_task("pendulum_balance", "gexplore.envs.pendulum:PendulumBalance", "gexplore.envs.pendulum:BalanceConfig",
-              learner_checks={"reps": PENDULUM_REPS_CHECK})
+              learner_checks={"reps": REPS_CHECK})
 register_task("pendulum_swingup", "gexplore.envs.pendulum:PendulumSwingUp", "gexplore.envs.pendulum:SwingUpConfig",
-              learner_checks={"reps": PENDULUM_REPS_CHECK})
+              learner_checks={"reps": REPS_CHECK})
 register_task("tactile_hand", "gexplore.envs.hand.env:ConfiguredTactileHand", "gexplore.envs.hand.env:HandConfig",
               learner_experiments={"reps": "gexplore.reps.hand:make_experiment"}, mjx=True,
               learner_defaults={"reps": "gexplore.reps.hand:HAND_DEFAULTS"},
               learner_checks={"reps": "gexplore.reps.hand:check_hand_section"})
-register_task("custom", _given_env, GivenEnv, learner_configs={"reps": ANY_ENV_REPS})
+register_task("custom", _given_env, GivenEnv, learner_defaults={"reps": ANY_ENV_REPS},
+              learner_checks={"reps": REPS_CHECK})
 
 register_learner(
     "pg", "gexplore.pg.experiment:make_experiment", "gexplore.pg.config:PGConfig",

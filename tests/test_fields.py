@@ -10,7 +10,7 @@ from gexplore import fields, registry, sweep
 from gexplore.config import CONFIG_MD, ConfigError, config_tables, load_config, make_config
 from gexplore.pg.config import PGConfig
 from gexplore.records.plots import fig3a
-from gexplore.reps.any_env import AnyEnvREPSConfig
+from gexplore.reps.any_env import any_env_config, check_features_section
 from gexplore.reps.config import REPSConfig, check_pendulum_sizes
 from gexplore.reps.hand import hand_config
 
@@ -80,13 +80,17 @@ def test_an_inert_field_is_an_error_in_a_section_validated_alone():
     with pytest.raises(ConfigError, match=r"^reps\.sigma is read only with reps\.sigma_scale unset"):
         REPSConfig(sigma_scale=0.05, sigma=2.0).validate()
     with pytest.raises(ConfigError, match=r"^reps\.beta_min is read only with reps\.fit_beta = true"):
-        AnyEnvREPSConfig(beta_min=0.5).validate()
+        any_env_config(beta_min=0.5).validate()
 
 
-def test_the_any_env_reps_config_takes_any_number_of_bandwidths_and_the_pendulums_three():
-    AnyEnvREPSConfig(bandwidths=(0.5, 0.1, 1.0, 1.0)).validate()
+def test_the_observation_features_take_any_number_of_bandwidths_and_the_pendulums_three():
+    check_features_section(any_env_config(bandwidths=(0.5, 0.1, 1.0, 1.0)))
+    with pytest.raises(ConfigError, match=r"^reps\.bandwidths must be a list of 3 finite numbers"):
+        check_features_section(REPSConfig(bandwidths=(0.5, 0.1, 1.0, 1.0)))
     with pytest.raises(ConfigError, match=r"^reps\.bandwidths must be a list of 3 finite numbers"):
         check_pendulum_sizes(REPSConfig(bandwidths=(0.5, 0.1, 1.0, 1.0)))
+    with pytest.raises(ConfigError, match=r"^reps\.policy must be \"linear\" with value_features = \"observation\""):
+        check_features_section(any_env_config(policy="rbf"))
 
 
 def test_a_task_given_section_defaults_fills_the_fields_its_table_leaves_out():
@@ -94,6 +98,7 @@ def test_a_task_given_section_defaults_fills_the_fields_its_table_leaves_out():
     assert cfg.reps == hand_config(num_features=40)
     assert type(cfg.reps) is REPSConfig
     assert make_config(task="pendulum_balance", learner="reps", figures=["fig3a"]).reps == REPSConfig()
+    assert make_config(task="point_mass", learner="reps", figures=["fig3a"]).reps == any_env_config()
 
 
 def test_the_traced_fields_of_a_learner_are_those_its_config_class_declares_traced():
@@ -105,7 +110,7 @@ def test_the_traced_fields_of_a_learner_are_those_its_config_class_declares_trac
     assert fields.traced_fields(Section) == ("rate",)
     assert registry.learner("pg").traced_fields == fields.traced_fields(PGConfig) == ("beta_alpha",)
     assert registry.learner("reps").traced_fields == ("epsilon", "dual_ridge")
-    assert fields.traced_fields(AnyEnvREPSConfig) == fields.traced_fields(REPSConfig) == ("epsilon", "dual_ridge")
+    assert fields.traced_fields(REPSConfig) == ("epsilon", "dual_ridge")
 
 
 def test_a_reps_field_traced_as_an_axis_is_read_from_hyper_only_where_it_lists_several_values():

@@ -13,7 +13,8 @@ One module per concept:
   opening the REPS experiments share (:func:`experiment_inputs`).
 * :mod:`gexplore.reps.learner`: the replay of rollouts
   (:mod:`gexplore.core.rollout`), one update (:func:`reps_update`) and :func:`make_experiment`.
-* :mod:`gexplore.reps.any_env`: the settings and features of REPS on any other env.
+* :mod:`gexplore.reps.any_env`: the defaults, checks and value-feature backends of REPS
+  on any env but the hand (:func:`env_features`).
 * :mod:`gexplore.reps.hand`: the tactile hand's experiment (its defaults of the one
   config, its goal-block features), with its block-structured dual
   (:mod:`gexplore.reps.hand_dual`) and fit (:mod:`gexplore.reps.hand_fit`).
@@ -36,6 +37,7 @@ from gexplore.reps.eta import log_eta_for_kl, log_eta_newton, masked_log_mean_ex
 from gexplore.reps.config import (
     POLICIES,
     REPSConfig,
+    VALUE_FEATURES,
     balancing_config,
     check_pendulum_sizes,
     experiment_inputs,
@@ -62,7 +64,10 @@ from gexplore.reps.beta_fit import (
     weighted_ml_beta,
 )
 from gexplore.reps.any_env import (
-    AnyEnvREPSConfig,
+    ANY_ENV_DEFAULTS,
+    any_env_config,
+    check_any_env_section,
+    check_features_section,
     env_features,
 )
 from gexplore.reps.mlfit import (
@@ -105,6 +110,7 @@ __all__ = [
     "whiten_rows",
     "POLICIES",
     "REPSConfig",
+    "VALUE_FEATURES",
     "balancing_config",
     "check_pendulum_sizes",
     "experiment_inputs",
@@ -125,7 +131,10 @@ __all__ = [
     "CoherenceFit",
     "logit_bounds",
     "weighted_ml_beta",
-    "AnyEnvREPSConfig",
+    "ANY_ENV_DEFAULTS",
+    "any_env_config",
+    "check_any_env_section",
+    "check_features_section",
     "env_features",
     "D_FORMS",
     "KALMAN_MAX_DIM",

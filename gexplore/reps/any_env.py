@@ -1,12 +1,14 @@
-"""REPS on an env gexplore knows nothing about: its settings and its features.
+"""REPS on an env gexplore knows nothing about: its defaults, its checks and its features.
 
 The pendulum settings of :class:`~gexplore.reps.config.REPSConfig` (value features of
-[cos x, sin x, xdot], a 2-entry D) fit one observation. :class:`AnyEnvREPSConfig` is
-the ``[reps]`` section of the tasks ``custom``, ``brax:<name>``, ``playground:<name>``
-and ``point_mass``: the policy is linear in the observation s (ds,) itself, a = s^T theta
-(Sec. 2.1), with ds = ``env.observation_size`` entries of theta, and the value function
-uses random Fourier features (Eq. 19) of s. :func:`env_features` gives both, with their
-sizes, from the config and the env.
+[cos x, sin x, xdot], a 2-entry D) fit one observation. On the tasks ``custom``,
+``brax:<name>``, ``playground:<name>`` and ``point_mass`` the same table takes the
+defaults :data:`ANY_ENV_DEFAULTS` (registered with those tasks) and the value-feature
+backend ``value_features = "observation"``: the policy is linear in the observation s
+(ds,) itself, a = s^T theta (Sec. 2.1), with ds = ``env.observation_size`` entries of
+theta, and the value function uses random Fourier features (Eq. 19) of s.
+:func:`env_features` gives the features of either backend, with their sizes, from the
+config and the env.
 """
 
 from __future__ import annotations
@@ -15,42 +17,41 @@ import dataclasses
 from typing import Callable, NamedTuple
 
 from gexplore.core import features as feats
-from gexplore.fields import field
 from gexplore.reps.config import REPSConfig, check_pendulum_sizes, fail_field, policy_feature_fn
 
+# the defaults of the one [reps] table on any env (registered with its tasks, gexplore.registry)
+ANY_ENV_DEFAULTS = {
+    "value_features": "observation",  # RFF of the raw observation s
+    "bandwidths": (1.0,),             # one bandwidth for every entry of s (or one per entry)
+    "d_init": (1.0,),                 # one D entry for every entry of theta: an initial spread of |s| per step
+}
 
-@dataclasses.dataclass(frozen=True)
-class AnyEnvREPSConfig(REPSConfig):
-    """:class:`REPSConfig` with defaults for any observation (the other fields as there;
-    its checks too, the sizes aside: :meth:`check_sizes`).
 
-    bandwidths: RFF bandwidths of the value features on the raw observation: one
-      number for every entry of s, or one per entry (ds numbers) (1.0).
-    d_init: initial diagonal of D: one number for every entry of theta, or ds
-      numbers (1.0: an initial action spread of |s| per step).
-    policy: ``"linear"`` only (a = s^T theta).
-    """
+def any_env_config(**overrides) -> REPSConfig:
+    """The ``[reps]`` settings of REPS on any env: :class:`REPSConfig` with
+    :data:`ANY_ENV_DEFAULTS` and ``overrides``."""
+    return dataclasses.replace(REPSConfig(), **{**ANY_ENV_DEFAULTS, **overrides})
 
-    bandwidths: tuple[float, ...] = field((1.0,), low=0.0, low_open=True, length=(1, None),
-                                          doc="RFF bandwidths on the raw observation: one for all entries, or one each")
-    policy: str = field("linear", choices=("linear",), doc="a = s^T theta")
-    d_init: tuple[float, ...] = field((1.0,), low=0.0, low_open=True, length=(1, None),
-                                      doc="initial diagonal of D: one number for all entries of theta, or one each")
 
-    @property
-    def policy_dim(self) -> int:
-        raise AttributeError("AnyEnvREPSConfig.policy_dim is the env's observation_size (env_features)")
+def check_any_env_section(cfg: REPSConfig, prefix: str = "reps") -> None:
+    """What REPS on any env needs of the ``[reps]`` table: the linear policy (the RBF grid
+    is the swing-up's) and one ``d_init`` entry with a spherical D. The lengths of
+    ``bandwidths`` and ``d_init`` against the env's observation are checked in
+    :func:`env_features`. Raises ``ConfigError`` naming the field."""
+    if cfg.policy != "linear":
+        fail_field(prefix, "policy", '"linear" with value_features = "observation" (a = s^T theta)', cfg.policy)
+    if cfg.d_form == "spherical" and len(cfg.d_init) != 1:
+        fail_field(prefix, "d_init", "1 finite number > 0 with d_form = 'spherical'", cfg.d_init)
 
-    def validate(self, prefix: str = "reps") -> None:
-        """:meth:`REPSConfig.validate`, then :meth:`check_sizes`."""
-        super().validate(prefix)
-        self.check_sizes(prefix)
 
-    def check_sizes(self, prefix: str = "reps") -> None:
-        """A spherical D has one ``d_init`` entry; the lengths of ``bandwidths`` and
-        ``d_init`` are checked against the env in :func:`env_features`."""
-        if self.d_form == "spherical" and len(self.d_init) != 1:
-            fail_field(prefix, "d_init", "1 finite number > 0 with d_form = 'spherical'", self.d_init)
+def check_features_section(cfg: REPSConfig, prefix: str = "reps") -> None:
+    """The task check of the ``[reps]`` table on every task but the hand (registered with
+    them): the sizes its ``value_features`` backend needs,
+    :func:`~gexplore.reps.config.check_pendulum_sizes` or :func:`check_any_env_section`."""
+    if cfg.value_features == "pendulum":
+        check_pendulum_sizes(cfg, prefix)
+    else:
+        check_any_env_section(cfg, prefix)
 
 
 class EnvFeatures(NamedTuple):
@@ -64,16 +65,18 @@ class EnvFeatures(NamedTuple):
 
 
 def env_features(cfg: REPSConfig, env, dtype=None) -> EnvFeatures:
-    """The policy and value features of ``cfg`` on ``env``.
+    """The policy and value features of ``cfg`` on ``env``, by ``cfg.value_features``.
 
-    For an :class:`AnyEnvREPSConfig`: f(s) = s, d = ds = ``env.observation_size``, and the
-    value features are RFF of s with ``bandwidths`` broadcast to ds entries. For a
-    pendulum :class:`REPSConfig`: its own policy features and the RFF of
-    [cos x, sin x, xdot] (Sec. 3.3).
+    ``"observation"``: f(s) = s, d = ds = ``env.observation_size``, and the value
+    features are RFF of s with ``bandwidths`` broadcast to ds entries
+    (:func:`check_any_env_section`, then the lengths against ds). ``"pendulum"``: the
+    pendulum policy's own features and the RFF of [cos x, sin x, xdot] (Sec. 3.3;
+    :func:`~gexplore.reps.config.check_pendulum_sizes`).
     """
-    if not isinstance(cfg, AnyEnvREPSConfig):
+    if cfg.value_features == "pendulum":
         check_pendulum_sizes(cfg)
         return EnvFeatures(policy_feature_fn(cfg, dtype), cfg.policy_dim, tuple(cfg.bandwidths), feats.pendulum_rff)
+    check_any_env_section(cfg)
     ds = env.observation_size
     if not isinstance(ds, int):
         raise ValueError(f"env.observation_size must be an int (a flat observation), got {ds!r}")

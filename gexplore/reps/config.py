@@ -9,8 +9,9 @@ of the learner (the value features, the structure of the dual), the defaults a t
 registers for this table (``gexplore.registry.register_task``'s ``learner_defaults``:
 the hand's in :data:`gexplore.reps.hand.HAND_DEFAULTS`) and the sizes a task checks
 (its ``learner_checks``). A field that only some tasks read says so in its
-``read_when`` (:data:`READ_ON_HAND`, :data:`READ_OFF_HAND`).
-:class:`~gexplore.reps.any_env.AnyEnvREPSConfig` (any other env) changes three defaults.
+``read_when`` (:data:`READ_ON_HAND`, :data:`READ_OFF_HAND`). Any env other than the
+pendulums and the hand: :mod:`gexplore.reps.any_env` (``value_features =
+"observation"``).
 """
 
 from __future__ import annotations
@@ -31,6 +32,8 @@ from gexplore.processes.table import beta_processes, get_process
 from gexplore.reps.mlfit import D_FORMS, LIKELIHOODS, METHODS, MLSettings
 
 POLICIES = ("linear", "rbf")
+# the value-feature backends of the pendulums' learner (gexplore.reps.any_env.env_features)
+VALUE_FEATURES = ("pendulum", "observation")
 
 # the task whose REPS experiment is gexplore.reps.hand's (goal-blocked features and dual,
 # rollouts grouped by target grip)
@@ -91,7 +94,13 @@ class REPSConfig:
       goal block, 500).
     bandwidths: their bandwidths, one per input: [cos x, sin x, xdot] on the pendulums
       ((0.35, 0.35, 6.5)), the (index, middle) joint angle in rad on the hand
-      ((0.25, 0.25)); any other env: :class:`~gexplore.reps.any_env.AnyEnvREPSConfig`.
+      ((0.25, 0.25)); with ``value_features = "observation"`` one for every entry of the
+      observation, or one each ((1.0,) on any other env).
+    value_features: the value-feature backend of the learner: ``"pendulum"`` (RFF of
+      [cos x, sin x, xdot], the pendulum tasks) or ``"observation"`` (RFF of the raw
+      observation, with f(s) = s; the default on every other task but the hand,
+      :mod:`gexplore.reps.any_env`); not read on the hand, whose features are
+      rff(s) (x) onehot(g) in goal blocks.
     policy: ``"linear"`` (a = s^T theta) or ``"rbf"`` (the 9 x 7 grid of Sec. 3.5); not
       read on the hand, whose policy is linear in rff(s) (x) onehot(g).
     d_form: ``"diag"`` or ``"spherical"`` (D = lambda I per output; the hand's only form).
@@ -202,6 +211,9 @@ class REPSConfig:
     bandwidths: tuple[float, ...] = field(feats.PENDULUM_RFF_BANDWIDTHS, low=0.0, low_open=True, length=(1, None),
                                           doc="RFF bandwidths, one per input: [cos x, sin x, xdot] on the pendulums, "
                                               "the (index, middle) angle in rad on the hand")
+    value_features: str = field("pendulum", choices=VALUE_FEATURES, read_when=READ_OFF_HAND,
+                                doc="value-feature backend: RFF of [cos x, sin x, xdot], or of the raw "
+                                    "observation (any other env)")
     policy: str = field("linear", choices=POLICIES, read_when=READ_OFF_HAND,
                         doc="a = s^T theta, or the 9 x 7 RBF grid of Sec. 3.5")
     d_form: str = field("diag", choices=D_FORMS, doc="D diagonal, or spherical D = lambda I")
