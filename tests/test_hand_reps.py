@@ -272,6 +272,22 @@ def test_config_validation_names_the_field():
         make_config(task="tactile_hand", learner="reps", env={"drop_depth": 0.0}, figures=["fig6"])
 
 
+def test_both_reps_experiments_open_with_the_same_checks():
+    from gexplore.envs.pendulum import PendulumBalance
+
+    for build, cfg, env in [(hand.make_experiment, TINY, ToyHand()),
+                            (reps.make_experiment, reps.balancing_config(), PendulumBalance())]:
+        with pytest.raises(ValueError, match=r"^num_iterations must be an integer >= 1, got 0"):
+            build(cfg, env=env, num_iterations=0)
+        with pytest.raises(TypeError, match=r"^make_experiment takes a REPSConfig, got dict"):
+            build({}, env=env, num_iterations=1)
+    # a bare section is checked for the task its experiment runs
+    with pytest.raises(ConfigError, match=r"^reps\.fit_beta is read only with a task other than"):
+        hand.make_experiment(hand.hand_config(fit_beta=True), env=ToyHand(), num_iterations=1)
+    with pytest.raises(ConfigError, match=r"^reps\.reset_at_horizon is read only with task = \"tactile_hand\""):
+        reps.make_experiment(reps.balancing_config(reset_at_horizon=False), env=PendulumBalance(), num_iterations=1)
+
+
 def test_fig6_config_loads_with_the_paper_settings():
     cfg = load_config(ROOT / "configs" / "fig6_hand.toml")
     assert cfg.reps == hand.hand_config()
