@@ -84,7 +84,8 @@ def check_bounds(cfg, prefix: str) -> None:
 class REPSConfig:
     """Settings of generalized REPS (Sec. 2.2, 3.3, 3.5, 3.7), the ``[reps]`` table of every
     task. Defaults: balancing (Sec. 3.3); the tactile hand's (Sec. 3.7) are
-    :data:`gexplore.reps.hand.HAND_DEFAULTS`, registered with its task.
+    :data:`gexplore.reps.hand.HAND_DEFAULTS` and any other env's
+    :data:`gexplore.reps.any_env.ANY_ENV_DEFAULTS`, registered with their tasks.
 
     epsilon: KL bound (> 0; the paper: 0.5).
     initial_rollouts: rollouts before the first update = replay size R (60; 75 swing-up).
