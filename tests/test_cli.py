@@ -52,6 +52,7 @@ def test_cli_list_fields_prints_each_sections_fields_with_type_and_default():
     lines = proc.stdout.splitlines()
     assert "  trials: int = 20" in lines and "  scheme: str = 'chain'" in lines
     assert any(line.startswith("[reps] (REPSConfig; tasks pendulum_balance") for line in lines)
+    assert any(line.startswith("  defaults on task tactile_hand: initial_rollouts = 90") for line in lines)
     assert any(line.startswith("[env] of task point_mass (PointMassConfig)") for line in lines)
 
 
