@@ -11,6 +11,14 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# XLA compiles the tests' programs with little optimisation (jax's
+# jax_disable_most_optimizations): the default run is mostly compilation of small grids,
+# and this cuts its CPU time by about a quarter (measured on tests/test_reps_health.py and
+# tests/test_rollout.py: 211 s -> 153 s of CPU time on 2 cores). The programs compute the
+# same functions; float rounding may differ, and every numeric test has a tolerance or
+# compares two programs compiled alike. JAX_DISABLE_MOST_OPTIMIZATIONS=0 runs the tests
+# at XLA's full optimisation, as the command line and the benchmarks always run.
+os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 # the command line's MJX workaround (gexplore.sweep.cli_xla_flags), for this process:
 # the tests step MJX batches in-process, before any JAX backend starts
 from gexplore.sweep import add_cpu_scheduler_flag  # noqa: E402

@@ -169,6 +169,7 @@ def test_reps_grids_that_differ_only_in_the_values_of_a_traced_axis_share_one_pr
     assert sweep.COMPILE_COUNT["grid"] == ridge
 
 
+@pytest.mark.slow  # two more REPS programs; the default run checks the epsilon grid is one program
 def test_each_cell_of_an_epsilon_grid_gives_the_numbers_of_its_one_value_run(epsilon_grid):
     grid, _ = epsilon_grid
     for eps in (0.5,):     # a cell inside the grid (its other cell is the same program at another value)

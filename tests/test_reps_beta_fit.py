@@ -49,7 +49,9 @@ def test_fit_recovers_the_chains_beta_within_its_sampling_error():
     assert abs(float(coh.beta) - BETA) < 4 * se, (float(coh.beta), se)
 
 
-@pytest.mark.parametrize("outputs", [1, 2])
+# one output is the two-output case with one column: the default run checks two, the
+# slow run both
+@pytest.mark.parametrize("outputs", [pytest.param(1, marks=pytest.mark.slow), 2])
 def test_fit_with_beta_gives_the_plain_fit_when_beta_cannot_move(outputs):
     # a box of u of width ~0 pins beta: the joint fit is then the per-output fit of D at that beta
     f, a, w, mask, _ = _chain_data(m=10, h=20)
