@@ -92,6 +92,29 @@ def steps_to_fraction(curves: np.ndarray, steps: np.ndarray, fraction: float = 0
     return float(steps[hit[0]]) if len(hit) else float("nan")
 
 
+
+def seed_runs(train, seeds: int, episode_length: int) -> dict:
+    """Runs ``train(seed, progress_fn)`` (a brax trainer, its ``progress_fn`` receiving
+    (env steps, metrics) at each evaluation) for seeds 0..seeds-1 and returns the
+    anchor's summary fields: the final evaluation return's mean and SE over seeds (SE
+    NaN for one seed), per step, the mean evaluation curve and the env steps to 90 % of
+    the final return (:func:`steps_to_fraction`)."""
+    finals, curves, steps = [], [], []
+    for seed in range(seeds):
+        seen = []
+        train(seed, lambda n, m: seen.append((n, float(m["eval/episode_reward"]))))
+        steps.append([n for n, _ in seen])
+        curves.append([r for _, r in seen])
+        finals.append(seen[-1][1])
+    finals, curves = np.asarray(finals), np.asarray(curves)
+    mean_steps = np.asarray(steps, float).mean(axis=0)
+    se = float(finals.std(ddof=1) / np.sqrt(len(finals))) if len(finals) > 1 else float("nan")
+    return {"final_return": float(finals.mean()), "final_return_se": se,
+            "final_per_step": float(finals.mean() / episode_length),
+            "eval_steps": mean_steps.round().tolist(), "eval_return_mean": curves.mean(axis=0).round(2).tolist(),
+            "steps_to_90pct_final": steps_to_fraction(curves, mean_steps)}
+
+
 def speed_cells(results) -> list[tuple]:
     """:func:`gexplore.report.best_cells`' tuples, each beta (leading axis) at its step
     size of highest mean reward over trials and iterations (the learning speed) instead
@@ -156,28 +179,17 @@ def main(argv=None):
 
     env = brax.envs.get_environment(args.env, backend=args.backend)
     for step_size, noise_std, norm in itertools.product(args.step_size, args.noise_std, args.normalize_observations):
-        finals, curves, steps, t0 = [], [], [], time.time()
-        for seed in range(args.seeds):
-            seen = []
-            ars.train(env, num_timesteps=args.num_timesteps, episode_length=args.episode_length,
-                      number_of_directions=args.directions, top_directions=args.top, step_size=step_size,
-                      exploration_noise_std=noise_std, normalize_observations=bool(norm), seed=seed,
-                      num_evals=args.num_evals, num_eval_envs=args.num_eval_envs,
-                      progress_fn=lambda n, m: seen.append((n, float(m["eval/episode_reward"]))))
-            steps.append([n for n, _ in seen])
-            curves.append([r for _, r in seen])
-            finals.append(seen[-1][1])
-        finals, curves = np.asarray(finals), np.asarray(curves)
-        mean_steps = np.asarray(steps, float).mean(axis=0)
-        se = float(finals.std(ddof=1) / np.sqrt(len(finals))) if len(finals) > 1 else float("nan")
+        t0 = time.time()
+        fields = seed_runs(lambda seed, progress: ars.train(
+            env, num_timesteps=args.num_timesteps, episode_length=args.episode_length,
+            number_of_directions=args.directions, top_directions=args.top, step_size=step_size,
+            exploration_noise_std=noise_std, normalize_observations=bool(norm), seed=seed,
+            num_evals=args.num_evals, num_eval_envs=args.num_eval_envs, progress_fn=progress),
+            args.seeds, args.episode_length)
         print(json.dumps({
             "env": args.env, "episode_length": args.episode_length, "num_timesteps": args.num_timesteps,
             "directions": args.directions, "top": args.top, "step_size": step_size, "noise_std": noise_std,
-            "normalize_observations": bool(norm), "seeds": args.seeds,
-            "final_return": float(finals.mean()), "final_return_se": se,
-            "final_per_step": float(finals.mean() / args.episode_length),
-            "eval_steps": mean_steps.round().tolist(), "eval_return_mean": curves.mean(axis=0).round(2).tolist(),
-            "steps_to_90pct_final": steps_to_fraction(curves, mean_steps),
+            "normalize_observations": bool(norm), "seeds": args.seeds, **fields,
             "wall_s": round(time.time() - t0, 1), "device": str(jax.devices()[0].platform),
         }), flush=True)
 

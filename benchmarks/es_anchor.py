@@ -33,9 +33,8 @@ import json
 import time
 
 import jax
-import numpy as np
 
-from benchmarks.ars_anchor import steps_to_fraction
+from benchmarks.ars_anchor import seed_runs
 
 ACTIVATIONS = ("tanh", "relu", "swish")
 SHAPINGS = ("CENTERED_RANK", "ORIGINAL", "WIERSTRA")
@@ -80,30 +79,19 @@ def main(argv=None):
     factory = network_factory(args.hidden, args.activation)
     shaping = es.FitnessShaping[args.fitness_shaping]
     for rate, std in itertools.product(args.learning_rate, args.perturbation_std):
-        finals, curves, steps, t0 = [], [], [], time.time()
-        for seed in range(args.seeds):
-            seen = []
-            es.train(env, num_timesteps=args.num_timesteps, episode_length=args.episode_length,
-                     population_size=args.population, learning_rate=rate, perturbation_std=std,
-                     fitness_shaping=shaping, normalize_observations=bool(args.normalize_observations),
-                     deterministic_eval=bool(args.deterministic_eval), network_factory=factory, seed=seed,
-                     num_evals=args.num_evals, num_eval_envs=args.num_eval_envs,
-                     progress_fn=lambda n, m: seen.append((n, float(m["eval/episode_reward"]))))
-            steps.append([n for n, _ in seen])
-            curves.append([r for _, r in seen])
-            finals.append(seen[-1][1])
-        finals, curves = np.asarray(finals), np.asarray(curves)
-        mean_steps = np.asarray(steps, float).mean(axis=0)
-        se = float(finals.std(ddof=1) / np.sqrt(len(finals))) if len(finals) > 1 else float("nan")
+        t0 = time.time()
+        fields = seed_runs(lambda seed, progress: es.train(
+            env, num_timesteps=args.num_timesteps, episode_length=args.episode_length,
+            population_size=args.population, learning_rate=rate, perturbation_std=std,
+            fitness_shaping=shaping, normalize_observations=bool(args.normalize_observations),
+            deterministic_eval=bool(args.deterministic_eval), network_factory=factory, seed=seed,
+            num_evals=args.num_evals, num_eval_envs=args.num_eval_envs, progress_fn=progress),
+            args.seeds, args.episode_length)
         print(json.dumps({
             "env": args.env, "episode_length": args.episode_length, "num_timesteps": args.num_timesteps,
             "population": args.population, "hidden": list(args.hidden), "activation": args.activation,
             "learning_rate": rate, "perturbation_std": std, "fitness_shaping": args.fitness_shaping,
-            "normalize_observations": bool(args.normalize_observations), "seeds": args.seeds,
-            "final_return": float(finals.mean()), "final_return_se": se,
-            "final_per_step": float(finals.mean() / args.episode_length),
-            "eval_steps": mean_steps.round().tolist(), "eval_return_mean": curves.mean(axis=0).round(2).tolist(),
-            "steps_to_90pct_final": steps_to_fraction(curves, mean_steps),
+            "normalize_observations": bool(args.normalize_observations), "seeds": args.seeds, **fields,
             "wall_s": round(time.time() - t0, 1), "device": str(jax.devices()[0].platform),
         }), flush=True)
 

@@ -1,5 +1,6 @@
 """Shared fixtures. Tests run on the CPU in float32 unless a test says otherwise."""
 
+import contextlib
 import os
 import sys
 from pathlib import Path
@@ -25,6 +26,8 @@ from gexplore.sweep import add_cpu_scheduler_flag  # noqa: E402
 
 add_cpu_scheduler_flag()
 
+import jax  # noqa: E402
+
 
 def pytest_collection_modifyitems(config, items):
     """The tests of a module that share a module-scoped fixture run in one worker (the
@@ -42,3 +45,20 @@ def pytest_collection_modifyitems(config, items):
             rest.append(item)
     ordered = sorted(groups.values(), key=len, reverse=True)
     items[:] = [item for group in ordered for item in group] + rest
+
+
+@contextlib.contextmanager
+def _full_optimisation():
+    before = jax.config.read("jax_disable_most_optimizations")
+    jax.config.update("jax_disable_most_optimizations", False)
+    try:
+        yield
+    finally:
+        jax.config.update("jax_disable_most_optimizations", before)
+
+
+@pytest.fixture(scope="session")
+def full_optimisation():
+    """A context manager: the programs compiled inside it get XLA's full optimisation,
+    for a fixture whose program runs long enough that it pays for its compile time."""
+    return _full_optimisation

@@ -1,6 +1,5 @@
 """Generalized REPS (Sec. 2.2): dual, weighted maximum likelihood, rollouts, learner."""
 
-import dataclasses
 import math
 from functools import partial
 
@@ -11,7 +10,6 @@ import pytest
 import scipy.optimize
 
 import gexplore  # noqa: F401
-from gexplore import registry
 from gexplore.envs.pendulum import PendulumBalance
 from gexplore.core import features as feats
 from gexplore.numerics import linalg
@@ -449,7 +447,9 @@ def _d_fit_and_lbfgs_reference(f, a, w, mask, beta):
     return d_star, ref, obj(jnp.log(d_star))
 
 
-@pytest.mark.parametrize("beta", [0.0, 0.5, 1.0])
+# the default run checks one beta; the slow run the two ends of the interval too
+@pytest.mark.parametrize("beta", [pytest.param(0.0, marks=pytest.mark.slow), 0.5,
+                                  pytest.param(1.0, marks=pytest.mark.slow)])
 def test_d_fit_reaches_the_objective_of_an_lbfgs_fit_with_a_zoom_line_search(beta):
     # the jaxopt L-BFGS (gexplore.numerics.solvers.minimize) that fitted D before minimize_few
     f, a, w, mask = ml_batch(m=12, h=10, seed=11)
@@ -618,7 +618,7 @@ CONTROL_EPSILON = 1e-6
 
 
 @pytest.fixture(scope="module")
-def balancing_runs():
+def balancing_runs(full_optimisation):
     """One XLA program: balancing REPS (Fig. 3a's settings) for 3 betas x 3 seeds x 12
     iterations at epsilon = 0.5, and per seed one control cell at beta = 1/2 whose KL
     bound is 1e-6 (epsilon traced, so both are one program). Returns (runs, controls),
@@ -629,7 +629,10 @@ def balancing_runs():
     epsilon = jnp.concatenate([jnp.full(SEEDS * len(BETAS), cfg.epsilon), jnp.full(SEEDS, CONTROL_EPSILON)])
     seed_keys = jax.random.split(jax.random.PRNGKey(16), SEEDS)
     keys = jnp.concatenate([jnp.repeat(seed_keys, len(BETAS), axis=0), seed_keys])
-    metrics = jax.jit(jax.vmap(partial(run_trial, exp)))(keys, {"beta": betas, "epsilon": epsilon})
+    # 12 x 12 cell-iterations: a program whose run outweighs its compile, compiled at
+    # XLA's full optimisation (conftest.py turns most of it off for the other tests)
+    with full_optimisation():
+        metrics = jax.jit(jax.vmap(partial(run_trial, exp)))(keys, {"beta": betas, "epsilon": epsilon})
     n = SEEDS * len(BETAS)
     runs = {k: np.asarray(v)[:n].reshape(SEEDS, len(BETAS), ITERATIONS, *v.shape[2:]) for k, v in metrics.items()}
     controls = {k: np.asarray(v)[n:].reshape(SEEDS, 1, ITERATIONS, *v.shape[2:]) for k, v in metrics.items()}

@@ -26,6 +26,14 @@ __all__ = ["ACTIVATION", "Actor", "Critic", "ObsNorm", "obs_norm_init", "obs_nor
 ACTIVATION: dict[str, Callable] = {"tanh": jnp.tanh, "relu": jax.nn.relu, "swish": jax.nn.swish}
 
 
+def hidden_layers(s, hidden_sizes: Sequence[int], activation: str):
+    """The MLP trunk inside a compact module: s (..., ds) -> (..., hidden_sizes[-1])."""
+    h = s
+    for width in hidden_sizes:
+        h = ACTIVATION[activation](nn.Dense(width)(h))
+    return h
+
+
 class Actor(nn.Module):
     """s (..., ds) -> (mu (..., A), z (..., F)), z the last hidden layer."""
 
@@ -35,10 +43,7 @@ class Actor(nn.Module):
 
     @nn.compact
     def __call__(self, s):
-        act = ACTIVATION[self.activation]
-        h = s
-        for width in self.hidden_sizes:
-            h = act(nn.Dense(width)(h))
+        h = hidden_layers(s, self.hidden_sizes, self.activation)
         mu = nn.Dense(self.action_size, kernel_init=nn.initializers.variance_scaling(1e-4, "fan_in", "normal"))(h)
         return mu, h
 
@@ -51,11 +56,7 @@ class Critic(nn.Module):
 
     @nn.compact
     def __call__(self, s):
-        act = ACTIVATION[self.activation]
-        h = s
-        for width in self.hidden_sizes:
-            h = act(nn.Dense(width)(h))
-        return nn.Dense(1)(h)[..., 0]
+        return nn.Dense(1)(hidden_layers(s, self.hidden_sizes, self.activation))[..., 0]
 
 
 class ObsNorm(NamedTuple):
