@@ -240,7 +240,14 @@ def test_iteration_runs_under_jit_and_vmap_over_beta_with_finite_metrics():
     for name in ("reward", "kl", "eta", "kept_fraction", "unstable_rollouts", "rms_action_diff", "ml_ok"):
         assert metrics[name].shape[:2] == (3, 2), name
         assert np.all(np.isfinite(metrics[name])), name
-    np.testing.assert_allclose(metrics["kl"], TINY.epsilon, atol=1e-3)
+    # KL = epsilon wherever the dual says its solution is inside the eta bounds and
+    # converged; where eta sits at a bound (rewards that barely differ on the stand-in
+    # hand) the bound holds the KL below epsilon, and the update says so
+    kl = np.asarray(metrics["kl"])
+    inside = (np.asarray(metrics["health_eta_at_bound"]) == 0) & (np.asarray(metrics["health_dual_unconverged"]) == 0)
+    assert inside.any()
+    np.testing.assert_allclose(kl[inside], TINY.epsilon, atol=1e-3)
+    assert np.all(kl[~inside] <= TINY.epsilon + 1e-3)
     assert np.all((metrics["kept_fraction"] >= 0) & (metrics["kept_fraction"] <= 1))
 
 
