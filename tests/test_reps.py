@@ -447,9 +447,7 @@ def _d_fit_and_lbfgs_reference(f, a, w, mask, beta):
     return d_star, ref, obj(jnp.log(d_star))
 
 
-# the default run checks one beta; the slow run the two ends of the interval too
-@pytest.mark.parametrize("beta", [pytest.param(0.0, marks=pytest.mark.slow), 0.5,
-                                  pytest.param(1.0, marks=pytest.mark.slow)])
+@pytest.mark.parametrize("beta", [0.0, 0.5, 1.0])
 def test_d_fit_reaches_the_objective_of_an_lbfgs_fit_with_a_zoom_line_search(beta):
     # the jaxopt L-BFGS (gexplore.numerics.solvers.minimize) that fitted D before minimize_few
     f, a, w, mask = ml_batch(m=12, h=10, seed=11)
