@@ -20,7 +20,8 @@ from gexplore.errors import ConfigError
 from gexplore.ppo.config import PPOConfig
 from gexplore.ppo.likelihood import colored_whitener, episode_log_prob
 from gexplore.ppo.loss import gae
-from gexplore.ppo.networks import Actor, obs_norm_init, obs_norm_update
+from gexplore.ppo.networks import Actor
+from gexplore.core.obs_stats import init_stats, update_stats, variance
 from gexplore.processes.action_noise import colored_correlation
 from gexplore.processes.chain import correlation_matrix
 from gexplore.processes.piecewise import piecewise_correlation
@@ -153,12 +154,12 @@ def test_observation_statistics_match_numpy_over_batches():
     rng = np.random.default_rng(0)
     batches = [rng.normal(2.0, 3.0, (4, 5, 2)) for _ in range(3)]
     masks = [np.ones((4, 5)), (rng.uniform(size=(4, 5)) > 0.3).astype(float), np.ones((4, 5))]
-    norm = obs_norm_init(2, jnp.float32)
+    norm = init_stats(2, jnp.float32)
     for b, m in zip(batches, masks):
-        norm = obs_norm_update(norm, jnp.asarray(b, jnp.float32), jnp.asarray(m, jnp.float32))
+        norm = update_stats(norm, jnp.asarray(b, jnp.float32), jnp.asarray(m, jnp.float32))
     seen = np.concatenate([b[m > 0] for b, m in zip(batches, masks)])
     np.testing.assert_allclose(norm.mean, seen.mean(0), rtol=1e-5)
-    np.testing.assert_allclose(norm.var, seen.var(0), rtol=1e-4)
+    np.testing.assert_allclose(variance(norm), seen.var(0), rtol=1e-4)
     assert float(norm.count) == len(seen)
 
 

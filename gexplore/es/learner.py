@@ -9,7 +9,7 @@ shapes the returns (:mod:`gexplore.es.shaping`); estimates the gradient from the
 parameter-path score (:func:`gexplore.es.gradient.path_gradient`); and takes one optax
 step (Adam or SGD, ``es.optimizer``) of rate alpha, mu <- mu + alpha-scaled step of
 grad J. The observation statistics are then merged with the iteration's observations
-(:mod:`gexplore.es.normalizer`). The grid axes are beta and alpha (and ``es.noise_std``
+(:mod:`gexplore.core.obs_stats`). The grid axes are beta and alpha (and ``es.noise_std``
 where it lists several values), all traced: the whole grid is one XLA program.
 
 Metrics per iteration (each a scalar): ``reward`` (mean reward per step over the
@@ -39,7 +39,7 @@ from gexplore.errors import ConfigError
 from gexplore.es.config import ESConfig
 from gexplore.es.gradient import chain_path_driver, credit_weights, episode_keys, path_gradient, path_key
 from gexplore.es.network import Network, NetworkPolicy, network
-from gexplore.es.normalizer import ObsStats, init_stats, normaliser, update_stats
+from gexplore.core.obs_stats import ObsStats, init_stats, normaliser, update_stats
 from gexplore.fields import field_values, hyper_fields
 
 SUMMARY_CURVES = ("return", "eval_return", "grad_norm", "rms_action_diff")

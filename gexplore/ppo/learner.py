@@ -43,6 +43,7 @@ import numpy as np
 import optax
 
 from gexplore.core.experiment import Experiment, at_full_precision
+from gexplore.core.obs_stats import ObsStats, init_stats, standardised, update_stats
 from gexplore.core.policies import env_sizes
 from gexplore.core.rollout import rms_action_diff, rollout
 from gexplore.errors import ConfigError
@@ -50,7 +51,7 @@ from gexplore.ppo.config import PARAMETER_SPACE, PPOConfig
 from gexplore.ppo.exploration import NetworkPolicy, init_log_std, noise_driver
 from gexplore.ppo.likelihood import colored_whitener, episode_log_prob, marginal_variance, step_entropy
 from gexplore.ppo.loss import clipped_surrogate, gae, masked_mean
-from gexplore.ppo.networks import Actor, Critic, ObsNorm, normalized, obs_norm_init, obs_norm_update
+from gexplore.ppo.networks import Actor, Critic
 
 __all__ = ["PPOState", "Batch", "SUMMARY_CURVES", "make_experiment", "env_steps_per_iteration", "optimizer",
            "EndsAtDone"]
@@ -64,7 +65,7 @@ class PPOState(NamedTuple):
 
     params: Any
     opt_state: Any
-    norm: ObsNorm
+    norm: ObsStats
     key: jax.Array
 
 
@@ -155,14 +156,16 @@ def make_experiment(cfg, env) -> Experiment:
                   "log_std": init_log_std(ppo, F, A, dtype)}
         params = jax.tree.map(lambda x: jnp.asarray(x, dtype), params)
         opt_state = optimizer(ppo, jnp.asarray(hyper["alpha"], dtype)).init(params)
-        norm = obs_norm_init(obs_size, dtype)
+        norm = init_stats(obs_size, dtype)
         return PPOState(params, opt_state, norm, key)
 
+    def normalized(norm, obs):
+        return standardised(norm, obs, norm_eps) if ppo.normalize_observations else obs
+
     def collect(params, norm, key, beta):
-        norm = norm if ppo.normalize_observations else None
 
         def features(obs):
-            return actor.apply(params["actor"], normalized(norm, obs, norm_eps))
+            return actor.apply(params["actor"], normalized(norm, obs))
 
         policy = NetworkPolicy(features, A, space)
         zero = jnp.zeros((1,), dtype)
@@ -178,14 +181,13 @@ def make_experiment(cfg, env) -> Experiment:
         mask = episodes.mask
         next_mask = jnp.concatenate([mask[:, 1:], mask[:, -1:] * (1.0 - final_done[:, None])], axis=1)
         ended = mask - next_mask
-        obs_n = normalized(norm, episodes.obs, norm_eps)
+        obs_n = normalized(norm, episodes.obs)
         values = critic.apply(params["critic"], obs_n)
-        last_value = critic.apply(params["critic"], normalized(norm, episodes.next_obs[:, -1], norm_eps))
+        last_value = critic.apply(params["critic"], normalized(norm, episodes.next_obs[:, -1]))
         rewards = episodes.rewards * ppo.reward_scale
         adv, targets = jax.vmap(lambda r, v, lv, d: gae(r, v, lv, d, ppo.discount, ppo.gae_lambda))(
             rewards, values, last_value, ended)
-        old_logp, floored = jax.vmap(
-            lambda zz, rr: episode_log_prob(ppo, zz, rr, params["log_std"], beta, whitener))(z, episodes.actions - mu)
+        old_logp, floored = log_prob(z, episodes.actions - mu, params["log_std"], beta)
         batch = Batch(obs_n, episodes.actions, old_logp, adv, targets, mask)
         stats = {
             "reward": jnp.mean(episodes.rewards),
@@ -244,7 +246,7 @@ def make_experiment(cfg, env) -> Experiment:
 
         (params, opt_state), aux = jax.lax.scan(epoch, (state.params, state.opt_state),
                                                 jax.random.split(k_perm, ppo.epochs))
-        norm = obs_norm_update(state.norm, raw_obs, batch.mask) if ppo.normalize_observations else state.norm
+        norm = update_stats(state.norm, raw_obs, batch.mask) if ppo.normalize_observations else state.norm
         metrics = {**stats, **{name: jnp.mean(v) for name, v in aux.items()}}
         return PPOState(params, opt_state, norm, key), metrics
 

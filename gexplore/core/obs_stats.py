@@ -1,7 +1,9 @@
-"""Running observation statistics (Augmented Random Search V2, Mania et al. 2018).
+"""Running observation statistics, the observation normalisation of the MLP learners.
 
-The policy sees phi(s) = (s - m) / max(sd, floor), m and sd^2 the mean and variance of
-every observation of the earlier iterations; before any data, m = 0 and sd = 1. The
+m and sd^2 are the mean and variance of every observation of the earlier iterations;
+before any data, m = 0 and sd = 1. Two normalisations read them: ES's
+(s - m) / max(sd, floor) (Augmented Random Search V2, Mania et al. 2018;
+:func:`normaliser`) and PPO's (s - m) / sqrt(sd^2 + eps) (:func:`standardised`). The
 statistics are merged batch by batch (Chan et al.'s parallel form of Welford's
 update): for counts n_a, n_b, means m_a, m_b and sums of squared deviations M_a, M_b,
 
@@ -56,3 +58,14 @@ def normaliser(stats: ObsStats, std_floor: float) -> tuple[jax.Array, jax.Array,
     floored = seen & (sd < std_floor)
     std = jnp.where(seen, jnp.maximum(sd, std_floor), 1.0)
     return jnp.where(seen, stats.mean, 0.0), std, floored
+
+
+def variance(stats: ObsStats) -> jax.Array:
+    """sd^2 (ds,) = m2 / count; 1 before any observation."""
+    return jnp.where(stats.count > 0, stats.m2 / jnp.maximum(stats.count, 1.0), 1.0)
+
+
+def standardised(stats: ObsStats, obs: jax.Array, eps: float) -> jax.Array:
+    """(obs - m) / sqrt(sd^2 + eps) for ``obs`` (..., ds): m = 0 and sd = 1 before any
+    observation."""
+    return (obs - stats.mean) / jnp.sqrt(variance(stats) + eps)
