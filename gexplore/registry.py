@@ -19,7 +19,9 @@ Names resolved here (:func:`task`, :func:`learner`):
   table only records the env's class;
 * ``brax:<name>``: ``brax.envs.get_environment(name, **env)`` for any env of brax's
   registry, the ``[env]`` table its keyword arguments (e.g. ``backend = "mjx"``);
-* ``playground:<name>``: ``mujoco_playground.registry.load(name, config_overrides=env)``.
+* ``playground:<name>``: ``mujoco_playground.registry.load(name, config_overrides=env)``,
+  the ``[env]`` table its config overrides, ``impl = "jax"`` unless the table names
+  ``impl`` (:class:`PlaygroundKwargs`).
 
 The envs of the last two become absorbing at ``done`` (:class:`Absorbing`).
 Registering only adds an entry to this module's dicts; module and class references
@@ -178,8 +180,8 @@ class Learner:
 
 _TASKS: dict[str, Task] = {}
 _LEARNERS: dict[str, Learner] = {}
-# task prefix -> (make_env(name, env_kwargs), names(): the names it knows, or None)
-_FAMILIES: dict[str, tuple[Callable, Callable]] = {}
+# task prefix -> (make_env(name, env_kwargs), names(): the names it knows, or None, the class of its [env] table)
+_FAMILIES: dict[str, tuple[Callable, Callable, type]] = {}
 
 
 def register_task(name: str, make_env: Ref, config_class: Ref, *, learner_configs: Mapping[str, Ref] | None = None,
@@ -234,12 +236,12 @@ def task(name: str) -> Task:
         return _TASKS[name]
     prefix, sep, rest = name.partition(":")
     if sep and prefix in _FAMILIES:
-        make, names = _FAMILIES[prefix]
+        make, names, kwargs_class = _FAMILIES[prefix]
         known = names()
         if not rest or (known is not None and rest not in known):
             raise ConfigError(f"task {name!r}: {prefix} has no environment {rest!r}; "
                               f"{prefix}'s registry holds: {sorted(known) if known is not None else '?'}")
-        return Task(name, lambda env_cfg, _make=make, _rest=rest: _make(_rest, env_cfg), EnvKwargs,
+        return Task(name, lambda env_cfg, _make=make, _rest=rest: _make(_rest, env_cfg), kwargs_class,
                     learner_defaults={"reps": ANY_ENV_REPS}, learner_checks={"reps": REPS_CHECK})
     raise ConfigError(f"task must be a registered task, got {name!r}; registered: {task_names()}")
 
@@ -423,6 +425,23 @@ def _thawed(v):
     return list(_thawed(x) for x in v) if isinstance(v, tuple) else v
 
 
+class PlaygroundKwargs(EnvKwargs):
+    """The ``[env]`` table of a ``playground:`` task: Playground's config overrides, with
+    :data:`DEFAULTS` where the table does not name them, so the run's config records them.
+
+    ``impl = "jax"``: the env steps MuJoCo MJX's JAX implementation, so its physics is
+    part of the grid's one XLA program. Playground 0.2's DM Control Suite ports default
+    to ``impl = "warp"`` (MuJoCo Warp, called from JAX as a foreign function; it needs
+    NVIDIA Warp, and on a CPU it ran a 4-env iteration of ``CartpoleSwingup`` in about
+    20 s, where MJX's takes well under one); ``impl = "warp"`` in the table selects it.
+    """
+
+    DEFAULTS = {"impl": "jax"}
+
+    def __init__(self, items: Mapping[str, Any] = ()):
+        super().__init__({**self.DEFAULTS, **dict(items)})
+
+
 class Absorbing:
     """Wraps a brax ``Env`` whose ``done`` ends the episode in failure (brax's and
     Playground's envs: they do not reset themselves) into one with a fixed horizon:
@@ -522,8 +541,8 @@ def _playground_names():
     return set(pg_registry.ALL_ENVS)
 
 
-_FAMILIES["brax"] = (_brax_env, _brax_names)
-_FAMILIES["playground"] = (_playground_env, _playground_names)
+_FAMILIES["brax"] = (_brax_env, _brax_names, EnvKwargs)
+_FAMILIES["playground"] = (_playground_env, _playground_names, PlaygroundKwargs)
 
 
 # ------------------------------------------------------------------- built-ins

@@ -12,7 +12,7 @@ import pytest
 import gexplore
 from gexplore import registry
 from gexplore.config import ConfigError, apply_overrides, load_config
-from gexplore.registry import EnvKwargs, GivenEnv
+from gexplore.registry import EnvKwargs, GivenEnv, PlaygroundKwargs
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -75,3 +75,10 @@ def test_cli_switch_to_a_brax_task_checks_only_the_given_env_fields_and_writes_n
     assert proc.returncode == 2
     assert "does not take these keyword arguments {'bogus': 1}" in proc.stderr, proc.stderr
     assert not out.exists()
+
+
+def test_a_playground_env_table_runs_mjx_unless_it_names_impl():
+    # Playground's DM Control ports default to MuJoCo Warp; gexplore's grid is one XLA program
+    assert PlaygroundKwargs.from_table({}).to_table() == {"impl": "jax"}
+    assert PlaygroundKwargs.from_table({"impl": "warp", "ctrl_dt": 0.02}).to_table() == {"ctrl_dt": 0.02,
+                                                                                        "impl": "warp"}
