@@ -1,0 +1,101 @@
+#!/usr/bin/env bash
+# The one-GPU job of PPO with the beta chain (docs/BEYOND.md, section 9): on one task,
+# brax's PPO as the anchor of gexplore's white-noise PPO, then each exploration scheme
+# as one sweep (one program) at the same budget and PPO settings, writing under OUT,
+# ending with the tables.
+#
+#   bash benchmarks/ppo_grid.sh OUT [STEP ...]
+#
+# STEP (default: all, in this order):
+#   anchor    python -m benchmarks.ppo_anchor: brax's PPO and gexplore's white PPO, SEEDS
+#             seeds each, one JSON line (also in OUT/anchor.json)
+#   chain     the beta landscape of the chain, exact ratio: 7 beta x SEEDS trials
+#   marginal  the same with the per-step marginal ratio (gSDE's density)
+#   white     state-independent white noise (beta unused: one value)
+#   gsde8     piecewise, theta redrawn every 8 steps, marginal ratio (gSDE, sde_sample_freq = 8)
+#   pink      colored action noise, exponent 1, exact ratio
+#   tables    gexplore.report of every run folder present: reward per step, return and
+#             RMS action difference per beta; the chain paired over its betas and
+#             against the marginal ratio; the baselines paired against white
+#
+# Environment: TASK (brax:inverted_pendulum; brax:reacher, playground:CartpoleSwingup,
+# playground:AcrobotSwingup, playground:FingerSpin, playground:CheetahRun run alike,
+# playground: tasks need `pip install playground`, whose DM Control ports bring their
+# XML files and download nothing), BACKEND (mjx; brax tasks only), and the sizes below.
+# TINY=1 replaces the sizes by a CPU check (2 trials, 2 iterations, tiny networks),
+# which is how every step of this script was run before it shipped:
+#
+#   TINY=1 BACKEND=generalized bash benchmarks/ppo_grid.sh /tmp/ppo_grid_tiny
+#
+# The budget: N updates of E episodes of H steps (N x E x H env steps per seed; the
+# sweeps run N + 1 iterations, the last iteration's episodes being the evaluation after
+# N updates, as benchmarks/ppo_anchor.py's docstring says). The PPO settings are those
+# of brax's tuned inverted_pendulum run (learning rate 3e-4, entropy cost 1e-2,
+# discount 0.97, reward scaling 10, clip 0.3, 4 epochs, no gradient clip), with
+# brax's unroll made a whole episode so that both learners see the same batches.
+# The chain's and piecewise's exact ratio need a white floor (ppo.base_std, BEYOND
+# section 9); the chain runs here with BASE_STD for both ratios.
+set -euo pipefail
+
+OUT=${1:?usage: bash benchmarks/ppo_grid.sh OUT [STEP ...]}
+shift
+STEPS=${*:-anchor chain marginal white gsde8 pink tables}
+TASK=${TASK:-brax:inverted_pendulum}
+BACKEND=${BACKEND:-mjx}
+if [[ "${TINY:-0}" == 1 ]]; then
+  H=${H:-20}; E=${E:-4}; N=${N:-2}; M=${M:-2}; HIDDEN=${HIDDEN:-"8 8"}; SEEDS=${SEEDS:-2}; NUM_EVALS=${NUM_EVALS:-3}
+else
+  H=${H:-1000}; E=${E:-32}; N=${N:-30}; M=${M:-4}; HIDDEN=${HIDDEN:-"64 64"}; SEEDS=${SEEDS:-10}; NUM_EVALS=${NUM_EVALS:-4}
+fi
+LR=${LR:-3e-4}; EPOCHS=${EPOCHS:-4}; DISCOUNT=${DISCOUNT:-0.97}; LAMBDA=${LAMBDA:-0.95}; CLIP=${CLIP:-0.3}
+ENTROPY=${ENTROPY:-0.01}; REWARD_SCALE=${REWARD_SCALE:-10.0}; GRAD_NORM=${GRAD_NORM:-inf}; INIT_STD=${INIT_STD:-1.0}
+BASE_STD=${BASE_STD:-0.1}
+BETAS=${BETAS:-"[0.0,0.05,0.1,0.2,0.3,0.5,1.0]"}
+NAME=$(echo "${TASK#*:}" | tr '[:upper:]' '[:lower:]')
+mkdir -p "$OUT"
+
+hidden_list="[$(echo $HIDDEN | tr ' ' ',')]"
+common=(--config configs/ppo_inverted_pendulum_smoke.toml --set "task=$TASK")
+[[ "$TASK" == brax:* ]] && common+=(--set "env.backend=\"$BACKEND\"")
+common+=(--set "trials=$SEEDS" --set "iterations=$((N + 1))" --set "episodes=$E" --set "horizon=$H"
+         --set "alpha=[$LR]" --set "ppo.hidden_sizes=$hidden_list" --set "ppo.epochs=$EPOCHS"
+         --set "ppo.minibatches=$M" --set "ppo.discount=$DISCOUNT" --set "ppo.gae_lambda=$LAMBDA"
+         --set "ppo.clip=$CLIP" --set "ppo.entropy_coef=$ENTROPY" --set "ppo.reward_scale=$REWARD_SCALE"
+         --set "ppo.max_grad_norm=$GRAD_NORM" --set "ppo.init_std=$INIT_STD" --set "figures=[]")
+
+sweep() {  # sweep NAME OVERRIDE...
+  local run=$1; shift
+  echo "=== $run: $(date -u +%H:%M:%S)"
+  python -m gexplore.sweep "${common[@]}" --set "experiment=\"ppo_${NAME}_$run\"" "$@" --out "$OUT/$run" --overwrite
+}
+
+for step in $STEPS; do
+  case $step in
+    anchor)
+      echo "=== anchor: $(date -u +%H:%M:%S)"
+      python -m benchmarks.ppo_anchor --task "$TASK" --backend "$BACKEND" --envs "$E" --horizon "$H" \
+        --iterations "$N" --hidden $HIDDEN --learning-rate "$LR" --epochs "$EPOCHS" --minibatches "$M" \
+        --discount "$DISCOUNT" --gae-lambda "$LAMBDA" --clip "$CLIP" --entropy-cost "$ENTROPY" \
+        --reward-scale "$REWARD_SCALE" --max-grad-norm "$GRAD_NORM" --init-std "$INIT_STD" \
+        --seeds "$SEEDS" --num-evals "$NUM_EVALS" | tee "$OUT/anchor.json" ;;
+    chain) sweep chain --set "beta=$BETAS" --set 'ppo.exploration="chain"' --set 'ppo.likelihood="exact"' \
+             --set "ppo.base_std=$BASE_STD" ;;
+    marginal) sweep marginal --set "beta=$BETAS" --set 'ppo.exploration="chain"' --set 'ppo.likelihood="marginal"' \
+             --set "ppo.base_std=$BASE_STD" ;;
+    white) sweep white --set "beta=[1.0]" --set 'ppo.exploration="white"' ;;
+    gsde8) sweep gsde8 --set "beta=[1.0]" --set 'ppo.exploration="piecewise"' --set "ppo.block_length=8" \
+             --set 'ppo.likelihood="marginal"' --set "ppo.base_std=$BASE_STD" ;;
+    pink) sweep pink --set "beta=[1.0]" --set 'ppo.exploration="colored"' --set "ppo.color_exponent=1.0" \
+             --set 'ppo.likelihood="exact"' ;;
+    tables)
+      for run in chain marginal white gsde8 pink; do
+        [[ -d "$OUT/$run" ]] || continue
+        echo "=== table: $run"
+        extra=(); [[ $run == chain ]] && extra=(--pairs)
+        [[ $run == chain && -d "$OUT/marginal" ]] && extra+=(--compare "$OUT/marginal")
+        [[ $run == gsde8 || $run == pink ]] && [[ -d "$OUT/white" ]] && extra+=(--compare "$OUT/white")
+        python -m gexplore.report "$OUT/$run" --metric return --metric rms_action_diff "${extra[@]}"
+      done ;;
+    *) echo "unknown step $step (anchor chain marginal white gsde8 pink tables)" >&2; exit 2 ;;
+  esac
+done
