@@ -206,7 +206,8 @@ def gexplore_side(args) -> dict:
             "final_per_step": float(finals.mean() / args.horizon),
             "eval_steps": (at * steps_per_update).tolist(), "eval_return_mean": returns[:, at].mean(axis=0).round(2).tolist(),
             "steps_to_90pct_final": steps_to_fraction(returns[:, at], at * steps_per_update),
-            "health": {k: v for k, v in summary.get("health", {}).items()},
+            "health": {name: m["fraction"] for cond in summary["health"]["conditions"]
+                       for name, m in cond["metrics"].items()},  # fraction of updates with the event
             "compile_s": round(summary["compile_s"], 2), "run_s": round(summary["run_s"], 2),
             "env_steps_run": env_steps, "env_steps_per_s": round(env_steps / summary["run_s"]),
             "wall_s": round(wall, 1)}

@@ -522,8 +522,8 @@ def _playground_env(name: str, env_cfg: EnvKwargs):
     try:
         with quiet_warp():
             from mujoco_playground import registry as pg_registry
-    except ImportError:
-        raise ConfigError("task 'playground:...' needs MuJoCo Playground: pip install playground") from None
+    except ImportError as err:  # named: Playground may be installed without one of its dependencies (tqdm, lxml)
+        raise ConfigError(f"task 'playground:...' needs MuJoCo Playground: pip install playground ({err})") from None
     overrides = env_cfg.kwargs() or None
     try:
         env = pg_registry.load(name, config_overrides=overrides)
@@ -536,8 +536,8 @@ def _playground_names():
     try:
         with quiet_warp():
             from mujoco_playground import registry as pg_registry
-    except ImportError:
-        raise ConfigError("task 'playground:...' needs MuJoCo Playground: pip install playground") from None
+    except ImportError as err:  # named: Playground may be installed without one of its dependencies (tqdm, lxml)
+        raise ConfigError(f"task 'playground:...' needs MuJoCo Playground: pip install playground ({err})") from None
     return set(pg_registry.ALL_ENVS)
 
 
