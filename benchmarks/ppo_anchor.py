@@ -30,6 +30,17 @@ updates) with gexplore's iteration of the same number of updates before it.
 The two learners share no random numbers, so the difference of their final returns is
 unpaired: gexplore minus brax, SE sqrt(SE_g^2 + SE_b^2), verdict ``within_2se``.
 
+brax's trainer compiles anew at every call, so its seeds cost a compile each; where one
+command may not run long, the sides and brax's seeds run apart and are merged::
+
+    python -m benchmarks.ppo_anchor ... --side gexplore > g.json
+    python -m benchmarks.ppo_anchor ... --side brax --seeds 5 > b0.json
+    python -m benchmarks.ppo_anchor ... --side brax --seeds 5 --first-seed 5 > b5.json
+    python -m benchmarks.ppo_anchor --combine g.json b0.json b5.json
+
+(each line carries its per-seed final returns; ``--combine`` checks that the runs share
+their settings and that no seed repeats, and prints the line of a run of both sides).
+
 Throughput: gexplore's env steps per second are those of the whole program (all
 seeds, N + 1 iterations, the env steps of the iterations' episodes) over its run
 time, its compile time apart (``gexplore.sweep``'s summary). brax's are per trainer
@@ -133,7 +144,13 @@ def parse(argv=None):
     p.add_argument("--seed", type=int, default=0, help="gexplore's run seed (its trials are seeds 0..S-1 of it)")
     p.add_argument("--num-evals", type=int, default=4, help="brax's evaluations, the first before training")
     p.add_argument("--num-eval-envs", type=int, default=None, help="brax's evaluation episodes (default: E)")
+    p.add_argument("--side", default="both", choices=("both", "gexplore", "brax"), help="which learner(s) to run")
+    p.add_argument("--first-seed", type=int, default=0, help="brax's seeds are first-seed .. first-seed + seeds - 1")
+    p.add_argument("--combine", nargs="+", default=None, metavar="JSON",
+                   help="merge the JSON lines of earlier runs (module docstring) instead of running")
     args = p.parse_args(argv)
+    if args.combine is not None:
+        return args
     if args.envs % args.minibatches:
         p.error(f"--minibatches ({args.minibatches}) must divide --envs ({args.envs})")
     if args.num_evals < 2 or args.iterations % (args.num_evals - 1):
@@ -203,6 +220,7 @@ def gexplore_side(args) -> dict:
     finals = returns[:, -1]
     env_steps = args.seeds * (args.iterations + 1) * steps_per_update
     return {"final_return": float(finals.mean()), "final_return_se": se(finals),
+            "finals": finals.tolist(), "seed_ids": list(range(args.seeds)),
             "final_per_step": float(finals.mean() / args.horizon),
             "eval_steps": (at * steps_per_update).tolist(), "eval_return_mean": returns[:, at].mean(axis=0).round(2).tolist(),
             "steps_to_90pct_final": steps_to_fraction(returns[:, at], at * steps_per_update),
@@ -244,7 +262,7 @@ def brax_side(args) -> dict:
         mean_kernel_init_fn=jax.nn.initializers.variance_scaling,
         mean_kernel_init_kwargs={"scale": 1e-4, "mode": "fan_in", "distribution": "normal"})
     steps_per_update = args.envs * args.horizon
-    timings = []
+    timings, finals = [], {}
 
     def train(seed, progress):
         seen = []
@@ -252,6 +270,7 @@ def brax_side(args) -> dict:
         def tap(n, metrics):
             seen.append((n, float(metrics.get("training/walltime", 0.0))))
             progress(n, metrics)
+            finals[seed] = float(metrics["eval/episode_reward"])
 
         t0 = time.perf_counter()
         ppo.train(env, num_timesteps=args.iterations * steps_per_update, num_envs=args.envs,
@@ -269,7 +288,7 @@ def brax_side(args) -> dict:
 
     t0 = time.perf_counter()
     with device_put_replicated():
-        fields = seed_runs(train, args.seeds, args.horizon)
+        fields = seed_runs(lambda seed, progress: train(args.first_seed + seed, progress), args.seeds, args.horizon)
     wall = time.perf_counter() - t0
     epoch_steps = (args.iterations // (args.num_evals - 1)) * steps_per_update
     sps, compile_s, eval_s = [], [], []
@@ -281,7 +300,8 @@ def brax_side(args) -> dict:
             compile_s.append(walltimes[0] - epoch_steps / rate)
         eval_s.append(total - walltimes[-1])
     mean = lambda xs: round(float(np.mean(xs)), 2) if xs else None
-    return {**fields, "env_steps_per_s": round(float(np.mean(sps))) if sps else None,
+    return {**fields, "finals": list(finals.values()), "seed_ids": list(finals),
+            "env_steps_per_s": round(float(np.mean(sps))) if sps else None,
             "env_steps_per_s_per_seed": [round(x) for x in sps], "compile_s": mean(compile_s),
             "eval_s": mean(eval_s), "wall_s": round(wall, 1)}
 
@@ -293,17 +313,57 @@ def verdict(g: dict, b: dict) -> dict:
             "within_2se": bool(abs(diff) <= 2 * spread) if math.isfinite(spread) else None}
 
 
+SETTINGS = ("task", "backend", "envs", "horizon", "updates", "env_steps_budget", "hidden", "learning_rate", "epochs",
+            "minibatches", "settings", "device")
+LEARNERS = ("gexplore_white", "brax_ppo")
+
+
+def combine(paths) -> dict:
+    """One line of both sides from JSON lines of runs of this script (``--combine``): each
+    learner's per-seed final returns concatenated, mean and SE over them, the verdict.
+    The runs must share :data:`SETTINGS`; a seed may appear once per learner."""
+    lines = [json.loads(line) for path in paths for line in open(path) if line.strip().startswith("{")]
+    if not lines:
+        raise SystemExit("--combine: no JSON lines in " + ", ".join(paths))
+    first = lines[0]
+    for line in lines[1:]:
+        differ = [k for k in SETTINGS if line.get(k) != first.get(k)]
+        if differ:
+            raise SystemExit(f"--combine: the runs differ in {differ}")
+    out = {k: first.get(k) for k in SETTINGS}
+    for name in LEARNERS:
+        parts = [line[name] for line in lines if name in line]
+        if not parts:
+            raise SystemExit(f"--combine: no run of {name}")
+        seeds = [s for part in parts for s in part["seed_ids"]]
+        if len(set(seeds)) != len(seeds):
+            raise SystemExit(f"--combine: {name} repeats seeds {sorted(seeds)}")
+        finals = np.asarray([f for part in parts for f in part["finals"]])
+        out[name] = {"final_return": float(finals.mean()), "final_return_se": se(finals), "finals": finals.tolist(),
+                     "seed_ids": seeds, "parts": parts}
+    out["seeds"] = {name: len(out[name]["finals"]) for name in LEARNERS}
+    out["difference"] = verdict(out["gexplore_white"], out["brax_ppo"])
+    return out
+
+
 def main(argv=None):
     args = parse(argv)
-    g = gexplore_side(args)
-    b = brax_side(args)
-    print(json.dumps({
-        "task": args.task, "backend": args.backend if args.task.startswith("brax:") else None,
-        "envs": args.envs, "horizon": args.horizon, "updates": args.iterations,
-        "env_steps_budget": args.iterations * args.envs * args.horizon, "hidden": args.hidden,
-        "learning_rate": args.learning_rate, "epochs": args.epochs, "minibatches": args.minibatches,
-        "seeds": args.seeds, "device": str(jax.devices()[0].device_kind),
-        "gexplore_white": g, "brax_ppo": b, "difference": verdict(g, b)}), flush=True)
+    if args.combine is not None:
+        print(json.dumps(combine(args.combine)), flush=True)
+        return
+    out = {"task": args.task, "backend": args.backend if args.task.startswith("brax:") else None,
+           "envs": args.envs, "horizon": args.horizon, "updates": args.iterations,
+           "env_steps_budget": args.iterations * args.envs * args.horizon, "hidden": args.hidden,
+           "learning_rate": args.learning_rate, "epochs": args.epochs, "minibatches": args.minibatches,
+           "seeds": args.seeds, "device": str(jax.devices()[0].device_kind),
+           "settings": {k: v for k, v in vars(args).items() if k not in ("side", "first_seed", "combine", "seeds")}}
+    if args.side in ("both", "gexplore"):
+        out["gexplore_white"] = gexplore_side(args)
+    if args.side in ("both", "brax"):
+        out["brax_ppo"] = brax_side(args)
+    if args.side == "both":
+        out["difference"] = verdict(out["gexplore_white"], out["brax_ppo"])
+    print(json.dumps(out), flush=True)
 
 
 if __name__ == "__main__":

@@ -9,6 +9,10 @@
 # STEP (default: all, in this order):
 #   anchor    python -m benchmarks.ppo_anchor: brax's PPO and gexplore's white PPO, SEEDS
 #             seeds each, one JSON line (also in OUT/anchor.json)
+#   anchor-gexplore, anchor-brax-a, anchor-brax-b, anchor-combine: the same in four
+#             calls (gexplore's side; brax's first and second half of the seeds, one
+#             trainer compile per seed; the merged line in OUT/anchor.json), for a
+#             command-time limit; not in the default list
 #   chain     the beta landscape of the chain, exact ratio: 7 beta x SEEDS trials
 #   marginal  the same with the per-step marginal ratio (gSDE's density)
 #   white     state-independent white noise (beta unused: one value)
@@ -29,7 +33,11 @@
 #
 # The budget: N updates of E episodes of H steps (N x E x H env steps per seed; the
 # sweeps run N + 1 iterations, the last iteration's episodes being the evaluation after
-# N updates, as benchmarks/ppo_anchor.py's docstring says). The PPO settings are those
+# N updates, as benchmarks/ppo_anchor.py's docstring says). The default, 45 updates of
+# 64 envs x 1,000 steps in 8 minibatches (2.88 M env steps), is where brax's PPO reached
+# its plateau on inverted_pendulum in a 2-seed run of the anchor on a 2-core CPU
+# (generalized backend): 5 / 268 / 944 / 988 after 0 / 15 / 30 / 45 updates, gexplore's
+# white PPO 5 / 282 / 659 / 981 (docs/BEYOND.md, section 9). The PPO settings are those
 # of brax's tuned inverted_pendulum run (learning rate 3e-4, entropy cost 1e-2,
 # discount 0.97, reward scaling 10, clip 0.3, 4 epochs, no gradient clip), with
 # brax's unroll made a whole episode so that both learners see the same batches.
@@ -45,7 +53,7 @@ BACKEND=${BACKEND:-mjx}
 if [[ "${TINY:-0}" == 1 ]]; then
   H=${H:-20}; E=${E:-4}; N=${N:-2}; M=${M:-2}; HIDDEN=${HIDDEN:-"8 8"}; SEEDS=${SEEDS:-2}; NUM_EVALS=${NUM_EVALS:-3}
 else
-  H=${H:-1000}; E=${E:-32}; N=${N:-30}; M=${M:-4}; HIDDEN=${HIDDEN:-"64 64"}; SEEDS=${SEEDS:-10}; NUM_EVALS=${NUM_EVALS:-4}
+  H=${H:-1000}; E=${E:-64}; N=${N:-45}; M=${M:-8}; HIDDEN=${HIDDEN:-"64 64"}; SEEDS=${SEEDS:-10}; NUM_EVALS=${NUM_EVALS:-4}
 fi
 LR=${LR:-3e-4}; EPOCHS=${EPOCHS:-4}; DISCOUNT=${DISCOUNT:-0.97}; LAMBDA=${LAMBDA:-0.95}; CLIP=${CLIP:-0.3}
 ENTROPY=${ENTROPY:-0.01}; REWARD_SCALE=${REWARD_SCALE:-10.0}; GRAD_NORM=${GRAD_NORM:-inf}; INIT_STD=${INIT_STD:-1.0}
@@ -69,15 +77,26 @@ sweep() {  # sweep NAME OVERRIDE...
   python -m gexplore.sweep "${common[@]}" --set "experiment=\"ppo_${NAME}_$run\"" "$@" --out "$OUT/$run" --overwrite
 }
 
+anchor() {  # anchor OUTFILE ARG...: benchmarks.ppo_anchor at this script's settings
+  local file=$1; shift
+  echo "=== anchor $*: $(date -u +%H:%M:%S)"
+  python -m benchmarks.ppo_anchor --task "$TASK" --backend "$BACKEND" --envs "$E" --horizon "$H" \
+    --iterations "$N" --hidden $HIDDEN --learning-rate "$LR" --epochs "$EPOCHS" --minibatches "$M" \
+    --discount "$DISCOUNT" --gae-lambda "$LAMBDA" --clip "$CLIP" --entropy-cost "$ENTROPY" \
+    --reward-scale "$REWARD_SCALE" --max-grad-norm "$GRAD_NORM" --init-std "$INIT_STD" \
+    --num-evals "$NUM_EVALS" "$@" | tee "$file"
+}
+HALF=$((SEEDS / 2))
+
 for step in $STEPS; do
   case $step in
-    anchor)
-      echo "=== anchor: $(date -u +%H:%M:%S)"
-      python -m benchmarks.ppo_anchor --task "$TASK" --backend "$BACKEND" --envs "$E" --horizon "$H" \
-        --iterations "$N" --hidden $HIDDEN --learning-rate "$LR" --epochs "$EPOCHS" --minibatches "$M" \
-        --discount "$DISCOUNT" --gae-lambda "$LAMBDA" --clip "$CLIP" --entropy-cost "$ENTROPY" \
-        --reward-scale "$REWARD_SCALE" --max-grad-norm "$GRAD_NORM" --init-std "$INIT_STD" \
-        --seeds "$SEEDS" --num-evals "$NUM_EVALS" | tee "$OUT/anchor.json" ;;
+    anchor) anchor "$OUT/anchor.json" --seeds "$SEEDS" ;;
+    anchor-gexplore) anchor "$OUT/anchor_gexplore.json" --side gexplore --seeds "$SEEDS" ;;
+    anchor-brax-a) anchor "$OUT/anchor_brax_a.json" --side brax --seeds "$HALF" ;;
+    anchor-brax-b) anchor "$OUT/anchor_brax_b.json" --side brax --seeds "$((SEEDS - HALF))" --first-seed "$HALF" ;;
+    anchor-combine)
+      python -m benchmarks.ppo_anchor --combine "$OUT/anchor_gexplore.json" "$OUT/anchor_brax_a.json" \
+        "$OUT/anchor_brax_b.json" | tee "$OUT/anchor.json" ;;
     chain) sweep chain --set "beta=$BETAS" --set 'ppo.exploration="chain"' --set 'ppo.likelihood="exact"' \
              --set "ppo.base_std=$BASE_STD" ;;
     marginal) sweep marginal --set "beta=$BETAS" --set 'ppo.exploration="chain"' --set 'ppo.likelihood="marginal"' \
@@ -96,6 +115,7 @@ for step in $STEPS; do
         [[ $run == gsde8 || $run == pink ]] && [[ -d "$OUT/white" ]] && extra+=(--compare "$OUT/white")
         python -m gexplore.report "$OUT/$run" --metric return --metric rms_action_diff "${extra[@]}"
       done ;;
-    *) echo "unknown step $step (anchor chain marginal white gsde8 pink tables)" >&2; exit 2 ;;
+    *) echo "unknown step $step (anchor anchor-gexplore anchor-brax-a anchor-brax-b anchor-combine chain marginal" \
+            "white gsde8 pink tables)" >&2; exit 2 ;;
   esac
 done
