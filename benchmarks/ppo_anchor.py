@@ -8,7 +8,13 @@ curve, env steps per second with compilation excluded and the compile time apart
 the difference of the two final returns with the verdict whether it lies within 2 SE::
 
     python -m benchmarks.ppo_anchor --task brax:inverted_pendulum --backend mjx \\
-        --envs 256 --horizon 1000 --iterations 30 --hidden 64 64 --seeds 10
+        --envs 64 --horizon 1000 --iterations 45 --minibatches 8 --hidden 64 64 \\
+        --learning-rate 3e-4 --discount 0.97 --clip 0.3 --entropy-cost 0.01 \\
+        --reward-scale 10 --max-grad-norm inf --seeds 10
+
+(brax's tuned settings for ``inverted_pendulum`` with an episode-long unroll, at a
+budget where it reached its plateau on the CPU: docs/BEYOND.md, section 9;
+``benchmarks/ppo_grid.sh`` runs it.)
 
 Budget: ``--iterations`` N updates, each on ``--envs`` E episodes (envs) of
 ``--horizon`` H steps, so N x E x H env steps: brax's ``num_timesteps``. brax's PPO
