@@ -114,11 +114,23 @@ def test_the_duals_whitened_rows_match_float64_where_the_floor_binds():
     np.testing.assert_allclose(np.asarray(rows), want, atol=1e-3 * np.abs(want).max())
 
 
-def test_xla_lower_inverse_equals_the_scan_inverse():
+def test_the_gpu_branch_of_cholesky_and_triangular_solves_equals_the_cpu_scans():
     a = jax.random.normal(jax.random.PRNGKey(0), (30, 30))
-    chol = linalg.cholesky(a @ a.T + 30.0 * jnp.eye(30))
-    np.testing.assert_allclose(np.asarray(linalg.inverse_lower_xla(chol)), np.asarray(linalg.inverse_lower(chol)),
-                               atol=1e-5)
+    a = a @ a.T + 30.0 * jnp.eye(30)
+    b = jax.random.normal(jax.random.PRNGKey(1), (30, 4))
+    chol, clamped = linalg._cholesky_xla(a)
+    scan, _ = linalg._cholesky_scan(a)
+    np.testing.assert_allclose(np.asarray(chol), np.asarray(scan), atol=1e-5)
+    assert int(clamped) == 0
+    for transpose in (False, True):
+        np.testing.assert_allclose(np.asarray(linalg._solve_lower_xla(chol, b, transpose)),
+                                   np.asarray(linalg._solve_lower_scan(scan, b, transpose)), atol=1e-5)
+
+
+def test_a_failed_gpu_cholesky_is_counted_and_gives_a_finite_factor():
+    chol, failed = linalg._cholesky_xla(jnp.array([[1.0, 2.0], [2.0, 1.0]]))
+    assert int(failed) == 1
+    assert bool(jnp.all(jnp.isfinite(chol)))
 
 
 def test_gaussian_terms_gradient_matches_autodiff_of_the_dense_formula():

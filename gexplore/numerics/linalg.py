@@ -124,23 +124,33 @@ def full_precision(fn: Callable) -> Callable:
     return wrapped
 
 
-# Why jnp code, not XLA's LAPACK (CPU) or cuSOLVER (GPU) calls:
+# The Cholesky factorisations and triangular solves run per platform
+# (``jax.lax.platform_dependent``; only the branch of the platform a program is lowered
+# for is compiled):
 #
-# ``python -m benchmarks.linalg_speed`` (2-core CPU, jaxlib 0.10.2, 7 cells): the
-# blocked QR below is as fast as jnp.linalg.qr (6.6 against 6.9 ms per cell), one
-# product with inverse_lower beats solve_triangular for the dual's 3000 right-hand
-# sides (0.41 against 1.37 ms), and LAPACK's SPD solve saves 0.07 ms of a Newton step.
-# LAPACK calls were once seen to hang inside vmapped solver loops on two cores;
-# ``python -m benchmarks.investigations.cpu_lapack_hang`` builds that pattern and finds no hang with
-# jaxlib 0.10.2. These functions also batch under vmap like any jnp code and run
-# unchanged on a GPU. XLA's QR (:func:`qr_lower`) was 2.5-4x faster than the blocked
-# scan in one measurement on the shared 2-core CPU and 3-9x slower in another
-# (docs/PERFORMANCE.md, item 9). The dual's whitening now uses two passes of Cholesky
-# QR (:func:`cholesky_qr_lower`: matrix products instead of k dependent panel steps,
-# 3.8x faster than the blocked QR and more accurate on the dual's matrices, item 13).
+# * on the CPU, the jnp scans below (``_cholesky_scan``, ``_solve_lower_scan``): under
+#   vmap over a grid of cells they beat XLA's LAPACK calls there (``python -m
+#   benchmarks.linalg_speed``, 2-core CPU: one product with inverse_lower beats
+#   solve_triangular for the dual's 3000 right-hand sides, 0.41 against 1.37 ms), and XLA's
+#   CPU triangular solve compiles into a blocked loop of its own, tripling the dual's compile;
+# * elsewhere (a GPU), XLA's own: cuSOLVER's potrf and cuBLAS's trsm. The scans compile
+#   there into nested while loops of small kernels that took most of a REPS program's
+#   compile (docs/PERFORMANCE.md, "Compile time of the REPS programs on a GPU").
+#
+# Both give the same factor to float rounding (tests/test_reps_health.py runs the XLA
+# branch on the CPU against the scans). A factorisation that fails is counted by both:
+# the scan clamps each pivot <= the smallest normal number and counts the clamped
+# pivots; XLA's Cholesky gives NaN, the factor is replaced by the floored diagonal and
+# the failure counts 1.
+#
+# XLA's QR (:func:`qr_lower`) was 2.5-4x faster than the blocked Householder scan in
+# one measurement on the shared 2-core CPU and 3-9x slower in another
+# (docs/PERFORMANCE.md, item 9). The dual's whitening uses two passes of Cholesky QR
+# (:func:`cholesky_qr_lower`: matrix products instead of k dependent panel steps, 3.8x
+# faster than the blocked QR and more accurate on the dual's matrices, item 13).
 
 
-def cholesky_clamped(a: jax.Array) -> tuple[jax.Array, jax.Array]:
+def _cholesky_scan(a: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(L, clamped): the lower Cholesky factor of a symmetric positive definite ``a``
     (n, n) and the number () of pivots that were clamped.
 
@@ -165,10 +175,38 @@ def cholesky_clamped(a: jax.Array) -> tuple[jax.Array, jax.Array]:
     return chol, clamped
 
 
+def _cholesky_xla(a: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(L, failed): XLA's lower Cholesky factor of ``a`` (n, n), and 1 () where a pivot
+    was not positive (XLA's factor is then NaN; it is replaced by diag(sqrt(max(a_ii,
+    tiny))), so that the solves that use it stay finite), else 0."""
+    tiny = jnp.finfo(a.dtype).tiny
+    chol = jax.lax.linalg.cholesky(a, symmetrize_input=False)
+    failed = ~jnp.all(jnp.isfinite(jnp.diagonal(chol)))
+    floor = jnp.diag(jnp.sqrt(jnp.maximum(jnp.diagonal(a), tiny)))
+    return jnp.where(failed, floor, jnp.tril(chol)), failed.astype(jnp.int32)
+
+
+def _solve_lower_xla(chol: jax.Array, b: jax.Array, transpose: bool = False) -> jax.Array:
+    """:func:`_solve_lower_scan` by XLA's triangular solve."""
+    vector = b.ndim == 1
+    rhs = b[:, None] if vector else b
+    x = jax.lax.linalg.triangular_solve(chol, rhs, left_side=True, lower=True, transpose_a=transpose)
+    return x[:, 0] if vector else x
+
+
+def cholesky_clamped(a: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(L, clamped): the lower Cholesky factor of a symmetric positive definite ``a``
+    (n, n), L L^T = a, and the count () of its failures: clamped pivots on the CPU
+    (:func:`_cholesky_scan`), 1 for a failed factorisation elsewhere
+    (:func:`_cholesky_xla`); 0 for a matrix that factorises. A caller reports a count
+    above 0 as an unreliable factorisation (health ``clamped_pivots``)."""
+    return jax.lax.platform_dependent(a, cpu=_cholesky_scan, default=_cholesky_xla)
+
+
 def cholesky(a: jax.Array) -> jax.Array:
     """Lower Cholesky factor L of a symmetric positive definite ``a`` (n, n); L L^T = a.
 
-    :func:`cholesky_clamped` without the count of clamped pivots.
+    :func:`cholesky_clamped` without the count.
     """
     return cholesky_clamped(a)[0]
 
@@ -283,24 +321,24 @@ def cholesky_qr_lower(m: jax.Array, passes: int = 2, shift: float = CHOLESKY_QR_
     return chol, inv, clamped
 
 
-def inverse_lower_xla(chol: jax.Array) -> jax.Array:
-    """L^{-1} (n, n) of a lower-triangular ``chol`` (n, n) by XLA's triangular solve
-    (``jax.scipy.linalg.solve_triangular`` with the identity): :func:`inverse_lower`
-    without its n dependent scan steps."""
-    eye = jnp.eye(chol.shape[0], dtype=chol.dtype)
-    return jax.scipy.linalg.solve_triangular(chol, eye, lower=True)
-
-
 def inverse_lower(chol: jax.Array) -> jax.Array:
     """L^{-1} (n, n) of a lower-triangular ``chol`` (n, n), by :func:`solve_lower`.
 
     For many right-hand sides b (n, m), ``inverse_lower(L) @ b`` is one matrix product
-    after n scan steps of O(n^2), where ``solve_lower(L, b)`` takes n steps of O(n m).
+    after n scan steps of O(n^2) on the CPU, where ``solve_lower(L, b)`` takes n steps of
+    O(n m).
     """
     return solve_lower(chol, jnp.eye(chol.shape[0], dtype=chol.dtype))
 
 
 def solve_lower(chol: jax.Array, b: jax.Array, transpose: bool = False) -> jax.Array:
+    """L^{-1} b, or L^{-T} b with ``transpose``, for lower-triangular ``chol`` (n, n);
+    ``b`` (n,) or (n, m). The scan on the CPU, XLA's triangular solve elsewhere."""
+    return jax.lax.platform_dependent(chol, b, cpu=functools.partial(_solve_lower_scan, transpose=transpose),
+                                      default=functools.partial(_solve_lower_xla, transpose=transpose))
+
+
+def _solve_lower_scan(chol: jax.Array, b: jax.Array, transpose: bool = False) -> jax.Array:
     """L^{-1} b, or L^{-T} b with ``transpose``, for lower-triangular ``chol`` (n, n).
 
     ``b`` is (n,) or (n, m); n scan steps of O(n m).
@@ -361,30 +399,38 @@ def solve_spd(a: jax.Array, b: jax.Array) -> jax.Array:
 # cholesky / solve_lower are column scans that read the whole matrix (and all
 # right-hand sides) at every step: for the 500 x 500 blocks here, batched over a grid,
 # that is memory-bound (a solve with 900 right-hand sides moved ~70 GB per update).
-# The blocked forms below do the same arithmetic with matrix products between small
-# scans: Python loops over static blocks of ``BLOCK`` rows, the diagonal blocks
-# factorised / solved by the scans above. Still no LAPACK call (see above).
+# On the CPU the blocked forms below do the same arithmetic with matrix products
+# between small scans: Python loops over static blocks of ``BLOCK`` rows, the diagonal
+# blocks factorised / solved by the scans above. Elsewhere they are XLA's own calls,
+# blocked by the library.
 
 BLOCK = 64
 
 
-def blocked_cholesky_clamped(a: jax.Array, block: int = BLOCK) -> tuple[jax.Array, jax.Array]:
+def _blocked_cholesky_scan(a: jax.Array, block: int = BLOCK) -> tuple[jax.Array, jax.Array]:
     """(L, clamped pivots ()) of SPD ``a`` (n, n), right-looking by blocks; L equals
-    :func:`cholesky`."""
+    :func:`_cholesky_scan`."""
     n = a.shape[-1]
     chol = jnp.zeros_like(a)
     clamped = jnp.zeros((), jnp.int32)
     rest = a
     for j0 in range(0, n, block):
         j1 = min(j0 + block, n)
-        ljj, more = cholesky_clamped(rest[j0:j1, j0:j1])
+        ljj, more = _cholesky_scan(rest[j0:j1, j0:j1])
         clamped = clamped + more
         chol = chol.at[j0:j1, j0:j1].set(ljj)
         if j1 < n:
-            panel = solve_lower(ljj, rest[j1:, j0:j1].T).T          # A_ij L_jj^{-T}
+            panel = _solve_lower_scan(ljj, rest[j1:, j0:j1].T).T          # A_ij L_jj^{-T}
             chol = chol.at[j1:, j0:j1].set(panel)
             rest = rest.at[j1:, j1:].add(-panel @ panel.T)
     return chol, clamped
+
+
+def blocked_cholesky_clamped(a: jax.Array, block: int = BLOCK) -> tuple[jax.Array, jax.Array]:
+    """(L, clamped ()) of SPD ``a`` (n, n): by blocks of ``block`` rows on the CPU, XLA's
+    Cholesky (:func:`_cholesky_xla`, blocked by cuSOLVER) elsewhere; L equals :func:`cholesky`."""
+    return jax.lax.platform_dependent(a, cpu=functools.partial(_blocked_cholesky_scan, block=block),
+                                      default=_cholesky_xla)
 
 
 def blocked_cholesky(a: jax.Array, block: int = BLOCK) -> jax.Array:
@@ -392,15 +438,22 @@ def blocked_cholesky(a: jax.Array, block: int = BLOCK) -> jax.Array:
     return blocked_cholesky_clamped(a, block)[0]
 
 
-def blocked_solve_lower(chol: jax.Array, b: jax.Array, block: int = BLOCK) -> jax.Array:
-    """L^{-1} b for lower-triangular ``chol`` (n, n), ``b`` (n, m), by blocks; equals solve_lower."""
+def _blocked_solve_scan(chol: jax.Array, b: jax.Array, block: int = BLOCK) -> jax.Array:
+    """L^{-1} b for lower-triangular ``chol`` (n, n), ``b`` (n, m), by blocks; equals :func:`_solve_lower_scan`."""
     n = chol.shape[0]
     x = jnp.zeros_like(b)
     for i0 in range(0, n, block):
         i1 = min(i0 + block, n)
         rhs = b[i0:i1] - chol[i0:i1, :i0] @ x[:i0]
-        x = x.at[i0:i1].set(solve_lower(chol[i0:i1, i0:i1], rhs))
+        x = x.at[i0:i1].set(_solve_lower_scan(chol[i0:i1, i0:i1], rhs))
     return x
+
+
+def blocked_solve_lower(chol: jax.Array, b: jax.Array, block: int = BLOCK) -> jax.Array:
+    """L^{-1} b for lower-triangular ``chol`` (n, n), ``b`` (n, m): by blocks on the CPU,
+    XLA's triangular solve elsewhere; equals :func:`solve_lower`."""
+    return jax.lax.platform_dependent(chol, b, cpu=functools.partial(_blocked_solve_scan, block=block),
+                                      default=_solve_lower_xla)
 
 
 def blocked_solve_spd(a: jax.Array, b: jax.Array) -> tuple[jax.Array, jax.Array]:
