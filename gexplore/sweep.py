@@ -53,7 +53,7 @@ import numpy as np
 import xarray as xr
 
 from gexplore import registry
-from gexplore.engine import chunks, xla_cpu
+from gexplore.engine import chunks, xla_cpu, xla_gpu
 from gexplore.engine.chunks import ChunkPlan, chunk_path, load_chunk, parse_bytes, save_chunk
 from gexplore.catalog import FIELDS_DOC, field_listing, shipped_config_names
 from gexplore.config import Config, ConfigError, load_config
@@ -208,7 +208,9 @@ def compiled_program(cfg: Config, num_cells: int, progress: bool = True):
     """
     mesh = grid_mesh()
     tuning = xla_cpu.for_learner(registry.learner(cfg.learner))
-    key = (static_part(cfg), num_cells, progress, None if mesh is None else mesh.devices.size, tuning)
+    options = xla_gpu.compiler_options()
+    key = (static_part(cfg), num_cells, progress, None if mesh is None else mesh.devices.size, tuning,
+           tuple(sorted(options.items())))
     if key in _COMPILED:
         _COMPILED.move_to_end(key)
         exe, experiment = _COMPILED[key]
@@ -226,7 +228,7 @@ def compiled_program(cfg: Config, num_cells: int, progress: bool = True):
         per_iteration = jax.sharding.NamedSharding(mesh, P(None, "grid"))
         jitted = jax.jit(program, in_shardings=(cells, cells), out_shardings=per_iteration)
     start = time.perf_counter()
-    exe = xla_cpu.compiled(jitted, keys, hyper, names=tuning)
+    exe = xla_cpu.compiled(jitted, keys, hyper, names=tuning, options=options)
     seconds = time.perf_counter() - start
     COMPILE_COUNT["grid"] += 1
     _COMPILED[key] = (exe, experiment)

@@ -75,13 +75,14 @@ def lowering(names: tuple[str, ...]):
     return straight_threefry() if "threefry" in names else contextlib.nullcontext()
 
 
-def compiled(jitted, *args, names: tuple[str, ...]):
+def compiled(jitted, *args, names: tuple[str, ...], options: dict | None = None):
     """``jitted.lower(*args)`` inside :func:`lowering` and compiled with
-    :func:`compiler_options`, for the tunings ``names``. jax reuses the lowering of a
-    function it has lowered before, so ``jitted`` should be new to it."""
+    :func:`compiler_options` for the tunings ``names``, plus ``options`` (other compiler
+    options, e.g. :func:`gexplore.engine.xla_gpu.compiler_options`). jax reuses the
+    lowering of a function it has lowered before, so ``jitted`` should be new to it."""
     with lowering(names):
         lowered = jitted.lower(*args)
-    return lowered.compile(compiler_options=compiler_options(names) or None)
+    return lowered.compile(compiler_options={**compiler_options(names), **(options or {})} or None)
 
 
 @contextlib.contextmanager

@@ -24,7 +24,7 @@ import numpy as np
 import xarray as xr
 
 from gexplore import registry
-from gexplore.engine import xla_cpu
+from gexplore.engine import xla_cpu, xla_gpu
 from gexplore.config import Config
 from gexplore.core.experiment import Experiment
 from gexplore.records.plots import draw
@@ -137,6 +137,7 @@ def provenance(cfg: Config) -> dict:
         "device": {"platform": devices[0].platform, "kind": devices[0].device_kind, "count": len(devices)},
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "xla_cpu_tuning": list(xla_cpu.for_learner(registry.learner(cfg.learner))),
+        "xla_gpu_options": xla_gpu.compiler_options(),
         "x64": bool(jax.config.jax_enable_x64),
         "git": git_commit(),
         "seeds": {"seed": cfg.seed, "trial_key": "fold_in(split(PRNGKey(seed))[0], trial)",
