@@ -14,6 +14,13 @@ from brax.envs.base import Env, State
 
 import gexplore
 from gexplore.config import ConfigError, config_from_dict, load_config, make_config
+from gexplore.core.policies import LinearPolicy
+from gexplore.core.rollout import rollout
+from gexplore.processes.base import at_beta
+from gexplore.processes.table import get_process
+from gexplore.registry import make_experiment
+from gexplore.reps.config import REPSConfig
+from gexplore.reps.learner import reps_update, weighted_ml_outputs
 from gexplore.sweep import run
 
 
@@ -265,3 +272,40 @@ def test_reps_episode_length_counts_the_steps_up_to_the_one_that_set_done():
     results, summary = run(make_config(**REPS), env=Countdown(), progress=False)
     np.testing.assert_array_equal(results["episode_length"].values, 3.0)
     assert summary["per_iteration"]["episode_length"] == {"0": [3.0], "0.5": [3.0]}
+
+
+def _countdown_rollout(env):
+    policy = LinearPolicy(features=lambda s: s, num_features=1, action_size=1)
+    return rollout(env, jax.random.PRNGKey(0), policy, at_beta(get_process("chain"), 0.5), jnp.zeros(1), jnp.ones(1), 5)
+
+
+def test_a_rollout_on_an_absorbing_env_marks_the_steps_taken_before_its_end():
+    from gexplore.registry import Absorbing
+
+    assert np.asarray(_countdown_rollout(Absorbing(Countdown())).acting).tolist() == [1.0, 1.0, 1.0, 0.0, 0.0]
+    assert _countdown_rollout(Countdown()).acting is None
+
+
+def test_an_ml_fit_up_to_the_end_is_refused_on_an_env_that_does_not_absorb_it():
+    cfg = make_config(**{**REPS, "reps": {**REPS["reps"], "ml_samples": "before_end"}})
+    with pytest.raises(ConfigError, match="reps.ml_samples"):
+        make_experiment(cfg, env=Countdown())
+
+
+def test_an_ml_fit_up_to_the_end_equals_the_fit_of_the_same_samples_masked():
+    k = jax.random.split(jax.random.PRNGKey(1), 4)
+    R, H = 6, 8
+    phi, nxt = jax.random.normal(k[0], (R, H, 5)), jax.random.normal(k[1], (R, H, 5))
+    f = jax.random.normal(k[2], (R, H, 2))
+    actions = jax.random.normal(k[3], (R, H, 1))
+    rewards = jnp.sum(phi, -1)
+    mask = jnp.ones((R, H))
+    acting = (jnp.arange(H)[None, :] < jnp.arange(2, 2 + R)[:, None]).astype(jnp.float32)
+    cfg = REPSConfig(d_init=(1.0, 1.0))
+    update = jax.jit(lambda fit_mask: reps_update(phi, nxt, rewards, f, actions, mask, jnp.float32(0.5), jnp.zeros(2),
+                                                  jnp.ones(2), 0.5, cfg, fit_mask=fit_mask))
+    fitted, everything = update(acting), update(jnp.ones((R, H)))
+    masked = jax.jit(lambda w: weighted_ml_outputs(f, actions, w * acting, mask * acting, jnp.float32(0.5),
+                                                   jnp.zeros(2), jnp.ones(2), cfg.ml_settings()))(everything.dual.weights)
+    np.testing.assert_allclose(fitted.ml.mean, masked.mean, rtol=1e-5, atol=1e-6)
+    assert not np.allclose(fitted.ml.mean, everything.ml.mean, atol=1e-4)

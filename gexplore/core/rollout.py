@@ -36,7 +36,10 @@ class Rollouts(NamedTuple):
     (``state.info[applied_key]`` when the env reports it, e.g. the pendulum's clipped
     torque, else ``actions``). rewards: (..., H) r(s_t, a_t). mask: (..., H) 1 up to and
     including the step whose ``done`` ended the episode, 0 after it. thetas: (..., H, P)
-    theta_t = vec(Theta_t), or None when not kept.
+    theta_t = vec(Theta_t), or None when not kept. acting: (..., H) on an env that
+    absorbs its end (``info["absorbed"]``, :class:`gexplore.registry.Absorbing`) 1 where
+    the state a_t is taken in was not yet absorbed (a_t could change what follows), 0
+    after the end; None on other envs.
     """
 
     obs: jax.Array
@@ -47,6 +50,7 @@ class Rollouts(NamedTuple):
     rewards: jax.Array
     mask: jax.Array
     thetas: jax.Array | None
+    acting: jax.Array | None = None
 
 
 class Observer(NamedTuple):
@@ -136,8 +140,10 @@ def rollout(
         nxt = env.step(state, action)
         info = nxt.info if isinstance(nxt.info, dict) else {}
         applied = jnp.reshape(info[applied_key], action.shape).astype(dtype) if applied_key in info else action
+        info_before = state.info if isinstance(state.info, dict) else {}
+        acting = 1.0 - jnp.asarray(info_before["absorbed"], dtype) if "absorbed" in info_before else None
         out = Rollouts(state.obs, nxt.obs, phi if keep_features else None, action, applied,
-                       jnp.asarray(nxt.reward, dtype), alive, theta if keep_thetas else None)
+                       jnp.asarray(nxt.reward, dtype), alive, theta if keep_thetas else None, acting)
         done = jnp.asarray(getattr(nxt, "done", 0.0), dtype)      # a state without done never ends
         seen, extra = observe(seen, out._replace(features=phi, thetas=theta))
         return ((nxt, alive * (1.0 - done)), drive, seen), (out, extra)

@@ -226,6 +226,9 @@ class REPSConfig:
     likelihood: str = field("paper", choices=LIKELIHOODS,
                             doc="D objective: unweighted log det (the paper's) or ordinary weighted ML")
     ml_rounds: int = field(1, low=1, doc="mu / D alternation rounds of the ML fit")
+    ml_samples: str = field("all", choices=("all", "before_end"), read_when=READ_OFF_HAND,
+                            doc="samples the ML fit reads: all the dual weighted, or on an env that absorbs its "
+                                "end (brax, Playground) only those up to the end, whose actions could matter")
     scheme: str = field("chain", read_when=READ_OFF_HAND, doc="process of theta: a parameter process whose one field is beta ('chain' of "
                                      "Eq. 5, 'smooth_chain', or one registered)")
     method: str = field("auto", choices=METHODS, read_when=READ_OFF_HAND, doc="how the ML fit evaluates the likelihood (the same numbers)")

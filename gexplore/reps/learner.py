@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 
 from gexplore.core import features as feats
+from gexplore.errors import ConfigError
 from gexplore.numerics.batching import grouped
 from gexplore.core import policies
 from gexplore.processes.base import Bound, at_beta
@@ -98,7 +99,7 @@ class UpdateResult(NamedTuple):
 
 def reps_update(
     value_features, next_value_features, rewards, policy_features, actions, mask,
-    beta, mean, d_diag, epsilon, cfg: REPSConfig, logit=None, dual_ridge=None,
+    beta, mean, d_diag, epsilon, cfg: REPSConfig, logit=None, dual_ridge=None, fit_mask=None,
 ) -> UpdateResult:
     """One REPS policy update (dual, then generalized weighted ML) on a replay.
 
@@ -114,6 +115,8 @@ def reps_update(
       logit: () the current u of beta; with ``cfg.fit_beta`` (then required) beta is
         fitted with D from there (``beta`` is unused).
       dual_ridge: () the dual's ridge; None: ``cfg.dual_ridge`` (one value).
+      fit_mask: (R, H) or None; where given, the ML fit reads only the samples where
+        ``mask * fit_mask`` is 1 (``cfg.ml_samples = "before_end"``); the dual reads ``mask``.
 
     Returns:
       :class:`UpdateResult`; ``dual.weights`` has shape (R, H).
@@ -123,11 +126,11 @@ def reps_update(
     """
     update = grouped(functools.partial(_update, cfg=cfg), cfg.solver_group)
     return update(value_features, next_value_features, rewards, policy_features, actions, mask, beta, mean,
-                  d_diag, epsilon, logit, dual_ridge)
+                  d_diag, epsilon, logit, dual_ridge, fit_mask)
 
 
 def _update(value_features, next_value_features, rewards, policy_features, actions, mask, beta, mean, d_diag,
-            epsilon, logit, dual_ridge, cfg: REPSConfig) -> UpdateResult:
+            epsilon, logit, dual_ridge, fit_mask, cfg: REPSConfig) -> UpdateResult:
     """:func:`reps_update` for one cell."""
     dual_ridge = one_value(cfg, "dual_ridge") if dual_ridge is None else dual_ridge
     shape = rewards.shape
@@ -139,6 +142,9 @@ def _update(value_features, next_value_features, rewards, policy_features, actio
         tol=cfg.dual_tol, eta_steps=cfg.dual_eta_steps, weight_tol=cfg.dual_weight_tol,
     )
     weights = dual.weights.reshape(shape)
+    if fit_mask is not None:
+        mask = mask * fit_mask
+        weights = weights * fit_mask
     if cfg.fit_beta:
         ml, coherence = weighted_ml_beta(policy_features, actions, weights, mask, logit, mean, d_diag,
                                          cfg.ml_settings(), cfg.beta_min, cfg.beta_margin, get_process(cfg.scheme))
@@ -254,6 +260,9 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
     cfg, env, num_iterations, _ = experiment_inputs(cfg, env, num_iterations, task=None)
     p = float(getattr(env, "termination_prob", 0.0))
     counts_length = not getattr(env, "absorbs_done", False)  # its mask marks where done ended the episode
+    if cfg.ml_samples == "before_end" and not getattr(env, "absorbs_done", False):
+        raise ConfigError('reps.ml_samples = "before_end" needs an env that absorbs its end (a brax or Playground '
+                          'task, gexplore.registry.Absorbing); this env does not: use "all"')
     dtype = jnp.result_type(float)
     value = env_features(cfg, env, dtype)  # the value features (RFF) and their bandwidths
     bandwidths, value_features = value.bandwidths, value.value
@@ -294,6 +303,7 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
         upd = reps_update(
             phi, phi_next, rp.rewards, f_policy(rp.obs),
             rp.actions, rp.mask, params, state.mean, state.d, epsilon, cfg, state.logit, ridge,
+            rp.acting if cfg.ml_samples == "before_end" else None,
         )
         fitted = {}
         if cfg.fit_beta:
