@@ -20,7 +20,7 @@ from gexplore.processes.base import at_beta
 from gexplore.processes.table import get_process
 from gexplore.registry import make_experiment
 from gexplore.reps.config import REPSConfig
-from gexplore.reps.learner import reps_update, weighted_ml_outputs
+from gexplore.reps.learner import reps_update
 from gexplore.sweep import run
 
 
@@ -292,20 +292,17 @@ def test_an_ml_fit_up_to_the_end_is_refused_on_an_env_that_does_not_absorb_it():
         make_experiment(cfg, env=Countdown())
 
 
-def test_an_ml_fit_up_to_the_end_equals_the_fit_of_the_same_samples_masked():
-    k = jax.random.split(jax.random.PRNGKey(1), 4)
+def test_an_ml_fit_up_to_the_end_reads_no_action_after_the_end():
+    k = jax.random.split(jax.random.PRNGKey(1), 5)
     R, H = 6, 8
     phi, nxt = jax.random.normal(k[0], (R, H, 5)), jax.random.normal(k[1], (R, H, 5))
     f = jax.random.normal(k[2], (R, H, 2))
     actions = jax.random.normal(k[3], (R, H, 1))
-    rewards = jnp.sum(phi, -1)
-    mask = jnp.ones((R, H))
     acting = (jnp.arange(H)[None, :] < jnp.arange(2, 2 + R)[:, None]).astype(jnp.float32)
+    after_end = actions + 5.0 * (1.0 - acting)[..., None] * jax.random.normal(k[4], (R, H, 1))
     cfg = REPSConfig(d_init=(1.0, 1.0))
-    update = jax.jit(lambda fit_mask: reps_update(phi, nxt, rewards, f, actions, mask, jnp.float32(0.5), jnp.zeros(2),
-                                                  jnp.ones(2), 0.5, cfg, fit_mask=fit_mask))
-    fitted, everything = update(acting), update(jnp.ones((R, H)))
-    masked = jax.jit(lambda w: weighted_ml_outputs(f, actions, w * acting, mask * acting, jnp.float32(0.5),
-                                                   jnp.zeros(2), jnp.ones(2), cfg.ml_settings()))(everything.dual.weights)
-    np.testing.assert_allclose(fitted.ml.mean, masked.mean, rtol=1e-5, atol=1e-6)
-    assert not np.allclose(fitted.ml.mean, everything.ml.mean, atol=1e-4)
+    update = jax.jit(lambda a, fit_mask: reps_update(phi, nxt, jnp.sum(phi, -1), f, a, jnp.ones((R, H)),
+                                                     jnp.float32(0.5), jnp.zeros(2), jnp.ones(2), 0.5, cfg,
+                                                     fit_mask=fit_mask).ml.mean)
+    np.testing.assert_allclose(update(after_end, acting), update(actions, acting), rtol=1e-5, atol=1e-6)
+    assert not np.allclose(update(after_end, jnp.ones((R, H))), update(actions, jnp.ones((R, H))), atol=1e-3)
