@@ -13,7 +13,7 @@ from gexplore.envs.point_mass import PointMass
 from gexplore.pg import learned_beta as lb
 from gexplore.pg import learner as _pg
 from gexplore.pg.hypergradient import gradient_and_tangents, hypergradient
-from gexplore.pg.lookahead import batch_gradient, lookahead_gradient, unit_features
+from gexplore.pg.lookahead import batch_gradient, lookahead_gradient, lookahead_value, unit_features
 from gexplore.pg.fused import sample_episodes
 from gexplore.processes.chain import CHAIN
 
@@ -71,15 +71,35 @@ def per_key(compiled):
     look, _ = compiled["look"](beta, means, keys)
 
     def value(b):
-        after = means + ALPHA * compiled["batch"](b, means, k1).grad
+        after = means + ALPHA * compiled["batch"](b, means, k1).step
         return compiled["batch"](b, after, k2).value
 
     fd = (value(beta + DELTA) - value(beta - DELTA)) / (2 * DELTA)
     now, dgrad, dvalue = compiled["tangents"](beta, means, k1)
-    after, _, dvalue_after = compiled["tangents"](beta, means + ALPHA * now.grad, k2)
+    after, _, dvalue_after = compiled["tangents"](beta, means + ALPHA * now.step, k2)
     hyper = jax.vmap(hypergradient, in_axes=(0, 0, 0, None))(after.grad, dvalue_after, dgrad, ALPHA)
     return {name: np.asarray(v, np.float64) for name, v in
             dict(look=look, fd=fd, hyper=hyper, dvalue=dvalue).items()}
+
+
+def test_with_return_std_the_lookahead_steps_mu_by_the_scaled_gradient(setup):
+    """pg.gradient_scale = "return_std": the batch's step is g / sigma_R, and the look-ahead
+    is the return of the second batch at mu + alpha g / sigma_R (the learner's update)."""
+    s = setup
+    pg = make_config(pg={"learn_beta": True, "gradient_scale": "return_std"}).pg
+    batch = batch_gradient(s["env"], s["policy"], CHAIN, s["cov"], s["scale_tril"], s["precision"], HORIZON,
+                           EPISODES, pg)
+    key, next_key = jax.random.split(jax.random.PRNGKey(4))
+
+    def both(beta):
+        value, now = lookahead_value(batch)(beta, MEAN, ALPHA, key, next_key)
+        return value, now, batch(beta, MEAN + ALPHA * now.grad / jnp.std(jnp.sum(now.episodes.rewards, -1)),
+                                 next_key).value
+
+    value, now, by_hand = jax.jit(both)(jnp.float32(0.5))
+    np.testing.assert_allclose(now.step, now.grad / np.std(np.sum(now.episodes.rewards, -1)), rtol=1e-5)
+    assert not np.allclose(now.step, now.grad)
+    np.testing.assert_allclose(value, by_hand, rtol=1e-5)
 
 
 def test_dg_dbeta_by_forward_mode_equals_a_finite_difference_on_the_same_key(compiled):
@@ -87,7 +107,7 @@ def test_dg_dbeta_by_forward_mode_equals_a_finite_difference_on_the_same_key(com
     means = jnp.broadcast_to(MEAN, (N_KEYS, 2))
     beta, delta = jnp.float32(0.4), 1e-2
     _, dgrad, _ = compiled["tangents"](beta, means, keys)
-    fd = (compiled["batch"](beta + delta, means, keys).grad - compiled["batch"](beta - delta, means, keys).grad) / (2 * delta)
+    fd = (compiled["batch"](beta + delta, means, keys).step - compiled["batch"](beta - delta, means, keys).step) / (2 * delta)
     scale = np.abs(np.asarray(fd)).max(axis=1, keepdims=True)
     np.testing.assert_allclose(dgrad[:20], fd[:20], rtol=0.03, atol=0.03 * scale[:20].max())
 

@@ -43,14 +43,11 @@ def test_the_floor_without_return_std_is_an_inert_field():
         make_config(pg={"return_std_floor": 0.1})
 
 
-def test_the_scale_is_refused_with_a_learned_beta():
-    with pytest.raises(ConfigError, match=r"pg\.gradient_scale is read only with pg\.learn_beta = false"):
-        make_config(pg={"gradient_scale": "return_std", "learn_beta": True})
-
-
-def test_a_scaled_run_counts_the_floor_as_a_health_metric():
+@pytest.mark.parametrize("learn_beta", [False, True])
+def test_a_scaled_run_counts_the_floor_as_a_health_metric(learn_beta):
+    """With a fixed beta and with a learned one (whose mu step is scaled the same way)."""
     cfg = make_config(trials=1, iterations=2, episodes=3, horizon=5, beta=[0.0, 1.0], alpha=[0.01], figures=[],
-                      pg={"gradient_scale": "return_std"})
+                      pg={"gradient_scale": "return_std", "learn_beta": learn_beta})
     results, summary = sweep.run(cfg, progress=False)
     assert "health_return_std_floor" in results
     assert "health_return_std_floor" in summary["health"]["metrics"]

@@ -14,7 +14,6 @@ _LEARNS = read_when_true("learn_beta")
 # pg.beta_init_margin moved an initial beta inside the logit's range; beta is now stepped itself
 _INERT = ReadWhen(lambda pg, cfg: False, "no option (inert: the learned beta is stepped on [beta_min, 1] itself)")
 GRADIENT_SCALES = ("none", "return_std")
-_FIXED_BETA = ReadWhen(lambda pg, cfg: not pg.learn_beta, "{prefix}.learn_beta = false")
 # read by the action-noise conditions that set no noise_std of their own
 _READS_NOISE_STD = ReadWhen(
     lambda pg, cfg: any(c.scheme in process_names() and "noise_std" in c.values(None) and c.noise_std is None
@@ -61,11 +60,12 @@ class PGConfig:
     beta_per_parameter: one learned beta per parameter dimension (needs ``learn_beta``).
     scheme: the process of the plain beta grid (no ``conditions``): ``"chain"`` (Eq. 5)
       or ``"smooth_chain"`` (:mod:`gexplore.processes.smooth_chain`, matched in correlation time).
-    gradient_scale: ``"none"`` (the paper's step alpha grad J) or ``"return_std"`` (fixed
-      beta and conditions only, not with ``learn_beta``): the
+    gradient_scale: ``"none"`` (the paper's step alpha grad J) or ``"return_std"``: the
       step is alpha grad J / sigma_R, sigma_R the standard deviation of the iteration's
       episode returns (as Augmented Random Search scales its step, Mania et al. 2018), so
-      alpha does not depend on the scale of the reward (:func:`gexplore.pg.learner.scaled_gradient`).
+      alpha does not depend on the scale of the reward (:func:`gexplore.pg.learner.scaled_gradient`);
+      with ``learn_beta`` the mu step is scaled so too, and the look-ahead and the
+      hypergradient differentiate the scaled step.
     return_std_floor: with ``"return_std"``, sigma_R below this is taken as this (the
       metric ``health_return_std_floor`` counts the updates where it acts).
     """
@@ -95,7 +95,7 @@ class PGConfig:
     beta_per_parameter: bool = field(False, read_when=_LEARNS, doc="one learned beta per parameter dimension")
     scheme: str = field("chain", doc="process of the plain beta grid: a parameter process whose one field is beta "
                                      "('chain' of Eq. 5, 'smooth_chain', or one registered)")
-    gradient_scale: str = field("none", choices=GRADIENT_SCALES, read_when=_FIXED_BETA,
+    gradient_scale: str = field("none", choices=GRADIENT_SCALES,
                                 doc="step alpha grad J ('none', the paper's) or alpha grad J / sigma_R "
                                     "('return_std': sigma_R the std of the iteration's episode returns, as ARS)")
     return_std_floor: float = field(1e-6, low=0.0, low_open=True, read_when=read_when_equal("gradient_scale", "return_std"),

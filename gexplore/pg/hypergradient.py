@@ -15,7 +15,9 @@ numbers (the chain's normals do not depend on beta). So::
 
 ``pg.beta_objective = "hypergradient"``, one iteration late but with no episodes beyond
 the iteration's own. With independent batches at iterations k and k+1 and beta held
-fixed its mean is dL_k/dbeta, the look-ahead's. Shapes: P parameters, beta () or (P,);
+fixed its mean is dL_k/dbeta, the look-ahead's. With ``pg.gradient_scale = "return_std"``
+the step is alpha g_k / sigma_R,k and its derivative d(g_k / sigma_R,k)/dbeta takes the
+place of dg_k/dbeta (g_{k+1} stays the unscaled estimate of grad_mu J). Shapes: P parameters, beta () or (P,);
 tangents dg/dbeta (P,) + beta's shape.
 """
 
@@ -28,14 +30,15 @@ import jax.numpy as jnp
 
 
 def gradient_and_tangents(batch: Callable) -> Callable:
-    """``f(beta, mean, key) -> (Batch, dg/dbeta (P,) + beta.shape, d value/dbeta (beta.shape))``
+    """``f(beta, mean, key) -> (Batch, dstep/dbeta (P,) + beta.shape, d value/dbeta (beta.shape))``
     for ``batch`` of :func:`gexplore.pg.lookahead.batch_gradient`: the batch, the
-    derivative of its policy gradient and of its mean return with respect to beta at
+    derivative of its mu step's direction (``Batch.step``: g, or g / sigma_R with
+    ``pg.gradient_scale = "return_std"``) and of its mean return with respect to beta at
     fixed random numbers (forward mode)."""
 
     def outputs(beta, mean, key):
         b = batch(beta, mean, key)
-        return (b.grad, b.value), b
+        return (b.step, b.value), b
 
     jac = jax.jacfwd(outputs, has_aux=True)
 
@@ -49,7 +52,10 @@ def gradient_and_tangents(batch: Callable) -> Callable:
 def hypergradient(grad_now: jax.Array, dvalue_now: jax.Array, previous_tangent: jax.Array, alpha) -> jax.Array:
     """h = alpha g_now . dg_prev/dbeta + dR_now/dbeta (beta's shape).
 
-    ``grad_now`` (P,) g_{k+1}; ``dvalue_now`` (beta's shape) the pathwise dR_{k+1}/dbeta;
-    ``previous_tangent`` (P,) + beta's shape, dg_k/dbeta of the update that led to
-    mu_{k+1} (zeros where there was none); ``alpha`` () that update's step size."""
+    ``grad_now`` (P,) g_{k+1}, the policy gradient (an estimate of grad_mu J, never
+    scaled); ``dvalue_now`` (beta's shape) the pathwise dR_{k+1}/dbeta;
+    ``previous_tangent`` (P,) + beta's shape, the derivative of the step direction of
+    the update that led to mu_{k+1} (dg_k/dbeta, or d(g_k / sigma_R)/dbeta with
+    ``pg.gradient_scale = "return_std"``; zeros where there was none); ``alpha`` () that
+    update's step size."""
     return alpha * jnp.tensordot(grad_now, previous_tangent, axes=1) + dvalue_now

@@ -1,7 +1,9 @@
 """The policy gradient with the coherence learned jointly with the mean (``pg.learn_beta``).
 
 mu takes the fixed-beta learner's step (Sec. 2.1, :func:`gexplore.pg.update`) from the
-iteration's episodes. beta is stepped by Adam (``beta_alpha`` its step size, a traced
+iteration's episodes: alpha g, or alpha g / sigma_R with ``pg.gradient_scale =
+"return_std"`` (:func:`gexplore.pg.learner.scaled_gradient`; the look-ahead and the
+hypergradient differentiate that step). beta is stepped by Adam (``beta_alpha`` its step size, a traced
 grid axis) on beta itself, projected on [beta_min, 1] after each step
 (``optax.projections.projection_box``), so a beta at either end moves as freely as one
 inside (metric ``health_beta_projected``: the projection acted). What beta ascends is
@@ -170,8 +172,11 @@ def make_experiment(cfg, env, cov: jax.Array, dtype, policy=None) -> Experiment:
             has_tangent = jnp.all(jnp.isfinite(grad_mu)) & jnp.all(jnp.isfinite(dgrad))
             tangent = jnp.where(has_tangent, dgrad, 0.0)
         used = (pg.estimator == "parameter") | (jnp.min(beta) < pg.beta_switch)
-        inner, metrics = _pg.update(_pg.PGState(state.mean, state.opt_state, key), key, episodes, grad_mu, alpha,
+        step, floored = _pg.scaled_gradient(grad_mu, episodes.rewards, pg)
+        inner, metrics = _pg.update(_pg.PGState(state.mean, state.opt_state, key), key, episodes, step, alpha,
                                     used_parameter=used, innovation_floor=floor)
+        if floored is not None:
+            metrics["health_return_std_floor"] = floored
         finite = jnp.all(jnp.isfinite(grad_beta))
         new_beta, beta_opt_state, projected = beta_step(beta, jnp.where(finite, grad_beta, 0.0),
                                                         state.beta_opt_state, hyper["beta_alpha"], pg.beta_min,

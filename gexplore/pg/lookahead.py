@@ -8,7 +8,10 @@ one-step look-ahead objective (``pg.beta_objective = "lookahead"``) is::
     dL/dbeta = E[ grad_mu J(mu') . alpha dg_beta/dbeta + dJ/dbeta (mu', beta) ],   mu' = mu + alpha g_beta,
 
 with g_beta the policy gradient of Sec. 2.1 (:func:`gexplore.pg.scores.gradient_from_scores`
-of the process's prefix scores) from E episodes at (mu, beta). Both expectations are taken
+of the process's prefix scores) from E episodes at (mu, beta); with
+``pg.gradient_scale = "return_std"`` the step is alpha g_beta / sigma_R (the fixed-beta
+learner's), sigma_R the spread of the same episodes' returns, and g_beta / sigma_R
+takes g_beta's place in L. Both expectations are taken
 by the reparametrised path: an episode's parameters are theta_t = mu + L z_t(beta, eps)
 from fixed standard normals eps (:func:`gexplore.processes.chain.chain_driver`), its
 initial state is fixed by its key, so with the env step differentiable the whole map
@@ -38,16 +41,20 @@ import jax.numpy as jnp
 
 from gexplore.core.rollout import Rollouts
 from gexplore.pg.fused import sample_episodes
+from gexplore.pg.learner import scaled_gradient
 from gexplore.pg.scores import gradient_from_scores
 
 
 class Batch(NamedTuple):
     """One iteration's batch: ``episodes`` (leaves (E, T, ...)), ``grad`` (P,) the policy
-    gradient g_beta, ``floor`` () the fraction of floored Kalman innovations, ``value``
-    () the mean episode return."""
+    gradient g_beta, ``step`` (P,) the direction of the mu step (g_beta, or g_beta /
+    sigma_R with ``pg.gradient_scale = "return_std"``,
+    :func:`gexplore.pg.learner.scaled_gradient`), ``floor`` () the fraction of floored
+    Kalman innovations, ``value`` () the mean episode return."""
 
     episodes: Rollouts
     grad: jax.Array
+    step: jax.Array
     floor: jax.Array
     value: jax.Array
 
@@ -73,8 +80,9 @@ def batch_gradient(env, policy, process, cov, scale_tril, precision, horizon: in
         episodes = sample_episodes(env, key, policy, beta, mean, scale_tril, horizon, num, process)
         scores, floor = process.scores(unit_features(episodes), mean, cov, beta, pg.estimator, pg.beta_switch,
                                        precision, None)
-        return Batch(episodes, gradient_from_scores(scores, episodes.rewards), floor,
-                     jnp.mean(jnp.sum(episodes.rewards, axis=-1)))
+        grad = gradient_from_scores(scores, episodes.rewards)
+        step, _ = scaled_gradient(grad, episodes.rewards, pg)
+        return Batch(episodes, grad, step, floor, jnp.mean(jnp.sum(episodes.rewards, axis=-1)))
 
     return f
 
@@ -86,14 +94,15 @@ def finite_or_zero(grad: jax.Array) -> jax.Array:
 
 def lookahead_value(batch: Callable) -> Callable:
     """``L_hat(beta, mean, alpha, key, next_key) -> (value, Batch)``: the mean return of
-    the batch from ``next_key`` at (mean + alpha g_beta, beta), g_beta that of the batch
-    from ``key`` at (mean, beta) (its step skipped if not finite); the Batch from ``key``
+    the batch from ``next_key`` at (mean + alpha step_beta, beta), step_beta the mu step's
+    direction (``Batch.step``: g_beta, or g_beta / sigma_R, sigma_R differentiated with
+    the rest) of the batch from ``key`` at (mean, beta) (skipped if not finite); the Batch from ``key``
     rides along. ``batch`` is :func:`batch_gradient`'s function. For fixed keys a
     differentiable function of beta whose gradient has mean dL/dbeta."""
 
     def value(beta, mean, alpha, key, next_key):
         now = batch(beta, mean, key)
-        after = mean + alpha * finite_or_zero(now.grad)
+        after = mean + alpha * finite_or_zero(now.step)
         return batch(beta, after, next_key).value, now
 
     return value
