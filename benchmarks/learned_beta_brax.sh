@@ -12,7 +12,7 @@
 # Runs, 50 trials each, at the grid's two fastest step sizes (alpha 0.01 and 0.03):
 #   OUT/learned_{return,lookahead,hypergradient}  beta learned from beta0 0.05, 0.5, 0.99
 #   OUT/fixed_beta0                               fixed beta = 0.05, 0.5, 0.99
-#   OUT/landscape                                 fixed beta = 0, 0.1, ..., 1 at the grid's four step sizes
+#   OUT/landscape                                 fixed beta = 0, 0.1, ..., 1 at the same two step sizes
 # then the tables of benchmarks/learned_beta_table, read at each of the two step sizes.
 set -euo pipefail
 out=${1:?usage: bash benchmarks/learned_beta_brax.sh OUT [--set KEY=VALUE ...]}
@@ -29,7 +29,7 @@ for objective in return lookahead hypergradient; do
 done
 sweep fixed_beta0 --set 'beta=[0.05,0.5,0.99]' --set 'alpha=[0.01,0.03]' \
     --set experiment=\"brax_ip_fixed_beta0\" "$@"
-sweep landscape --set 'beta=[0.0,0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9,1.0]' \
+sweep landscape --set 'beta=[0.0,0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9,1.0]' --set 'alpha=[0.01,0.03]' \
     --set experiment=\"brax_ip_landscape\" "$@"
 for alpha in 0.01 0.03; do
     for objective in return lookahead hypergradient; do
