@@ -52,7 +52,7 @@ import numpy as np
 
 from gexplore import registry
 from gexplore.config import load_config
-from gexplore.records.results import load_results
+from gexplore.records.results import load_results, standard_error
 from gexplore.report import best_cells
 
 
@@ -108,8 +108,7 @@ def seed_runs(train, seeds: int, episode_length: int) -> dict:
         finals.append(seen[-1][1])
     finals, curves = np.asarray(finals), np.asarray(curves)
     mean_steps = np.asarray(steps, float).mean(axis=0)
-    se = float(finals.std(ddof=1) / np.sqrt(len(finals))) if len(finals) > 1 else float("nan")
-    return {"final_return": float(finals.mean()), "final_return_se": se,
+    return {"final_return": float(finals.mean()), "final_return_se": float(standard_error(finals, 0)),
             "final_per_step": float(finals.mean() / episode_length),
             "eval_steps": mean_steps.round().tolist(), "eval_return_mean": curves.mean(axis=0).round(2).tolist(),
             "steps_to_90pct_final": steps_to_fraction(curves, mean_steps)}

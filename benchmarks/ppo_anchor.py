@@ -120,6 +120,7 @@ import numpy as np
 from benchmarks.ars_anchor import seed_runs, steps_to_fraction
 from gexplore.config import load_config
 from gexplore.ppo.config import ACTIVATIONS
+from gexplore.records.results import standard_error
 from gexplore.sweep import run
 
 BASE_CONFIG = "configs/ppo_inverted_pendulum_smoke.toml"
@@ -209,8 +210,8 @@ def gexplore_overrides(args) -> list[str]:
 
 
 def se(x) -> float:
-    x = np.asarray(x, float)
-    return float(x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else float("nan")
+    """The SE over seeds of ``x`` (S,): :func:`gexplore.records.results.standard_error`, NaN for one seed."""
+    return float(standard_error(np.asarray(x, float), 0))
 
 
 def gexplore_side(args) -> dict:

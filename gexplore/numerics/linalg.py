@@ -137,8 +137,8 @@ def full_precision(fn: Callable) -> Callable:
 #   there into nested while loops of small kernels that took most of a REPS program's
 #   compile (docs/PERFORMANCE.md, "Compile time of the REPS programs on a GPU").
 #
-# Both give the same factor to float rounding (tests/test_reps_health.py runs the XLA
-# branch on the CPU against the scans). A factorisation that fails is counted by both:
+# Both give the same factor to float rounding (tests/test_reps.py runs the XLA branch
+# on the CPU against the scans). A factorisation that fails is counted by both:
 # the scan clamps each pivot <= the smallest normal number and counts the clamped
 # pivots; XLA's Cholesky gives NaN, the factor is replaced by the floored diagonal and
 # the failure counts 1.
