@@ -14,10 +14,13 @@ the same random numbers in trial k (keys, features, initial states), so the diff
 is taken trial by trial (``pairing: "paired"``: mean and standard error over trials of
 run minus other run); otherwise the two runs' standard errors are combined
 (``pairing: "unpaired"``, with ``pairing_reason``). ``--pairs`` adds, within the run,
-every coordinate minus the one with the highest mean over iterations, trial by trial
-(trial k of every cell of a run draws the same keys). ``--draw FIGURE`` (any of
+every coordinate minus the one with the highest mean over iterations (or the one given
+with ``--reference``), trial by trial (trial k of every cell of a run draws the same keys). ``--draw FIGURE`` (any of
 :data:`gexplore.records.plots.FIGURES`, repeatable) draws that figure of the finished run into
-its folder, e.g. ``learned_beta`` for a run whose config did not list it.
+its folder, e.g. ``learned_beta`` for a run whose config did not list it. A grid with
+further axes besides the leading one and the step sizes (``reps.dual_ridge`` or
+``reps.epsilon`` given several values) is reported one value at a time:
+``--select dual_ridge=1e-3`` (repeatable; the same selection applies to ``--compare``'s run).
 """
 
 from __future__ import annotations
@@ -29,7 +32,37 @@ from pathlib import Path
 import numpy as np
 
 from gexplore.records import plots
-from gexplore.records.results import best_cell, config_of, diverged_cells, format_se, load_results, provenance_of, se_value
+from gexplore.records.results import STEP_SIZE_DIMS, best_cell, config_of, diverged_cells, format_se, load_results, provenance_of, se_value
+
+
+def further_axes(results) -> list[str]:
+    """The reward's grid axes besides the leading one, the step sizes, trial and iteration."""
+    reward = results["reward"]
+    return [d for d in reward.dims[1:] if d not in STEP_SIZE_DIMS + ("trial", "iteration")]
+
+
+def select(results, choices: list[str]):
+    """``results`` at one value of each further grid axis, from ``["dual_ridge=1e-3", ...]``
+    (numbers matched to float32 rounding). Raises ValueError naming the axis and its values
+    for an unknown axis, a value not on it, or a further axis left unselected."""
+    for choice in choices:
+        dim, sep, text = choice.partition("=")
+        axes = further_axes(results)
+        if not sep or dim not in axes:
+            raise ValueError(f"--select {choice!r}: give AXIS=VALUE with AXIS one of {axes}")
+        values = results[dim].values
+        try:
+            hits = np.flatnonzero(np.isclose(values.astype(float), float(text), rtol=1e-6, atol=0.0))
+        except ValueError:
+            hits = np.flatnonzero(values.astype(str) == text)
+        if hits.size != 1:
+            raise ValueError(f"--select {choice!r}: {dim} has the values {values.tolist()}")
+        results = results.isel({dim: int(hits[0])})
+    left = further_axes(results)
+    if left:
+        raise ValueError(f"the grid has further axes {left}; report one value at a time with "
+                         + " ".join(f"--select {d}=V ({d} in {results[d].values.tolist()})" for d in left))
+    return results
 
 
 def best_cells(results, metrics=()) -> list[tuple]:
@@ -189,14 +222,22 @@ def paired_rows(results, other) -> list[dict]:
     return out
 
 
-def within_run_pairs(results) -> list[dict]:
+def within_run_pairs(results, reference=None) -> list[dict]:
     """Per leading coordinate, at each one's best step size, the mean and standard error
-    over trials of (its trial k) minus (trial k of the coordinate with the highest mean
-    over iterations, ``reference``), for the final reward and the mean over iterations,
-    with z-scores; the reference's own row is all zeros."""
+    over trials of (its trial k) minus (trial k of the ``reference`` coordinate: the one
+    given, e.g. "0.75", else the one with the highest mean over iterations), for the final
+    reward and the mean over iterations, with z-scores; the reference's own row is all
+    zeros. Raises ValueError for a reference not on the leading axis."""
     cells = best_cells(results)
     lead = results["reward"].dims[0]
-    ref_label, _, ref, _ = max(cells, key=lambda c: float(c[2].mean()))
+    if reference is None:
+        ref_label, _, ref, _ = max(cells, key=lambda c: float(c[2].mean()))
+    else:
+        hits = [c for c in cells if str(c[0]) == reference
+                or (isinstance(c[0], float) and _is_number(reference) and np.isclose(c[0], float(reference)))]
+        if len(hits) != 1:
+            raise ValueError(f"--reference {reference!r}: {lead} has the values {[c[0] for c in cells]}")
+        ref_label, _, ref, _ = hits[0]
     out = []
     for label, alpha, v, _ in cells:
         row = {lead: label, "alpha": alpha, "reference": ref_label, "pairing": "paired", "trials": int(v.shape[0])}
@@ -205,6 +246,14 @@ def within_run_pairs(results) -> list[dict]:
             row[key + "_diff"], row[key + "_diff_se"], row[key + "_z"] = diff, se, _z(diff, se)
         out.append(row)
     return out
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def compare_runs(results, other) -> list[dict]:
@@ -227,6 +276,10 @@ def main(argv=None) -> int:
                    "(paired trial by trial when both runs share seed and trials)")
     p.add_argument("--pairs", action="store_true", help="also print, trial by trial, every beta (or condition) "
                    "minus the one with the highest mean over iterations")
+    p.add_argument("--reference", metavar="VALUE", help="with --pairs: the coordinate every other is paired "
+                   "against (default: the one with the highest mean over iterations)")
+    p.add_argument("--select", action="append", default=[], metavar="AXIS=VALUE",
+                   help="one value of a further grid axis (e.g. dual_ridge=1e-3), for this run and --compare's")
     p.add_argument("--draw", action="append", default=[], metavar="FIGURE",
                    help="also draw this figure (a name of gexplore.records.plots.FIGURES) into the run folder")
     args = p.parse_args(argv)
@@ -238,12 +291,21 @@ def main(argv=None) -> int:
         folder = Path(args.run) if Path(args.run).is_dir() else Path(args.run).parent
         for path in plots.draw(results, args.draw, folder):
             print(f"wrote {path}")
+    try:
+        results = select(results, args.select)
+    except ValueError as err:
+        p.error(str(err))
     rows, spread = best_rows(results, args.metric), spread_rows(results)
     try:
-        diffs = compare_runs(results, load_results(args.compare)) if args.compare else []
+        diffs = compare_runs(results, select(load_results(args.compare), args.select)) if args.compare else []
     except ValueError as err:
         p.error(f"--compare {args.compare}: {err}")
-    pairs = within_run_pairs(results) if args.pairs else []
+    if args.reference is not None and not args.pairs:
+        p.error("--reference needs --pairs")
+    try:
+        pairs = within_run_pairs(results, args.reference) if args.pairs else []
+    except ValueError as err:
+        p.error(str(err))
     if args.json:
         for row in rows + spread + diffs + pairs:
             print(json.dumps(row))

@@ -2,7 +2,9 @@
 
 import contextlib
 import os
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -20,6 +22,16 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # compares two programs compiled alike. JAX_DISABLE_MOST_OPTIMIZATIONS=0 runs the tests
 # at XLA's full optimisation, as the command line and the benchmarks always run.
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
+# One XLA compilation cache for the run (jax's persistent cache in a temporary folder,
+# removed at the end; the workers of pytest-xdist inherit it from the main process): many
+# tests build the same small programs again (a new closure or config object is a miss of
+# jax.jit's in-memory cache but has the same HLO), and the cache compiles each once. It
+# changes no number: a hit loads the executable XLA compiled for the same program and
+# options. JAX_COMPILATION_CACHE_DIR, if set, is used instead and kept.
+_OWN_CACHE = None
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ and "PYTEST_XDIST_WORKER" not in os.environ:
+    _OWN_CACHE = os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="gexplore-tests-xla-")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 # the command line's MJX workaround (gexplore.sweep.cli_xla_flags), for this process:
 # the tests step MJX batches in-process, before any JAX backend starts
 from gexplore.sweep import add_cpu_scheduler_flag  # noqa: E402
@@ -27,6 +39,11 @@ from gexplore.sweep import add_cpu_scheduler_flag  # noqa: E402
 add_cpu_scheduler_flag()
 
 import jax  # noqa: E402
+
+
+def pytest_unconfigure(config):
+    if _OWN_CACHE is not None:
+        shutil.rmtree(_OWN_CACHE, ignore_errors=True)
 
 
 def pytest_collection_modifyitems(config, items):

@@ -202,6 +202,7 @@ def test_a_pg_condition_grid_runs_it_beside_the_chain(registered):
     assert CALLS["sampler"] > 0 and CALLS["scores"] > 0
 
 
+@pytest.mark.slow  # a REPS program of its own; the default run checks the PG grid by name
 def test_a_reps_grid_runs_it_by_name(registered):
     tiny = ["trials=2", "iterations=2", "beta=[0.3]", "reps.initial_rollouts=6", "reps.new_rollouts=3",
             "reps.horizon=10", "reps.num_features=10", "reps.reset_samples=20", "figures=[]"]

@@ -71,6 +71,7 @@ def batch(programs):
     return s0, final, jax.device_get(traj)
 
 
+@pytest.mark.slow  # the batch fixture compiles the hand's reset and rollout (about 40 s)
 def test_three_finger_grip_holds_block_for_a_rollout(batch):
     s0, _, traj = batch
     i = LANE["hold_three"]
@@ -82,6 +83,7 @@ def test_three_finger_grip_holds_block_for_a_rollout(batch):
     assert drift.max() < 2e-3, drift.max()
 
 
+@pytest.mark.slow  # the batch fixture compiles the hand's reset and rollout (about 40 s)
 def test_lifting_one_finger_keeps_the_block_in_a_two_finger_grip(batch):
     _, _, traj = batch
     for lane, touching in (("lift_index", [True, False, True]), ("lift_middle", [True, True, False])):
@@ -90,6 +92,7 @@ def test_lifting_one_finger_keeps_the_block_in_a_two_finger_grip(batch):
         np.testing.assert_array_equal(traj.info["contact"][i, -1], touching)
 
 
+@pytest.mark.slow  # the batch fixture compiles the hand's reset and rollout (about 40 s)
 def test_opening_the_fingers_drops_the_block(batch):
     _, _, traj = batch
     i = LANE["open_all"]
@@ -100,6 +103,7 @@ def test_opening_the_fingers_drops_the_block(batch):
     assert not traj.info["dropped"][LANE["hold_three"], -1]
 
 
+@pytest.mark.slow  # the batch fixture compiles the hand's reset and rollout (about 40 s)
 def test_no_contact_gives_all_zero_tactile(batch):
     _, _, traj = batch
     i = LANE["open_all"]
@@ -141,6 +145,7 @@ def test_known_contact_lights_the_nearest_elements_most():
         assert values[order[-1]] < 0.05 * values[order[0]]
 
 
+@pytest.mark.slow  # the batch fixture compiles the hand's reset and rollout (about 40 s)
 def test_tactile_values_stay_in_zero_to_seven(batch):
     _, _, traj = batch
     tac = traj.info["tactile"]
@@ -199,6 +204,7 @@ def test_contact_readout_normal_force_matches_c_mujoco(env):
     assert n_checked == 3 + 2 + 2
 
 
+@pytest.mark.slow  # the batch fixture compiles the hand's reset and rollout (about 40 s)
 def test_reset_and_step_run_under_jit_and_vmap_with_static_shapes(env, programs, batch):
     reset, rollout = programs
     s0, final, traj = batch
@@ -224,6 +230,7 @@ def test_reset_and_step_run_under_jit_and_vmap_with_static_shapes(env, programs,
     assert rollout._cache_size() == 1
 
 
+@pytest.mark.slow  # the batch fixture compiles the hand's reset and rollout (about 40 s)
 def test_out_of_range_action_is_clipped_to_the_joint_range(batch):
     _, _, traj = batch
     a, b = LANE["out_of_range"], LANE["in_range_equivalent"]
@@ -231,6 +238,7 @@ def test_out_of_range_action_is_clipped_to_the_joint_range(batch):
     np.testing.assert_array_equal(traj.obs[a], traj.obs[b])
 
 
+@pytest.mark.slow  # the batch fixture compiles the hand's reset and rollout (about 40 s)
 def test_reward_is_highest_in_the_target_grip_and_penalises_wrong_contacts(env, batch):
     s0, _, traj = batch
     # a reset in the target grip sits on its recorded targets: reward ~ 0
@@ -250,6 +258,7 @@ def test_reward_is_highest_in_the_target_grip_and_penalises_wrong_contacts(env, 
     np.testing.assert_allclose(r, -54.0 - 180.0 - 300.0, rtol=1e-5)
 
 
+@pytest.mark.slow  # the batch fixture compiles the hand's reset and rollout (about 40 s)
 def test_unstable_state_is_flagged_frozen_and_done(programs, batch):
     _, rollout = programs
     s0, _, _ = batch
@@ -267,6 +276,7 @@ def test_unstable_state_is_flagged_frozen_and_done(programs, batch):
     np.testing.assert_array_equal(traj.obs[2, -1], s0.obs[2])
 
 
+@pytest.mark.slow  # the batch fixture compiles the hand's reset and rollout (about 40 s)
 def test_grips_file_matches_what_the_env_loads(env, batch):
     with open(grips_lib.GRIPS_PATH, encoding="utf-8") as f:
         raw = json.load(f)  # plain JSON: no pickle involved

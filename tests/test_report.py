@@ -5,6 +5,7 @@ import json
 import math
 
 import numpy as np
+import xarray as xr
 import pytest
 
 from gexplore import report, sweep
@@ -115,6 +116,22 @@ def test_pairs_give_every_beta_minus_the_fastest_learner_trial_by_trial(runs, ca
             assert row["mean_over_iterations_diff_se"] == pytest.approx(np.std(d, ddof=1) / math.sqrt(d.size), rel=1e-5)
 
 
+def test_pairs_against_a_named_reference_give_every_beta_minus_that_one(runs, capsys):
+    v = _at_best_alpha(runs["a"])                      # (beta, trial, iteration)
+    for ref, name in ((0, "0"), (1, "1.0")):
+        assert report.main([str(runs["a"]), "--pairs", "--reference", name, "--json"]) == 0
+        rows = [r for r in map(json.loads, capsys.readouterr().out.splitlines()) if "reference" in r]
+        assert {r["reference"] for r in rows} == {[0.0, 1.0][ref]}
+        finals = [r["final_diff"] for r in rows]
+        assert finals == pytest.approx(list((v[:, :, -1] - v[ref, :, -1]).mean(axis=1)), rel=1e-5, abs=1e-6)
+
+
+def test_a_reference_not_on_the_grid_is_an_error_naming_the_values(runs, capsys):
+    with pytest.raises(SystemExit):
+        report.main([str(runs["a"]), "--pairs", "--reference", "0.5"])
+    assert "beta has the values [0.0, 1.0]" in capsys.readouterr().err
+
+
 def test_draw_writes_the_named_figure_of_a_finished_run_into_its_folder(runs, capsys):
     (runs["a"] / "landscape.png").unlink(missing_ok=True)
     assert report.main([str(runs["a"]), "--draw", "landscape"]) == 0
@@ -154,3 +171,23 @@ def test_the_standard_error_of_one_trial_prints_as_undefined(tmp_path, capsys):
     print_table(summary, file=printed)
     table = [line for line in printed.getvalue().splitlines() if "final" in line]
     assert table and all("± n/a" in line for line in table)
+
+
+def test_a_grid_with_a_further_axis_is_reported_at_the_selected_value_of_it(runs, tmp_path, capsys):
+    """A further grid axis (here a ridge made of a run and the run shifted by 1) is
+    refused unselected, naming the axis and its values, and --select reports one value."""
+    res = load_results(runs["a"])
+    shifted = res.copy()
+    shifted["reward"] = res["reward"] + 1.0
+    grid = xr.concat([res, shifted], dim=xr.DataArray([1e-3, 1e-2], dims="dual_ridge", name="dual_ridge"))
+    grid = grid.transpose("beta", "dual_ridge", ...)
+    path = tmp_path / "results.nc"
+    grid.to_netcdf(path, engine="h5netcdf")
+    with pytest.raises(SystemExit):
+        report.main([str(path)])
+    assert "--select dual_ridge=V (dual_ridge in [0.001, 0.01])" in capsys.readouterr().err
+    finals = {}
+    for name, args in (("base", [str(runs["a"])]), ("shifted", [str(path), "--select", "dual_ridge=1e-2"])):
+        assert report.main(args + ["--json"]) == 0
+        finals[name] = [json.loads(line)["final"] for line in capsys.readouterr().out.splitlines()]
+    assert np.allclose(np.array(finals["shifted"]) - np.array(finals["base"]), 1.0)

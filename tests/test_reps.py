@@ -200,6 +200,7 @@ def test_dual_weights_have_mean_one_over_valid_samples_and_zero_on_masked():
     assert w.max() > 2.0  # a real reweighting, not the uniform one
 
 
+@pytest.mark.slow  # the balancing_runs fixture compiles and runs a 12-cell Fig. 3a program (about 40 s)
 def test_dual_converges_in_every_update_of_a_fig3a_trial(balancing_runs):
     # late updates of Fig. 3a (small eta, weights on few samples) are where joint Newton
     # steps in (eta, v) stalled far from the optimum; 12 updates at three betas, 3 seeds
@@ -459,7 +460,8 @@ def _d_fit_and_lbfgs_reference(f, a, w, mask, beta):
     return d_star, ref, obj(jnp.log(d_star))
 
 
-@pytest.mark.parametrize("beta", [0.0, 0.5, 1.0])
+# beta = 0 compiles a program of its own; the default run checks 0.5 and 1
+@pytest.mark.parametrize("beta", [pytest.param(0.0, marks=pytest.mark.slow), 0.5, 1.0])
 def test_d_fit_reaches_the_objective_of_an_lbfgs_fit_with_a_zoom_line_search(beta):
     # the jaxopt L-BFGS (gexplore.numerics.solvers.minimize) that fitted D before minimize_few
     f, a, w, mask = ml_batch(m=12, h=10, seed=11)
@@ -478,6 +480,7 @@ def test_kalman_and_dense_d_fits_agree():
     np.testing.assert_allclose(np.asarray(fits[0]), np.asarray(fits[1]), rtol=2e-3)
 
 
+@pytest.mark.slow  # four programs of its own (18 s); the default run checks each step of the fit apart
 def test_mean_and_covariance_alternation_does_not_decrease_the_likelihood():
     f, a, w, mask = ml_batch(m=12, h=10, seed=10)
     d0, mu0 = jnp.array([1.0, 1.0]), jnp.zeros(2)
@@ -649,6 +652,7 @@ def balancing_runs(full_optimisation):
     return runs, controls
 
 
+@pytest.mark.slow  # the balancing_runs fixture compiles and runs a 12-cell Fig. 3a program (about 40 s)
 def test_reps_iterations_run_under_jit_and_vmap_over_beta(balancing_runs):
     m, _ = balancing_runs
     assert m["reward"].shape == (SEEDS, len(BETAS), ITERATIONS)
@@ -664,6 +668,7 @@ def _balancing_gain(metrics, b: int) -> tuple[float, float]:
     return float(metrics["initial_reward"][:, b, 0].mean()), float(metrics["reward"][:, b, -2:].mean())
 
 
+@pytest.mark.slow  # the balancing_runs fixture compiles and runs a 12-cell Fig. 3a program (about 40 s)
 def test_balancing_improves_at_beta_one_half(balancing_runs):
     initial, final = _balancing_gain(balancing_runs[0], BETAS.index(0.5))
     # the initial policy (mu = 0, D = diag(120^2, 9^2)) earns about -4 per step; a third
@@ -671,6 +676,7 @@ def test_balancing_improves_at_beta_one_half(balancing_runs):
     assert final > initial + abs(initial) / 3
 
 
+@pytest.mark.slow  # the balancing_runs fixture compiles and runs a 12-cell Fig. 3a program (about 40 s)
 def test_the_balancing_margin_is_missed_by_updates_that_barely_move(balancing_runs):
     # the same runs with the KL bound at 1e-6: each update stays at the old policy
     initial, final = _balancing_gain(balancing_runs[1], 0)

@@ -68,6 +68,7 @@ def test_fit_with_beta_gives_the_plain_fit_when_beta_cannot_move(outputs):
     np.testing.assert_allclose(fit.mean, plain.mean, rtol=1e-3, atol=1e-4)
 
 
+@pytest.mark.slow  # the chain's case is in the default run; this one compiles the smooth chain's fit
 def test_fit_with_beta_under_the_smooth_chain_gives_its_plain_fit_when_beta_cannot_move():
     # the fitted beta is the process's own: under the smooth chain, the matched coherence
     f, a, w, mask, _ = _chain_data(m=10, h=20)

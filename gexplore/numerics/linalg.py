@@ -124,9 +124,10 @@ def full_precision(fn: Callable) -> Callable:
     return wrapped
 
 
-# The Cholesky factorisations and triangular solves run per platform
-# (``jax.lax.platform_dependent``; only the branch of the platform a program is lowered
-# for is compiled):
+# The Cholesky factorisations and triangular solves run per platform, chosen while a
+# program is traced by the platform of jax's default backend (:func:`per_platform`, so
+# that a program holds only its own branch; ``jax.lax.platform_dependent`` traces,
+# lowers and compiles both: ``python -m benchmarks.investigations.platform_branch_cost``):
 #
 # * on the CPU, the jnp scans below (``_cholesky_scan``, ``_solve_lower_scan``): under
 #   vmap over a grid of cells they beat XLA's LAPACK calls there (``python -m
@@ -148,6 +149,14 @@ def full_precision(fn: Callable) -> Callable:
 # (docs/PERFORMANCE.md, item 9). The dual's whitening uses two passes of Cholesky QR
 # (:func:`cholesky_qr_lower`: matrix products instead of k dependent panel steps, 3.8x
 # faster than the blocked QR and more accurate on the dual's matrices, item 13).
+
+
+def per_platform(cpu: Callable, default: Callable) -> Callable:
+    """``cpu`` where jax's default backend is the CPU, else ``default``. Both compute the
+    same function; the choice is one of speed, made in Python while a program is traced
+    (a program lowered for a device other than the default one still computes the right
+    numbers, with the other platform's branch)."""
+    return cpu if jax.default_backend() == "cpu" else default
 
 
 def _cholesky_scan(a: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -200,7 +209,7 @@ def cholesky_clamped(a: jax.Array) -> tuple[jax.Array, jax.Array]:
     (:func:`_cholesky_scan`), 1 for a failed factorisation elsewhere
     (:func:`_cholesky_xla`); 0 for a matrix that factorises. A caller reports a count
     above 0 as an unreliable factorisation (health ``clamped_pivots``)."""
-    return jax.lax.platform_dependent(a, cpu=_cholesky_scan, default=_cholesky_xla)
+    return per_platform(_cholesky_scan, _cholesky_xla)(a)
 
 
 def cholesky(a: jax.Array) -> jax.Array:
@@ -334,8 +343,7 @@ def inverse_lower(chol: jax.Array) -> jax.Array:
 def solve_lower(chol: jax.Array, b: jax.Array, transpose: bool = False) -> jax.Array:
     """L^{-1} b, or L^{-T} b with ``transpose``, for lower-triangular ``chol`` (n, n);
     ``b`` (n,) or (n, m). The scan on the CPU, XLA's triangular solve elsewhere."""
-    return jax.lax.platform_dependent(chol, b, cpu=functools.partial(_solve_lower_scan, transpose=transpose),
-                                      default=functools.partial(_solve_lower_xla, transpose=transpose))
+    return per_platform(_solve_lower_scan, _solve_lower_xla)(chol, b, transpose=transpose)
 
 
 def _solve_lower_scan(chol: jax.Array, b: jax.Array, transpose: bool = False) -> jax.Array:
@@ -429,8 +437,7 @@ def _blocked_cholesky_scan(a: jax.Array, block: int = BLOCK) -> tuple[jax.Array,
 def blocked_cholesky_clamped(a: jax.Array, block: int = BLOCK) -> tuple[jax.Array, jax.Array]:
     """(L, clamped ()) of SPD ``a`` (n, n): by blocks of ``block`` rows on the CPU, XLA's
     Cholesky (:func:`_cholesky_xla`, blocked by cuSOLVER) elsewhere; L equals :func:`cholesky`."""
-    return jax.lax.platform_dependent(a, cpu=functools.partial(_blocked_cholesky_scan, block=block),
-                                      default=_cholesky_xla)
+    return per_platform(functools.partial(_blocked_cholesky_scan, block=block), _cholesky_xla)(a)
 
 
 def blocked_cholesky(a: jax.Array, block: int = BLOCK) -> jax.Array:
@@ -452,8 +459,7 @@ def _blocked_solve_scan(chol: jax.Array, b: jax.Array, block: int = BLOCK) -> ja
 def blocked_solve_lower(chol: jax.Array, b: jax.Array, block: int = BLOCK) -> jax.Array:
     """L^{-1} b for lower-triangular ``chol`` (n, n), ``b`` (n, m): by blocks on the CPU,
     XLA's triangular solve elsewhere; equals :func:`solve_lower`."""
-    return jax.lax.platform_dependent(chol, b, cpu=functools.partial(_blocked_solve_scan, block=block),
-                                      default=_solve_lower_xla)
+    return per_platform(functools.partial(_blocked_solve_scan, block=block), _solve_lower_xla)(chol, b)
 
 
 def blocked_solve_spd(a: jax.Array, b: jax.Array) -> tuple[jax.Array, jax.Array]:
