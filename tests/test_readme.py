@@ -1,6 +1,7 @@
 """README.md stays true: every Python block runs as a new user would paste it, and the
 experiment table lists every shipped config."""
 
+import os
 import re
 import subprocess
 import sys
@@ -13,6 +14,8 @@ PYTHON_BLOCKS = [textwrap.dedent(b) for b in re.findall(r"^ *```python\n(.*?)^ *
 
 # each block in a fresh namespace of one interpreter (one import of jax for all), from an
 # empty directory; the first failing block is named with its traceback
+TEST_RUN_XLA = ("JAX_DISABLE_MOST_OPTIMIZATIONS", "JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS")
+
 RUNNER = """
 import sys, traceback
 blocks = {blocks!r}
@@ -31,6 +34,8 @@ def test_every_python_block_of_the_readme_runs_as_written(tmp_path):
     assert len(PYTHON_BLOCKS) >= 4
     env = {"PATH": "/usr/bin:/bin", "JAX_PLATFORMS": "cpu", "PYTHONPATH": str(ROOT), "HOME": str(tmp_path),
            "MPLBACKEND": "agg"}
+    # the test run's XLA settings (tests/conftest.py): its optimisation level and its compilation cache
+    env.update({k: os.environ[k] for k in TEST_RUN_XLA if k in os.environ})
     proc = subprocess.run([sys.executable, "-c", RUNNER.format(blocks=PYTHON_BLOCKS)], cwd=tmp_path,
                           capture_output=True, text=True, env=env, timeout=540)
     assert proc.returncode == 0, proc.stderr[-4000:]
