@@ -41,6 +41,21 @@ def further_axes(results) -> list[str]:
     return [d for d in reward.dims[1:] if d not in STEP_SIZE_DIMS + ("trial", "iteration")]
 
 
+def matching(values, text: str) -> list[int]:
+    """Indices of the coordinates ``values`` that ``text`` names: numbers equal to float32
+    rounding (rtol 1e-6), labels equal as text."""
+    try:
+        number = float(text)
+    except ValueError:
+        number = None
+    out = []
+    for i, v in enumerate(np.asarray(values).tolist()):
+        numeric = isinstance(v, (int, float)) and not isinstance(v, bool)
+        if (numeric and number is not None and np.isclose(v, number, rtol=1e-6, atol=0.0)) or str(v) == text:
+            out.append(i)
+    return out
+
+
 def select(results, choices: list[str]):
     """``results`` at one value of each further grid axis, from ``["dual_ridge=1e-3", ...]``
     (numbers matched to float32 rounding). Raises ValueError naming the axis and its values
@@ -50,14 +65,10 @@ def select(results, choices: list[str]):
         axes = further_axes(results)
         if not sep or dim not in axes:
             raise ValueError(f"--select {choice!r}: give AXIS=VALUE with AXIS one of {axes}")
-        values = results[dim].values
-        try:
-            hits = np.flatnonzero(np.isclose(values.astype(float), float(text), rtol=1e-6, atol=0.0))
-        except ValueError:
-            hits = np.flatnonzero(values.astype(str) == text)
-        if hits.size != 1:
-            raise ValueError(f"--select {choice!r}: {dim} has the values {values.tolist()}")
-        results = results.isel({dim: int(hits[0])})
+        hits = matching(results[dim].values, text)
+        if len(hits) != 1:
+            raise ValueError(f"--select {choice!r}: {dim} has the values {results[dim].values.tolist()}")
+        results = results.isel({dim: hits[0]})
     left = further_axes(results)
     if left:
         raise ValueError(f"the grid has further axes {left}; report one value at a time with "
@@ -233,11 +244,10 @@ def within_run_pairs(results, reference=None) -> list[dict]:
     if reference is None:
         ref_label, _, ref, _ = max(cells, key=lambda c: float(c[2].mean()))
     else:
-        hits = [c for c in cells if str(c[0]) == reference
-                or (isinstance(c[0], float) and _is_number(reference) and np.isclose(c[0], float(reference)))]
+        hits = matching([c[0] for c in cells], reference)
         if len(hits) != 1:
             raise ValueError(f"--reference {reference!r}: {lead} has the values {[c[0] for c in cells]}")
-        ref_label, _, ref, _ = hits[0]
+        ref_label, _, ref, _ = cells[hits[0]]
     out = []
     for label, alpha, v, _ in cells:
         row = {lead: label, "alpha": alpha, "reference": ref_label, "pairing": "paired", "trials": int(v.shape[0])}
@@ -246,14 +256,6 @@ def within_run_pairs(results, reference=None) -> list[dict]:
             row[key + "_diff"], row[key + "_diff_se"], row[key + "_z"] = diff, se, _z(diff, se)
         out.append(row)
     return out
-
-
-def _is_number(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
 
 
 def compare_runs(results, other) -> list[dict]:
