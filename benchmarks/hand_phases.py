@@ -2,7 +2,7 @@
 
 The phases of one ``iteration`` of :func:`gexplore.reps.hand.make_experiment`, each
 timed as its own ``jax.jit(jax.vmap(...))`` over C cells on the state after the
-experiment's ``init`` (the grouped replay of R rollouts):
+experiment's ``init`` and warm-up iterations (the grouped replay of R rollouts):
 
 * ``rollouts``: ``new_rollouts`` MJX rollouts of the policy (grouped grip pairs)
 * ``features``: :func:`gexplore.reps.hand.update_inputs` (features, differences, Gram
@@ -33,7 +33,7 @@ add_cpu_scheduler_flag()  # the MJX hand rollout needs it on the CPU (gexplore.s
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from benchmarks.reps_phases import cli, profile_phases  # noqa: E402
+from benchmarks.reps_phases import cli, first_recorded, profile_phases  # noqa: E402
 from gexplore.reps import hand, hand_fit  # noqa: E402
 
 PHASES = ("rollouts", "features", "dual", "gls", "lam_fit", "ml", "update", "iteration")
@@ -82,7 +82,7 @@ def phase_functions(cfg, env, experiment):
         return hand.hand_update(state.replay, state.rff, hyper["beta"], state.mean, state.lam, r)
 
     return {"rollouts": rollouts, "features": features, "dual": dual, "gls": gls, "lam_fit": lam_fit, "ml": ml,
-            "update": update, "iteration": lambda state, hyper: experiment.iteration(state, hyper)}
+            "update": update, "iteration": lambda state, hyper: experiment.iteration(state, first_recorded(experiment, hyper))}
 
 
 def profile(cfg, widths, phases, repeats: int) -> list[dict]:

@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -42,10 +43,16 @@ from gexplore.reps import (
     fit_covariance, gls_mean, make_experiment, make_policy, ml_objective, noise_std,
     reset_aware_next_features, solve_dual, weighted_ml,
 )
+from gexplore.core.experiment import warm_carry, with_index
 from gexplore.core.rollout import replay_push, sample_rollouts
 from gexplore.numerics.solvers import minimize
 
 PHASES = ("features", "dual", "gls_mean", "ml_grad", "d_fit", "d_fit_lbfgs", "weighted_ml", "rollouts", "replay", "iteration")
+
+
+def first_recorded(experiment, hyper):
+    """``hyper`` of the first recorded iteration (after the experiment's warm-up)."""
+    return with_index(experiment, hyper, jnp.int32(experiment.warmup))
 
 
 def cell_inputs(cfg, width: int):
@@ -144,7 +151,7 @@ def phase_functions(cfg, env, experiment):
         "weighted_ml": ml,
         "rollouts": rollouts,
         "replay": replay,
-        "iteration": lambda state, hyper: experiment.iteration(state, hyper),
+        "iteration": lambda state, hyper: experiment.iteration(state, first_recorded(experiment, hyper)),
     }
 
 
@@ -171,7 +178,7 @@ def profile_phases(cfg, widths, phases, repeats: int, benchmark: str, build, pha
     rows = []
     for width in widths:
         keys, hyper = cell_inputs(cfg, width)
-        state = jax.block_until_ready(jax.jit(jax.vmap(experiment.init))(keys, hyper))
+        state = jax.block_until_ready(jax.jit(jax.vmap(partial(warm_carry, experiment)))(keys, hyper))
         row = {"benchmark": benchmark, "experiment": cfg.experiment, "width": width,
                "device": jax.devices()[0].device_kind, "phases": {}}
         for name in phases:

@@ -57,7 +57,7 @@ from gexplore.engine import chunks, xla_cpu, xla_gpu
 from gexplore.engine.chunks import ChunkPlan, chunk_path, load_chunk, parse_bytes, save_chunk
 from gexplore.catalog import FIELDS_DOC, field_listing, shipped_config_names
 from gexplore.config import Config, ConfigError, load_config
-from gexplore.core.experiment import Experiment
+from gexplore.core.experiment import Experiment, recorded, total_iterations, with_index
 from gexplore.fields import hyper_fields
 from gexplore.records.folder import (MANIFEST, RunFolderError, chunk_tag, check_chunk, check_same_run, claim, clear,
                                      refuse_used, run_identity, tagged)
@@ -149,13 +149,14 @@ def grid_program(experiment: Experiment, progress: bool = True):
         carry = jax.vmap(experiment.init)(keys, hyper)
 
         def body(carry, i):
-            carry, metrics = jax.vmap(experiment.iteration)(carry, hyper)
+            # the index is closed over, not mapped: the same in every cell
+            carry, metrics = jax.vmap(lambda c, h: experiment.iteration(c, with_index(experiment, h, i)))(carry, hyper)
             if progress:
-                jax.debug.callback(_report, i)
+                jax.debug.callback(_report, i - experiment.warmup)
             return carry, metrics
 
-        _, metrics = jax.lax.scan(body, carry, jnp.arange(experiment.num_iterations))
-        return metrics
+        _, metrics = jax.lax.scan(body, carry, jnp.arange(total_iterations(experiment), dtype=jnp.int32))
+        return recorded(experiment, metrics)
 
     return program
 
@@ -376,8 +377,9 @@ def _run(cfg: Config, progress, log, *, chunk_size, memory_limit, folder, overwr
     chunk_label = ""
 
     def sink(i):
-        log(f"[gexplore] {chunk_label}iteration {i + 1}/{experiment.num_iterations}  "
-            f"({time.perf_counter() - run_start:.2f} s)")
+        what = f"iteration {i + 1}/{experiment.num_iterations}" if i >= 0 else \
+            f"warm-up {i + experiment.warmup + 1}/{experiment.warmup}"
+        log(f"[gexplore] {chunk_label}{what}  ({time.perf_counter() - run_start:.2f} s)")
 
     parts, computed = [], 0
     _Progress.sink = sink if progress else None

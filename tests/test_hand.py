@@ -334,3 +334,24 @@ def test_balanced_grip_pairs_use_each_target_equally_often():
 def test_bad_constructor_argument_raises_naming_the_field(make, field):
     with pytest.raises(ValueError, match=field):
         make()
+
+
+@pytest.mark.slow  # compiles the policy step twice (about 40 s)
+def test_a_policy_step_is_n_mjx_steps_with_pd_ticks_and_a_final_forward(env):
+    m, physics, layout = env.mjx_model, env.physics, env.layout
+    target = jnp.array([physics.thumb_target, 0.3, 0.5], jnp.float32)
+
+    def by_steps(d):             # a loop of PD ticks, each a loop of mjx.step; then mjx.forward
+        def tick(d, _):
+            tau = env_lib.pd_torque(d.qpos[layout.proximal_qpos], d.qvel[layout.proximal_dof], target, physics)
+            d = d.replace(ctrl=tau.astype(d.ctrl.dtype))
+            return jax.lax.scan(lambda d, _: (mjx.step(m, d), None), d, None, length=physics.physics_steps_per_tick)
+        d, _ = jax.lax.scan(tick, d, None, length=physics.ticks_per_step)
+        return mjx.forward(m, d)
+
+    d = env.reset_with(jax.random.PRNGKey(0), 0, 1).pipeline_state
+    want = jax.jit(by_steps)(d)
+    got = jax.jit(lambda d: env_lib.advance(m, d, target, physics, layout))(d)
+    np.testing.assert_allclose(got.qpos, want.qpos, atol=1e-6)
+    np.testing.assert_allclose(got.qvel, want.qvel, atol=1e-4)
+    np.testing.assert_allclose(got.qfrc_constraint, want.qfrc_constraint, rtol=1e-3, atol=1e-3)

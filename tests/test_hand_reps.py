@@ -19,7 +19,7 @@ from gexplore.numerics import linalg
 from gexplore import reps
 from gexplore.reps import hand, hand_dual, hand_fit
 from gexplore.config import ConfigError, load_config, make_config
-from gexplore.core.experiment import run_trial
+from gexplore.core.experiment import run_trial, warm_carry
 
 ROOT = Path(__file__).resolve().parent.parent
 GOAL_Q = jnp.array([[0.6, 0.6], [-0.1, 0.6], [0.6, -0.1]])
@@ -315,3 +315,20 @@ def test_real_hand_iteration_under_jit_and_vmap_over_beta():
     metrics = jax.jit(jax.vmap(lambda k, b: run_trial(exp, k, {"beta": b})))(keys, betas)
     for name in ("reward", "kl", "eta", "kept_fraction", "unstable_rollouts", "rms_action_diff", "ml_ok"):
         assert np.all(np.isfinite(metrics[name])), name
+
+
+def test_warm_up_fills_the_replay_with_the_initial_policy_before_the_first_update():
+    exp = hand.make_experiment(TINY, env=ToyHand(), num_iterations=1)
+    assert exp.warmup == TINY.initial_rollouts // TINY.new_rollouts
+    state = jax.jit(lambda k: warm_carry(exp, k, {"beta": jnp.float32(0.5)}))(jax.random.PRNGKey(0))
+    assert np.all(np.asarray(state.replay.mask) == 1.0)          # every slot holds a rollout
+    np.testing.assert_array_equal(state.mean, np.zeros_like(state.mean))   # no update yet
+    np.testing.assert_array_equal(state.lam, np.full(2, TINY.d_init[0], np.float32))
+
+
+def test_warm_up_iterations_are_not_recorded_and_the_first_recorded_one_updates():
+    exp = hand.make_experiment(TINY, env=ToyHand(), num_iterations=2)
+    metrics = jax.jit(lambda k: run_trial(exp, k, {"beta": jnp.float32(0.5)}))(jax.random.PRNGKey(0))
+    assert metrics["reward"].shape == (2,)
+    assert np.all(np.asarray(metrics["kl"]) > 0.0)                # a dual was solved in each
+    assert np.all(np.asarray(metrics["initial_reward"]) == np.asarray(metrics["initial_reward"])[0])

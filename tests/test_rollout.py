@@ -17,7 +17,8 @@ from gexplore.numerics import linalg
 from gexplore import reps
 from gexplore import registry
 from gexplore.config import make_config
-from gexplore.core.experiment import run_trial
+from gexplore.core.experiment import ITERATION, Experiment, run_trial
+from gexplore.sweep import grid_program
 from gexplore.core.rollout import rollout, sample_rollouts
 from gexplore.processes import likelihood
 from gexplore.processes import chain as chain_process
@@ -362,3 +363,24 @@ def test_the_fused_chain_iteration_on_two_actions_and_ending_episodes_gives_the_
     alone = assert_fused_iteration_matches_its_episodes(ENV, POLICY, jax.random.PRNGKey(2), jnp.float32(0.4), MEAN,
                                                         9.0 * COV, 40, 16)
     assert 0 < float(alone.mask.mean()) < 1                              # some episodes end
+
+
+def _counting_experiment(warmup: int) -> Experiment:
+    """A carry that counts iterations; metrics: the index the iteration was given."""
+    def iteration(carry, hyper):
+        index = hyper.get(ITERATION, carry)
+        return carry + 1, {"reward": jnp.asarray(index, jnp.float32), "seen": jnp.asarray(carry, jnp.float32)}
+    return Experiment(axes=("beta",), init=lambda key, hyper: jnp.int32(0), iteration=iteration,
+                      num_iterations=3, warmup=warmup)
+
+
+@pytest.mark.parametrize("warmup", [0, 2])
+def test_warm_up_iterations_run_first_and_only_the_others_are_recorded(warmup):
+    exp = _counting_experiment(warmup)
+    one = run_trial(exp, jax.random.PRNGKey(0), {"beta": 0.5})
+    grid = jax.jit(grid_program(exp, progress=False))(jax.random.split(jax.random.PRNGKey(0), 2),
+                                                      {"beta": jnp.array([0.5, 1.0])})
+    want = np.arange(warmup, warmup + 3, dtype=np.float32)
+    np.testing.assert_array_equal(one["seen"], want)
+    np.testing.assert_array_equal(grid["seen"], np.stack([want, want], axis=1))
+    np.testing.assert_array_equal(one["reward"], want)             # the index counts the warm-up

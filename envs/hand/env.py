@@ -65,6 +65,7 @@ directly keeps `pipeline_state` a plain `mjx.Data` and the step one scan.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any, Mapping, NamedTuple
 
@@ -230,12 +231,29 @@ def pd_torque(q: jax.Array, qd: jax.Array, target: jax.Array, physics: HandPhysi
     return jnp.clip(tau, -physics.torque_limit, physics.torque_limit)
 
 
+def integrator(m: mjx.Model):
+    """The integration half of `mjx.step` for the model's integrator: `f(m, d)` on
+    forwarded data (`mjx.step(m, d)` is `f(m, mjx.forward(m, d))`)."""
+    kinds = {int(mujoco.mjtIntegrator.mjINT_EULER): mjx.euler, int(mujoco.mjtIntegrator.mjINT_RK4): mjx.rungekutta4,
+             int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST): mjx.implicit}
+    kind = int(m.opt.integrator)
+    if kind not in kinds:
+        raise ValueError(f"opt.integrator: MJX integrates euler, rk4 and implicitfast, got {kind}")
+    return kinds[kind]
+
+
 def advance(
     m: mjx.Model, d: mjx.Data, target: jax.Array, physics: HandPhysics, layout: HandLayout
 ) -> mjx.Data:
     """One policy step of physics: `ticks_per_step` PD ticks of `physics_steps_per_tick`
     mjx steps each, with the PD torque held between ticks; ends with `mjx.forward` so
     that contacts and forces in the result belong to its pose.
+
+    The N = ticks x steps mjx steps and the final forward run as one loop of N + 1
+    slots, each a forward followed (in the first N) by the integration: the program
+    then holds one copy of MuJoCo's forward dynamics instead of two, which is most of
+    what a rollout program traces and compiles. The operations and their order are
+    those of N `mjx.step` calls and one `mjx.forward`.
 
     Args:
       m: mjx model. d: mjx data (unbatched).
@@ -244,18 +262,19 @@ def advance(
     Returns:
       The data 25 physics steps (50 ms) later.
     """
+    integrate = integrator(m)
+    steps = physics.physics_steps_per_tick
+    n = steps * physics.ticks_per_step
 
-    def physics_step(d, _):
-        return mjx.step(m, d), None
-
-    def tick(d, _):
+    def slot(d, j):
         tau = pd_torque(d.qpos[layout.proximal_qpos], d.qvel[layout.proximal_dof], target, physics)
-        d = d.replace(ctrl=tau.astype(d.ctrl.dtype))
-        d, _ = jax.lax.scan(physics_step, d, None, length=physics.physics_steps_per_tick)
-        return d, None
+        d = d.replace(ctrl=jnp.where((j % steps == 0) & (j < n), tau.astype(d.ctrl.dtype), d.ctrl))
+        d = mjx.forward(m, d)
+        stepped = integrate(m, d)
+        return jax.tree.map(lambda a, b: jnp.where(j < n, a, b), stepped, d), None
 
-    d, _ = jax.lax.scan(tick, d, None, length=physics.ticks_per_step)
-    return mjx.forward(m, d)
+    d, _ = jax.lax.scan(slot, d, jnp.arange(n + 1))
+    return d
 
 
 def hand_reward(
@@ -381,10 +400,7 @@ class TactileHand(Env):
         start_grip = jnp.asarray(start_grip, jnp.int32)
         target_grip = jnp.asarray(target_grip, jnp.int32)
         dtype = self._template.qpos.dtype
-        qpos = jnp.asarray(self.grips.qpos, dtype)[start_grip]
-        qvel = jnp.asarray(self.grips.qvel, dtype)[start_grip]
-        ctrl = jnp.asarray(self.grips.ctrl, dtype)[start_grip]
-        d = mjx.forward(self.mjx_model, self._template.replace(qpos=qpos, qvel=qvel, ctrl=ctrl))
+        d = jax.tree.map(lambda x: jnp.asarray(x)[start_grip], self.start_data)
         prev_target = jnp.asarray(self.grips.pd_targets, dtype)[start_grip, 1:]
         info = {
             "rng": rng,
@@ -395,7 +411,32 @@ class TactileHand(Env):
             "dropped": jnp.zeros((), bool),
             "unstable": jnp.zeros((), bool),
         }
-        return self._observe(d, info, jnp.zeros((), bool), jnp.zeros((), bool))
+        return self._observe(d, info, jnp.zeros((), bool), ~self._is_sane(d))
+
+    @functools.cached_property
+    def start_data(self) -> mjx.Data:
+        """The forwarded data of the recorded grips (leaves with a leading (3,) grip axis):
+        `mjx.forward` of their settled qpos, qvel and PD torques, computed once.
+
+        `reset_with` gathers from it, so a rollout program holds no forward of its own
+        for the reset, and every leaf of a batched start state is batched (a vmapped
+        time loop then traces its body once).
+        """
+        # compiled ahead and called with concrete arrays, it runs at once even when first
+        # needed inside a trace; one grip at a time (unbatched, it compiles in a third of
+        # the time) and on the CPU (a GPU compiler autotunes the forward's many small
+        # kernels: 44 s on one H200)
+        on_cpu = jax.sharding.SingleDeviceSharding(jax.devices("cpu")[0])
+        dtype = self._template.qpos.dtype
+        forward = lambda m, d, q, v, c: mjx.forward(m, d.replace(qpos=q, qvel=v, ctrl=c))
+        host = lambda tree: jax.tree.map(np.asarray, tree)                  # concrete, also inside a trace
+        model, template = host(self.mjx_model), host(self._template)
+        recorded = [np.asarray(a, dtype) for a in (self.grips.qpos, self.grips.qvel, self.grips.ctrl)]
+        spec = lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype, sharding=on_cpu)
+        args = lambda g: (model, template, *(a[g] for a in recorded))
+        compiled = jax.jit(forward).lower(*jax.tree.map(spec, args(0))).compile()
+        grips = [host(compiled(*args(g))) for g in range(grips_lib.N_GRIPS)]
+        return jax.tree.map(lambda *leaves: np.stack(leaves), *grips)
 
     def step(self, state: State, action: jax.Array) -> State:
         """One policy step (50 ms): clip the two targets, run 5 PD ticks x 5 physics steps.

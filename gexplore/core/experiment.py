@@ -45,6 +45,12 @@ class Experiment(NamedTuple):
         sweep makes a grid axis (after ``axes``) of each that lists several values and
         gives a one-value one to every cell; ``hyper`` holds one scalar per name either
         way, so grids that differ only in these values share one compiled program.
+      warmup: iterations run before the first of ``num_iterations`` whose metrics are
+        dropped (e.g. filling a replay with the iteration's own sampling, so that the
+        program holds one copy of the sampling, not a second one in ``init``). With
+        ``warmup`` > 0, ``hyper`` also holds :data:`ITERATION`: the () int32 index of the
+        iteration, counting from 0 at the first warm-up one, the same in every cell (a
+        ``lax.cond`` on it stays a branch under the sweep's vmap).
     """
 
     axes: tuple[str, ...]
@@ -54,6 +60,29 @@ class Experiment(NamedTuple):
     coords: Mapping[str, tuple] = {}
     condition_fields: Callable[[dict], dict] | None = None
     hyper_fields: Mapping[str, tuple[float, ...]] = {}
+    warmup: int = 0
+
+
+ITERATION = "iteration"
+
+
+def total_iterations(experiment: Experiment) -> int:
+    """Iterations the program runs: ``warmup + num_iterations``."""
+    return experiment.warmup + experiment.num_iterations
+
+
+def with_index(experiment: Experiment, hyper: Hyper, index) -> Hyper:
+    """``hyper`` of iteration ``index`` (a () int32 counting warm-up ones): with
+    :data:`ITERATION` added where the experiment has a warm-up, else ``hyper`` itself."""
+    return {**hyper, ITERATION: index} if experiment.warmup else hyper
+
+
+def recorded(experiment: Experiment, metrics: Metrics, axis: int = 0) -> Metrics:
+    """The metrics of the ``num_iterations`` recorded iterations: the warm-up ones
+    (the first ``warmup`` along ``axis``) dropped."""
+    if not experiment.warmup:
+        return metrics
+    return jax.tree.map(lambda m: jax.lax.slice_in_dim(m, experiment.warmup, m.shape[axis], axis=axis), metrics)
 
 
 def hyper_value(hyper: Hyper, name: str, values: tuple[float, ...], dtype):
@@ -70,6 +99,20 @@ def hyper_value(hyper: Hyper, name: str, values: tuple[float, ...], dtype):
     return values[0]
 
 
+def warm_carry(experiment: Experiment, key: jax.Array, hyper: Hyper):
+    """The carry of one trial after ``init`` and the warm-up iterations: the state its
+    first recorded iteration starts from (``init``'s own where there is no warm-up)."""
+    carry = experiment.init(key, hyper)
+    if not experiment.warmup:
+        return carry
+
+    def body(carry, i):
+        return experiment.iteration(carry, with_index(experiment, hyper, i))[0], None
+
+    carry, _ = jax.lax.scan(body, carry, jnp.arange(experiment.warmup, dtype=jnp.int32))
+    return carry
+
+
 def run_trial(experiment: Experiment, key: jax.Array, hyper: Hyper) -> Metrics:
     """Runs one trial to the end; metrics gain a leading ``(num_iterations,)`` axis.
 
@@ -78,11 +121,11 @@ def run_trial(experiment: Experiment, key: jax.Array, hyper: Hyper) -> Metrics:
     """
     carry = experiment.init(key, hyper)
 
-    def body(carry, _):
-        return experiment.iteration(carry, hyper)
+    def body(carry, i):
+        return experiment.iteration(carry, with_index(experiment, hyper, i))
 
-    _, metrics = jax.lax.scan(body, carry, None, length=experiment.num_iterations)
-    return metrics
+    _, metrics = jax.lax.scan(body, carry, jnp.arange(total_iterations(experiment), dtype=jnp.int32))
+    return recorded(experiment, metrics)
 
 
 

@@ -148,7 +148,8 @@ def rollout(
         seen, extra = observe(seen, out._replace(features=phi, thetas=theta))
         return ((nxt, alive * (1.0 - done)), drive, seen), (out, extra)
 
-    init = ((state, jnp.ones((), dtype)), path.init, None if observer is None else observer.init)
+    alive = 1.0 - jnp.asarray(getattr(state, "done", 0.0), dtype)     # 1 unless the start is already done
+    init = ((state, alive), path.init, None if observer is None else observer.init)
     ((final, _), _, seen), (out, extra) = jax.lax.scan(body, init, path.xs)
     result = (out,) if observer is None else (out, seen, extra)
     result = result + ((final,) if return_final_state else ())

@@ -36,7 +36,7 @@ import jax.numpy as jnp
 
 from gexplore.core import features as feats
 from gexplore.core import policies
-from gexplore.core.experiment import Experiment, at_full_precision, hyper_value
+from gexplore.core.experiment import ITERATION, Experiment, at_full_precision, hyper_value
 from gexplore.numerics.batching import grouped
 from gexplore.numerics.linalg import full_precision
 from gexplore.fields import check_read, field_values, hyper_fields, one_value
@@ -200,9 +200,21 @@ def sample_hand_rollouts(env, key, num: int, beta, mean, lam, horizon: int, rff_
     """``num`` rollouts (a multiple of 3), grouped by target: leaves (3, num / 3, H, ...)."""
     k_pairs, k_roll = jax.random.split(key)
     start, target = grouped_grip_pairs(k_pairs, num)
-    keys = jax.random.split(k_roll, num).reshape(NUM_GOALS, num // NUM_GOALS, -1)
+    keys = jax.random.split(k_roll, num)
     one = lambda k, s, g: hand_rollout(env, k, s, g, beta, mean, lam, horizon, rff_params)
-    return jax.vmap(jax.vmap(one))(keys, start, target)
+    # one vmap over all num rollouts: each vmap level batches the MJX step's jaxpr again while tracing
+    flat = jax.vmap(one)(keys, start.reshape(-1), target.reshape(-1))
+    return jax.tree.map(lambda x: x.reshape((NUM_GOALS, num // NUM_GOALS) + x.shape[1:]), flat)
+
+
+def empty_replay(num: int, horizon: int, dtype) -> HandRollouts:
+    """A replay of ``num`` rollouts (a multiple of 3) that holds none: zeros, mask 0;
+    leaves (3, num / 3, H, ...)."""
+    lead = (NUM_GOALS, num // NUM_GOALS)
+    z = lambda *shape: jnp.zeros(lead + shape, dtype)
+    return HandRollouts(obs=z(horizon, 2), next_obs=z(horizon, 2), actions=z(horizon, NUM_OUTPUTS),
+                        applied=z(horizon, NUM_OUTPUTS), rewards=z(horizon), mask=z(horizon),
+                        start=jnp.zeros(lead, jnp.int32), target=jnp.zeros(lead, jnp.int32), dropped=z(), unstable=z())
 
 
 # ================================================================== update
@@ -330,10 +342,13 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
       num_iterations: learning iterations (required with a bare section).
 
     Returns:
-      ``Experiment``: ``init(key, hyper)`` draws the features and the initial R rollouts
-      (mu = 0, lambda = d_init); ``iteration(carry, hyper)`` updates on the replay, then
-      samples ``new_rollouts`` with the new policy and pushes them (metrics: module
-      docstring).
+      ``Experiment``: ``init(key, hyper)`` draws the features, mu = 0, lambda = d_init
+      and an empty replay of R = ``initial_rollouts``; ``iteration(carry, hyper)``
+      updates on the replay, then samples ``new_rollouts`` with the new policy and
+      pushes them (metrics: module docstring). The first ``warmup`` = ceil(R /
+      new_rollouts) iterations only sample (the initial policy's R rollouts, the
+      newest R kept) and are not recorded, so the program holds one copy of the MJX
+      rollouts.
     """
     default_env = lambda full: ConfiguredTactileHand(None if full is None else full.env)
     cfg, env, num_iterations, _ = experiment_inputs(cfg, env, num_iterations, task=HAND_TASK,
@@ -347,22 +362,36 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
         cpu_group = max(1, CPU_ROLLOUTS_PER_GROUP // num)
         return grouped(one, cfg.rollout_group, cpu_group)(key, beta, mean, lam, rff_params)
 
+    R, new_num = cfg.initial_rollouts, cfg.new_rollouts
+    warmup = -(-R // new_num)          # iterations of the initial policy that fill the replay
+
     def init(key, hyper):
         beta = jnp.asarray(hyper["beta"], dtype)
-        k_rff, k_roll, key = jax.random.split(key, 3)
+        k_rff, key = jax.random.split(key)
         rff_params = feats.init_rff(k_rff, K, cfg.bandwidths, dtype)
         mean = jnp.zeros((NUM_OUTPUTS, NUM_GOALS, K), dtype)
         lam = jnp.full((NUM_OUTPUTS,), cfg.d_init[0], dtype)
-        replay = sample(k_roll, beta, mean, lam, cfg.initial_rollouts, rff_params)
-        return HandState(key, mean, lam, rff_params, replay, average_reward(replay.rewards, replay.mask))
+        replay = empty_replay(R, cfg.horizon, dtype)               # the warm-up iterations fill it
+        return HandState(key, mean, lam, rff_params, replay, jnp.zeros((), dtype))
+
+    def update(state, beta, epsilon, ridge):
+        return hand_update(state.replay, state.rff, beta, state.mean, state.lam, cfg, epsilon, ridge)
+
+    def no_update(state, *args):
+        """A warm-up iteration's: the policy kept, zeros in the rest (metrics dropped)."""
+        zeros = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(update, state, *args))
+        return zeros._replace(fit=zeros.fit._replace(mean=state.mean, lam=state.lam))
 
     def iteration(state: HandState, hyper):
         beta = jnp.asarray(hyper["beta"], dtype)
         epsilon = hyper_value(hyper, "epsilon", field_values(cfg, "epsilon"), dtype)
         ridge = hyper_value(hyper, "dual_ridge", field_values(cfg, "dual_ridge"), dtype)
-        upd = hand_update(state.replay, state.rff, beta, state.mean, state.lam, cfg, epsilon, ridge)
+        filled = hyper[ITERATION] >= warmup          # the replay holds R rollouts of the initial policy or later
+        upd = jax.lax.cond(filled, update, no_update, state, beta, epsilon, ridge)
+        initial_reward = jnp.where(hyper[ITERATION] == warmup, average_reward(state.replay.rewards, state.replay.mask),
+                                   state.initial_reward)
         key, k_new = jax.random.split(state.key)
-        new = sample(k_new, beta, upd.fit.mean, upd.fit.lam, cfg.new_rollouts, state.rff)
+        new = sample(k_new, beta, upd.fit.mean, upd.fit.lam, new_num, state.rff)
         kept = (1.0 - new.unstable) * (1.0 - new.dropped)
         metrics = {
             "reward": average_reward(new.rewards, new.mask),
@@ -374,12 +403,12 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
             "ml_ok": jnp.min(upd.fit.ok),
             "ml_objective": upd.fit.objective,
             "policy_var": upd.fit.lam,
-            "initial_reward": state.initial_reward,
+            "initial_reward": initial_reward,
             **health_metrics(upd.dual, fit_health(upd.fit)),
         }
-        carry = state._replace(key=key, mean=upd.fit.mean, lam=upd.fit.lam,
+        carry = state._replace(key=key, mean=upd.fit.mean, lam=upd.fit.lam, initial_reward=initial_reward,
                                replay=replay_push(state.replay, new, axis=1))
         return carry, metrics
 
     return at_full_precision(Experiment(axes=("beta",), init=init, iteration=iteration, num_iterations=num_iterations,
-                                        hyper_fields=hyper_fields(cfg)))
+                                        hyper_fields=hyper_fields(cfg), warmup=warmup))
