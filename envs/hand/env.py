@@ -231,14 +231,18 @@ def pd_torque(q: jax.Array, qd: jax.Array, target: jax.Array, physics: HandPhysi
     return jnp.clip(tau, -physics.torque_limit, physics.torque_limit)
 
 
+# The fields of mjx.Data that MJX's Euler and implicit-fast integration changes.
+INTEGRATED = ("qpos", "qvel", "act", "time", "qacc_warmstart")
+
+
 def integrator(m: mjx.Model):
     """The integration half of `mjx.step` for the model's integrator: `f(m, d)` on
-    forwarded data (`mjx.step(m, d)` is `f(m, mjx.forward(m, d))`)."""
-    kinds = {int(mujoco.mjtIntegrator.mjINT_EULER): mjx.euler, int(mujoco.mjtIntegrator.mjINT_RK4): mjx.rungekutta4,
-             int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST): mjx.implicit}
+    forwarded data (`mjx.step(m, d)` is `f(m, mjx.forward(m, d))`); it changes the
+    fields :data:`INTEGRATED` only."""
+    kinds = {int(mujoco.mjtIntegrator.mjINT_EULER): mjx.euler, int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST): mjx.implicit}
     kind = int(m.opt.integrator)
     if kind not in kinds:
-        raise ValueError(f"opt.integrator: MJX integrates euler, rk4 and implicitfast, got {kind}")
+        raise ValueError(f"opt.integrator: the hand integrates with euler or implicitfast, got {kind}")
     return kinds[kind]
 
 
@@ -271,7 +275,7 @@ def advance(
         d = d.replace(ctrl=jnp.where((j % steps == 0) & (j < n), tau.astype(d.ctrl.dtype), d.ctrl))
         d = mjx.forward(m, d)
         stepped = integrate(m, d)
-        return jax.tree.map(lambda a, b: jnp.where(j < n, a, b), stepped, d), None
+        return stepped.replace(**{f: jnp.where(j < n, getattr(stepped, f), getattr(d, f)) for f in INTEGRATED}), None
 
     d, _ = jax.lax.scan(slot, d, jnp.arange(n + 1))
     return d
