@@ -21,6 +21,15 @@ import subprocess
 import sys
 import time
 
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gexplore.config import load_config, make_env
+from gexplore.core import features as feats
+from gexplore.engine.xla_gpu import compiler_options
+from gexplore.reps import hand
+
 VARIANTS = {
     "default": "",
     "no_expensive_llvm_passes": "--xla_llvm_disable_expensive_passes=true",
@@ -32,15 +41,6 @@ VARIANTS = {
 
 def measure(cells: int, repeats: int, config: str) -> dict:
     """Times the rollout program in this process."""
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
-
-    from gexplore.config import load_config, make_env
-    from gexplore.core import features as feats
-    from gexplore.engine.xla_gpu import compiler_options
-    from gexplore.reps import hand
-
     cfg = load_config(config, [])
     r = cfg.reps
     env = make_env(cfg)
