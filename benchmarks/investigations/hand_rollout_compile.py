@@ -26,7 +26,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from gexplore.config import load_config, make_env
-from gexplore.core import features as feats
 from gexplore.engine.xla_gpu import compiler_options
 from gexplore.reps import hand
 
@@ -44,17 +43,15 @@ def measure(cells: int, repeats: int, config: str) -> dict:
     cfg = load_config(config, [])
     r = cfg.reps
     env = make_env(cfg)
-    dtype = jnp.result_type(float)
     betas = np.asarray(cfg.beta, np.float32)
     beta = jnp.asarray(betas[np.arange(cells) % len(betas)])
     keys = jax.random.split(jax.random.PRNGKey(cfg.seed), cells)
 
+    experiment = hand.make_experiment(cfg, env=env)
+
     def one(key, b):
-        k_rff, k_roll = jax.random.split(key)
-        rff = feats.init_rff(k_rff, r.num_features, r.bandwidths, dtype)
-        mean = jnp.zeros((hand.NUM_OUTPUTS, hand.NUM_GOALS, r.num_features), dtype)
-        lam = jnp.full((hand.NUM_OUTPUTS,), r.d_init[0], dtype)
-        ro = hand.sample_hand_rollouts(env, k_roll, r.new_rollouts, b, mean, lam, r.horizon, rff)
+        state = experiment.init(key, {"beta": b})          # features, mu = 0, lambda = d_init
+        ro = hand.sample_hand_rollouts(env, state.key, r.new_rollouts, b, state.mean, state.lam, r.horizon, state.rff)
         return jnp.sum(ro.rewards * ro.mask) / jnp.maximum(jnp.sum(ro.mask), 1.0)
 
     jitted = jax.jit(jax.vmap(one))
