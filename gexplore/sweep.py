@@ -57,7 +57,7 @@ from gexplore.engine import chunks, xla_cpu, xla_gpu
 from gexplore.engine.chunks import ChunkPlan, chunk_path, load_chunk, parse_bytes, save_chunk
 from gexplore.catalog import FIELDS_DOC, field_listing, shipped_config_names
 from gexplore.config import Config, ConfigError, load_config
-from gexplore.core.experiment import Experiment, recorded, total_iterations, with_index
+from gexplore.core.experiment import Experiment, recorded, scan_iterations, total_iterations, with_index
 from gexplore.fields import hyper_fields
 from gexplore.records.folder import (MANIFEST, RunFolderError, chunk_tag, check_chunk, check_same_run, claim, clear,
                                      refuse_used, run_identity, tagged)
@@ -155,7 +155,7 @@ def grid_program(experiment: Experiment, progress: bool = True):
                 jax.debug.callback(_report, i - experiment.warmup)
             return carry, metrics
 
-        _, metrics = jax.lax.scan(body, carry, jnp.arange(total_iterations(experiment), dtype=jnp.int32))
+        _, metrics = scan_iterations(body, carry, total_iterations(experiment))
         return recorded(experiment, metrics)
 
     return program

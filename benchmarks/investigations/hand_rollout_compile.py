@@ -38,8 +38,8 @@ VARIANTS = {
 }
 
 
-def measure(cells: int, repeats: int, config: str) -> dict:
-    """Times the rollout program in this process."""
+def program(cells: int, config: str):
+    """The rollout program of `cells` cells: (env, jitted f, its arguments)."""
     cfg = load_config(config, [])
     r = cfg.reps
     env = make_env(cfg)
@@ -54,7 +54,12 @@ def measure(cells: int, repeats: int, config: str) -> dict:
         ro = hand.sample_hand_rollouts(env, state.key, r.new_rollouts, b, state.mean, state.lam, r.horizon, state.rff)
         return jnp.sum(ro.rewards * ro.mask) / jnp.maximum(jnp.sum(ro.mask), 1.0)
 
-    jitted = jax.jit(jax.vmap(one))
+    return env, jax.jit(jax.vmap(one)), (keys, beta)
+
+
+def measure(cells: int, repeats: int, config: str) -> dict:
+    """Times the rollout program in this process."""
+    env, jitted, (keys, beta) = program(cells, config)
     t_setup = time.perf_counter()
     jax.block_until_ready(getattr(env, "start_data", None))    # the grips' forwarded data, where the env has it
     t0 = time.perf_counter()

@@ -85,6 +85,14 @@ def recorded(experiment: Experiment, metrics: Metrics, axis: int = 0) -> Metrics
     return jax.tree.map(lambda m: jax.lax.slice_in_dim(m, experiment.warmup, m.shape[axis], axis=axis), metrics)
 
 
+def scan_iterations(step, carry, stop: int):
+    """``jax.lax.scan`` of ``step(carry, i) -> (carry, out)`` over the iteration indices
+    ``i = 0 .. stop - 1`` (() int32, warm-up ones counted): the loop of every program
+    that runs an experiment's iterations. Returns ``(carry, out)``, ``out`` with a
+    leading ``(stop,)`` axis."""
+    return jax.lax.scan(step, carry, jnp.arange(stop, dtype=jnp.int32))
+
+
 def hyper_value(hyper: Hyper, name: str, values: tuple[float, ...], dtype):
     """The hyper-parameter ``name`` of one cell: ``hyper[name]`` as a () array of
     ``dtype``, or where ``hyper`` holds none (a one-value field, not a grid axis; or
@@ -109,8 +117,7 @@ def warm_carry(experiment: Experiment, key: jax.Array, hyper: Hyper):
     def body(carry, i):
         return experiment.iteration(carry, with_index(experiment, hyper, i))[0], None
 
-    carry, _ = jax.lax.scan(body, carry, jnp.arange(experiment.warmup, dtype=jnp.int32))
-    return carry
+    return scan_iterations(body, carry, experiment.warmup)[0]
 
 
 def run_trial(experiment: Experiment, key: jax.Array, hyper: Hyper) -> Metrics:
@@ -124,9 +131,8 @@ def run_trial(experiment: Experiment, key: jax.Array, hyper: Hyper) -> Metrics:
     def body(carry, i):
         return experiment.iteration(carry, with_index(experiment, hyper, i))
 
-    _, metrics = jax.lax.scan(body, carry, jnp.arange(total_iterations(experiment), dtype=jnp.int32))
+    _, metrics = scan_iterations(body, carry, total_iterations(experiment))
     return recorded(experiment, metrics)
-
 
 
 def at_full_precision(experiment: Experiment) -> Experiment:
