@@ -35,6 +35,7 @@ VARIANTS = {
     "no_triton_gemm": "--xla_gpu_enable_triton_gemm=false",
     "command_buffer_loops": "--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,WHILE,CONDITIONAL",
     "backend_opt_level_1": "--xla_backend_optimization_level=1",
+    "while_unroll_auto": "--xla_gpu_enable_while_loop_unrolling=WHILE_LOOP_UNROLLING_AUTO_UNROLL",
 }
 
 
