@@ -21,6 +21,8 @@ its folder, e.g. ``learned_beta`` for a run whose config did not list it. A grid
 further axes besides the leading one and the step sizes (``reps.dual_ridge`` or
 ``reps.epsilon`` given several values) is reported one value at a time:
 ``--select dual_ridge=1e-3`` (repeatable; the same selection applies to ``--compare``'s run).
+``--trials`` prints every trial's final reward beside its best over iterations, sorted by
+the final: trials that learned and then lost it.
 """
 
 from __future__ import annotations
@@ -114,6 +116,23 @@ def best_rows(results, metrics=()) -> list[dict]:
                 row[f"{name}_{tag}"] = float(e[:, col].mean())
                 row[f"{name}_{tag}_se"] = se_value(e[:, col])
         rows.append(row)
+    return rows
+
+
+def trial_rows(results) -> list[dict]:
+    """Per coordinate of the leading grid axis, at its best step size (:func:`best_cells`):
+    every trial's final reward and its best reward over iterations with the iteration
+    (counted from 1) where it was reached, trials sorted by final reward. A trial whose
+    final lies far below its best learned and then lost it, which a mean over trials
+    does not show."""
+    lead = results["reward"].dims[0]
+    rows = []
+    for label, alpha, v, _ in best_cells(results):  # v: (trial, iteration)
+        order = np.argsort(v[:, -1], kind="stable")
+        rows.append({lead: label, "alpha": alpha, "trial": [int(t) for t in order],
+                     "trial_final": [float(v[t, -1]) for t in order],
+                     "trial_best": [float(v[t].max()) for t in order],
+                     "trial_best_iteration": [int(v[t].argmax()) + 1 for t in order]})
     return rows
 
 
@@ -282,6 +301,8 @@ def main(argv=None) -> int:
                    "against (default: the one with the highest mean over iterations)")
     p.add_argument("--select", action="append", default=[], metavar="AXIS=VALUE",
                    help="one value of a further grid axis (e.g. dual_ridge=1e-3), for this run and --compare's")
+    p.add_argument("--trials", action="store_true", help="also print every trial's final and best reward "
+                   "(with the iteration of the best) at each coordinate's best step size, sorted by final")
     p.add_argument("--draw", action="append", default=[], metavar="FIGURE",
                    help="also draw this figure (a name of gexplore.records.plots.FIGURES) into the run folder")
     args = p.parse_args(argv)
@@ -308,8 +329,9 @@ def main(argv=None) -> int:
         pairs = within_run_pairs(results, args.reference) if args.pairs else []
     except ValueError as err:
         p.error(str(err))
+    trials = trial_rows(results) if args.trials else []
     if args.json:
-        for row in rows + spread + diffs + pairs:
+        for row in rows + spread + diffs + pairs + trials:
             print(json.dumps(row))
         return 0
     for row in rows:
@@ -341,6 +363,11 @@ def main(argv=None) -> int:
               f"final {row['final_diff']:+.3f} ± {format_se(row['final_diff_se'], '.3f')} (z {_format_z(row['final_z'])}), "
               f"mean over iterations {row['mean_over_iterations_diff']:+.3f} ± {format_se(row['mean_over_iterations_diff_se'], '.3f')} "
               f"(z {_format_z(row['mean_over_iterations_z'])})")
+    for row in trials:
+        lead = next(iter(row))
+        cells = ", ".join(f"{f:+.3f} (best {b:+.3f} at {i})" for f, b, i in
+                          zip(row["trial_final"], row["trial_best"], row["trial_best_iteration"]))
+        print(f"{lead}={row[lead]}: trials by final reward: {cells}")
     return 0
 
 

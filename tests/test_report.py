@@ -191,3 +191,17 @@ def test_a_grid_with_a_further_axis_is_reported_at_the_selected_value_of_it(runs
         assert report.main(args + ["--json"]) == 0
         finals[name] = [json.loads(line)["final"] for line in capsys.readouterr().out.splitlines()]
     assert np.allclose(np.array(finals["shifted"]) - np.array(finals["base"]), 1.0)
+
+
+def test_trials_give_each_trials_final_and_best_reward_sorted_by_final(runs, capsys):
+    assert report.main([str(runs["a"]), "--trials", "--json"]) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    rows = [r for r in rows if "trial_final" in r]
+    v = _at_best_alpha(runs["a"])                                  # (beta, trial, iteration)
+    assert len(rows) == v.shape[0]
+    for i, row in enumerate(rows):
+        t = np.asarray(row["trial"])
+        np.testing.assert_allclose(row["trial_final"], v[i, t, -1], rtol=1e-6)
+        np.testing.assert_allclose(row["trial_best"], v[i, t].max(axis=-1), rtol=1e-6)
+        assert row["trial_final"] == sorted(row["trial_final"])
+        assert all(1 <= k <= v.shape[-1] for k in row["trial_best_iteration"])
