@@ -132,8 +132,9 @@ def main(argv=None) -> int:
         field, _, value = item.partition("=")
         if not hasattr(m.opt, field) or not value:
             ap.error(f"--option: {item!r} is not FIELD=VALUE of an mjx opt field")
-        old = getattr(m.opt, field)
-        m = m.tree_replace({f"opt.{field}": type(old)(float(value)) if not isinstance(old, jax.Array) else jnp.asarray(float(value), old.dtype)})
+        old = getattr(m.opt, field)          # a Python int (iterations) or a () array (tolerances)
+        new = jnp.asarray(float(value), old.dtype) if isinstance(old, jax.Array) else type(old)(float(value))
+        m = m.tree_replace({f"opt.{field}": new})
     start = env.start_data
     grips = np.arange(args.batch) % np.asarray(start.qpos).shape[0]
     d = jax.device_put(jax.tree.map(lambda x: jnp.asarray(x)[grips], start))

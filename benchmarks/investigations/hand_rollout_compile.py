@@ -40,7 +40,7 @@ VARIANTS = {
 
 
 def program(cells: int, config: str):
-    """The rollout program of `cells` cells: (env, jitted f, its arguments)."""
+    """The rollout program of `cells` cells: (config, env, jitted f, its arguments)."""
     cfg = load_config(config, [])
     r = cfg.reps
     env = make_env(cfg)
@@ -55,12 +55,12 @@ def program(cells: int, config: str):
         ro = hand.sample_hand_rollouts(env, state.key, r.new_rollouts, b, state.mean, state.lam, r.horizon, state.rff)
         return jnp.sum(ro.rewards * ro.mask) / jnp.maximum(jnp.sum(ro.mask), 1.0)
 
-    return env, jax.jit(jax.vmap(one)), (keys, beta)
+    return cfg, env, jax.jit(jax.vmap(one)), (keys, beta)
 
 
 def measure(cells: int, repeats: int, config: str) -> dict:
     """Times the rollout program in this process."""
-    env, jitted, (keys, beta) = program(cells, config)
+    _, env, jitted, (keys, beta) = program(cells, config)
     t_setup = time.perf_counter()
     jax.block_until_ready(getattr(env, "start_data", None))    # the grips' forwarded data, where the env has it
     t0 = time.perf_counter()

@@ -28,7 +28,6 @@ import time
 import jax
 
 from benchmarks.investigations.hand_rollout_compile import program
-from gexplore.config import load_config
 
 
 CAP = 1_000_000   # the perfetto trace keeps at most this many events: a longer run is cut
@@ -42,10 +41,10 @@ def threads(trace: dict) -> dict:
             if e.get("ph") == "M" and e.get("name") == "thread_name"}
 
 
-def kernel_events(trace: dict) -> list[dict]:
+def kernel_events(trace: dict, names: dict) -> list[dict]:
     """The device's kernels and copies: the events of a GPU's stream threads, or on a CPU
-    the XLA ops of its XLA threads (not the executor and loop events that contain them)."""
-    names = threads(trace)
+    the XLA ops of its XLA threads (not the executor and loop events that contain them);
+    `names` from :func:`threads`."""
     events = [e for e in trace["traceEvents"] if e.get("ph") == "X" and "dur" in e]
     gpu = {k for k, n in names.items() if "/device:GPU" in n and "Stream" in n}
     if gpu:
@@ -64,7 +63,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.cells < 1:
         ap.error(f"--cells must be an integer >= 1, got {args.cells}")
-    env, jitted, call_args = program(args.cells, args.config)
+    cfg, env, jitted, call_args = program(args.cells, args.config)
     jax.block_until_ready(jitted(*call_args))
     out = args.out or tempfile.mkdtemp(prefix="hand_profile_")
     with jax.profiler.trace(out, create_perfetto_trace=True):
@@ -76,8 +75,8 @@ def main(argv=None) -> int:
         raise SystemExit(f"no perfetto_trace.json.gz under {out}")
     with gzip.open(max(files, key=os.path.getmtime)) as f:
         trace = json.load(f)
-    kernels = kernel_events(trace)
     names = threads(trace)
+    kernels = kernel_events(trace, names)
     by_thread = collections.Counter()
     per_name = collections.defaultdict(lambda: [0, 0.0])
     for e in kernels:
@@ -89,7 +88,7 @@ def main(argv=None) -> int:
     cut = len(trace["traceEvents"]) >= CAP
     covered = span / wall if cut else 1.0        # the share of the run the kept events cover
     ph = env.physics
-    per_rollout = load_config(args.config, []).reps.horizon * (ph.ticks_per_step * ph.physics_steps_per_tick + 1)
+    per_rollout = cfg.reps.horizon * (ph.ticks_per_step * ph.physics_steps_per_tick + 1)
     slots = per_rollout * covered                 # policy steps x physics slots in the kept events
     print(json.dumps({"device": jax.devices()[0].device_kind, "cells": args.cells, "wall_s": round(wall, 3),
                       "trace_cut": cut, "kernel_span_s": round(span, 3), "kernel_s": round(total / 1e6, 3),
