@@ -23,7 +23,8 @@ learning speed of ``docs/BEYOND.md`` section 3, and gexplore's side of the ancho
 
     python -m benchmarks.ars_anchor --gexplore-run runs/brax_ip_pg [--select mean]
 
-``--select mean`` judges each beta at its step size of highest mean reward over
+``--metric eval_reward`` judges a run with ``pg.eval_episodes`` by its mean policy's
+noise-free episodes, as brax's evaluator judges ARS. ``--select mean`` judges each beta at its step size of highest mean reward over
 iterations instead (where the final reward saturates, the best-final rule picks among
 step sizes that end alike).
 
@@ -72,6 +73,9 @@ def parse(argv=None):
     p.add_argument("--num-evals", type=int, default=6, help="evaluations over the run (the last at the end)")
     p.add_argument("--num-eval-envs", type=int, default=128)
     p.add_argument("--gexplore-run", default=None, help="a finished gexplore run folder: print its best cells instead")
+    p.add_argument("--metric", default="reward", choices=("reward", "eval_reward"),
+                   help="with --gexplore-run: judge the exploring episodes' reward or, for a run with "
+                        "pg.eval_episodes, the mean policy's (noise-free, as ARS's evaluation)")
     p.add_argument("--select", default="final", choices=("final", "mean"),
                    help="with --gexplore-run: each beta's step size of highest final reward, or of highest mean over iterations")
     return p.parse_args(argv)
@@ -130,17 +134,22 @@ def speed_cells(results) -> list[tuple]:
     return cells
 
 
-def gexplore_rows(run: str, fraction: float = 0.9, select: str = "final") -> list[dict]:
+def gexplore_rows(run: str, fraction: float = 0.9, select: str = "final", metric: str = "reward") -> list[dict]:
     """Per beta (the run's leading axis) at its best step size (``select``: ``"final"``,
     gexplore.report's rule, or ``"mean"``, :func:`speed_cells`): final per-step reward and
     return, the paired final difference to the beta of best final, the paired
     difference in mean over iterations to the beta of the highest mean, and env steps
     to :func:`threshold` of the best final (``start`` the mean first-iteration reward
-    over the betas; module docstring)."""
+    over the betas; module docstring). ``metric``: ``"reward"`` (the exploring episodes')
+    or ``"eval_reward"`` (the noise-free mean policy's of a run with ``pg.eval_episodes``),
+    used for the choice of step size and for every number of the rows."""
     cfg = load_config(Path(run) / "config.toml")
     per_iteration = registry.learner(cfg.learner).resolved("env_steps_per_iteration")(cfg)
     horizon = cfg.reps.horizon if cfg.learner == "reps" else cfg.horizon
     results = load_results(run)
+    if metric not in results:
+        raise SystemExit(f"--metric {metric}: the run {run} has no such metric (eval_reward needs pg.eval_episodes > 0)")
+    results = results.assign(reward=results[metric])
     cells = best_cells(results) if select == "final" else speed_cells(results)
     finals = [reward[:, -1].mean() for _, _, reward, _ in cells]
     best = int(np.argmax(finals))
@@ -156,7 +165,7 @@ def gexplore_rows(run: str, fraction: float = 0.9, select: str = "final") -> lis
         speed_diff = reward.mean(axis=1) - fastest_reward.mean(axis=1)
         n = reward.shape[0]
         se = lambda x: float(np.std(x, ddof=1) / np.sqrt(n)) if n > 1 else float("nan")
-        rows.append({"beta": label, "alpha": alpha, "select": select, "trials": n,
+        rows.append({"beta": label, "alpha": alpha, "select": select, "metric": metric, "trials": n,
                      "final_per_step": float(curve[-1]), "final_per_step_se": se(reward[:, -1]),
                      "final_return": float(curve[-1] * horizon),
                      "final_minus_best": float(diff.mean()), "final_minus_best_se": se(diff),
@@ -170,7 +179,7 @@ def gexplore_rows(run: str, fraction: float = 0.9, select: str = "final") -> lis
 def main(argv=None):
     args = parse(argv)
     if args.gexplore_run is not None:
-        for row in gexplore_rows(args.gexplore_run, select=args.select):
+        for row in gexplore_rows(args.gexplore_run, select=args.select, metric=args.metric):
             print(json.dumps(row))
         return
     import brax.envs

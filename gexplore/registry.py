@@ -567,6 +567,7 @@ register_task("custom", _given_env, GivenEnv, learner_defaults={"reps": ANY_ENV_
 register_learner(
     "pg", "gexplore.pg.experiment:make_experiment", "gexplore.pg.config:PGConfig",
     env_steps_per_iteration="gexplore.pg.learner:env_steps_per_iteration",
+    summary_curves="gexplore.pg.learner:SUMMARY_CURVES",
     summary_fields="gexplore.pg.analysis:summary_fields", analysis="gexplore.pg.analysis:analysis",
     cpu_tuning=("threefry", "no_ynn"))
 register_learner(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from gexplore.errors import ConfigError
 from gexplore.fields import ReadWhen, check_fields, field, read_when_equal, read_when_true
 from gexplore.processes.table import beta_processes, process_names
 from gexplore.pg.conditions import Condition
@@ -68,6 +69,19 @@ class PGConfig:
       hypergradient differentiate the scaled step.
     return_std_floor: with ``"return_std"``, sigma_R below this is taken as this (the
       metric ``health_return_std_floor`` counts the updates where it acts).
+    eval_episodes: episodes per iteration of the mean policy theta_t = mu for every t,
+      without exploration or action noise, at the mu of the iteration's exploring
+      episodes (before its update); metrics ``eval_reward`` (mean reward per step,
+      masked) and ``eval_return`` (mean episode return). They count in the run's env
+      steps and never enter the gradient; 0 (default): none. Also with ``learn_beta``.
+    obs_norm: the policy's features are phi((s - m) / max(sd, obs_std_floor)), m and sd
+      the running mean and standard deviation of every observation of the earlier
+      iterations' exploring episodes (mask-weighted; Augmented Random Search V2, Mania
+      et al. 2018), m = 0 and sd = 1 at the first iteration; mu is then in the
+      normalised coordinates (:mod:`gexplore.pg.evaluation`). Not with ``learn_beta``.
+    obs_std_floor: with ``obs_norm``, a running standard deviation below this is taken
+      as this (counted: ``health_obs_std_floor``, the fraction of observation entries
+      floored).
     """
 
     estimator: str = field("action", choices=ESTIMATORS,
@@ -100,11 +114,21 @@ class PGConfig:
                                     "('return_std': sigma_R the std of the iteration's episode returns, as ARS)")
     return_std_floor: float = field(1e-6, low=0.0, low_open=True, read_when=read_when_equal("gradient_scale", "return_std"),
                                     doc="sigma_R below this is taken as this (counted: health_return_std_floor)")
+    eval_episodes: int = field(0, low=0, doc="episodes per iteration of the noise-free mean policy theta_t = mu, "
+                                             "before the update (metrics eval_reward, eval_return); 0: none")
+    obs_norm: bool = field(False, doc="features of (s - m) / max(sd, obs_std_floor), m and sd the running mean and "
+                                      "std of the earlier iterations' observations (as ARS V2)")
+    obs_std_floor: float = field(1e-3, low=0.0, low_open=True, read_when=read_when_true("obs_norm"),
+                                 doc="running std below this is taken as this (counted: health_obs_std_floor)")
 
     def validate(self, prefix: str = "pg") -> None:
         check_fields(self, prefix)
         if self.learn_beta and self.conditions:
             raise ValueError(f"{prefix}.learn_beta learns the chain's beta; leave {prefix}.conditions empty")
+        if self.learn_beta and self.obs_norm:
+            raise ConfigError(f"{prefix}.obs_norm = true is not supported with {prefix}.learn_beta = true (the "
+                              f"look-ahead and the hypergradient differentiate a policy built once); "
+                              f"leave {prefix}.obs_norm false")
         if self.scheme not in beta_processes() or self.scheme != PGConfig.scheme and (self.conditions or self.learn_beta):
             raise ValueError(f"{prefix}.scheme must be one of {beta_processes()}, and 'chain' with conditions "
                              f"or learn_beta (each condition names its scheme), got {self.scheme!r}")

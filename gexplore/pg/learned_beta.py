@@ -29,7 +29,10 @@ The last two differentiate the env's step: a task that steps MuJoCo MJX (contact
 an env whose ``differentiable`` attribute is False is refused with a ConfigError naming
 ``pg.beta_objective`` (:func:`check_differentiable`); no score-function fallback. With
 ``pg.beta_per_parameter`` beta is (d,) and the chain is
-:data:`gexplore.processes.diagonal_chain.DIAGONAL_CHAIN`.
+:data:`gexplore.processes.diagonal_chain.DIAGONAL_CHAIN`. ``pg.eval_episodes`` adds the
+fixed-beta learner's evaluation of the mean policy (:mod:`gexplore.pg.evaluation`);
+``pg.obs_norm`` is refused (a ConfigError naming it): the look-ahead and the
+hypergradient differentiate a policy built once with the experiment.
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ from gexplore import registry
 from gexplore.errors import ConfigError
 from gexplore.processes import diagonal_chain as co
 from gexplore.pg import learner as _pg
+from gexplore.pg.evaluation import evaluation_key, evaluation_metrics, mean_policy_episodes
 from gexplore.pg.hypergradient import gradient_and_tangents, hypergradient
 from gexplore.pg.lookahead import batch_gradient, lookahead_gradient
 from gexplore.core.experiment import Experiment, at_full_precision
@@ -126,10 +130,16 @@ def make_experiment(cfg, env, cov: jax.Array, dtype, policy=None) -> Experiment:
     the gradient with respect to beta), ``beta_init_moved`` (0/1; the same in every
     iteration) and ``health_beta_projected`` (0/1: the projection on [beta_min, 1]
     acted on this iteration's beta step). A non-finite gradient of mu or of beta skips
-    that step, and ``health_nonfinite_grad`` is 1.0 if either was skipped.
+    that step, and ``health_nonfinite_grad`` is 1.0 if either was skipped. With
+    ``pg.eval_episodes`` > 0 also ``eval_reward`` and ``eval_return``, those of as many
+    episodes of the mean policy theta_t = mu before the update (no noise; keys from
+    :func:`gexplore.pg.evaluation.evaluation_key` of the iteration's sampling key).
     """
     pg = cfg.pg
     check_differentiable(cfg, env)
+    if pg.obs_norm:
+        raise ConfigError("pg.obs_norm = true is not supported with pg.learn_beta = true (the look-ahead and the "
+                          "hypergradient differentiate a policy built once); leave pg.obs_norm false")
     policy = _pg.linear_policy(env) if policy is None else policy
     d = cov.shape[0]
     cov_np = np.asarray(cov, np.float64)
@@ -188,6 +198,9 @@ def make_experiment(cfg, env, cov: jax.Array, dtype, policy=None) -> Experiment:
             health_beta_projected=projected.astype(dtype),
             health_nonfinite_grad=jnp.maximum(metrics["health_nonfinite_grad"], 1.0 - finite.astype(dtype)),
         )
+        if pg.eval_episodes:
+            metrics.update(evaluation_metrics(mean_policy_episodes(env, evaluation_key(sample_key), policy,
+                                                                   state.mean, cfg.horizon, pg.eval_episodes)))
         new = LearnedBetaState(mean=inner.mean, beta=new_beta, opt_state=inner.opt_state,
                                beta_opt_state=beta_opt_state, moved=state.moved, tangent=tangent,
                                has_tangent=has_tangent, key=key)

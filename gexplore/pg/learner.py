@@ -20,6 +20,16 @@ With ``pg.gradient_scale = "return_std"`` the step is alpha grad J / sigma_R, si
 the standard deviation of the iteration's episode returns (:func:`scaled_gradient`, the
 step of Augmented Random Search).
 
+With ``pg.eval_episodes`` = N > 0 each iteration also runs N episodes of the mean policy
+theta_t = mu for every t (no exploration, no action noise) at the mu of its exploring
+episodes, before the update; they never enter grad J, count in the env steps and give
+the metrics ``eval_reward`` and ``eval_return`` (:mod:`gexplore.pg.evaluation`). With
+``pg.obs_norm`` the features are phi((s - m) / max(sd, ``pg.obs_std_floor``)), m and
+sd (ds,) the running mean and std of the observations (ds entries each) of the earlier
+iterations' exploring episodes, m = 0 and sd = 1 at the first (carried in
+:class:`PGState`); within an iteration the features are a fixed function of s, so the
+likelihood stays exact, and mu is in the normalised coordinates.
+
 The estimators of the prefix scores (Cholesky, whitened, Kalman and parameter-path
 forms), when each is used and their numerics are derived in ``docs/PG.md``.
 """
@@ -38,6 +48,8 @@ from gexplore.processes.base import at_beta
 from gexplore.processes.table import get_process
 from gexplore.core import policies
 from gexplore.core.experiment import Experiment, at_full_precision
+from gexplore.core.obs_stats import ObsStats, init_stats, update_stats
+from gexplore.pg.evaluation import evaluation_key, evaluation_metrics, mean_policy_episodes, normalised_policy
 from gexplore.pg.fused import SwitchSampling, chain_iteration_gradient, sample_episodes
 from gexplore.core.rollout import Rollouts, rms_action_diff
 from gexplore.pg.scores import gradient_from_scores
@@ -46,13 +58,19 @@ from gexplore.pg.config import PGConfig
 
 # ------------------------------------------------------------------------ learner
 
+# the metrics summary.json reports per iteration (those the run has: eval_return with pg.eval_episodes)
+SUMMARY_CURVES = ("return", "eval_return")
+
 
 class PGState(NamedTuple):
-    """Carry of one trial: ``mean`` (d,), optax state, and the trial's PRNG key."""
+    """Carry of one trial: ``mean`` (d,), optax state, the trial's PRNG key and, with
+    ``pg.obs_norm``, ``norm`` the running statistics of the observations of the
+    iterations so far (:class:`~gexplore.core.obs_stats.ObsStats`; None without)."""
 
     mean: jax.Array
     opt_state: optax.OptState
     key: jax.Array
+    norm: ObsStats | None = None
 
 
 def optimizer(alpha):
@@ -160,9 +178,10 @@ def condition_set(cfg, cov: jax.Array, dtype=jnp.float32, dt: float | None = Non
                         scores=scores, used_parameter=used_parameter, scores_and_floor=scores_and_floor)
 
 
-def init_state(key: jax.Array, mean: jax.Array, alpha) -> PGState:
-    """The carry of a trial that starts at ``mean`` (d,) with step size ``alpha``."""
-    return PGState(mean=mean, opt_state=optimizer(jnp.asarray(alpha, mean.dtype)).init(mean), key=key)
+def init_state(key: jax.Array, mean: jax.Array, alpha, norm: ObsStats | None = None) -> PGState:
+    """The carry of a trial that starts at ``mean`` (d,) with step size ``alpha`` and the
+    observation statistics ``norm`` (``pg.obs_norm``; None without)."""
+    return PGState(mean=mean, opt_state=optimizer(jnp.asarray(alpha, mean.dtype)).init(mean), key=key, norm=norm)
 
 
 def update(state: PGState, key: jax.Array, episodes: Rollouts, grad: jax.Array, alpha, *,
@@ -179,6 +198,8 @@ def update(state: PGState, key: jax.Array, episodes: Rollouts, grad: jax.Array, 
     ``health_nonfinite_grad``, ``health_innovation_floor`` (module docstring).
     ``episode_metrics``: ``reward``, ``return`` and ``rms_action_diff`` already
     computed from ``episodes`` (e.g. inside the rollouts' loop), used as given.
+    The carry's ``norm`` is passed on unchanged (:func:`observed` merges the episodes'
+    observations into it).
     """
     dtype = state.mean.dtype
     finite_entries = jnp.isfinite(grad)
@@ -199,7 +220,7 @@ def update(state: PGState, key: jax.Array, episodes: Rollouts, grad: jax.Array, 
         "health_nonfinite_grad": 1.0 - finite.astype(dtype),
         "health_innovation_floor": jnp.asarray(innovation_floor, dtype),
     }
-    return PGState(mean=mean, opt_state=opt_state, key=key), metrics
+    return state._replace(mean=mean, opt_state=opt_state, key=key), metrics
 
 
 def scaled_gradient(grad: jax.Array, rewards: jax.Array, pg: PGConfig) -> tuple[jax.Array, jax.Array | None]:
@@ -227,6 +248,51 @@ def _scaled_update(state, key, episodes, grad, alpha, pg, **kwargs):
     if floored is not None:
         metrics = {**metrics, "health_return_std_floor": floored}
     return state, metrics
+
+
+def iteration_policy(policy: policies.LinearPolicy, state: PGState, pg: PGConfig):
+    """(The policy of an iteration, floored (ds,) bool or None): ``policy`` itself
+    without observation statistics in the carry; with them (``pg.obs_norm``) its
+    features of (s - m) / max(sd, ``pg.obs_std_floor``) and where the floor acted
+    (:func:`gexplore.pg.evaluation.normalised_policy`)."""
+    if state.norm is None:
+        return policy, None
+    return normalised_policy(policy, state.norm, pg.obs_std_floor)
+
+
+def observed(env, new: PGState, metrics: dict, state: PGState, episodes: Rollouts, policy, floored, sample_key,
+             horizon: int, pg: PGConfig) -> tuple[PGState, dict]:
+    """The carry ``new`` and ``metrics`` of an iteration from ``state`` with what it
+    observed besides its gradient. With ``pg.eval_episodes`` > 0: ``eval_reward`` and
+    ``eval_return`` of that many episodes of the mean policy at ``state.mean`` (the mu
+    of the exploring episodes, before the update) under ``policy``, reset from
+    :func:`~gexplore.pg.evaluation.evaluation_key` of ``sample_key``. With observation
+    statistics in the carry: ``health_obs_std_floor`` (fraction of the (ds,) ``floored``
+    entries) and the statistics merged with the exploring ``episodes``' observations
+    (E, T, ds), weighted by their mask (E, T); the evaluation episodes do not enter them."""
+    if pg.eval_episodes:
+        evaluation = mean_policy_episodes(env, evaluation_key(sample_key), policy, state.mean, horizon,
+                                          pg.eval_episodes)
+        metrics = {**metrics, **evaluation_metrics(evaluation)}
+    if state.norm is not None:
+        metrics = {**metrics, "health_obs_std_floor": jnp.mean(floored.astype(state.mean.dtype))}
+        new = new._replace(norm=update_stats(state.norm, episodes.obs, episodes.mask))
+    return new, metrics
+
+
+def _observing_iteration(env, base: policies.LinearPolicy, horizon: int, pg: PGConfig, step) -> Callable:
+    """The iteration of a fixed-beta experiment from ``step(state, hyper, key,
+    sample_key, acting) -> (carry, metrics, episodes)``, the update from the exploring
+    episodes under the policy ``acting``: the keys ``key, sample_key = split(state.key)``,
+    ``acting`` the :func:`iteration_policy` of ``base``, and what :func:`observed` adds."""
+
+    def iteration(state: PGState, hyper):
+        key, sample_key = jax.random.split(state.key)
+        policy, floored = iteration_policy(base, state, pg)
+        new, metrics, episodes = step(state, hyper, key, sample_key, policy)
+        return observed(env, new, metrics, state, episodes, policy, floored, sample_key, horizon, pg)
+
+    return iteration
 
 
 def _condition_index(hyper) -> jax.Array:
@@ -270,7 +336,9 @@ def fixed_beta_experiment(cfg, env) -> Experiment:
     a_{t+1} - a_t), ``used_parameter_scores`` (0/1), and the health measures
     ``health_nonfinite_grad`` (0/1: the step was skipped) and
     ``health_innovation_floor`` (fraction of floored Kalman innovations), and with
-    ``pg.gradient_scale = "return_std"`` ``health_return_std_floor`` (0/1); see
+    ``pg.gradient_scale = "return_std"`` ``health_return_std_floor`` (0/1); with
+    ``pg.eval_episodes`` > 0 ``eval_reward`` and ``eval_return`` (the mean policy's,
+    :func:`observed`), with ``pg.obs_norm`` ``health_obs_std_floor``; see
     :func:`update` and the module docstring. With ``cfg.pg.learn_beta`` the learner of
     :mod:`gexplore.pg.learned_beta` (axes beta, alpha, beta_alpha; beta learned).
     ``env`` (a brax ``Env``) replaces the env of ``cfg.task``; the policy has
@@ -282,8 +350,10 @@ def fixed_beta_experiment(cfg, env) -> Experiment:
     d = policy.num_params
     cov, scale_tril, precision = parameter_covariance(pg, d, dtype)
 
+    norm = init_stats(policies.env_sizes(env)[0], dtype) if pg.obs_norm else None
+
     def init(key, hyper):
-        return init_state(key, jnp.full((d,), pg.mean_init, dtype), hyper["alpha"])
+        return init_state(key, jnp.full((d,), pg.mean_init, dtype), hyper["alpha"], norm)
 
     if pg.conditions:
         return _condition_experiment(cfg, env, policy, init, cov, dtype)
@@ -293,24 +363,25 @@ def fixed_beta_experiment(cfg, env) -> Experiment:
 
     process = get_process(pg.scheme)
 
-    def iteration(state: PGState, hyper):
+    def step(state: PGState, hyper, key, sample_key, acting):
         params = at_beta(process, jnp.asarray(hyper["beta"], dtype), dtype)
-        key, sample_key = jax.random.split(state.key)
         used = process.uses_parameter_scores(params, pg.estimator, pg.beta_switch)
         if process.online is not None:   # the estimate is computed inside the rollouts' time loop
-            episodes, grad, stats = chain_iteration_gradient(env, sample_key, policy, params, state.mean, cov,
+            episodes, grad, stats = chain_iteration_gradient(env, sample_key, acting, params, state.mean, cov,
                                                              scale_tril, cfg.horizon, cfg.episodes, pg, precision,
                                                              process)
-            return _scaled_update(state, key, episodes, grad, hyper["alpha"], pg, used_parameter=used,
-                                  innovation_floor=stats.pop("health_innovation_floor"), episode_metrics=stats)
-        episodes = sample_episodes(env, sample_key, policy, params, state.mean, scale_tril, cfg.horizon,
+            return (*_scaled_update(state, key, episodes, grad, hyper["alpha"], pg, used_parameter=used,
+                                    innovation_floor=stats.pop("health_innovation_floor"), episode_metrics=stats),
+                    episodes)
+        episodes = sample_episodes(env, sample_key, acting, params, state.mean, scale_tril, cfg.horizon,
                                    cfg.episodes, process)
         scores, floor = process.scores(episodes, state.mean, cov, params, pg.estimator, pg.beta_switch, precision,
                                        None)
         grad = gradient_from_scores(scores, episodes.rewards)
-        return _scaled_update(state, key, episodes, grad, hyper["alpha"], pg, used_parameter=used,
-                              innovation_floor=floor)
+        return (*_scaled_update(state, key, episodes, grad, hyper["alpha"], pg, used_parameter=used,
+                                innovation_floor=floor), episodes)
 
+    iteration = _observing_iteration(env, policy, cfg.horizon, pg, step)
     return at_full_precision(
         Experiment(axes=("beta", "alpha"), init=init, iteration=iteration, num_iterations=cfg.iterations))
 
@@ -320,16 +391,17 @@ def _condition_experiment(cfg, env, policy, init, cov, dtype) -> Experiment:
     scale_tril = jnp.asarray(np.linalg.cholesky(np.asarray(cov, np.float64)), dtype)
     pg = cfg.pg
 
-    def iteration(state: PGState, hyper):
+    def step(state: PGState, hyper, key, sample_key, acting):
         c = _condition_index(hyper)
         params = conds.params(c)
-        key, sample_key = jax.random.split(state.key)
-        episodes = sample_episodes(env, sample_key, policy, params, state.mean, scale_tril, cfg.horizon,
+        episodes = sample_episodes(env, sample_key, acting, params, state.mean, scale_tril, cfg.horizon,
                                    cfg.episodes, conds.sampling)
         scores, floor = conds.scores_and_floor(episodes, state.mean, c)
         grad = gradient_from_scores(scores, episodes.rewards)
-        return _scaled_update(state, key, episodes, grad, hyper["alpha"], pg, used_parameter=conds.used_parameter(c),
-                              innovation_floor=floor)
+        return (*_scaled_update(state, key, episodes, grad, hyper["alpha"], pg,
+                                used_parameter=conds.used_parameter(c), innovation_floor=floor), episodes)
+
+    iteration = _observing_iteration(env, policy, cfg.horizon, pg, step)
 
     def condition_fields(index: dict) -> dict:
         cond = pg.conditions[index["condition"]]
@@ -341,10 +413,11 @@ def _condition_experiment(cfg, env, policy, init, cov, dtype) -> Experiment:
 
 
 def env_steps_per_iteration(cfg) -> int:
-    """Env steps one trial takes per iteration (twice the episodes with the learned
-    beta's ``"lookahead"`` objective: its second batch at the updated mean)."""
+    """Env steps one trial takes per iteration: its episodes (twice as many with the
+    learned beta's ``"lookahead"`` objective: its second batch at the updated mean) and
+    the ``pg.eval_episodes`` episodes of the mean policy."""
     lookahead = cfg.pg.learn_beta and cfg.pg.beta_objective == "lookahead"
-    return cfg.episodes * cfg.horizon * (2 if lookahead else 1)
+    return (cfg.episodes * (2 if lookahead else 1) + cfg.pg.eval_episodes) * cfg.horizon
 
 
 # the Fig. 2 analysis and the summary extras (registered for the pg learner in gexplore.registry)

@@ -1,0 +1,72 @@
+"""The policy gradient's evaluation episodes and its observation normalisation.
+
+Evaluation (``pg.eval_episodes`` = N > 0): each iteration also runs N episodes of the
+mean policy, theta_t = mu for every t and no action noise (a_t = phi(s_t)^T M), at the
+mean mu the iteration's exploring episodes used, before its update. They never enter
+the gradient; their metrics are ``eval_reward`` (mean reward per step of the (N, T)
+rewards, steps after an episode's end counting 0, as the PG's ``reward``) and
+``eval_return`` (mean episode return). Their keys come from :func:`evaluation_key`
+of the iteration's sampling key, so that the exploring episodes draw the same numbers
+with or without them.
+
+Normalisation (``pg.obs_norm``): the policy's features are phi((s - m) / max(sd,
+floor)), m (ds,) and sd^2 (ds,) the running mean and variance of every observation of
+the earlier iterations' exploring episodes (weighted by their mask;
+:mod:`gexplore.core.obs_stats`, Augmented Random Search V2, Mania et al. 2018), m = 0
+and sd = 1 before any; the floor is ``pg.obs_std_floor`` (counted:
+``health_obs_std_floor``, the fraction of the ds entries floored). Within an
+iteration the features are a fixed function of s, so the scores of the episodes'
+features are those of the exact likelihood; mu is in the normalised coordinates.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from gexplore.core.obs_stats import ObsStats, normaliser
+from gexplore.core.policies import LinearPolicy
+from gexplore.core.rollout import Rollouts, rollout
+
+__all__ = ["EVAL_FOLD", "evaluation_key", "mean_policy_episodes", "evaluation_metrics", "normalised_policy"]
+
+# fold_in(sample_key, 1) is the look-ahead's second batch (gexplore.pg.learned_beta)
+EVAL_FOLD = 2
+
+
+def evaluation_key(sample_key: jax.Array) -> jax.Array:
+    """The key of an iteration's evaluation episodes: ``fold_in(sample_key,
+    EVAL_FOLD)``, apart from every key the exploring episodes draw from."""
+    return jax.random.fold_in(sample_key, EVAL_FOLD)
+
+
+def mean_policy_episodes(env, key: jax.Array, policy: LinearPolicy, mean: jax.Array, horizon: int,
+                         num: int) -> Rollouts:
+    """``num`` episodes (leaves (num, T, ...)) of the mean policy theta_t = ``mean`` (P,)
+    with no action noise, episode i reset from ``split(key, num)[i]``; rewards after an
+    episode's end (its mask) set to 0. Features and parameters are not kept."""
+    dtype = mean.dtype
+    path = (jnp.broadcast_to(mean, (horizon,) + mean.shape), jnp.zeros((horizon, policy.action_size), dtype))
+
+    def one(k):
+        return rollout(env, k, policy, None, mean, jnp.zeros_like(mean), horizon, path=path, keep_features=False,
+                       keep_thetas=False)
+
+    episodes = jax.vmap(one)(jax.random.split(key, num))
+    return episodes._replace(rewards=episodes.rewards * episodes.mask)
+
+
+def evaluation_metrics(episodes: Rollouts) -> dict:
+    """``eval_reward`` () the mean of the masked rewards (N, T) and ``eval_return`` ()
+    the mean of their sums over T."""
+    return {"eval_reward": jnp.mean(episodes.rewards), "eval_return": jnp.mean(jnp.sum(episodes.rewards, axis=-1))}
+
+
+def normalised_policy(policy: LinearPolicy, stats: ObsStats, std_floor: float) -> tuple[LinearPolicy, jax.Array]:
+    """(``policy`` with features phi((s - m) / sd), floored (ds,) bool) for the
+    statistics ``stats``: m and sd = max(sd, ``std_floor``) of
+    :func:`gexplore.core.obs_stats.normaliser` (0 and 1 before any observation),
+    ``floored`` where the floor acted."""
+    m, sd, floored = normaliser(stats, std_floor)
+    features = policy.features
+    return policy._replace(features=lambda s: features((s - m) / sd)), floored
