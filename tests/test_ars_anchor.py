@@ -62,3 +62,21 @@ def test_select_mean_judges_each_beta_at_its_step_size_of_highest_mean_over_iter
         per = means.sel(beta=row["beta"])
         assert row["alpha"] == float(per["alpha"][int(per.argmax())])
         np.testing.assert_allclose(row["mean_over_iterations"], float(per.max()), rtol=1e-6)
+
+
+def test_metric_eval_reward_judges_a_run_by_its_mean_policy_episodes(anchor, tmp_path):
+    cfg = make_config(trials=2, iterations=3, episodes=3, horizon=10, beta=[0.0, 1.0], alpha=[0.1, 0.01],
+                      figures=[], pg={"eval_episodes": 2})
+    results, summary = sweep.run(cfg, progress=False)
+    write_outputs(cfg, results, summary, tmp_path)
+    rows = anchor.gexplore_rows(str(tmp_path), metric="eval_reward")
+    cells = best_cells(results.assign(reward=results["eval_reward"]))
+    for row, (_, alpha, reward, _) in zip(rows, cells):
+        assert row["metric"] == "eval_reward" and row["alpha"] == alpha
+        np.testing.assert_allclose(row["final_per_step"], reward[:, -1].mean(), rtol=1e-6)
+    assert rows[0]["env_steps_per_trial"] == 3 * (3 + 2) * 10
+
+
+def test_metric_eval_reward_of_a_run_without_evaluation_episodes_is_an_error_naming_the_option(anchor, run):
+    with pytest.raises(SystemExit, match="--metric eval_reward"):
+        anchor.gexplore_rows(str(run[0]), metric="eval_reward")
