@@ -51,8 +51,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from gexplore import registry
 from gexplore.config import load_config
+from gexplore.records.outputs import env_steps_per_trial
 from gexplore.records.results import load_results, standard_error
 from gexplore.report import best_cells
 
@@ -144,7 +144,8 @@ def gexplore_rows(run: str, fraction: float = 0.9, select: str = "final", metric
     or ``"eval_reward"`` (the noise-free mean policy's of a run with ``pg.eval_episodes``),
     used for the choice of step size and for every number of the rows."""
     cfg = load_config(Path(run) / "config.toml")
-    per_iteration = registry.learner(cfg.learner).resolved("env_steps_per_iteration")(cfg)
+    at_start = env_steps_per_trial(cfg, 0)
+    per_iteration = env_steps_per_trial(cfg, 1) - at_start
     horizon = cfg.reps.horizon if cfg.learner == "reps" else cfg.horizon
     results = load_results(run)
     if metric not in results:
@@ -171,8 +172,8 @@ def gexplore_rows(run: str, fraction: float = 0.9, select: str = "final", metric
                      "final_minus_best": float(diff.mean()), "final_minus_best_se": se(diff),
                      "mean_over_iterations": float(curve.mean()), "mean_over_iterations_se": se(reward.mean(axis=1)),
                      "mean_minus_fastest": float(speed_diff.mean()), "mean_minus_fastest_se": se(speed_diff),
-                     f"steps_to_{round(100 * fraction)}pct_best_final": int((hit[0] + 1) * per_iteration) if len(hit) else None,
-                     "env_steps_per_trial": int(reward.shape[1] * per_iteration)})
+                     f"steps_to_{round(100 * fraction)}pct_best_final": int(at_start + (hit[0] + 1) * per_iteration) if len(hit) else None,
+                     "env_steps_per_trial": env_steps_per_trial(cfg, reward.shape[1])})
     return rows
 
 

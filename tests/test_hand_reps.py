@@ -332,3 +332,9 @@ def test_warm_up_iterations_are_not_recorded_and_the_first_recorded_one_updates(
     assert metrics["reward"].shape == (2,)
     assert np.all(np.asarray(metrics["kl"]) > 0.0)                # a dual was solved in each
     assert np.all(np.asarray(metrics["initial_reward"]) == np.asarray(metrics["initial_reward"])[0])
+
+
+def test_the_hand_fills_its_replay_in_counted_iterations_so_nothing_is_counted_at_the_start():
+    cfg = load_config(ROOT / "configs" / "fig6_hand.toml")
+    assert reps.env_steps_at_start(cfg) == 0
+    assert reps.env_steps_at_start(load_config(ROOT / "configs" / "fig3a_balance.toml")) == 60 * 50

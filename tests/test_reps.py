@@ -697,3 +697,13 @@ def test_swing_up_iterations_stay_finite_and_fit_at_every_beta():
         assert np.all(np.isfinite(np.asarray(value)))
     np.testing.assert_array_equal(np.asarray(metrics["ml_ok"]), 1.0)
 
+
+
+def test_a_reps_run_counts_its_initial_replay_in_the_env_steps():
+    from gexplore import sweep
+
+    cfg = load_config(CONFIG_DIR / "fig3a_balance.toml",
+                      ["trials=2", "iterations=2", "beta=[0.0, 0.3]", "reps.initial_rollouts=6", "reps.new_rollouts=3",
+                       "reps.horizon=10", "reps.num_features=10", "reps.reset_samples=20", "figures=[]"])
+    _, summary = sweep.run(cfg, progress=False)
+    assert summary["env_steps"] == 2 * 2 * (6 * 10 + 2 * 3 * 10)   # cells x (initial replay + iterations)

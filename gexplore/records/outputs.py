@@ -39,10 +39,19 @@ PACKAGES = ("gexplore", "jax", "jaxlib", "optax", "chex", "jaxopt", "brax", "fla
             "xarray", "h5netcdf", "h5py")
 
 
-def env_steps(cfg: Config, grid: Grid, experiment: Experiment) -> int:
-    per_iteration = registry.learner(cfg.learner).resolved("env_steps_per_iteration")
+def env_steps_per_trial(cfg: Config, num_iterations: int) -> int:
+    """Env steps one trial of ``cfg`` takes in ``num_iterations`` iterations: its learner's
+    ``env_steps_at_start`` plus ``num_iterations`` x ``env_steps_per_iteration``
+    (:class:`gexplore.registry.Learner`)."""
+    spec = registry.learner(cfg.learner)
+    per_iteration, at_start = spec.resolved("env_steps_per_iteration"), spec.resolved("env_steps_at_start")
     steps = per_iteration(cfg) if per_iteration else cfg.episodes * cfg.horizon
-    return int(grid.size * experiment.num_iterations * steps)
+    return int((at_start(cfg) if at_start else 0) + num_iterations * steps)
+
+
+def env_steps(cfg: Config, grid: Grid, experiment: Experiment) -> int:
+    """Env steps of the whole grid: cells x :func:`env_steps_per_trial`."""
+    return int(grid.size * env_steps_per_trial(cfg, experiment.num_iterations))
 
 
 def nonfinite_report(results: xr.Dataset) -> list[dict]:

@@ -222,6 +222,13 @@ def env_steps_per_iteration(cfg) -> int:
     return cfg.reps.new_rollouts * cfg.reps.horizon
 
 
+def env_steps_at_start(cfg) -> int:
+    """Env steps one trial simulates before its first iteration: the initial replay,
+    initial_rollouts x horizon, drawn in ``init`` on the pendulums and any env; 0 on the
+    tactile hand, whose first iterations fill the replay (and count as iterations)."""
+    return 0 if cfg.task == "tactile_hand" else cfg.reps.initial_rollouts * cfg.reps.horizon
+
+
 def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experiment:
     """Generalized REPS on a pendulum task as an :class:`~gexplore.core.experiment.Experiment`.
 
