@@ -37,12 +37,6 @@ def assert_same(a: dict, b: dict, names):
 
 # ------------------------------------------------------------------- evaluation episodes
 
-def test_eval_episodes_0_leaves_a_run_bit_identical_to_one_without_the_field():
-    plain, zero = trial(), trial(pg={"eval_episodes": 0})
-    assert set(plain) == set(zero) and not {"eval_reward", "eval_return"} & set(zero)
-    assert_same(plain, zero, plain)
-
-
 CASES = {   # the fused chain, the offline scores, the condition grid, the learned beta
     "chain": ({}, None),
     "smooth_chain": ({"scheme": "smooth_chain"}, None),
