@@ -52,7 +52,6 @@ import jax
 import numpy as np
 
 from gexplore.config import load_config
-from gexplore.records.outputs import env_steps_per_trial
 from gexplore.records.results import load_results, standard_error
 from gexplore.report import best_cells
 
@@ -144,8 +143,11 @@ def gexplore_rows(run: str, fraction: float = 0.9, select: str = "final", metric
     or ``"eval_reward"`` (the noise-free mean policy's of a run with ``pg.eval_episodes``),
     used for the choice of step size and for every number of the rows."""
     cfg = load_config(Path(run) / "config.toml")
-    at_start = env_steps_per_trial(cfg, 0)
-    per_iteration = env_steps_per_trial(cfg, 1) - at_start
+    budget = json.loads((Path(run) / "summary.json").read_text())
+    if "env_steps_at_start" not in budget:
+        raise SystemExit(f"{run}/summary.json has no env_steps_at_start / env_steps_per_iteration (an earlier "
+                         f"gexplore wrote it): rerun the sweep")
+    at_start, per_iteration = budget["env_steps_at_start"], budget["env_steps_per_iteration"]
     horizon = cfg.reps.horizon if cfg.learner == "reps" else cfg.horizon
     results = load_results(run)
     if metric not in results:
@@ -173,7 +175,7 @@ def gexplore_rows(run: str, fraction: float = 0.9, select: str = "final", metric
                      "mean_over_iterations": float(curve.mean()), "mean_over_iterations_se": se(reward.mean(axis=1)),
                      "mean_minus_fastest": float(speed_diff.mean()), "mean_minus_fastest_se": se(speed_diff),
                      f"steps_to_{round(100 * fraction)}pct_best_final": int(at_start + (hit[0] + 1) * per_iteration) if len(hit) else None,
-                     "env_steps_per_trial": env_steps_per_trial(cfg, reward.shape[1])})
+                     "env_steps_per_trial": int(at_start + reward.shape[1] * per_iteration)})
     return rows
 
 

@@ -140,9 +140,6 @@ class Learner:
       setting lives instead; giving one is an error and ``Config.to_dict`` leaves them out.
     env_steps_per_iteration: ``f(cfg) -> int``, env steps one trial takes per iteration
       (None: ``episodes x horizon``).
-    env_steps_at_start: ``f(cfg) -> int``, env steps one trial takes before its first
-      iteration (REPS's initial replay; None: 0). A run's ``env_steps`` are cells x
-      (this + iterations x ``env_steps_per_iteration``).
     summary_fields: ``f(cfg, results) -> dict`` of extra ``summary.json`` entries, or None.
     summary_curves: names of the metrics that ``summary.json`` reports per iteration
       (mean over trials per value of the first grid axis, under ``per_iteration``).
@@ -170,7 +167,6 @@ class Learner:
     max_action_size: int | None = None
     cpu_tuning: tuple[str, ...] = ("threefry",)
     cpu_chunk_cells: int | None = None
-    env_steps_at_start: Ref = None
 
     def resolved(self, field: str):
         return _resolve(getattr(self, field))
@@ -207,8 +203,7 @@ def register_learner(name: str, make_experiment: Ref, config_class: Ref, *,
                      unused_fields: Mapping[str, str] | None = None, env_steps_per_iteration: Ref = None,
                      summary_fields: Ref = None, summary_curves: Ref = (),
                      analysis: Ref = None, max_action_size: int | None = None,
-                     cpu_tuning: tuple[str, ...] = ("threefry",), cpu_chunk_cells: int | None = None,
-                     env_steps_at_start: Ref = None) -> Learner:
+                     cpu_tuning: tuple[str, ...] = ("threefry",), cpu_chunk_cells: int | None = None) -> Learner:
     """Registers (or replaces) learner ``name``; returns its :class:`Learner` (fields there)."""
     if not isinstance(name, str) or not name.isidentifier():
         raise ConfigError(f"learner name must be a Python identifier (it names a config section), got {name!r}")
@@ -218,7 +213,7 @@ def register_learner(name: str, make_experiment: Ref, config_class: Ref, *,
         raise ConfigError(str(err)) from None
     spec = Learner(name, make_experiment, config_class, dict(unused_fields or {}), env_steps_per_iteration,
                    summary_fields, summary_curves if isinstance(summary_curves, str) else tuple(summary_curves),
-                   analysis, max_action_size, cpu_tuning, cpu_chunk_cells, env_steps_at_start)
+                   analysis, max_action_size, cpu_tuning, cpu_chunk_cells)
     _LEARNERS[name] = spec
     return spec
 
@@ -584,7 +579,6 @@ register_learner(
         "analysis": "the initial-policy analysis of Fig. 2 is run by the pg learner only",
     },
     env_steps_per_iteration="gexplore.reps.learner:env_steps_per_iteration",
-    env_steps_at_start="gexplore.reps.learner:env_steps_at_start",
     summary_curves="gexplore.reps.learner:SUMMARY_CURVES",
     # a program with per-cell solver loops (the dual's Newton steps, the D fit) waits in
     # every loop for its slowest cell; on a CPU REPS runs in chunks of about 7 cells per

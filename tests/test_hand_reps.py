@@ -20,6 +20,7 @@ from gexplore import reps
 from gexplore.reps import hand, hand_dual, hand_fit
 from gexplore.config import ConfigError, load_config, make_config
 from gexplore.core.experiment import run_trial, warm_carry
+from gexplore.records.outputs import env_steps_budget
 
 ROOT = Path(__file__).resolve().parent.parent
 GOAL_Q = jnp.array([[0.6, 0.6], [-0.1, 0.6], [0.6, -0.1]])
@@ -334,7 +335,8 @@ def test_warm_up_iterations_are_not_recorded_and_the_first_recorded_one_updates(
     assert np.all(np.asarray(metrics["initial_reward"]) == np.asarray(metrics["initial_reward"])[0])
 
 
-def test_the_hand_fills_its_replay_in_counted_iterations_so_nothing_is_counted_at_the_start():
+def test_the_env_steps_count_the_warm_up_iterations_that_fill_the_hands_replay():
     cfg = load_config(ROOT / "configs" / "fig6_hand.toml")
-    assert reps.env_steps_at_start(cfg) == 0
-    assert reps.env_steps_at_start(load_config(ROOT / "configs" / "fig3a_balance.toml")) == 60 * 50
+    exp = hand.make_experiment(cfg, env=ToyHand())
+    assert (exp.warmup, exp.init_env_steps) == (3, 0)                   # R = 90 in 3 iterations of 30
+    assert env_steps_budget(cfg, exp) == (3 * 30 * 30, 30 * 30)

@@ -13,7 +13,8 @@ import gexplore  # noqa: F401
 from gexplore.envs.pendulum import PendulumBalance
 from gexplore.core import features as feats
 from gexplore.numerics import linalg
-from gexplore import reps
+from gexplore import reps, sweep
+from gexplore.records.outputs import env_steps_budget
 from gexplore.numerics import solvers
 from gexplore.config import CONFIG_DIR, ConfigError, load_config
 from gexplore.core.experiment import run_trial
@@ -700,10 +701,15 @@ def test_swing_up_iterations_stay_finite_and_fit_at_every_beta():
 
 
 def test_a_reps_run_counts_its_initial_replay_in_the_env_steps():
-    from gexplore import sweep
-
     cfg = load_config(CONFIG_DIR / "fig3a_balance.toml",
                       ["trials=2", "iterations=2", "beta=[0.0, 0.3]", "reps.initial_rollouts=6", "reps.new_rollouts=3",
                        "reps.horizon=10", "reps.num_features=10", "reps.reset_samples=20", "figures=[]"])
     _, summary = sweep.run(cfg, progress=False)
     assert summary["env_steps"] == 2 * 2 * (6 * 10 + 2 * 3 * 10)   # cells x (initial replay + iterations)
+
+
+def test_the_env_steps_count_the_initial_replay_a_pendulums_init_draws():
+    cfg = load_config(CONFIG_DIR / "fig3a_balance.toml")
+    exp = reps.make_experiment(cfg, env=PendulumBalance())
+    assert (exp.warmup, exp.init_env_steps) == (0, 60 * 50)
+    assert env_steps_budget(cfg, exp) == (60 * 50, 20 * 50)

@@ -51,6 +51,9 @@ class Experiment(NamedTuple):
         ``warmup`` > 0, ``hyper`` also holds :data:`ITERATION`: the () int32 index of the
         iteration, counting from 0 at the first warm-up one, the same in every cell (a
         ``lax.cond`` on it stays a branch under the sweep's vmap).
+      init_env_steps: env steps one trial's ``init`` simulates (e.g. REPS's initial
+        replay drawn there); a run's env steps count them beside those of every
+        iteration, warm-up ones included.
     """
 
     axes: tuple[str, ...]
@@ -61,6 +64,7 @@ class Experiment(NamedTuple):
     condition_fields: Callable[[dict], dict] | None = None
     hyper_fields: Mapping[str, tuple[float, ...]] = {}
     warmup: int = 0
+    init_env_steps: int = 0
 
 
 ITERATION = "iteration"

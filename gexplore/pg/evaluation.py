@@ -28,7 +28,7 @@ from gexplore.core.obs_stats import ObsStats, normaliser
 from gexplore.core.policies import LinearPolicy
 from gexplore.core.rollout import Rollouts, rollout
 
-__all__ = ["EVAL_FOLD", "evaluation_key", "mean_policy_episodes", "evaluation_metrics", "normalised_policy"]
+__all__ = ["EVAL_FOLD", "evaluation_key", "mean_policy_episodes", "evaluation_metrics", "evaluate", "normalised_policy"]
 
 # fold_in(sample_key, 1) is the look-ahead's second batch (gexplore.pg.learned_beta)
 EVAL_FOLD = 2
@@ -60,6 +60,12 @@ def evaluation_metrics(episodes: Rollouts) -> dict:
     """``eval_reward`` () the mean of the masked rewards (N, T) and ``eval_return`` ()
     the mean of their sums over T."""
     return {"eval_reward": jnp.mean(episodes.rewards), "eval_return": jnp.mean(jnp.sum(episodes.rewards, axis=-1))}
+
+
+def evaluate(env, sample_key: jax.Array, policy: LinearPolicy, mean: jax.Array, horizon: int, num: int) -> dict:
+    """The :func:`evaluation_metrics` of ``num`` :func:`mean_policy_episodes` at ``mean``
+    (P,), reset from :func:`evaluation_key` of the iteration's ``sample_key``."""
+    return evaluation_metrics(mean_policy_episodes(env, evaluation_key(sample_key), policy, mean, horizon, num))
 
 
 def normalised_policy(policy: LinearPolicy, stats: ObsStats, std_floor: float) -> tuple[LinearPolicy, jax.Array]:

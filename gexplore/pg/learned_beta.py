@@ -31,7 +31,7 @@ an env whose ``differentiable`` attribute is False is refused with a ConfigError
 ``pg.beta_per_parameter`` beta is (d,) and the chain is
 :data:`gexplore.processes.diagonal_chain.DIAGONAL_CHAIN`. ``pg.eval_episodes`` adds the
 fixed-beta learner's evaluation of the mean policy (:mod:`gexplore.pg.evaluation`);
-``pg.obs_norm`` is refused (a ConfigError naming it): the look-ahead and the
+``pg.obs_norm`` is refused by the config's validation: the look-ahead and the
 hypergradient differentiate a policy built once with the experiment.
 """
 
@@ -48,7 +48,7 @@ from gexplore import registry
 from gexplore.errors import ConfigError
 from gexplore.processes import diagonal_chain as co
 from gexplore.pg import learner as _pg
-from gexplore.pg.evaluation import evaluation_key, evaluation_metrics, mean_policy_episodes
+from gexplore.pg.evaluation import evaluate
 from gexplore.pg.hypergradient import gradient_and_tangents, hypergradient
 from gexplore.pg.lookahead import batch_gradient, lookahead_gradient
 from gexplore.core.experiment import Experiment, at_full_precision
@@ -137,9 +137,6 @@ def make_experiment(cfg, env, cov: jax.Array, dtype, policy=None) -> Experiment:
     """
     pg = cfg.pg
     check_differentiable(cfg, env)
-    if pg.obs_norm:
-        raise ConfigError("pg.obs_norm = true is not supported with pg.learn_beta = true (the look-ahead and the "
-                          "hypergradient differentiate a policy built once); leave pg.obs_norm false")
     policy = _pg.linear_policy(env) if policy is None else policy
     d = cov.shape[0]
     cov_np = np.asarray(cov, np.float64)
@@ -199,8 +196,7 @@ def make_experiment(cfg, env, cov: jax.Array, dtype, policy=None) -> Experiment:
             health_nonfinite_grad=jnp.maximum(metrics["health_nonfinite_grad"], 1.0 - finite.astype(dtype)),
         )
         if pg.eval_episodes:
-            metrics.update(evaluation_metrics(mean_policy_episodes(env, evaluation_key(sample_key), policy,
-                                                                   state.mean, cfg.horizon, pg.eval_episodes)))
+            metrics.update(evaluate(env, sample_key, policy, state.mean, cfg.horizon, pg.eval_episodes))
         new = LearnedBetaState(mean=inner.mean, beta=new_beta, opt_state=inner.opt_state,
                                beta_opt_state=beta_opt_state, moved=state.moved, tangent=tangent,
                                has_tangent=has_tangent, key=key)

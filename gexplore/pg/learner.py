@@ -49,7 +49,7 @@ from gexplore.processes.table import get_process
 from gexplore.core import policies
 from gexplore.core.experiment import Experiment, at_full_precision
 from gexplore.core.obs_stats import ObsStats, init_stats, update_stats
-from gexplore.pg.evaluation import evaluation_key, evaluation_metrics, mean_policy_episodes, normalised_policy
+from gexplore.pg.evaluation import evaluate, normalised_policy
 from gexplore.pg.fused import SwitchSampling, chain_iteration_gradient, sample_episodes
 from gexplore.core.rollout import Rollouts, rms_action_diff
 from gexplore.pg.scores import gradient_from_scores
@@ -271,9 +271,7 @@ def observed(env, new: PGState, metrics: dict, state: PGState, episodes: Rollout
     entries) and the statistics merged with the exploring ``episodes``' observations
     (E, T, ds), weighted by their mask (E, T); the evaluation episodes do not enter them."""
     if pg.eval_episodes:
-        evaluation = mean_policy_episodes(env, evaluation_key(sample_key), policy, state.mean, horizon,
-                                          pg.eval_episodes)
-        metrics = {**metrics, **evaluation_metrics(evaluation)}
+        metrics = {**metrics, **evaluate(env, sample_key, policy, state.mean, horizon, pg.eval_episodes)}
     if state.norm is not None:
         metrics = {**metrics, "health_obs_std_floor": jnp.mean(floored.astype(state.mean.dtype))}
         new = new._replace(norm=update_stats(state.norm, episodes.obs, episodes.mask))

@@ -39,19 +39,21 @@ PACKAGES = ("gexplore", "jax", "jaxlib", "optax", "chex", "jaxopt", "brax", "fla
             "xarray", "h5netcdf", "h5py")
 
 
-def env_steps_per_trial(cfg: Config, num_iterations: int) -> int:
-    """Env steps one trial of ``cfg`` takes in ``num_iterations`` iterations: its learner's
-    ``env_steps_at_start`` plus ``num_iterations`` x ``env_steps_per_iteration``
-    (:class:`gexplore.registry.Learner`)."""
-    spec = registry.learner(cfg.learner)
-    per_iteration, at_start = spec.resolved("env_steps_per_iteration"), spec.resolved("env_steps_at_start")
-    steps = per_iteration(cfg) if per_iteration else cfg.episodes * cfg.horizon
-    return int((at_start(cfg) if at_start else 0) + num_iterations * steps)
+def env_steps_budget(cfg: Config, experiment: Experiment) -> tuple[int, int]:
+    """(env steps one trial takes before its first recorded iteration, env steps of
+    each recorded iteration): ``experiment.init_env_steps`` plus its warm-up
+    iterations, and the learner's ``env_steps_per_iteration``
+    (:class:`gexplore.registry.Learner`; None: episodes x horizon)."""
+    per_iteration = registry.learner(cfg.learner).resolved("env_steps_per_iteration")
+    steps = int(per_iteration(cfg) if per_iteration else cfg.episodes * cfg.horizon)
+    return int(experiment.init_env_steps + experiment.warmup * steps), steps
 
 
 def env_steps(cfg: Config, grid: Grid, experiment: Experiment) -> int:
-    """Env steps of the whole grid: cells x :func:`env_steps_per_trial`."""
-    return int(grid.size * env_steps_per_trial(cfg, experiment.num_iterations))
+    """Env steps of the whole grid: cells x (:func:`env_steps_budget`'s steps before
+    the first recorded iteration + ``num_iterations`` x its steps per iteration)."""
+    at_start, per_iteration = env_steps_budget(cfg, experiment)
+    return int(grid.size * (at_start + experiment.num_iterations * per_iteration))
 
 
 def nonfinite_report(results: xr.Dataset) -> list[dict]:
@@ -74,6 +76,7 @@ def nonfinite_report(results: xr.Dataset) -> list[dict]:
 
 def make_summary(cfg, results, grid, experiment, wall_s, compile_s, run_s, analysis_s) -> dict:
     steps = env_steps(cfg, grid, experiment)
+    at_start, per_iteration = env_steps_budget(cfg, experiment)
     summary = {
         "experiment": cfg.experiment,
         "wall_s": wall_s,
@@ -81,6 +84,8 @@ def make_summary(cfg, results, grid, experiment, wall_s, compile_s, run_s, analy
         "run_s": run_s,
         "analysis_s": analysis_s,
         "env_steps": steps,
+        "env_steps_at_start": at_start,            # per trial
+        "env_steps_per_iteration": per_iteration,  # per trial
         "env_steps_per_s": steps / run_s if run_s > 0 else None,
         "cells": grid.size,
         "grid_shape": dict(zip(list(grid.axes) + ["trial"], grid.shape)),

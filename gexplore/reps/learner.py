@@ -222,13 +222,6 @@ def env_steps_per_iteration(cfg) -> int:
     return cfg.reps.new_rollouts * cfg.reps.horizon
 
 
-def env_steps_at_start(cfg) -> int:
-    """Env steps one trial simulates before its first iteration: the initial replay,
-    initial_rollouts x horizon, drawn in ``init`` on the pendulums and any env; 0 on the
-    tactile hand, whose first iterations fill the replay (and count as iterations)."""
-    return 0 if cfg.task == "tactile_hand" else cfg.reps.initial_rollouts * cfg.reps.horizon
-
-
 def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experiment:
     """Generalized REPS on a pendulum task as an :class:`~gexplore.core.experiment.Experiment`.
 
@@ -339,4 +332,5 @@ def make_experiment(cfg, env=None, num_iterations: int | None = None) -> Experim
         return carry, metrics
 
     return at_full_precision(Experiment(axes=("beta",), init=init, iteration=iteration, num_iterations=num_iterations,
-                                        hyper_fields=hyper_fields(cfg)))
+                                        hyper_fields=hyper_fields(cfg),
+                                        init_env_steps=cfg.initial_rollouts * cfg.horizon))
