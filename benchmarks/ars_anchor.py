@@ -75,6 +75,8 @@ def parse(argv=None):
     p.add_argument("--metric", default="reward", choices=("reward", "eval_reward"),
                    help="with --gexplore-run: judge the exploring episodes' reward or, for a run with "
                         "pg.eval_episodes, the mean policy's (noise-free, as ARS's evaluation)")
+    p.add_argument("--window", type=int, default=0, metavar="W",
+                   help="with --gexplore-run: also each beta's mean over the last W iterations, paired against the best")
     p.add_argument("--select", default="final", choices=("final", "mean"),
                    help="with --gexplore-run: each beta's step size of highest final reward, or of highest mean over iterations")
     return p.parse_args(argv)
@@ -133,7 +135,8 @@ def speed_cells(results) -> list[tuple]:
     return cells
 
 
-def gexplore_rows(run: str, fraction: float = 0.9, select: str = "final", metric: str = "reward") -> list[dict]:
+def gexplore_rows(run: str, fraction: float = 0.9, select: str = "final", metric: str = "reward",
+                  window: int = 0) -> list[dict]:
     """Per beta (the run's leading axis) at its best step size (``select``: ``"final"``,
     gexplore.report's rule, or ``"mean"``, :func:`speed_cells`): final per-step reward and
     return, the paired final difference to the beta of best final, the paired
@@ -141,7 +144,10 @@ def gexplore_rows(run: str, fraction: float = 0.9, select: str = "final", metric
     to :func:`threshold` of the best final (``start`` the mean first-iteration reward
     over the betas; module docstring). ``metric``: ``"reward"`` (the exploring episodes')
     or ``"eval_reward"`` (the noise-free mean policy's of a run with ``pg.eval_episodes``),
-    used for the choice of step size and for every number of the rows."""
+    used for the choice of step size and for every number of the rows. ``window`` = W > 0
+    adds ``last_W_per_step`` (each trial's mean over the last W iterations, mean and SE
+    over trials) and ``last_W_minus_best`` (paired against the beta of best final): a
+    steadier final where each iteration's value is a few episodes."""
     cfg = load_config(Path(run) / "config.toml")
     budget = json.loads((Path(run) / "summary.json").read_text())
     if "env_steps_at_start" not in budget:
@@ -160,6 +166,8 @@ def gexplore_rows(run: str, fraction: float = 0.9, select: str = "final", metric
     fastest_reward = cells[int(np.argmax([reward.mean() for _, _, reward, _ in cells]))][2]
     start = float(np.mean([reward[:, 0].mean() for _, _, reward, _ in cells]))
     level = threshold(start, finals[best], fraction)
+    if not 0 <= window <= best_reward.shape[1]:
+        raise SystemExit(f"--window must lie in [0, {best_reward.shape[1]}] (the run's iterations), got {window}")
     rows = []
     for label, alpha, reward, _ in cells:
         curve = reward.mean(axis=0)
@@ -176,13 +184,18 @@ def gexplore_rows(run: str, fraction: float = 0.9, select: str = "final", metric
                      "mean_minus_fastest": float(speed_diff.mean()), "mean_minus_fastest_se": se(speed_diff),
                      f"steps_to_{round(100 * fraction)}pct_best_final": int(at_start + (hit[0] + 1) * per_iteration) if len(hit) else None,
                      "env_steps_per_trial": int(at_start + reward.shape[1] * per_iteration)})
+        if window:
+            last, last_best = reward[:, -window:].mean(axis=1), best_reward[:, -window:].mean(axis=1)
+            rows[-1].update({f"last_{window}_per_step": float(last.mean()), f"last_{window}_per_step_se": se(last),
+                             f"last_{window}_minus_best": float((last - last_best).mean()),
+                             f"last_{window}_minus_best_se": se(last - last_best)})
     return rows
 
 
 def main(argv=None):
     args = parse(argv)
     if args.gexplore_run is not None:
-        for row in gexplore_rows(args.gexplore_run, select=args.select, metric=args.metric):
+        for row in gexplore_rows(args.gexplore_run, select=args.select, metric=args.metric, window=args.window):
             print(json.dumps(row))
         return
     import brax.envs

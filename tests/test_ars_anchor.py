@@ -80,3 +80,14 @@ def test_metric_eval_reward_judges_a_run_by_its_mean_policy_episodes(anchor, tmp
 def test_metric_eval_reward_of_a_run_without_evaluation_episodes_is_an_error_naming_the_option(anchor, run):
     with pytest.raises(SystemExit, match="--metric eval_reward"):
         anchor.gexplore_rows(str(run[0]), metric="eval_reward")
+
+
+def test_window_gives_each_betas_mean_over_its_last_iterations_paired_against_the_best(anchor, run):
+    out, results = run
+    rows = anchor.gexplore_rows(str(out), window=2)
+    best = max(rows, key=lambda r: r["final_per_step"])
+    for row, (_, _, reward, _) in zip(rows, best_cells(results)):
+        np.testing.assert_allclose(row["last_2_per_step"], reward[:, -2:].mean(), rtol=1e-6)
+    assert best["last_2_minus_best"] == 0.0
+    with pytest.raises(SystemExit, match="--window must lie in"):
+        anchor.gexplore_rows(str(out), window=4)
