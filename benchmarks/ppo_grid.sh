@@ -13,6 +13,8 @@
 #             calls (gexplore's side; brax's first and second half of the seeds, one
 #             trainer compile per seed; the merged line in OUT/anchor.json), for a
 #             command-time limit; not in the default list
+#   anchor-brax:F:N  brax's seeds F .. F+N-1 (OUT/anchor_brax_F.json); anchor-combine
+#             merges every OUT/anchor_brax_*.json with OUT/anchor_gexplore.json
 #   chain     the beta landscape of the chain, exact ratio: 7 beta x SEEDS trials
 #   marginal  the same with the per-step marginal ratio (gSDE's density)
 #   white     state-independent white noise (beta unused: one value)
@@ -20,12 +22,21 @@
 #   pink      colored action noise, exponent 1, exact ratio
 #   tables    gexplore.report of every run folder present: reward per step, return and
 #             RMS action difference per beta; the chain paired over its betas and
-#             against the marginal ratio; the baselines paired against white
+#             against the marginal ratio; the baselines paired against white; each
+#             beta of both ratios against white, and gSDE n = 8 against the marginal
+#             ratio's beta = 1 (gSDE every step; report --against 1.0)
 #
 # Environment: TASK (brax:inverted_pendulum; brax:reacher, playground:CartpoleSwingup,
 # playground:AcrobotSwingup, playground:FingerSpin, playground:CheetahRun run alike,
 # playground: tasks need `pip install playground`, whose DM Control ports bring their
 # XML files and download nothing), BACKEND (mjx; brax tasks only), and the sizes below.
+# PARALLEL=1 runs the STEPs as concurrent processes on one card, each step's output in
+# OUT/STEP.log (":" as "_"), JAX's preallocation off so that they share the card's
+# memory, and waits for all; `tables` and `anchor-combine` run after them. The card
+# time-slices the processes: 4 copies of `white` at N=5 took 62 s of run each against
+# 16.9 s for one alone (one H100), so what PARALLEL saves is the overlap of their
+# compiles and starts (105 s of wall for the 4 against 60 s for one), not card time; the
+# compile and run times in each step's summary are then those of a shared card.
 # TINY=1 replaces the sizes by a CPU check (2 trials, 2 iterations, tiny networks),
 # which is how every step of this script was run before it shipped:
 #
@@ -88,15 +99,36 @@ anchor() {  # anchor OUTFILE ARG...: benchmarks.ppo_anchor at this script's sett
 }
 HALF=$((SEEDS / 2))
 
+if [[ "${PARALLEL:-0}" == 1 ]]; then
+  export XLA_PYTHON_CLIENT_PREALLOCATE=false
+  pids=(); late=()
+  for step in $STEPS; do
+    case $step in
+      tables|anchor-combine) late+=("$step") ;;
+      *) echo "=== $step (parallel): $(date -u +%H:%M:%S)"
+         PARALLEL=0 bash "$0" "$OUT" "$step" > "$OUT/${step//:/_}.log" 2>&1 &
+         pids+=($!) ;;
+    esac
+  done
+  status=0
+  for pid in "${pids[@]}"; do wait "$pid" || status=1; done
+  echo "=== parallel steps done: $(date -u +%H:%M:%S), status $status"
+  [[ ${#late[@]} -gt 0 ]] && PARALLEL=0 bash "$0" "$OUT" "${late[@]}"
+  exit $status
+fi
+
 for step in $STEPS; do
   case $step in
     anchor) anchor "$OUT/anchor.json" --seeds "$SEEDS" ;;
     anchor-gexplore) anchor "$OUT/anchor_gexplore.json" --side gexplore --seeds "$SEEDS" ;;
     anchor-brax-a) anchor "$OUT/anchor_brax_a.json" --side brax --seeds "$HALF" ;;
     anchor-brax-b) anchor "$OUT/anchor_brax_b.json" --side brax --seeds "$((SEEDS - HALF))" --first-seed "$HALF" ;;
+    anchor-brax:*:*)
+      IFS=: read -r _ first count <<< "$step"
+      anchor "$OUT/anchor_brax_$first.json" --side brax --seeds "$count" --first-seed "$first" ;;
     anchor-combine)
-      python -m benchmarks.ppo_anchor --combine "$OUT/anchor_gexplore.json" "$OUT/anchor_brax_a.json" \
-        "$OUT/anchor_brax_b.json" | tee "$OUT/anchor.json" ;;
+      python -m benchmarks.ppo_anchor --combine "$OUT/anchor_gexplore.json" "$OUT"/anchor_brax_*.json \
+        | tee "$OUT/anchor.json" ;;
     chain) sweep chain --set "beta=$BETAS" --set 'ppo.exploration="chain"' --set 'ppo.likelihood="exact"' \
              --set "ppo.base_std=$BASE_STD" ;;
     marginal) sweep marginal --set "beta=$BETAS" --set 'ppo.exploration="chain"' --set 'ppo.likelihood="marginal"' \
@@ -114,8 +146,14 @@ for step in $STEPS; do
         [[ $run == chain && -d "$OUT/marginal" ]] && extra+=(--compare "$OUT/marginal")
         [[ $run == gsde8 || $run == pink ]] && [[ -d "$OUT/white" ]] && extra+=(--compare "$OUT/white")
         python -m gexplore.report "$OUT/$run" --metric return --metric rms_action_diff "${extra[@]}"
+      done
+      for pair in "chain white" "marginal white" "gsde8 marginal"; do
+        set -- $pair
+        [[ -d "$OUT/$1" && -d "$OUT/$2" ]] || continue
+        echo "=== $1 minus $2 at beta = 1"
+        python -m gexplore.report "$OUT/$1" --compare "$OUT/$2" --against 1.0 | grep minus
       done ;;
-    *) echo "unknown step $step (anchor anchor-gexplore anchor-brax-a anchor-brax-b anchor-combine chain marginal" \
+    *) echo "unknown step $step (anchor anchor-gexplore anchor-brax-a anchor-brax-b anchor-brax:F:N anchor-combine chain marginal" \
             "white gsde8 pink tables)" >&2; exit 2 ;;
   esac
 done

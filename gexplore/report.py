@@ -231,18 +231,37 @@ def compare_rows(rows: list[dict], other: list[dict], reason: str = "per-trial v
     return out
 
 
-def paired_rows(results, other) -> list[dict]:
+def _against(items, label_of, lead, against, count):
+    """``count`` copies of the one item of ``items`` whose leading coordinate matches
+    ``against``; ValueError naming the coordinates where none or several do."""
+    labels = [label_of(item) for item in items]
+    hits = matching(labels, against)
+    if len(hits) != 1:
+        raise ValueError(f"--against {against!r}: the other run's {lead} has the values {labels}")
+    return [items[hits[0]]] * count
+
+
+def paired_rows(results, other, against: str | None = None) -> list[dict]:
     """Paired: per leading coordinate, at each run's best step size, the mean and standard
     error over trials of (this run's trial k) minus (the other's trial k), for the final
-    reward and the mean over iterations, with the z-score of each."""
-    check_same_grid(results, other)
+    reward and the mean over iterations, with the z-score of each. With ``against`` (a
+    coordinate of the other run, e.g. "1.0") every coordinate of this run is paired
+    against that one cell of the other (a baseline of one cell, such as white noise)."""
     lead = results["reward"].dims[0]
+    cells = best_cells(results)
+    if against is None:
+        check_same_grid(results, other)
+        others = best_cells(other)
+    else:
+        others = _against(best_cells(other), lambda c: c[0], lead, against, len(cells))
     out = []
-    for (label, alpha, va, _), (_, other_alpha, vb, _) in zip(best_cells(results), best_cells(other)):
+    for (label, alpha, va, _), (other_label, other_alpha, vb, _) in zip(cells, others):
         if va.shape[0] != vb.shape[0]:
             raise ValueError(f"paired comparison needs the same trials, got {va.shape[0]} vs {vb.shape[0]}")
         row = {lead: label, "alpha": alpha, "other_alpha": other_alpha, "pairing": "paired",
                "pairing_reason": None, "trials": int(va.shape[0])}
+        if against is not None:
+            row["other_" + lead] = other_label
         for key, da in (("final", va[:, -1] - vb[:, -1]), ("mean_over_iterations", va.mean(-1) - vb.mean(-1))):
             diff, se = float(da.mean()), se_value(da)
             row[key + "_diff"] = diff
@@ -277,15 +296,22 @@ def within_run_pairs(results, reference=None) -> list[dict]:
     return out
 
 
-def compare_runs(results, other) -> list[dict]:
+def compare_runs(results, other, against: str | None = None) -> list[dict]:
     """Differences of ``results`` minus ``other`` per leading coordinate: paired trial by
     trial where the runs share seed and trials (``unpaired_reason``), else unpaired.
-    Raises ValueError when the runs' grids differ."""
-    check_same_grid(results, other)
+    Without ``against`` the runs need the same grid (ValueError otherwise); with it,
+    every coordinate is compared with the other run's coordinate ``against``."""
+    if against is None:
+        check_same_grid(results, other)
     reason = unpaired_reason(results, other)
     if reason is None:
-        return paired_rows(results, other)
-    return compare_rows(best_rows(results), best_rows(other), reason)
+        return paired_rows(results, other, against)
+    rows, other_rows = best_rows(results), best_rows(other)
+    if against is not None:
+        lead = results["reward"].dims[0]
+        other_rows = [{**row, lead: mine[lead]} for row, mine in
+                      zip(_against(other_rows, lambda r: r[next(iter(r))], lead, against, len(rows)), rows)]
+    return compare_rows(rows, other_rows, reason)
 
 
 def main(argv=None) -> int:
@@ -295,6 +321,9 @@ def main(argv=None) -> int:
     p.add_argument("--json", action="store_true", help="print JSON lines instead of a table")
     p.add_argument("--compare", metavar="RUN", help="also print the differences to another run of the same grid "
                    "(paired trial by trial when both runs share seed and trials)")
+    p.add_argument("--against", metavar="VALUE", help="with --compare: pair every coordinate of this run against "
+                   "the other run's coordinate VALUE (e.g. 1.0, a one-cell baseline such as white noise) instead of "
+                   "coordinate by coordinate")
     p.add_argument("--pairs", action="store_true", help="also print, trial by trial, every beta (or condition) "
                    "minus the one with the highest mean over iterations")
     p.add_argument("--reference", metavar="VALUE", help="with --pairs: the coordinate every other is paired "
@@ -320,9 +349,12 @@ def main(argv=None) -> int:
         p.error(str(err))
     rows, spread = best_rows(results, args.metric), spread_rows(results)
     try:
-        diffs = compare_runs(results, select(load_results(args.compare), args.select)) if args.compare else []
+        diffs = (compare_runs(results, select(load_results(args.compare), args.select), args.against)
+                 if args.compare else [])
     except ValueError as err:
         p.error(f"--compare {args.compare}: {err}")
+    if args.against is not None and not args.compare:
+        p.error("--against needs --compare")
     if args.reference is not None and not args.pairs:
         p.error("--reference needs --pairs")
     try:
@@ -353,7 +385,8 @@ def main(argv=None) -> int:
                 else f"unpaired: {row['pairing_reason']}")
         alphas = (f" alpha={row['alpha']:g} vs {row['other_alpha']:g}"
                   if row["alpha"] is not None and row["other_alpha"] is not None else "")
-        print(f"{lead}={row[lead]}{alphas}: minus {args.compare} ({kind}): "
+        target = f" at {lead}={row['other_' + lead]}" if "other_" + lead in row else ""
+        print(f"{lead}={row[lead]}{alphas}: minus {args.compare}{target} ({kind}): "
               f"final {row['final_diff']:+.3f} ± {format_se(row['final_diff_se'], '.3f')} (z {_format_z(row['final_z'])}), "
               f"mean over iterations {row['mean_over_iterations_diff']:+.3f} ± {format_se(row['mean_over_iterations_diff_se'], '.3f')} "
               f"(z {_format_z(row['mean_over_iterations_z'])})")

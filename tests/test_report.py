@@ -102,6 +102,24 @@ def test_runs_of_different_grids_are_an_error_naming_the_axis(runs, capsys):
     assert "beta grids differ" in capsys.readouterr().err
 
 
+def test_against_pairs_every_beta_with_one_cell_of_another_grid(runs, capsys):
+    assert report.main([str(runs["b"]), "--compare", str(runs["other_beta"]), "--against", "0.5", "--json"]) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    rows = [r for r in rows if "pairing" in r]
+    vb, vo = _at_best_alpha(runs["b"]), _at_best_alpha(runs["other_beta"])   # other_beta's betas: 0.0, 0.5
+    assert [(r["beta"], r["other_beta"]) for r in rows] == [(0.0, 0.5), (1.0, 0.5)]
+    for i, row in enumerate(rows):
+        assert row["pairing"] == "paired"
+        assert row["final_diff"] == pytest.approx((vb[i, :, -1] - vo[1, :, -1]).mean(), rel=1e-5, abs=1e-6)
+
+
+def test_against_a_value_the_other_run_lacks_is_an_error_naming_its_values(runs, capsys):
+    with pytest.raises(SystemExit) as stop:
+        report.main([str(runs["b"]), "--compare", str(runs["other_beta"]), "--against", "0.7"])
+    assert stop.value.code == 2
+    assert "--against '0.7': the other run's beta has the values [0.0, 0.5]" in capsys.readouterr().err
+
+
 def test_pairs_give_every_beta_minus_the_fastest_learner_trial_by_trial(runs, capsys):
     assert report.main([str(runs["a"]), "--pairs", "--json"]) == 0
     rows = [r for r in map(json.loads, capsys.readouterr().out.splitlines()) if "reference" in r]
