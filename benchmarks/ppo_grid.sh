@@ -33,8 +33,10 @@
 # PARALLEL=1 runs the STEPs as concurrent processes on one card, each step's output in
 # OUT/STEP.log (":" as "_"), JAX's preallocation off so that they share the card's
 # memory, and waits for all; `tables` and `anchor-combine` run after them. The card
-# time-slices the processes: 4 copies of `white` at N=5 took 62 s of run each against
-# 16.9 s for one alone (one H100), so what PARALLEL saves is the overlap of their
+# time-slices the processes: 4 copies of `white` at N=5 (`N=5 bash
+# benchmarks/ppo_grid.sh OUTk white`, k = 1..4, started together, preallocation off)
+# took 62 s of run each against 16.9 s for one alone (one H100), so what PARALLEL saves
+# is the overlap of their
 # compiles and starts (105 s of wall for the 4 against 60 s for one), not card time; the
 # compile and run times in each step's summary are then those of a shared card.
 # TINY=1 replaces the sizes by a CPU check (2 trials, 2 iterations, tiny networks),
