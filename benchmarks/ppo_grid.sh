@@ -99,6 +99,9 @@ anchor() {  # anchor OUTFILE ARG...: benchmarks.ppo_anchor at this script's sett
     --reward-scale "$REWARD_SCALE" --max-grad-norm "$GRAD_NORM" --init-std "$INIT_STD" \
     --num-evals "$NUM_EVALS" "$@" | tee "$file"
 }
+brax_part() {  # brax_part NAME FIRST COUNT: brax's seeds FIRST .. FIRST+COUNT-1 into OUT/anchor_brax_NAME.json
+  anchor "$OUT/anchor_brax_$1.json" --side brax --seeds "$3" --first-seed "$2"
+}
 HALF=$((SEEDS / 2))
 
 if [[ "${PARALLEL:-0}" == 1 ]]; then
@@ -123,11 +126,11 @@ for step in $STEPS; do
   case $step in
     anchor) anchor "$OUT/anchor.json" --seeds "$SEEDS" ;;
     anchor-gexplore) anchor "$OUT/anchor_gexplore.json" --side gexplore --seeds "$SEEDS" ;;
-    anchor-brax-a) anchor "$OUT/anchor_brax_a.json" --side brax --seeds "$HALF" ;;
-    anchor-brax-b) anchor "$OUT/anchor_brax_b.json" --side brax --seeds "$((SEEDS - HALF))" --first-seed "$HALF" ;;
+    anchor-brax-a) brax_part a 0 "$HALF" ;;
+    anchor-brax-b) brax_part b "$HALF" "$((SEEDS - HALF))" ;;
     anchor-brax:*:*)
       IFS=: read -r _ first count <<< "$step"
-      anchor "$OUT/anchor_brax_$first.json" --side brax --seeds "$count" --first-seed "$first" ;;
+      brax_part "$first" "$first" "$count" ;;
     anchor-combine)
       python -m benchmarks.ppo_anchor --combine "$OUT/anchor_gexplore.json" "$OUT"/anchor_brax_*.json \
         | tee "$OUT/anchor.json" ;;

@@ -231,14 +231,13 @@ def compare_rows(rows: list[dict], other: list[dict], reason: str = "per-trial v
     return out
 
 
-def _against(items, label_of, lead, against, count):
-    """``count`` copies of the one item of ``items`` whose leading coordinate matches
+def _against(items, labels, lead, against):
+    """The one item of ``items`` whose leading coordinate (``labels``, in order) matches
     ``against``; ValueError naming the coordinates where none or several do."""
-    labels = [label_of(item) for item in items]
     hits = matching(labels, against)
     if len(hits) != 1:
         raise ValueError(f"--against {against!r}: the other run's {lead} has the values {labels}")
-    return [items[hits[0]]] * count
+    return items[hits[0]]
 
 
 def paired_rows(results, other, against: str | None = None) -> list[dict]:
@@ -253,7 +252,8 @@ def paired_rows(results, other, against: str | None = None) -> list[dict]:
         check_same_grid(results, other)
         others = best_cells(other)
     else:
-        others = _against(best_cells(other), lambda c: c[0], lead, against, len(cells))
+        baseline = best_cells(other)
+        others = [_against(baseline, [c[0] for c in baseline], lead, against)] * len(cells)
     out = []
     for (label, alpha, va, _), (other_label, other_alpha, vb, _) in zip(cells, others):
         if va.shape[0] != vb.shape[0]:
@@ -307,11 +307,12 @@ def compare_runs(results, other, against: str | None = None) -> list[dict]:
     if reason is None:
         return paired_rows(results, other, against)
     rows, other_rows = best_rows(results), best_rows(other)
-    if against is not None:
-        lead = results["reward"].dims[0]
-        other_rows = [{**row, lead: mine[lead]} for row, mine in
-                      zip(_against(other_rows, lambda r: r[next(iter(r))], lead, against, len(rows)), rows)]
-    return compare_rows(rows, other_rows, reason)
+    if against is None:
+        return compare_rows(rows, other_rows, reason)
+    lead = results["reward"].dims[0]
+    baseline = _against(other_rows, [r[lead] for r in other_rows], lead, against)
+    out = compare_rows(rows, [{**baseline, lead: row[lead]} for row in rows], reason)
+    return [{**row, "other_" + lead: baseline[lead]} for row in out]
 
 
 def main(argv=None) -> int:
@@ -347,14 +348,14 @@ def main(argv=None) -> int:
         results = select(results, args.select)
     except ValueError as err:
         p.error(str(err))
+    if args.against is not None and not args.compare:
+        p.error("--against needs --compare")
     rows, spread = best_rows(results, args.metric), spread_rows(results)
     try:
         diffs = (compare_runs(results, select(load_results(args.compare), args.select), args.against)
                  if args.compare else [])
     except ValueError as err:
         p.error(f"--compare {args.compare}: {err}")
-    if args.against is not None and not args.compare:
-        p.error("--against needs --compare")
     if args.reference is not None and not args.pairs:
         p.error("--reference needs --pairs")
     try:
