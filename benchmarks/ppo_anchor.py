@@ -80,12 +80,24 @@ Not matched, by the two programs' design:
   live step. gexplore resets every env at each iteration and its episodes are
   absorbing, so its E x H steps include the absorbed ones after an early end (at the
   same budget brax sees more live transitions where episodes end early).
-* At the time limit brax zeroes the last step's advantage and TD error
-  (``truncation``); gexplore bootstraps the value of the state after the last step.
-* brax updates the observation statistics with an unroll's observations before its
-  update (the behaviour log-densities were computed with the earlier statistics);
-  gexplore after its update, so an iteration's ratio starts at exactly 1.
-  brax's normaliser divides by a std clipped to [1e-6, 1e6] (``std_eps`` 0); gexplore
+* Four estimates that gexplore makes one way by default and brax another; ``--as-brax``
+  makes gexplore's the same as brax's (:data:`AS_BRAX`), each also has its own flag:
+
+  - the policy's advantage (``--advantage``): brax's is r_t + gamma R_{t+1} - V(s_t),
+    R the lambda-returns (``ppo.advantage = "vtrace"``), gexplore's GAE's A_t;
+  - at the time limit (``--time-limit``) brax zeroes the last step's advantage and
+    TD error (``truncation``, ``ppo.time_limit = "drop"``); gexplore bootstraps the
+    value of the state after the last step;
+  - brax computes advantages and targets at each minibatch step from the current
+    critic (``--advantage-timing``, ``ppo.advantage_timing = "minibatch"``); gexplore
+    once per iteration, before its update;
+  - brax updates the observation statistics with an unroll's observations before its
+    update (``--obs-stats-update``, ``ppo.obs_stats_update = "before"``; the behaviour
+    log-densities were computed with the earlier statistics); gexplore after its
+    update, so an iteration's ratio starts at exactly 1.
+
+  gexplore's part of the JSON line records them (``estimates``).
+* brax's normaliser divides by a std clipped to [1e-6, 1e6] (``std_eps`` 0); gexplore
   by sqrt(var + ``ppo.obs_var_eps``).
 * Advantages are standardised over a minibatch's steps (brax: all; gexplore: the live
   ones); brax's epsilon 1e-8, gexplore's ``ppo.advantage_eps``.
@@ -119,11 +131,14 @@ import numpy as np
 
 from benchmarks.ars_anchor import seed_runs, steps_to_fraction
 from gexplore.config import load_config
-from gexplore.ppo.config import ACTIVATIONS
+from gexplore.ppo.config import ACTIVATIONS, ADVANTAGE_TIMINGS, ADVANTAGES, OBS_STATS_UPDATES, TIME_LIMITS
 from gexplore.records.results import standard_error
 from gexplore.sweep import run
 
 BASE_CONFIG = "configs/ppo_inverted_pendulum_smoke.toml"
+# gexplore's estimates that brax's PPO makes otherwise (module docstring, "Not matched"):
+# the gexplore-side settings of --as-brax, recorded in gexplore's part of the line
+AS_BRAX = {"advantage": "vtrace", "time_limit": "drop", "advantage_timing": "minibatch", "obs_stats_update": "before"}
 
 
 def parse(argv=None):
@@ -147,6 +162,14 @@ def parse(argv=None):
     p.add_argument("--max-grad-norm", type=float, default=0.5, help="inf: no clip")
     p.add_argument("--init-std", type=float, default=1.0)
     p.add_argument("--normalize-observations", type=int, default=1, choices=(0, 1))
+    p.add_argument("--advantage", default="gae", choices=ADVANTAGES, help="gexplore: ppo.advantage")
+    p.add_argument("--time-limit", default="bootstrap", choices=TIME_LIMITS, help="gexplore: ppo.time_limit")
+    p.add_argument("--advantage-timing", default="iteration", choices=ADVANTAGE_TIMINGS,
+                   help="gexplore: ppo.advantage_timing")
+    p.add_argument("--obs-stats-update", default="after", choices=OBS_STATS_UPDATES,
+                   help="gexplore: ppo.obs_stats_update")
+    p.add_argument("--as-brax", action="store_true",
+                   help="gexplore computes its estimates as brax's PPO: " + ", ".join(f"{k} = {v}" for k, v in AS_BRAX.items()))
     p.add_argument("--seeds", type=int, default=10)
     p.add_argument("--seed", type=int, default=0, help="gexplore's run seed (its trials are seeds 0..S-1 of it)")
     p.add_argument("--num-evals", type=int, default=4, help="brax's evaluations, the first before training")
@@ -158,6 +181,9 @@ def parse(argv=None):
     args = p.parse_args(argv)
     if args.combine is not None:
         return args
+    if args.as_brax:
+        for name, value in AS_BRAX.items():
+            setattr(args, name, value)
     if args.envs % args.minibatches:
         p.error(f"--minibatches ({args.minibatches}) must divide --envs ({args.envs})")
     if args.num_evals < 2 or args.iterations % (args.num_evals - 1):
@@ -206,6 +232,8 @@ def gexplore_overrides(args) -> list[str]:
              f"ppo.max_grad_norm={'inf' if math.isinf(args.max_grad_norm) else repr(args.max_grad_norm)}",
              f"ppo.init_std={args.init_std!r}",
              f"ppo.normalize_observations={'true' if args.normalize_observations else 'false'}"]
+    sets += [f'ppo.{name}="{getattr(args, name)}"' for name in AS_BRAX
+             if name != "obs_stats_update" or args.normalize_observations]
     return sets
 
 
@@ -235,7 +263,7 @@ def gexplore_side(args) -> dict:
                        for name, m in cond["metrics"].items()},  # fraction of updates with the event
             "compile_s": round(summary["compile_s"], 2), "run_s": round(summary["run_s"], 2),
             "env_steps_run": env_steps, "env_steps_per_s": round(env_steps / summary["run_s"]),
-            "wall_s": round(wall, 1)}
+            "wall_s": round(wall, 1), "estimates": {name: getattr(args, name) for name in AS_BRAX}}
 
 
 def brax_env(args):
@@ -363,7 +391,8 @@ def main(argv=None):
            "env_steps_budget": args.iterations * args.envs * args.horizon, "hidden": args.hidden,
            "learning_rate": args.learning_rate, "epochs": args.epochs, "minibatches": args.minibatches,
            "seeds": args.seeds, "device": str(jax.devices()[0].device_kind),
-           "settings": {k: v for k, v in vars(args).items() if k not in ("side", "first_seed", "combine", "seeds")}}
+           "settings": {k: v for k, v in vars(args).items()
+                        if k not in ("side", "first_seed", "combine", "seeds", "as_brax", *AS_BRAX)}}
     if args.side in ("both", "gexplore"):
         out["gexplore_white"] = gexplore_side(args)
     if args.side in ("both", "brax"):

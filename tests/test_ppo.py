@@ -16,6 +16,7 @@ from scipy.stats import multivariate_normal
 
 from gexplore import registry
 from gexplore.config import make_config
+from gexplore.core.experiment import run_trial
 from gexplore.errors import ConfigError
 from gexplore.ppo.config import PPOConfig
 from gexplore.ppo.likelihood import colored_whitener, episode_log_prob
@@ -232,3 +233,59 @@ def test_gae_matches_the_direct_sums_and_does_not_bootstrap_past_an_end():
         adv, targets = gae(jnp.asarray(r), jnp.asarray(v), jnp.asarray(last), jnp.asarray(ended), gamma, lam)
         np.testing.assert_allclose(adv, expected, rtol=1e-5, atol=1e-6)
         np.testing.assert_allclose(targets, expected + v, rtol=1e-5, atol=1e-6)
+
+
+def _gae_inputs():
+    rng = np.random.default_rng(2)
+    return rng.normal(size=6), rng.normal(size=6), 0.7, 0.9, 0.8
+
+
+def test_a_dropped_time_limit_step_has_no_advantage_its_own_value_as_target_and_no_bootstrap():
+    """time_limit = "drop": delta_{T-1} = 0, so A_{T-1} = 0, R_{T-1} = V(s_{T-1}), the
+    earlier steps' sums stop before it, and V(s_T) enters nothing."""
+    r, v, last, gamma, lam = _gae_inputs()
+    truncated = np.zeros(6)
+    truncated[-1] = 1.0
+    delta = r + gamma * np.append(v[1:], last) - v
+    delta[-1] = 0.0
+    expected = np.array([sum((gamma * lam) ** (k - t) * delta[k] for k in range(t, 6)) for t in range(6)])
+    for bootstrap in (last, -50.0):
+        adv, targets = gae(jnp.asarray(r), jnp.asarray(v), jnp.asarray(bootstrap), jnp.zeros(6), gamma, lam,
+                           jnp.asarray(truncated))
+        np.testing.assert_allclose(adv, expected, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(targets, expected + v, rtol=1e-5, atol=1e-6)
+    assert float(adv[-1]) == 0.0
+
+
+def test_the_vtrace_advantage_is_the_reward_plus_the_next_target_less_the_value():
+    """advantage = "vtrace": A_t = r_t + gamma (1 - d_t) R_{t+1} - V(s_t), R the GAE
+    targets and R_T = V(s_T); the targets are GAE's."""
+    r, v, last, gamma, lam = _gae_inputs()
+    ended = np.zeros(6)
+    ended[3] = 1.0
+    args = (jnp.asarray(r), jnp.asarray(v), jnp.asarray(last), jnp.asarray(ended), gamma, lam)
+    _, targets = gae(*args)
+    adv, vtrace_targets = gae(*args, advantage="vtrace")
+    expected = r + gamma * (1.0 - ended) * np.append(np.asarray(targets)[1:], last) - v
+    np.testing.assert_allclose(adv, expected, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(vtrace_targets, targets, rtol=1e-6)
+
+
+@pytest.mark.parametrize("estimate", [{"advantage": "vtrace"}, {"time_limit": "drop"},
+                                      {"advantage_timing": "minibatch"}, {"obs_stats_update": "before"}])
+def test_each_brax_estimate_changes_the_update_and_not_the_episodes_before_it(estimate):
+    """The first iteration's episodes are the same under every estimate (they come before
+    any update); the second's differ, because the update did."""
+    settings = dict(PPO_CONFIG, iterations=2, episodes=4, horizon=6)
+    ppo = {"exploration": "white", "hidden_sizes": [4], "minibatches": 2}
+
+    def rewards(extra):
+        cfg = make_config(**settings, ppo={**ppo, **extra})
+        exp = registry.make_experiment(cfg)
+        out = jax.jit(lambda k: run_trial(exp, k, {"beta": jnp.float32(0.5), "alpha": jnp.float32(3e-2)}))(
+            jax.random.PRNGKey(0))
+        return np.asarray(out["reward"])
+
+    plain, changed = rewards({}), rewards(estimate)
+    assert plain[0] == changed[0]
+    assert plain[1] != changed[1]

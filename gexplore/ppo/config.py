@@ -11,11 +11,16 @@ import dataclasses
 
 from gexplore.fields import ReadWhen, check_fields, field, read_when_equal
 
-__all__ = ["EXPLORATIONS", "LIKELIHOODS", "ACTIVATIONS", "PARAMETER_SPACE", "PPOConfig"]
+__all__ = ["EXPLORATIONS", "LIKELIHOODS", "ACTIVATIONS", "PARAMETER_SPACE", "ADVANTAGES", "TIME_LIMITS",
+           "ADVANTAGE_TIMINGS", "OBS_STATS_UPDATES", "PPOConfig"]
 
 EXPLORATIONS = ("white", "chain", "piecewise", "colored")
 LIKELIHOODS = ("exact", "marginal")
 ACTIVATIONS = ("tanh", "relu", "swish")
+ADVANTAGES = ("gae", "vtrace")
+TIME_LIMITS = ("bootstrap", "drop")
+ADVANTAGE_TIMINGS = ("iteration", "minibatch")
+OBS_STATS_UPDATES = ("after", "before")
 # the schemes whose noise is a_t = z(s_t)^T theta_t on the last hidden layer (gSDE's form)
 PARAMETER_SPACE = ("chain", "piecewise")
 
@@ -55,6 +60,20 @@ class PPOConfig:
       white and colored noise; Sigma = (init_std^2 / F) I for the parameter-space
       schemes, so an action's std is init_std |z| / sqrt(F) <= init_std.
     discount, gae_lambda: gamma and lambda of GAE (Schulman et al. 2016).
+    advantage: the policy's advantage: ``"gae"`` A_t of GAE; ``"vtrace"`` r_t + gamma
+      (1 - d_t) R_{t+1} - V(s_t), R the GAE targets (IMPALA's policy-gradient
+      advantage, on-policy; what brax's PPO uses). The value targets are R_t in both.
+    time_limit: the last step of an episode that reaches the horizon without an end:
+      ``"bootstrap"`` its TD error bootstraps V(s_T); ``"drop"`` its TD error and
+      advantage are 0 and its target its own value (brax's PPO, whose
+      ``bootstrap_on_timeout`` is off by default). Formulas: :mod:`gexplore.ppo.loss`.
+    advantage_timing: when advantages and targets are computed: ``"iteration"`` once,
+      from the critic before the iteration's update; ``"minibatch"`` at every minibatch
+      step from the current critic (brax's PPO).
+    obs_stats_update: when the running observation statistics absorb an iteration's
+      observations: ``"after"`` its update (the update sees the statistics its episodes
+      were run with, so the first ratio is exactly 1); ``"before"`` it (brax's PPO: the
+      behaviour densities keep the statistics of the rollout).
     clip: epsilon of the clipped objective (Schulman et al. 2017, Eq. 7).
     epochs, minibatches: passes over an iteration's episodes, and minibatches of
       episodes per pass (``episodes`` must be a multiple of it; whole episodes, so the
@@ -90,6 +109,18 @@ class PPOConfig:
                             doc="initial action-noise std (parameter space: Sigma = init_std^2 / F I)")
     discount: float = field(0.99, low=0.0, high=1.0, doc="gamma of GAE")
     gae_lambda: float = field(0.95, low=0.0, high=1.0, doc="lambda of GAE")
+    advantage: str = field("gae", choices=ADVANTAGES,
+                           doc="policy advantage: gae, or vtrace (r_t + gamma R_{t+1} - V(s_t), brax's PPO)")
+    time_limit: str = field("bootstrap", choices=TIME_LIMITS,
+                            doc="last step at the horizon: bootstrap V(s_T), or drop (TD error and advantage 0, "
+                                "brax's PPO)")
+    advantage_timing: str = field("iteration", choices=ADVANTAGE_TIMINGS,
+                                  doc="advantages and targets from the critic before the update (iteration) or "
+                                      "the current critic at each minibatch (minibatch, brax's PPO)")
+    obs_stats_update: str = field("after", choices=OBS_STATS_UPDATES, read_when=ReadWhen(
+        lambda s, c: s.normalize_observations, "{prefix}.normalize_observations = true"),
+        doc="observation statistics absorb an iteration's observations after its update, or before it "
+            "(brax's PPO)")
     clip: float = field(0.2, low=0.0, low_open=True, doc="epsilon of the clipped objective")
     epochs: int = field(4, low=1, doc="passes over an iteration's episodes")
     minibatches: int = field(4, low=1, doc="minibatches of whole episodes per pass (divides episodes)")

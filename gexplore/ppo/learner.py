@@ -12,15 +12,20 @@ XLA program. One iteration:
    An env of brax's or Playground's registry ends where it reports ``done`` (it is
    absorbing from there, :class:`gexplore.registry.Absorbing`); steps after the end are
    masked out of every loss.
-2. The critic's values V(s_t), GAE advantages and targets (:mod:`gexplore.ppo.loss`) and
-   the behaviour policy's log-densities log pi_old(a_t | .) (:mod:`gexplore.ppo.likelihood`).
+2. The critic's values V(s_t), GAE advantages and targets (:mod:`gexplore.ppo.loss`;
+   ``ppo.advantage``, ``ppo.time_limit``) and the behaviour policy's log-densities
+   log pi_old(a_t | .) (:mod:`gexplore.ppo.likelihood`). With ``ppo.advantage_timing =
+   "minibatch"`` the advantages and targets are computed anew at each minibatch step
+   from the current critic instead.
 3. ``ppo.epochs`` passes over the episodes in ``ppo.minibatches`` minibatches of whole
    episodes (so the exact density sees every episode from its first step): the clipped
    loss, its gradient clipped to ``ppo.max_grad_norm`` and one Adam step of size alpha
    (``optax.inject_hyperparams``, so alpha is a traced grid axis). A minibatch whose
    gradient is not finite is not applied (counted: ``health_nonfinite_grad``).
-4. The running observation statistics absorb the iteration's observations; they are
-   fixed within an iteration, so the ratio of the first minibatch is exactly 1.
+4. The running observation statistics absorb the iteration's observations, after the
+   update (so the ratio of the first minibatch is exactly 1) or, with
+   ``ppo.obs_stats_update = "before"``, before it (the networks of the update then see
+   the new statistics, the behaviour densities the rollout's).
 
 Metrics per iteration (each ()): ``reward`` (the average reward per step of the
 iteration's episodes, 0 after an end), ``return`` (the average episode return),
@@ -70,9 +75,11 @@ class PPOState(NamedTuple):
 
 
 class Batch(NamedTuple):
-    """One iteration's episodes for the update (leaves (E, T, ...)): ``obs`` the
-    normalised s_t, ``actions`` a_t (A,), ``old_logp`` log pi_old(a_t | .),
-    ``advantages``, ``targets`` R_t, ``mask`` the live steps."""
+    """One iteration's episodes for the update (leaves (E, T, ...) unless said): ``obs``
+    the normalised s_t, ``actions`` a_t (A,), ``old_logp`` log pi_old(a_t | .),
+    ``advantages``, ``targets`` R_t, ``mask`` the live steps, ``rewards`` the scaled
+    rewards, ``ended`` d_t, ``truncated`` u_t (:mod:`gexplore.ppo.loss`), ``last_obs``
+    (E, obs) the normalised s_T."""
 
     obs: jax.Array
     actions: jax.Array
@@ -80,6 +87,10 @@ class Batch(NamedTuple):
     advantages: jax.Array
     targets: jax.Array
     mask: jax.Array
+    rewards: jax.Array
+    ended: jax.Array
+    truncated: jax.Array
+    last_obs: jax.Array
 
 
 class EndsAtDone:
@@ -163,6 +174,9 @@ def make_experiment(cfg, env) -> Experiment:
         return standardised(norm, obs, norm_eps) if ppo.normalize_observations else obs
 
     def collect(params, norm, key, beta):
+        """The iteration's episodes under the policy with the statistics ``norm``: the
+        batch's raw parts (obs and last_obs unnormalised, advantages and targets
+        empty) and the iteration's metrics."""
 
         def features(obs):
             return actor.apply(params["actor"], normalized(norm, obs))
@@ -181,14 +195,13 @@ def make_experiment(cfg, env) -> Experiment:
         mask = episodes.mask
         next_mask = jnp.concatenate([mask[:, 1:], mask[:, -1:] * (1.0 - final_done[:, None])], axis=1)
         ended = mask - next_mask
-        obs_n = normalized(norm, episodes.obs)
-        values = critic.apply(params["critic"], obs_n)
-        last_value = critic.apply(params["critic"], normalized(norm, episodes.next_obs[:, -1]))
-        rewards = episodes.rewards * ppo.reward_scale
-        adv, targets = jax.vmap(lambda r, v, lv, d: gae(r, v, lv, d, ppo.discount, ppo.gae_lambda))(
-            rewards, values, last_value, ended)
+        truncated = jnp.zeros_like(mask)
+        if ppo.time_limit == "drop":
+            truncated = truncated.at[:, -1].set(next_mask[:, -1])
         old_logp, floored = log_prob(z, episodes.actions - mu, params["log_std"], beta)
-        batch = Batch(obs_n, episodes.actions, old_logp, adv, targets, mask)
+        empty = jnp.zeros_like(mask)
+        raw = Batch(episodes.obs, episodes.actions, old_logp, empty, empty, mask,
+                    episodes.rewards * ppo.reward_scale, ended, truncated, episodes.next_obs[:, -1])
         stats = {
             "reward": jnp.mean(episodes.rewards),
             "return": jnp.mean(jnp.sum(episodes.rewards, axis=-1)),
@@ -198,9 +211,26 @@ def make_experiment(cfg, env) -> Experiment:
                 jax.vmap(lambda zz: marginal_variance(ppo, zz, params["log_std"], A))(z)), axis=-1), mask),
             "health_innovation_floor": masked_mean(floored.astype(dtype), mask),
         }
-        return batch, episodes.obs, stats
+        return raw, stats
+
+    def with_advantages(critic_params, batch: Batch) -> Batch:
+        """``batch`` with the advantages and targets of the critic ``critic_params``."""
+        values = critic.apply(critic_params, batch.obs)
+        last_value = critic.apply(critic_params, batch.last_obs)
+        adv, targets = jax.vmap(lambda r, v, lv, d, u: gae(r, v, lv, d, ppo.discount, ppo.gae_lambda, u,
+                                                           ppo.advantage))(
+            batch.rewards, values, last_value, batch.ended, batch.truncated)
+        return batch._replace(advantages=adv, targets=targets)
+
+    def learning_batch(params, norm, raw: Batch) -> Batch:
+        """The raw batch normalised with ``norm``, with its advantages unless they are
+        computed at each minibatch."""
+        batch = raw._replace(obs=normalized(norm, raw.obs), last_obs=normalized(norm, raw.last_obs))
+        return with_advantages(params["critic"], batch) if ppo.advantage_timing == "iteration" else batch
 
     def loss_fn(params, mb: Batch, beta):
+        if ppo.advantage_timing == "minibatch":
+            mb = with_advantages(jax.lax.stop_gradient(params["critic"]), mb)
         mu, z = actor.apply(params["actor"], mb.obs)
         z = jax.lax.stop_gradient(z)
         logp, _ = log_prob(z, mb.actions - mu, params["log_std"], beta)
@@ -238,7 +268,11 @@ def make_experiment(cfg, env) -> Experiment:
         beta = jnp.asarray(hyper["beta"], dtype) if "beta" in hyper else jnp.asarray(cfg.beta[0], dtype)
         alpha = jnp.asarray(hyper["alpha"], dtype)
         key, k_roll, k_perm = jax.random.split(state.key, 3)
-        batch, raw_obs, stats = collect(state.params, state.norm, k_roll, beta)
+        raw, stats = collect(state.params, state.norm, k_roll, beta)
+        norm = state.norm
+        if ppo.normalize_observations:
+            norm = update_stats(norm, raw.obs, raw.mask)
+        batch = learning_batch(state.params, norm if ppo.obs_stats_update == "before" else state.norm, raw)
 
         def epoch(carry, k):
             order = jax.random.permutation(k, E).reshape(M, E // M)
@@ -246,7 +280,6 @@ def make_experiment(cfg, env) -> Experiment:
 
         (params, opt_state), aux = jax.lax.scan(epoch, (state.params, state.opt_state),
                                                 jax.random.split(k_perm, ppo.epochs))
-        norm = update_stats(state.norm, raw_obs, batch.mask) if ppo.normalize_observations else state.norm
         metrics = {**stats, **{name: jnp.mean(v) for name, v in aux.items()}}
         return PPOState(params, opt_state, norm, key), metrics
 
