@@ -39,6 +39,9 @@
 # is the overlap of their
 # compiles and starts (105 s of wall for the 4 against 60 s for one), not card time; the
 # compile and run times in each step's summary are then those of a shared card.
+# AS_BRAX=1 makes gexplore's four estimates those of brax's PPO in every step (the
+# advantage, the step at the time limit, when advantages are computed and when the
+# observation statistics are updated: benchmarks/ppo_anchor.py --as-brax).
 # TINY=1 replaces the sizes by a CPU check (2 trials, 2 iterations, tiny networks),
 # which is how every step of this script was run before it shipped:
 #
@@ -84,6 +87,13 @@ common+=(--set "trials=$SEEDS" --set "iterations=$((N + 1))" --set "episodes=$E"
          --set "ppo.clip=$CLIP" --set "ppo.entropy_coef=$ENTROPY" --set "ppo.reward_scale=$REWARD_SCALE"
          --set "ppo.max_grad_norm=$GRAD_NORM" --set "ppo.init_std=$INIT_STD" --set "figures=[]")
 
+anchor_extra=()
+if [[ "${AS_BRAX:-0}" == 1 ]]; then   # gexplore's estimates as brax's PPO makes them (ppo_anchor --as-brax)
+  common+=(--set 'ppo.advantage="vtrace"' --set 'ppo.time_limit="drop"' --set 'ppo.advantage_timing="minibatch"'
+           --set 'ppo.obs_stats_update="before"')
+  anchor_extra=(--as-brax)
+fi
+
 sweep() {  # sweep NAME OVERRIDE...
   local run=$1; shift
   echo "=== $run: $(date -u +%H:%M:%S)"
@@ -97,7 +107,7 @@ anchor() {  # anchor OUTFILE ARG...: benchmarks.ppo_anchor at this script's sett
     --iterations "$N" --hidden $HIDDEN --learning-rate "$LR" --epochs "$EPOCHS" --minibatches "$M" \
     --discount "$DISCOUNT" --gae-lambda "$LAMBDA" --clip "$CLIP" --entropy-cost "$ENTROPY" \
     --reward-scale "$REWARD_SCALE" --max-grad-norm "$GRAD_NORM" --init-std "$INIT_STD" \
-    --num-evals "$NUM_EVALS" "$@" | tee "$file"
+    --num-evals "$NUM_EVALS" "${anchor_extra[@]}" "$@" | tee "$file"
 }
 brax_part() {  # brax_part NAME FIRST COUNT: brax's seeds FIRST .. FIRST+COUNT-1 into OUT/anchor_brax_NAME.json
   anchor "$OUT/anchor_brax_$1.json" --side brax --seeds "$3" --first-seed "$2"
