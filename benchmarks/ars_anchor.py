@@ -102,8 +102,9 @@ def seed_runs(train, seeds: int, episode_length: int) -> dict:
     """Runs ``train(seed, progress_fn)`` (a brax trainer, its ``progress_fn`` receiving
     (env steps, metrics) at each evaluation) for seeds 0..seeds-1 and returns the
     anchor's summary fields: the final evaluation return's mean and SE over seeds (SE
-    NaN for one seed), per step, the mean evaluation curve and the env steps to 90 % of
-    the final return (:func:`steps_to_fraction`)."""
+    NaN for one seed), per step, the mean evaluation curve, every seed's curve
+    (``eval_returns``, seeds x evaluations) and the env steps to 90 % of the final
+    return (:func:`steps_to_fraction`)."""
     finals, curves, steps = [], [], []
     for seed in range(seeds):
         seen = []
@@ -116,7 +117,7 @@ def seed_runs(train, seeds: int, episode_length: int) -> dict:
     return {"final_return": float(finals.mean()), "final_return_se": float(standard_error(finals, 0)),
             "final_per_step": float(finals.mean() / episode_length),
             "eval_steps": mean_steps.round().tolist(), "eval_return_mean": curves.mean(axis=0).round(2).tolist(),
-            "steps_to_90pct_final": steps_to_fraction(curves, mean_steps)}
+            "eval_returns": curves.round(4).tolist(), "steps_to_90pct_final": steps_to_fraction(curves, mean_steps)}
 
 
 def speed_cells(results) -> list[tuple]:

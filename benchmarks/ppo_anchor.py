@@ -44,8 +44,10 @@ command may not run long, the sides and brax's seeds run apart and are merged::
     python -m benchmarks.ppo_anchor ... --side brax --seeds 5 --first-seed 5 > b5.json
     python -m benchmarks.ppo_anchor --combine g.json b0.json b5.json
 
-(each line carries its per-seed final returns; ``--combine`` checks that the runs share
-their settings and that no seed repeats, and prints the line of a run of both sides).
+(each line carries its per-seed final returns and curves; ``--combine`` checks that the
+runs share their settings and that no seed repeats, and prints the line of a run of
+both sides; ``--combine ... --at-updates U`` judges the returns after U updates, an
+evaluation point of the runs, instead of the final ones).
 
 Throughput: gexplore's env steps per second are those of the whole program (all
 seeds, N + 1 iterations, the env steps of the iterations' episodes) over its run
@@ -178,6 +180,9 @@ def parse(argv=None):
     p.add_argument("--first-seed", type=int, default=0, help="brax's seeds are first-seed .. first-seed + seeds - 1")
     p.add_argument("--combine", nargs="+", default=None, metavar="JSON",
                    help="merge the JSON lines of earlier runs (module docstring) instead of running")
+    p.add_argument("--at-updates", type=int, default=None, metavar="U",
+                   help="with --combine: judge the return after U updates (an evaluation point of the runs) "
+                        "instead of the final one")
     args = p.parse_args(argv)
     if args.combine is not None:
         return args
@@ -258,6 +263,7 @@ def gexplore_side(args) -> dict:
             "finals": finals.tolist(), "seed_ids": list(range(args.seeds)),
             "final_per_step": float(finals.mean() / args.horizon),
             "eval_steps": (at * steps_per_update).tolist(), "eval_return_mean": returns[:, at].mean(axis=0).round(2).tolist(),
+            "eval_returns": returns[:, at].round(4).tolist(),
             "steps_to_90pct_final": steps_to_fraction(returns[:, at], at * steps_per_update),
             "health": {name: m["fraction"] for cond in summary["health"]["conditions"]
                        for name, m in cond["metrics"].items()},  # fraction of updates with the event
@@ -353,10 +359,24 @@ SETTINGS = ("task", "backend", "envs", "horizon", "updates", "env_steps_budget",
 LEARNERS = ("gexplore_white", "brax_ppo")
 
 
-def combine(paths) -> dict:
+def returns_at(part: dict, updates: int | None, steps_per_update: int) -> list[float]:
+    """A learner's per-seed returns after ``updates`` updates (None: the final ones),
+    from its per-seed curves (``eval_returns`` at ``eval_steps``)."""
+    if updates is None:
+        return part["finals"]
+    points = [round(s / steps_per_update) for s in part["eval_steps"]]
+    if updates not in points:
+        raise SystemExit(f"--at-updates must be one of the evaluation points {points}, got {updates}")
+    if "eval_returns" not in part:
+        raise SystemExit("--at-updates: a run has no per-seed curves (eval_returns)")
+    return [curve[points.index(updates)] for curve in part["eval_returns"]]
+
+
+def combine(paths, updates: int | None = None) -> dict:
     """One line of both sides from JSON lines of runs of this script (``--combine``): each
-    learner's per-seed final returns concatenated, mean and SE over them, the verdict.
-    The runs must share :data:`SETTINGS`; a seed may appear once per learner."""
+    learner's per-seed final returns (after ``updates`` updates where given)
+    concatenated, mean and SE over them, the verdict. The runs must share
+    :data:`SETTINGS`; a seed may appear once per learner."""
     lines = [json.loads(line) for path in paths for line in open(path) if line.strip().startswith("{")]
     if not lines:
         raise SystemExit("--combine: no JSON lines in " + ", ".join(paths))
@@ -373,18 +393,20 @@ def combine(paths) -> dict:
         seeds = [s for part in parts for s in part["seed_ids"]]
         if len(set(seeds)) != len(seeds):
             raise SystemExit(f"--combine: {name} repeats seeds {sorted(seeds)}")
-        finals = np.asarray([f for part in parts for f in part["finals"]])
+        steps_per_update = first["envs"] * first["horizon"]
+        finals = np.asarray([f for part in parts for f in returns_at(part, updates, steps_per_update)])
         out[name] = {"final_return": float(finals.mean()), "final_return_se": se(finals), "finals": finals.tolist(),
                      "seed_ids": seeds, "parts": parts}
     out["seeds"] = {name: len(out[name]["finals"]) for name in LEARNERS}
     out["difference"] = verdict(out["gexplore_white"], out["brax_ppo"])
+    out["at_updates"] = first["updates"] if updates is None else updates
     return out
 
 
 def main(argv=None):
     args = parse(argv)
     if args.combine is not None:
-        print(json.dumps(combine(args.combine)), flush=True)
+        print(json.dumps(combine(args.combine, args.at_updates)), flush=True)
         return
     out = {"task": args.task, "backend": args.backend if args.task.startswith("brax:") else None,
            "envs": args.envs, "horizon": args.horizon, "updates": args.iterations,
