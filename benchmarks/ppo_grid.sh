@@ -42,6 +42,10 @@
 # AS_BRAX=1 makes gexplore's four estimates those of brax's PPO in every step (the
 # advantage, the step at the time limit, when advantages are computed and when the
 # observation statistics are updated: benchmarks/ppo_anchor.py --as-brax).
+# CHUNK=C runs each sweep in chunks of C cells (gexplore.sweep --chunk-size), so that a
+# grid longer than one command may run can be stopped between chunks (SIGTERM, e.g.
+# `timeout`) and continued: a step whose run folder holds chunks but no results.nc
+# resumes it (gexplore.sweep --resume) instead of starting anew.
 # TINY=1 replaces the sizes by a CPU check (2 trials, 2 iterations, tiny networks),
 # which is how every step of this script was run before it shipped:
 #
@@ -94,10 +98,16 @@ if [[ "${AS_BRAX:-0}" == 1 ]]; then   # gexplore's estimates as brax's PPO makes
   anchor_extra=(--as-brax)
 fi
 
-sweep() {  # sweep NAME OVERRIDE...
+sweep() {  # sweep NAME OVERRIDE...: a new run, or the resumption of an unfinished one
   local run=$1; shift
+  if [[ -f "$OUT/$run/manifest.json" && ! -f "$OUT/$run/results.nc" ]]; then
+    echo "=== $run (resumed from its chunks): $(date -u +%H:%M:%S)"
+    python -m gexplore.sweep --resume "$OUT/$run"
+    return
+  fi
   echo "=== $run: $(date -u +%H:%M:%S)"
-  python -m gexplore.sweep "${common[@]}" --set "experiment=\"ppo_${NAME}_$run\"" "$@" --out "$OUT/$run" --overwrite
+  python -m gexplore.sweep "${common[@]}" --set "experiment=\"ppo_${NAME}_$run\"" "$@" ${CHUNK:+--chunk-size "$CHUNK"} \
+    --out "$OUT/$run" --overwrite
 }
 
 anchor() {  # anchor OUTFILE ARG...: benchmarks.ppo_anchor at this script's settings
