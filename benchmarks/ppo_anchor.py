@@ -381,8 +381,13 @@ def combine(paths, updates: int | None = None) -> dict:
     if not lines:
         raise SystemExit("--combine: no JSON lines in " + ", ".join(paths))
     first = lines[0]
+
+    def shared(line, key):   # a setting left unset (None) is the same as one a run did not record
+        value = line.get(key)
+        return {k: v for k, v in value.items() if v is not None} if isinstance(value, dict) else value
+
     for line in lines[1:]:
-        differ = [k for k in SETTINGS if line.get(k) != first.get(k)]
+        differ = [k for k in SETTINGS if shared(line, k) != shared(first, k)]
         if differ:
             raise SystemExit(f"--combine: the runs differ in {differ}")
     out = {k: first.get(k) for k in SETTINGS}
@@ -414,7 +419,7 @@ def main(argv=None):
            "learning_rate": args.learning_rate, "epochs": args.epochs, "minibatches": args.minibatches,
            "seeds": args.seeds, "device": str(jax.devices()[0].device_kind),
            "settings": {k: v for k, v in vars(args).items()
-                        if k not in ("side", "first_seed", "combine", "seeds", "as_brax", *AS_BRAX)}}
+                        if k not in ("side", "first_seed", "combine", "at_updates", "seeds", "as_brax", *AS_BRAX)}}
     if args.side in ("both", "gexplore"):
         out["gexplore_white"] = gexplore_side(args)
     if args.side in ("both", "brax"):

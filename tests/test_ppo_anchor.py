@@ -56,3 +56,13 @@ def test_combine_refuses_runs_of_other_settings_and_repeated_seeds(parts, tmp_pa
         combine([g, b0, str(other)])
     with pytest.raises(SystemExit, match="repeats seeds"):
         combine([g, b0, b0])
+
+
+def test_a_setting_left_unset_matches_a_run_that_did_not_record_it(parts, tmp_path):
+    g, b0, _ = parts
+    later = tmp_path / "later.json"
+    line = json.loads(open(b0).read())
+    line["settings"] = {**line["settings"], "new_flag": None}
+    line["brax_ppo"]["seed_ids"] = [7]
+    later.write_text(json.dumps(line) + "\n")
+    assert combine([g, b0, str(later)])["seeds"]["brax_ppo"] == 2
