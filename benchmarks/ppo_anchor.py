@@ -391,6 +391,7 @@ def combine(paths, updates: int | None = None) -> dict:
         if differ:
             raise SystemExit(f"--combine: the runs differ in {differ}")
     out = {k: first.get(k) for k in SETTINGS}
+    steps_per_update = first["envs"] * first["horizon"]
     for name in LEARNERS:
         parts = [line[name] for line in lines if name in line]
         if not parts:
@@ -398,7 +399,6 @@ def combine(paths, updates: int | None = None) -> dict:
         seeds = [s for part in parts for s in part["seed_ids"]]
         if len(set(seeds)) != len(seeds):
             raise SystemExit(f"--combine: {name} repeats seeds {sorted(seeds)}")
-        steps_per_update = first["envs"] * first["horizon"]
         finals = np.asarray([f for part in parts for f in returns_at(part, updates, steps_per_update)])
         out[name] = {"final_return": float(finals.mean()), "final_return_se": se(finals), "finals": finals.tolist(),
                      "seed_ids": seeds, "parts": parts}

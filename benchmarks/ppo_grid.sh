@@ -93,8 +93,9 @@ common+=(--set "trials=$SEEDS" --set "iterations=$((N + 1))" --set "episodes=$E"
 
 anchor_extra=()
 if [[ "${AS_BRAX:-0}" == 1 ]]; then   # gexplore's estimates as brax's PPO makes them (ppo_anchor --as-brax)
-  common+=(--set 'ppo.advantage="vtrace"' --set 'ppo.time_limit="drop"' --set 'ppo.advantage_timing="minibatch"'
-           --set 'ppo.obs_stats_update="before"')
+  as_brax=$(python -c 'from benchmarks.ppo_anchor import AS_BRAX
+print("\n".join(f"ppo.{k}=\"{v}\"" for k, v in AS_BRAX.items()))')   # one source: ppo_anchor's AS_BRAX
+  while read -r setting; do common+=(--set "$setting"); done <<< "$as_brax"
   anchor_extra=(--as-brax)
 fi
 
