@@ -42,6 +42,9 @@
 # AS_BRAX=1 makes gexplore's four estimates those of brax's PPO in every step (the
 # advantage, the step at the time limit, when advantages are computed and when the
 # observation statistics are updated: benchmarks/ppo_anchor.py --as-brax).
+# EVAL=N (default 0) adds N episodes of the noise-free mean policy to every iteration of
+# every sweep (ppo.eval_episodes: metrics eval_reward, eval_return, which `tables` then
+# reports too), the return of what PPO learned apart from what its noise costs.
 # CHUNK=C runs each sweep in chunks of C cells (gexplore.sweep --chunk-size), so that a
 # grid longer than one command may run can be stopped between chunks (SIGTERM, e.g.
 # `timeout`) and continued: a step whose run folder holds chunks but no results.nc
@@ -98,6 +101,7 @@ print("\n".join(f"ppo.{k}=\"{v}\"" for k, v in AS_BRAX.items()))')   # one sourc
   while read -r setting; do common+=(--set "$setting"); done <<< "$as_brax"
   anchor_extra=(--as-brax)
 fi
+[[ "${EVAL:-0}" != 0 ]] && common+=(--set "ppo.eval_episodes=$EVAL")
 
 sweep() {  # sweep NAME OVERRIDE...: a new run, or the resumption of an unfinished one
   local run=$1; shift
@@ -169,6 +173,7 @@ for step in $STEPS; do
         [[ -d "$OUT/$run" ]] || continue
         echo "=== table: $run"
         extra=(); [[ $run == chain ]] && extra=(--pairs)
+        grep -q '^eval_episodes = [1-9]' "$OUT/$run/config.toml" && extra+=(--metric eval_return)
         [[ $run == chain && -d "$OUT/marginal" ]] && extra+=(--compare "$OUT/marginal")
         [[ $run == gsde8 || $run == pink ]] && [[ -d "$OUT/white" ]] && extra+=(--compare "$OUT/white")
         python -m gexplore.report "$OUT/$run" --metric return --metric rms_action_diff "${extra[@]}"

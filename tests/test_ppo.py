@@ -294,3 +294,34 @@ def test_each_brax_estimate_changes_the_update_and_not_the_episodes_before_it(es
     changed = _two_iteration_rewards(estimate)
     assert textbook_rewards[0] == changed[0]
     assert textbook_rewards[1] != changed[1]
+
+
+def _trial_metrics(exploration, **extra):
+    """The metrics (2, ...) of a 2-iteration PPO trial on the point mass."""
+    settings = dict(PPO_CONFIG, iterations=2, episodes=4, horizon=6)
+    cfg = make_config(**settings, ppo={"exploration": exploration, "hidden_sizes": [4], "minibatches": 2,
+                                       "base_std": 0.1 if exploration == "chain" else 0.0, **extra})
+    exp = registry.make_experiment(cfg)
+    out = jax.jit(lambda k: run_trial(exp, k, {"beta": jnp.float32(0.5), "alpha": jnp.float32(3e-2)}))(
+        jax.random.PRNGKey(0))
+    return {name: np.asarray(v) for name, v in out.items()}
+
+
+@pytest.mark.parametrize("exploration", ["white", "chain", "colored"])
+def test_evaluation_episodes_add_eval_metrics_and_leave_every_other_metric_identical(exploration):
+    plain = _trial_metrics(exploration)
+    evaluated = _trial_metrics(exploration, eval_episodes=3)
+    assert set(evaluated) == set(plain) | {"eval_reward", "eval_return"}
+    for name in plain:
+        np.testing.assert_array_equal(plain[name], evaluated[name], err_msg=name)
+
+
+def test_evaluation_episodes_follow_the_mean_action_whatever_the_noise():
+    """Before any update every scheme has the same actor (its key does not depend on the
+    scheme), so the noise-free episodes of the first iteration return the same under
+    each, while the exploring episodes differ."""
+    runs = {name: _trial_metrics(name, eval_episodes=3) for name in ("white", "chain", "colored")}
+    first = {name: (m["eval_return"][0], m["return"][0]) for name, m in runs.items()}
+    assert first["chain"][0] == pytest.approx(first["white"][0], rel=1e-6)
+    assert first["colored"][0] == pytest.approx(first["white"][0], rel=1e-6)
+    assert len({r for _, r in first.values()}) == 3

@@ -184,6 +184,24 @@ def zero_masked(x, mask):
     return jnp.where(valid, x, jnp.zeros_like(x))
 
 
+# fold_in(sample_key, 1) is the PG look-ahead's second batch (gexplore.pg.learned_beta)
+EVAL_FOLD = 2
+
+
+def evaluation_key(sample_key: jax.Array) -> jax.Array:
+    """The key of an iteration's evaluation episodes: ``fold_in(sample_key,
+    EVAL_FOLD)``, apart from every key the exploring episodes draw from ``sample_key``."""
+    return jax.random.fold_in(sample_key, EVAL_FOLD)
+
+
+def evaluation_metrics(rewards: jax.Array, mask: jax.Array) -> dict:
+    """The metrics of evaluation episodes, rewards and mask (N, H): ``eval_reward`` ()
+    the mean reward per step (steps after an episode's end counting 0) and
+    ``eval_return`` () the mean episode return."""
+    rewards = zero_masked(rewards, mask)
+    return {"eval_reward": jnp.mean(rewards), "eval_return": jnp.mean(jnp.sum(rewards, axis=-1))}
+
+
 def average_reward(rewards: jax.Array, mask: jax.Array) -> jax.Array:
     """Average reward per valid step; rewards, mask (..., H) -> ()."""
     return jnp.sum(zero_masked(rewards, mask)) / jnp.maximum(jnp.sum(mask), 1.0)

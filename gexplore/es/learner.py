@@ -34,7 +34,7 @@ import optax
 
 from gexplore.core.experiment import Experiment, at_full_precision, hyper_value
 from gexplore.core.policies import env_sizes
-from gexplore.core.rollout import rms_action_diff, rollout, zero_masked
+from gexplore.core.rollout import evaluation_metrics, rms_action_diff, rollout, zero_masked
 from gexplore.errors import ConfigError
 from gexplore.es.config import ESConfig
 from gexplore.es.gradient import chain_path_driver, credit_weights, episode_keys, path_gradient, path_key
@@ -174,9 +174,7 @@ def make_experiment(cfg, env) -> Experiment:
         if floored is not None:
             metrics["health_obs_std_floor"] = jnp.mean(floored.astype(dtype))
         if evaluation is not None:
-            eval_rewards = zero_masked(evaluation.rewards, evaluation.mask)
-            metrics["eval_reward"] = jnp.mean(eval_rewards)
-            metrics["eval_return"] = jnp.mean(jnp.sum(eval_rewards, axis=-1))
+            metrics.update(evaluation_metrics(evaluation.rewards, evaluation.mask))
         return ESState(mean, opt_state, obs, key), metrics
 
     return at_full_precision(Experiment(axes=("beta", "alpha"), init=init, iteration=iteration,

@@ -5,9 +5,9 @@ mean policy, theta_t = mu for every t and no action noise (a_t = phi(s_t)^T M), 
 mean mu the iteration's exploring episodes used, before its update. They never enter
 the gradient; their metrics are ``eval_reward`` (mean reward per step of the (N, T)
 rewards, steps after an episode's end counting 0, as the PG's ``reward``) and
-``eval_return`` (mean episode return). Their keys come from :func:`evaluation_key`
-of the iteration's sampling key, so that the exploring episodes draw the same numbers
-with or without them.
+``eval_return`` (mean episode return). Their keys come from
+:func:`gexplore.core.rollout.evaluation_key` of the iteration's sampling key, so that
+the exploring episodes draw the same numbers with or without them.
 
 Normalisation (``pg.obs_norm``): the policy's features are phi((s - m) / max(sd,
 floor)), m (ds,) and sd^2 (ds,) the running mean and variance of every observation of
@@ -26,18 +26,9 @@ import jax.numpy as jnp
 
 from gexplore.core.obs_stats import ObsStats, normaliser
 from gexplore.core.policies import LinearPolicy
-from gexplore.core.rollout import Rollouts, rollout
+from gexplore.core.rollout import Rollouts, evaluation_key, evaluation_metrics, rollout
 
-__all__ = ["EVAL_FOLD", "evaluation_key", "mean_policy_episodes", "evaluation_metrics", "evaluate", "normalised_policy"]
-
-# fold_in(sample_key, 1) is the look-ahead's second batch (gexplore.pg.learned_beta)
-EVAL_FOLD = 2
-
-
-def evaluation_key(sample_key: jax.Array) -> jax.Array:
-    """The key of an iteration's evaluation episodes: ``fold_in(sample_key,
-    EVAL_FOLD)``, apart from every key the exploring episodes draw from."""
-    return jax.random.fold_in(sample_key, EVAL_FOLD)
+__all__ = ["mean_policy_episodes", "evaluate", "normalised_policy"]
 
 
 def mean_policy_episodes(env, key: jax.Array, policy: LinearPolicy, mean: jax.Array, horizon: int,
@@ -56,16 +47,12 @@ def mean_policy_episodes(env, key: jax.Array, policy: LinearPolicy, mean: jax.Ar
     return episodes._replace(rewards=episodes.rewards * episodes.mask)
 
 
-def evaluation_metrics(episodes: Rollouts) -> dict:
-    """``eval_reward`` () the mean of the masked rewards (N, T) and ``eval_return`` ()
-    the mean of their sums over T."""
-    return {"eval_reward": jnp.mean(episodes.rewards), "eval_return": jnp.mean(jnp.sum(episodes.rewards, axis=-1))}
-
-
 def evaluate(env, sample_key: jax.Array, policy: LinearPolicy, mean: jax.Array, horizon: int, num: int) -> dict:
-    """The :func:`evaluation_metrics` of ``num`` :func:`mean_policy_episodes` at ``mean``
-    (P,), reset from :func:`evaluation_key` of the iteration's ``sample_key``."""
-    return evaluation_metrics(mean_policy_episodes(env, evaluation_key(sample_key), policy, mean, horizon, num))
+    """The :func:`~gexplore.core.rollout.evaluation_metrics` of ``num``
+    :func:`mean_policy_episodes` at ``mean`` (P,), reset from
+    :func:`~gexplore.core.rollout.evaluation_key` of the iteration's ``sample_key``."""
+    episodes = mean_policy_episodes(env, evaluation_key(sample_key), policy, mean, horizon, num)
+    return evaluation_metrics(episodes.rewards, episodes.mask)
 
 
 def normalised_policy(policy: LinearPolicy, stats: ObsStats, std_floor: float) -> tuple[LinearPolicy, jax.Array]:

@@ -133,7 +133,7 @@ def make_experiment(cfg, env, cov: jax.Array, dtype, policy=None) -> Experiment:
     that step, and ``health_nonfinite_grad`` is 1.0 if either was skipped. With
     ``pg.eval_episodes`` > 0 also ``eval_reward`` and ``eval_return``, those of as many
     episodes of the mean policy theta_t = mu before the update (no noise; keys from
-    :func:`gexplore.pg.evaluation.evaluation_key` of the iteration's sampling key).
+    :func:`gexplore.core.rollout.evaluation_key` of the iteration's sampling key).
     """
     pg = cfg.pg
     check_differentiable(cfg, env)

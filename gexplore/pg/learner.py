@@ -266,7 +266,7 @@ def observed(env, new: PGState, metrics: dict, state: PGState, episodes: Rollout
     observed besides its gradient. With ``pg.eval_episodes`` > 0: ``eval_reward`` and
     ``eval_return`` of that many episodes of the mean policy at ``state.mean`` (the mu
     of the exploring episodes, before the update) under ``policy``, reset from
-    :func:`~gexplore.pg.evaluation.evaluation_key` of ``sample_key``. With observation
+    :func:`~gexplore.core.rollout.evaluation_key` of ``sample_key``. With observation
     statistics in the carry: ``health_obs_std_floor`` (fraction of the (ds,) ``floored``
     entries) and the statistics merged with the exploring ``episodes``' observations
     (E, T, ds), weighted by their mask (E, T); the evaluation episodes do not enter them."""

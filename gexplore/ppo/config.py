@@ -88,6 +88,10 @@ class PPOConfig:
     normalize_observations: feed the networks (s - m) / sqrt(v + obs_var_eps), m and v
       the running mean and variance of every observation seen in earlier iterations.
     obs_var_eps: the constant added to the running variance (always acts).
+    eval_episodes: episodes per iteration of the mean policy a_t = mu_w(s_t), without
+      exploration noise, run with the networks and statistics the iteration's exploring
+      episodes used (before its update; metrics ``eval_reward``, ``eval_return``); 0:
+      none. They count in the run's env steps and never enter the loss.
     """
 
     exploration: str = field("chain", choices=EXPLORATIONS,
@@ -139,6 +143,8 @@ class PPOConfig:
     obs_var_eps: float = field(1e-8, low=0.0, low_open=True, read_when=ReadWhen(
         lambda s, c: s.normalize_observations, "{prefix}.normalize_observations = true"),
         doc="added to the running variance of the observations")
+    eval_episodes: int = field(0, low=0, doc="episodes per iteration of the noise-free mean policy mu_w(s) "
+                                             "(metrics eval_reward, eval_return); 0: none")
 
     def validate(self, prefix: str = "ppo") -> None:
         check_fields(self, prefix)

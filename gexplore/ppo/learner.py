@@ -35,7 +35,12 @@ marginal std of the actions), ``policy_loss``, ``value_loss``, ``entropy``,
 ``approx_kl``, ``clip_fraction`` (means over the iteration's minibatches), and the
 health measures ``health_grad_clipped``, ``health_nonfinite_grad`` (fractions of the
 minibatch updates) and ``health_innovation_floor`` (fraction of live steps whose
-Kalman innovation variance was floored in the behaviour densities).
+Kalman innovation variance was floored in the behaviour densities). With
+``ppo.eval_episodes`` = N > 0 also ``eval_reward`` and ``eval_return``, those of N
+episodes of the mean policy a_t = mu_w(s_t) (no noise) under the networks and
+statistics of the iteration's exploring episodes, reset from
+:func:`~gexplore.core.rollout.evaluation_key` of their key, so that every other
+metric is the same with or without them.
 """
 
 from __future__ import annotations
@@ -50,7 +55,7 @@ import optax
 from gexplore.core.experiment import Experiment, at_full_precision
 from gexplore.core.obs_stats import ObsStats, init_stats, standardised, update_stats
 from gexplore.core.policies import env_sizes
-from gexplore.core.rollout import rms_action_diff, rollout
+from gexplore.core.rollout import evaluation_key, evaluation_metrics, rms_action_diff, rollout
 from gexplore.errors import ConfigError
 from gexplore.ppo.config import PARAMETER_SPACE, PPOConfig
 from gexplore.ppo.exploration import NetworkPolicy, init_log_std, noise_driver
@@ -61,7 +66,8 @@ from gexplore.ppo.networks import Actor, Critic
 __all__ = ["PPOState", "Batch", "SUMMARY_CURVES", "make_experiment", "env_steps_per_iteration", "optimizer",
            "EndsAtDone"]
 
-SUMMARY_CURVES = ("reward", "return", "action_std", "approx_kl", "clip_fraction")
+# the metrics summary.json reports per iteration (those the run has: eval_return with ppo.eval_episodes)
+SUMMARY_CURVES = ("reward", "return", "eval_return", "action_std", "approx_kl", "clip_fraction")
 
 
 class PPOState(NamedTuple):
@@ -124,8 +130,8 @@ def optimizer(ppo: PPOConfig, alpha):
 
 
 def env_steps_per_iteration(cfg) -> int:
-    """Env steps one trial takes per iteration: ``episodes x horizon``."""
-    return cfg.episodes * cfg.horizon
+    """Env steps one trial takes per iteration: ``(episodes + ppo.eval_episodes) x horizon``."""
+    return (cfg.episodes + cfg.ppo.eval_episodes) * cfg.horizon
 
 
 def _check(cfg, env) -> None:
@@ -173,15 +179,14 @@ def make_experiment(cfg, env) -> Experiment:
     def normalized(norm, obs):
         return standardised(norm, obs, norm_eps) if ppo.normalize_observations else obs
 
+    def policy_of(params, norm) -> NetworkPolicy:
+        return NetworkPolicy(lambda obs: actor.apply(params["actor"], normalized(norm, obs)), A, space)
+
     def collect(params, norm, key, beta):
         """The iteration's episodes under the policy with the statistics ``norm``: the
         batch's raw parts (obs and last_obs unnormalised, advantages and targets
         empty) and the iteration's metrics."""
-
-        def features(obs):
-            return actor.apply(params["actor"], normalized(norm, obs))
-
-        policy = NetworkPolicy(features, A, space)
+        policy = policy_of(params, norm)
         zero = jnp.zeros((1,), dtype)
 
         def one(k):
@@ -212,6 +217,17 @@ def make_experiment(cfg, env) -> Experiment:
             "health_innovation_floor": masked_mean(floored.astype(dtype), mask),
         }
         return raw, stats
+
+    def evaluate(params, norm, key):
+        """``eval_reward`` and ``eval_return`` of ``ppo.eval_episodes`` episodes of the
+        mean policy mu_w(s_t): theta_t = 0 (P,) and no action noise at every step."""
+        noise_width = params["log_std"].shape[0] if space else 1
+        path = (jnp.zeros((H, noise_width), dtype), jnp.zeros((H, A), dtype))
+        zero = jnp.zeros((1,), dtype)
+        policy = policy_of(params, norm)
+        episodes = jax.vmap(lambda k: rollout(env, k, policy, None, zero, zero, H, path=path, keep_features=False,
+                                              keep_thetas=False))(jax.random.split(key, ppo.eval_episodes))
+        return evaluation_metrics(episodes.rewards, episodes.mask)
 
     def with_advantages(critic_params, batch: Batch) -> Batch:
         """``batch`` with the advantages and targets of the critic ``critic_params``."""
@@ -269,6 +285,8 @@ def make_experiment(cfg, env) -> Experiment:
         alpha = jnp.asarray(hyper["alpha"], dtype)
         key, k_roll, k_perm = jax.random.split(state.key, 3)
         raw, stats = collect(state.params, state.norm, k_roll, beta)
+        if ppo.eval_episodes:
+            stats = {**stats, **evaluate(state.params, state.norm, evaluation_key(k_roll))}
         norm = state.norm
         if ppo.normalize_observations:
             norm = update_stats(norm, raw.obs, raw.mask)
