@@ -381,7 +381,7 @@ def _run(cfg: Config, progress, log, *, chunk_size, memory_limit, folder, overwr
             f"warm-up {i + experiment.warmup + 1}/{experiment.warmup}"
         log(f"[gexplore] {chunk_label}{what}  ({time.perf_counter() - run_start:.2f} s)")
 
-    parts, computed = [], 0
+    parts, computed, computed_cells = [], 0, 0
     _Progress.sink = sink if progress else None
     try:
         for c in range(num_chunks):
@@ -404,6 +404,7 @@ def _run(cfg: Config, progress, log, *, chunk_size, memory_limit, folder, overwr
                 save_chunk(path, tagged(metrics, tag))
             parts.append(metrics)
             computed += 1
+            computed_cells += hi - lo
     finally:
         _Progress.sink = None
     run_s = time.perf_counter() - run_start
@@ -429,7 +430,7 @@ def _run(cfg: Config, progress, log, *, chunk_size, memory_limit, folder, overwr
         analysis_s = time.perf_counter() - a0
 
     wall_s = time.perf_counter() - t0
-    summary = make_summary(cfg, results, grid, experiment, wall_s, compile_s, run_s, analysis_s)
+    summary = make_summary(cfg, results, grid, experiment, wall_s, compile_s, run_s, analysis_s, computed_cells)
     summary.update(chunks=num_chunks, chunk_size=size, chunk_size_rule=plan.how, chunks_computed=computed,
                    devices=jax.device_count())
     return results, summary

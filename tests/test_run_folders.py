@@ -89,6 +89,16 @@ def test_a_folder_of_the_same_run_resumes_in_its_own_chunk_size(tmp_path):
     np.testing.assert_array_equal(again["reward"].values, full["reward"].values)
 
 
+def test_a_resumed_run_counts_its_speed_over_the_chunks_it_ran_alone(tmp_path):
+    full, whole = sweep.run(small(), progress=False, folder=tmp_path, chunk_size=4)
+    chunk_path(tmp_path, 2).unlink()            # 12 cells: chunks 0 and 1 stay, chunk 2 runs again
+    _, resumed = sweep.run(small(), progress=False, folder=tmp_path)
+    assert whole["env_steps_computed"] == whole["env_steps"]
+    assert resumed["env_steps"] == whole["env_steps"]
+    assert resumed["env_steps_computed"] == whole["env_steps"] // 3
+    assert resumed["env_steps_per_s"] == pytest.approx(resumed["env_steps_computed"] / resumed["run_s"])
+
+
 def test_chunks_without_a_manifest_are_refused(tmp_path):
     finished_run(tmp_path)
     (tmp_path / "manifest.json").unlink()

@@ -74,8 +74,14 @@ def nonfinite_report(results: xr.Dataset) -> list[dict]:
     return report
 
 
-def make_summary(cfg, results, grid, experiment, wall_s, compile_s, run_s, analysis_s) -> dict:
+def make_summary(cfg, results, grid, experiment, wall_s, compile_s, run_s, analysis_s,
+                 computed_cells: int | None = None) -> dict:
+    """The run's summary.json. ``computed_cells``: the cells this call ran (None: all);
+    a resumed run loads the others from its chunks, so its ``run_s`` and
+    ``env_steps_per_s`` are those of ``env_steps_computed`` alone."""
     steps = env_steps(cfg, grid, experiment)
+    computed_cells = grid.size if computed_cells is None else computed_cells
+    steps_computed = steps // grid.size * computed_cells
     at_start, per_iteration = env_steps_budget(cfg, experiment)
     summary = {
         "experiment": cfg.experiment,
@@ -86,7 +92,8 @@ def make_summary(cfg, results, grid, experiment, wall_s, compile_s, run_s, analy
         "env_steps": steps,
         "env_steps_at_start": at_start,            # per trial
         "env_steps_per_iteration": per_iteration,  # per trial
-        "env_steps_per_s": steps / run_s if run_s > 0 else None,
+        "env_steps_computed": steps_computed,      # by this call, in run_s
+        "env_steps_per_s": steps_computed / run_s if run_s > 0 and steps_computed else None,
         "cells": grid.size,
         "grid_shape": dict(zip(list(grid.axes) + ["trial"], grid.shape)),
         "device": provenance_of(results)["device"],
@@ -194,7 +201,9 @@ def default_out(cfg: Config) -> Path:
 
 def print_table(summary: dict, file=sys.stdout) -> None:
     best = [c for c in summary["conditions"] if c["best_alpha_for_beta"]]
-    print(f"{summary['experiment']}: {summary['env_steps']:,} env steps, compile {summary['compile_s']:.2f} s, "
+    computed = summary.get("env_steps_computed", summary["env_steps"])
+    resumed = "" if computed == summary["env_steps"] else f" ({computed:,} of them run now, the rest loaded from chunks)"
+    print(f"{summary['experiment']}: {summary['env_steps']:,} env steps{resumed}, compile {summary['compile_s']:.2f} s, "
           f"run {summary['run_s']:.2f} s, wall {summary['wall_s']:.2f} s", file=file)
     for c in best:
         axes = [k for k in summary["grid_shape"] if k != "trial"]
