@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import concurrent.futures
 import dataclasses
 import json
 import os
@@ -241,6 +242,18 @@ def compiled_program(cfg: Config, num_cells: int, progress: bool = True):
 # ------------------------------------------------------------------------- run
 
 
+def in_worker_thread(compute):
+    """``compute()`` run in a worker thread while the calling thread waits for it.
+
+    On the CPU an XLA program runs on the thread that calls it, and Python runs signal
+    handlers only on the main thread between bytecodes, so a chunk computed on the main
+    thread would hold every SIGINT/SIGTERM until it ends. Waiting on a worker keeps the
+    main thread able to take them: the sweep's stop flag is set at once, and a second
+    signal ends the process at once (:class:`_StopFlag`)."""
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
+        return pool.submit(compute).result()
+
+
 class Interrupted(RuntimeError):
     """A sweep stopped between chunks at the caller's request; its folder resumes."""
 
@@ -398,7 +411,7 @@ def _run(cfg: Config, progress, log, *, chunk_size, memory_limit, folder, overwr
             keys, hyper = keys_all[pad], {k: v[pad] for k, v in hyper_all.items()}
             if mesh is not None:
                 keys, hyper = _shard_cells(mesh, (keys, hyper))
-            out = jax.block_until_ready(exe(keys, hyper))
+            out = in_worker_thread(lambda: jax.block_until_ready(exe(keys, hyper)))
             metrics = {k: _host(v)[:, : hi - lo] for k, v in out.items()}  # drop the padding
             if path is not None:
                 save_chunk(path, tagged(metrics, tag))

@@ -158,6 +158,33 @@ def test_sigterm_stops_after_a_chunk_and_resume_gives_the_same_bits(tmp_path):
     np.testing.assert_array_equal(load_results(run)["reward"].values, load_results(tmp_path / "full")["reward"].values)
 
 
+def test_a_signal_is_taken_while_a_chunk_computes_and_a_second_one_ends_the_run_at_once(tmp_path):
+    """On the CPU the chunk's program runs on a worker thread, so the main thread takes a
+    SIGTERM while it runs instead of after it."""
+    iterations = 20000   # one chunk, long enough to be signalled twice within it
+    proc = subprocess.Popen([sys.executable, "-m", "gexplore.sweep", "--set", "trials=1", "--set", "beta=[0.5]",
+                             "--set", "alpha=[0.1]", "--set", f"iterations={iterations}", "--set", "figures=[]",
+                             "--out", str(tmp_path / "run")], cwd=ROOT, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    lines = iter(proc.stderr.readline, "")
+    seen = []
+    for line in lines:                       # wait for the chunk's progress
+        seen.append(line)
+        if "iteration 10/" in line:
+            break
+    proc.send_signal(signal.SIGTERM)
+    for line in lines:
+        seen.append(line)
+        if "signal 15" in line:
+            break
+    proc.send_signal(signal.SIGTERM)
+    seen += list(lines)
+    proc.wait(timeout=300)
+    assert not any(f"iteration {iterations}/" in line for line in seen), "".join(seen[-5:])
+    assert proc.returncode == -signal.SIGTERM
+    assert not (tmp_path / "run" / "results.nc").exists()
+
+
 def test_resume_of_a_folder_without_a_sweep_is_a_named_error(tmp_path):
     proc = cli("--resume", str(tmp_path))
     assert proc.returncode == 2 and "manifest.json" in proc.stderr
