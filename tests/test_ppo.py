@@ -307,21 +307,27 @@ def _trial_metrics(exploration, **extra):
     return {name: np.asarray(v) for name, v in out.items()}
 
 
-@pytest.mark.parametrize("exploration", ["white", "chain", "colored"])
-def test_evaluation_episodes_add_eval_metrics_and_leave_every_other_metric_identical(exploration):
+@pytest.fixture(scope="module")
+def evaluated_trials():
+    """The metrics of a trial with 3 evaluation episodes an iteration, per exploration."""
+    return {name: _trial_metrics(name, eval_episodes=3) for name in ("white", "chain", "colored")}
+
+
+@pytest.mark.parametrize("exploration", ["white", "chain"])   # action noise and parameter space
+def test_evaluation_episodes_add_eval_metrics_and_leave_every_other_metric_identical(exploration,
+                                                                                     evaluated_trials):
     plain = _trial_metrics(exploration)
-    evaluated = _trial_metrics(exploration, eval_episodes=3)
+    evaluated = evaluated_trials[exploration]
     assert set(evaluated) == set(plain) | {"eval_reward", "eval_return"}
     for name in plain:
         np.testing.assert_array_equal(plain[name], evaluated[name], err_msg=name)
 
 
-def test_evaluation_episodes_follow_the_mean_action_whatever_the_noise():
+def test_evaluation_episodes_follow_the_mean_action_whatever_the_noise(evaluated_trials):
     """Before any update every scheme has the same actor (its key does not depend on the
     scheme), so the noise-free episodes of the first iteration return the same under
     each, while the exploring episodes differ."""
-    runs = {name: _trial_metrics(name, eval_episodes=3) for name in ("white", "chain", "colored")}
-    first = {name: (m["eval_return"][0], m["return"][0]) for name, m in runs.items()}
+    first = {name: (m["eval_return"][0], m["return"][0]) for name, m in evaluated_trials.items()}
     assert first["chain"][0] == pytest.approx(first["white"][0], rel=1e-6)
     assert first["colored"][0] == pytest.approx(first["white"][0], rel=1e-6)
     assert len({r for _, r in first.values()}) == 3

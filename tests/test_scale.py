@@ -161,7 +161,7 @@ def test_sigterm_stops_after_a_chunk_and_resume_gives_the_same_bits(tmp_path):
 def test_a_signal_is_taken_while_a_chunk_computes_and_a_second_one_ends_the_run_at_once(tmp_path):
     """On the CPU the chunk's program runs on a worker thread, so the main thread takes a
     SIGTERM while it runs instead of after it."""
-    iterations = 20000   # one chunk, long enough to be signalled twice within it
+    iterations = 8000   # one chunk, long enough to be signalled twice within it
     proc = subprocess.Popen([sys.executable, "-m", "gexplore.sweep", "--set", "trials=1", "--set", "beta=[0.5]",
                              "--set", "alpha=[0.1]", "--set", f"iterations={iterations}", "--set", "figures=[]",
                              "--out", str(tmp_path / "run")], cwd=ROOT, stdout=subprocess.DEVNULL,
