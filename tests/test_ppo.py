@@ -271,31 +271,6 @@ def test_the_vtrace_advantage_is_the_reward_plus_the_next_target_less_the_value(
     np.testing.assert_allclose(vtrace_targets, targets, rtol=1e-6)
 
 
-def _two_iteration_rewards(extra):
-    """(2,) reward per step of a 2-iteration white-noise PPO trial on the point mass."""
-    settings = dict(PPO_CONFIG, iterations=2, episodes=4, horizon=6)
-    cfg = make_config(**settings, ppo={"exploration": "white", "hidden_sizes": [4], "minibatches": 2, **extra})
-    exp = registry.make_experiment(cfg)
-    out = jax.jit(lambda k: run_trial(exp, k, {"beta": jnp.float32(0.5), "alpha": jnp.float32(3e-2)}))(
-        jax.random.PRNGKey(0))
-    return np.asarray(out["reward"])
-
-
-@pytest.fixture(scope="module")
-def textbook_rewards():
-    return _two_iteration_rewards({})
-
-
-@pytest.mark.parametrize("estimate", [{"advantage": "vtrace"}, {"time_limit": "drop"},
-                                      {"advantage_timing": "minibatch"}, {"obs_stats_update": "before"}])
-def test_each_brax_estimate_changes_the_update_and_not_the_episodes_before_it(estimate, textbook_rewards):
-    """The first iteration's episodes are the same under every estimate (they come before
-    any update); the second's differ, because the update did."""
-    changed = _two_iteration_rewards(estimate)
-    assert textbook_rewards[0] == changed[0]
-    assert textbook_rewards[1] != changed[1]
-
-
 def _trial_metrics(exploration, **extra):
     """The metrics (2, ...) of a 2-iteration PPO trial on the point mass."""
     settings = dict(PPO_CONFIG, iterations=2, episodes=4, horizon=6)
@@ -305,6 +280,21 @@ def _trial_metrics(exploration, **extra):
     out = jax.jit(lambda k: run_trial(exp, k, {"beta": jnp.float32(0.5), "alpha": jnp.float32(3e-2)}))(
         jax.random.PRNGKey(0))
     return {name: np.asarray(v) for name, v in out.items()}
+
+
+@pytest.fixture(scope="module")
+def textbook_rewards():
+    return _trial_metrics("white")["reward"]
+
+
+@pytest.mark.parametrize("estimate", [{"advantage": "vtrace"}, {"time_limit": "drop"},
+                                      {"advantage_timing": "minibatch"}, {"obs_stats_update": "before"}])
+def test_each_brax_estimate_changes_the_update_and_not_the_episodes_before_it(estimate, textbook_rewards):
+    """The first iteration's episodes are the same under every estimate (they come before
+    any update); the second's differ, because the update did."""
+    changed = _trial_metrics("white", **estimate)["reward"]
+    assert textbook_rewards[0] == changed[0]
+    assert textbook_rewards[1] != changed[1]
 
 
 @pytest.fixture(scope="module")
