@@ -150,7 +150,8 @@ class Learner:
     cpu_tuning: the XLA CPU tunings its grid programs compile with
       (:data:`gexplore.engine.xla_cpu.TUNINGS`; ``GEXPLORE_XLA_CPU_TUNING`` overrides).
     cpu_chunk_cells: on a CPU, the most grid cells one chunk holds when the chunk size
-      is chosen automatically (None: no cap; :func:`gexplore.engine.chunks.chunk_plan`).
+      is chosen automatically: an int, or ``f(cfg) -> int`` (None: no cap;
+      :meth:`cpu_cells`, :func:`gexplore.engine.chunks.chunk_plan`).
 
     Its traced fields (:attr:`traced_fields`) are declared on the fields of its section
     (``traced=True`` in their metadata, :func:`gexplore.fields.field`).
@@ -166,10 +167,15 @@ class Learner:
     analysis: Ref = None
     max_action_size: int | None = None
     cpu_tuning: tuple[str, ...] = ("threefry",)
-    cpu_chunk_cells: int | None = None
+    cpu_chunk_cells: Ref = None
 
     def resolved(self, field: str):
         return _resolve(getattr(self, field))
+
+    def cpu_cells(self, cfg) -> int | None:
+        """``cpu_chunk_cells`` for ``cfg`` (None: no cap)."""
+        cells = self.resolved("cpu_chunk_cells")
+        return cells(cfg) if callable(cells) else cells
 
     @property
     def traced_fields(self) -> tuple[str, ...]:
@@ -203,7 +209,7 @@ def register_learner(name: str, make_experiment: Ref, config_class: Ref, *,
                      unused_fields: Mapping[str, str] | None = None, env_steps_per_iteration: Ref = None,
                      summary_fields: Ref = None, summary_curves: Ref = (),
                      analysis: Ref = None, max_action_size: int | None = None,
-                     cpu_tuning: tuple[str, ...] = ("threefry",), cpu_chunk_cells: int | None = None) -> Learner:
+                     cpu_tuning: tuple[str, ...] = ("threefry",), cpu_chunk_cells: Ref = None) -> Learner:
     """Registers (or replaces) learner ``name``; returns its :class:`Learner` (fields there)."""
     if not isinstance(name, str) or not name.isidentifier():
         raise ConfigError(f"learner name must be a Python identifier (it names a config section), got {name!r}")
@@ -595,4 +601,6 @@ register_learner(
     "ppo", "gexplore.ppo.learner:make_experiment", "gexplore.ppo.config:PPOConfig",
     unused_fields={"analysis": "the initial-policy analysis of Fig. 2 is run by the pg learner only"},
     env_steps_per_iteration="gexplore.ppo.learner:env_steps_per_iteration",
-    summary_curves="gexplore.ppo.learner:SUMMARY_CURVES")
+    summary_curves="gexplore.ppo.learner:SUMMARY_CURVES",
+    # on a CPU a chunk's envs stay within ppo.learner.CPU_ENVS_PER_CHUNK
+    cpu_chunk_cells="gexplore.ppo.learner:cpu_chunk_cells")

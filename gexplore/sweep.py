@@ -261,7 +261,7 @@ class Interrupted(RuntimeError):
 def chunk_plan(cfg: Config, num_cells: int, chunk_size: int | None, memory_limit: int | None,
                progress: bool = True) -> ChunkPlan:
     """:func:`gexplore.engine.chunks.chunk_plan` for ``cfg``'s grid program."""
-    return chunks.chunk_plan(registry.learner(cfg.learner).cpu_chunk_cells, num_cells, chunk_size, memory_limit,
+    return chunks.chunk_plan(registry.learner(cfg.learner).cpu_cells(cfg), num_cells, chunk_size, memory_limit,
                              lambda cells: compiled_program(cfg, cells, progress)[::2])
 
 

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from gexplore.engine import chunks
-from gexplore import sweep
+from gexplore import registry, sweep
 from gexplore.config import ConfigError, make_config
+from gexplore.ppo.learner import CPU_ENVS_PER_CHUNK
 from gexplore.records.results import load_results
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -107,6 +108,17 @@ def test_a_cpu_cap_splits_the_grid_into_chunks_of_about_that_many_cells_with_the
     assert chunks.auto_chunk_size(71, 1e6, 1e9, cpu_cells=7).size == 6       # 72: the least padding from 5 to 7
     assert chunks.auto_chunk_size(6, 1e6, 1e9, cpu_cells=7).size == 6        # the grid is smaller
     assert chunks.auto_chunk_size(70, 1e8, 4e8, cpu_cells=7).size == 4       # memory allows fewer
+
+
+def test_ppo_on_a_cpu_caps_a_chunk_at_the_cells_whose_envs_fit_its_envs_per_chunk():
+    def cap(**kw):
+        cfg = make_config(learner="ppo", task="point_mass", figures=[], **kw)
+        return registry.learner("ppo").cpu_cells(cfg)
+
+    assert cap(episodes=CPU_ENVS_PER_CHUNK // 2) == 2
+    assert cap(episodes=16) == CPU_ENVS_PER_CHUNK // 16
+    assert cap(episodes=CPU_ENVS_PER_CHUNK // 2, ppo={"eval_episodes": 1}) == 1   # the evaluation's envs count
+    assert cap(episodes=2 * CPU_ENVS_PER_CHUNK) == 1
 
 
 def test_automatic_chunks_are_a_multiple_of_the_device_count():

@@ -126,7 +126,7 @@ def auto_chunk_size(num_cells: int, bytes_per_cell: float | None, budget_bytes: 
         size = min(capped.size, cap_chunk_size(num_cells, cpu_cells * ndev, ndev))
         memory = capped.how.removeprefix("automatic: ")
         return ChunkPlan(size, f"automatic: about {cpu_cells} cells per chunk and device on a CPU "
-                               f"for this learner's solver loops (its cpu_chunk_cells); memory: {memory}")
+                               f"(the learner's cpu_chunk_cells); memory: {memory}")
     whole = balanced_chunk_size(num_cells, num_cells, ndev)
     if bytes_per_cell is None or budget_bytes is None:
         return ChunkPlan(whole, "automatic: the whole grid (program memory unknown)")

@@ -134,6 +134,19 @@ def env_steps_per_iteration(cfg) -> int:
     return (cfg.episodes + cfg.ppo.eval_episodes) * cfg.horizon
 
 
+# On a CPU the time per env step of a PPO program rises with the envs that step together,
+# threefold from 128 to 640 (brax's reacher on MJX, 2 cores: docs/PERFORMANCE.md, "PPO on
+# a CPU"); the automatic chunk keeps a chunk's envs at or below this many.
+CPU_ENVS_PER_CHUNK = 128
+
+
+def cpu_chunk_cells(cfg) -> int:
+    """On a CPU, the most cells of an automatically sized chunk: as many as keep their
+    envs, ``episodes + ppo.eval_episodes`` per cell, within :data:`CPU_ENVS_PER_CHUNK`
+    (at least one)."""
+    return max(1, CPU_ENVS_PER_CHUNK // (cfg.episodes + cfg.ppo.eval_episodes))
+
+
 def _check(cfg, env) -> None:
     ppo = cfg.ppo
     if cfg.episodes % ppo.minibatches:
