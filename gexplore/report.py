@@ -22,7 +22,9 @@ further axes besides the leading one and the step sizes (``reps.dual_ridge`` or
 ``reps.epsilon`` given several values) is reported one value at a time:
 ``--select dual_ridge=1e-3`` (repeatable; the same selection applies to ``--compare``'s run).
 ``--trials`` prints every trial's final reward beside its best over iterations, sorted by
-the final: trials that learned and then lost it.
+the final: trials that learned and then lost it. ``--curve K`` prints the learning curve:
+the reward (and each ``--metric``) at iterations 0, K, 2K, ... and the last, mean ± SE
+over trials.
 """
 
 from __future__ import annotations
@@ -133,6 +135,26 @@ def trial_rows(results) -> list[dict]:
                      "trial_final": [float(v[t, -1]) for t in order],
                      "trial_best": [float(v[t].max()) for t in order],
                      "trial_best_iteration": [int(v[t].argmax()) + 1 for t in order]})
+    return rows
+
+
+def curve_rows(results, every: int, metrics=()) -> list[dict]:
+    """Per coordinate of the leading grid axis, at its best step size (:func:`best_cells`):
+    the learning curve, mean and standard error over trials of the reward and of each of
+    ``metrics`` at iterations 0, ``every``, 2 ``every``, ... and the last (counted from 0,
+    the iteration before any update). Raises ValueError for ``every`` below 1."""
+    if every < 1:
+        raise ValueError(f"--curve: EVERY is a number of iterations >= 1, got {every}")
+    lead = results["reward"].dims[0]
+    rows = []
+    for label, alpha, v, extra in best_cells(results, metrics):  # v: (trial, iteration)
+        n = v.shape[-1]
+        its = sorted(set(range(0, n, every)) | {n - 1})
+        row = {lead: label, "alpha": alpha, "curve_iterations": its}
+        for name, e in (("reward", v), *zip(metrics, extra)):
+            row[f"{name}_curve"] = [float(e[:, i].mean()) for i in its]
+            row[f"{name}_curve_se"] = [se_value(e[:, i]) for i in its]
+        rows.append(row)
     return rows
 
 
@@ -333,6 +355,8 @@ def main(argv=None) -> int:
                    help="one value of a further grid axis (e.g. dual_ridge=1e-3), for this run and --compare's")
     p.add_argument("--trials", action="store_true", help="also print every trial's final and best reward "
                    "(with the iteration of the best) at each coordinate's best step size, sorted by final")
+    p.add_argument("--curve", type=int, metavar="EVERY", help="also print the learning curve: the reward "
+                   "and each --metric at every EVERY-th iteration and the last, mean ± SE over trials")
     p.add_argument("--draw", action="append", default=[], metavar="FIGURE",
                    help="also draw this figure (a name of gexplore.records.plots.FIGURES) into the run folder")
     args = p.parse_args(argv)
@@ -363,8 +387,12 @@ def main(argv=None) -> int:
     except ValueError as err:
         p.error(str(err))
     trials = trial_rows(results) if args.trials else []
+    try:
+        curves = curve_rows(results, args.curve, args.metric) if args.curve is not None else []
+    except ValueError as err:
+        p.error(str(err))
     if args.json:
-        for row in rows + spread + diffs + pairs + trials:
+        for row in rows + spread + diffs + pairs + trials + curves:
             print(json.dumps(row))
         return 0
     for row in rows:
@@ -402,6 +430,14 @@ def main(argv=None) -> int:
         cells = ", ".join(f"{f:+.3f} (best {b:+.3f} at {i})" for f, b, i in
                           zip(row["trial_final"], row["trial_best"], row["trial_best_iteration"]))
         print(f"{lead}={row[lead]}: trials by final reward: {cells}")
+    for row in curves:
+        lead = next(iter(row))
+        alpha = f" alpha={row['alpha']:g}" if row["alpha"] is not None else ""
+        its = " / ".join(str(i) for i in row["curve_iterations"])
+        for name in ("reward", *args.metric):
+            values = " / ".join(f"{m:.3f} ± {format_se(e, '.3f')}"
+                                for m, e in zip(row[f"{name}_curve"], row[f"{name}_curve_se"]))
+            print(f"{lead}={row[lead]}{alpha}: {name} at iteration {its}: {values}")
     return 0
 
 

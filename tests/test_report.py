@@ -223,3 +223,23 @@ def test_trials_give_each_trials_final_and_best_reward_sorted_by_final(runs, cap
         np.testing.assert_allclose(row["trial_best"], v[i, t].max(axis=-1), rtol=1e-6)
         assert row["trial_final"] == sorted(row["trial_final"])
         assert all(1 <= k <= v.shape[-1] for k in row["trial_best_iteration"])
+
+
+def test_curve_gives_the_mean_reward_at_every_kth_iteration_and_the_last(runs, capsys):
+    assert report.main([str(runs["a"]), "--curve", "2", "--json"]) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    rows = [r for r in rows if "curve_iterations" in r]
+    v = _at_best_alpha(runs["a"])                                  # (beta, trial, iteration)
+    last = v.shape[-1] - 1
+    assert len(rows) == v.shape[0]
+    for i, row in enumerate(rows):
+        assert row["curve_iterations"] == sorted(set(range(0, last + 1, 2)) | {last})
+        np.testing.assert_allclose(row["reward_curve"], v[i][:, row["curve_iterations"]].mean(axis=0), rtol=1e-6)
+        se = np.std(v[i][:, row["curve_iterations"]], axis=0, ddof=1) / math.sqrt(v.shape[1])
+        np.testing.assert_allclose(row["reward_curve_se"], se, rtol=1e-5)
+
+
+def test_a_curve_step_below_one_is_an_error_naming_the_option(runs, capsys):
+    with pytest.raises(SystemExit):
+        report.main([str(runs["a"]), "--curve", "0"])
+    assert "--curve" in capsys.readouterr().err
