@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from brax.envs.base import Env, State
 from scipy.stats import multivariate_normal
 
 from gexplore import registry
@@ -162,6 +163,47 @@ def test_observation_statistics_match_numpy_over_batches():
     np.testing.assert_allclose(norm.mean, seen.mean(0), rtol=1e-5)
     np.testing.assert_allclose(variance(norm), seen.var(0), rtol=1e-4)
     assert float(norm.count) == len(seen)
+
+
+def test_rows_of_weight_zero_count_nothing_even_when_not_finite():
+    """A masked row (weight 0) leaves the statistics as they are without it, NaN or not."""
+    rows = jnp.asarray([[1.0, 2.0], [3.0, 5.0], [jnp.nan, jnp.inf]], jnp.float32)
+    with_nan = update_stats(init_stats(2, jnp.float32), rows, jnp.asarray([1.0, 1.0, 0.0]))
+    without = update_stats(init_stats(2, jnp.float32), rows[:2], jnp.asarray([1.0, 1.0]))
+    for a, b in zip(with_nan, without):
+        np.testing.assert_array_equal(a, b)
+
+
+class Blowup(Env):
+    """obs (2,) counts up by about 1 a step; the step from obs 3 turns it NaN and sets
+    done, as Playground's envs end an episode whose physics state became NaN."""
+
+    def reset(self, rng):
+        zero = jnp.zeros(())
+        return State(pipeline_state=None, obs=jnp.zeros(2), reward=zero, done=zero, info={})
+
+    def step(self, state, action):
+        obs = jnp.where(state.obs[0] >= 2.5, jnp.nan, state.obs + 1.0 + 0.1 * action[0])
+        return state.replace(obs=obs, reward=jnp.ones(()), done=jnp.any(jnp.isnan(obs)).astype(jnp.float32))
+
+    observation_size, action_size, backend = 2, 1, "analytic"
+
+
+@pytest.mark.parametrize("exploration", ["white", "chain"])
+def test_an_episode_that_ends_in_a_non_finite_state_is_counted_and_poisons_no_later_update(exploration):
+    """The NaN state an episode ended in stays behind the end (registry.Absorbing); it
+    reaches no loss, advantage or observation statistic: every update is applied, the
+    next iteration's episodes run as long, and ``health_nonfinite_obs`` counts them."""
+    cfg = make_config(**dict(PPO_CONFIG, iterations=2, horizon=6),
+                      ppo={"exploration": exploration, "hidden_sizes": [4], "minibatches": 2,
+                           "base_std": 0.1 if exploration == "chain" else 0.0})
+    exp = registry.make_experiment(cfg, env=registry.Absorbing(Blowup()))
+    out = jax.jit(lambda k: run_trial(exp, k, {"beta": jnp.float32(0.5), "alpha": jnp.float32(3e-2)}))(
+        jax.random.PRNGKey(0))
+    assert all(np.all(np.isfinite(np.asarray(v))) for v in out.values())
+    np.testing.assert_array_equal(out["health_nonfinite_grad"], 0.0)
+    np.testing.assert_array_equal(out["health_nonfinite_obs"], 1.0)
+    np.testing.assert_array_equal(out["episode_length"], 4.0)
 
 
 # ----------------------------------------------------------------- settings

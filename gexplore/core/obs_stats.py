@@ -10,7 +10,7 @@ update): for counts n_a, n_b, means m_a, m_b and sums of squared deviations M_a,
     n = n_a + n_b,  m = m_a + (m_b - m_a) n_b / n,  M = M_a + M_b + (m_b - m_a)^2 n_a n_b / n.
 
 Shapes: ds observation entries; a batch (..., ds) with a weight (...) per row (the
-rollout's mask, so steps after an episode's end count 0).
+rollout's mask, so steps after an episode's end count 0, even where they are NaN).
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ def update_stats(stats: ObsStats, obs: jax.Array, weight: jax.Array) -> ObsStats
     """``stats`` merged with the rows of ``obs`` (..., ds) weighted by ``weight`` (...)."""
     x = obs.reshape(-1, obs.shape[-1])
     w = weight.reshape(-1).astype(x.dtype)
+    x = jnp.where(w[:, None] > 0, x, 0.0)   # a row of weight 0 counts nothing, even a non-finite one
     n_b = jnp.sum(w)
     mean_b = jnp.sum(w[:, None] * x, axis=0) / jnp.maximum(n_b, 1.0)
     m2_b = jnp.sum(w[:, None] * (x - mean_b) ** 2, axis=0)

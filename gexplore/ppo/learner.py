@@ -11,7 +11,9 @@ XLA program. One iteration:
    :func:`gexplore.core.rollout.rollout`, the noise's path generated in its time loop).
    An env of brax's or Playground's registry ends where it reports ``done`` (it is
    absorbing from there, :class:`gexplore.registry.Absorbing`); steps after the end are
-   masked out of every loss.
+   masked out of every loss, and their observations and actions are zeroed first, so
+   that a non-finite state an episode ended in (Playground ends an episode whose
+   physics state became NaN) reaches no loss, advantage or observation statistic.
 2. The critic's values V(s_t), GAE advantages and targets (:mod:`gexplore.ppo.loss`;
    ``ppo.advantage``, ``ppo.time_limit``) and the behaviour policy's log-densities
    log pi_old(a_t | .) (:mod:`gexplore.ppo.likelihood`). With ``ppo.advantage_timing =
@@ -34,8 +36,10 @@ the paper's jerk measure, on the applied actions), ``action_std`` (the mean per-
 marginal std of the actions), ``policy_loss``, ``value_loss``, ``entropy``,
 ``approx_kl``, ``clip_fraction`` (means over the iteration's minibatches), and the
 health measures ``health_grad_clipped``, ``health_nonfinite_grad`` (fractions of the
-minibatch updates) and ``health_innovation_floor`` (fraction of live steps whose
-Kalman innovation variance was floored in the behaviour densities). With
+minibatch updates), ``health_innovation_floor`` (fraction of live steps whose
+Kalman innovation variance was floored in the behaviour densities) and
+``health_nonfinite_obs`` (fraction of the iteration's episodes with a non-finite
+observation: episodes the env ended in a NaN or inf state). With
 ``ppo.eval_episodes`` = N > 0 also ``eval_reward`` and ``eval_return``, those of N
 episodes of the mean policy a_t = mu_w(s_t) (no noise) under the networks and
 statistics of the iteration's exploring episodes, reset from
@@ -55,7 +59,7 @@ import optax
 from gexplore.core.experiment import Experiment, at_full_precision
 from gexplore.core.obs_stats import ObsStats, init_stats, standardised, update_stats
 from gexplore.core.policies import env_sizes
-from gexplore.core.rollout import evaluation_key, evaluation_metrics, rms_action_diff, rollout
+from gexplore.core.rollout import evaluation_key, evaluation_metrics, rms_action_diff, rollout, zero_masked
 from gexplore.errors import ConfigError
 from gexplore.ppo.config import PARAMETER_SPACE, PPOConfig
 from gexplore.ppo.exploration import NetworkPolicy, init_log_std, noise_driver
@@ -208,7 +212,6 @@ def make_experiment(cfg, env) -> Experiment:
                            return_final_state=True)
 
         episodes, final = jax.vmap(one)(jax.random.split(key, E))
-        mu, z = episodes.features
         final_done = jnp.asarray(getattr(final, "done", jnp.zeros((E,), dtype)), dtype)
         mask = episodes.mask
         next_mask = jnp.concatenate([mask[:, 1:], mask[:, -1:] * (1.0 - final_done[:, None])], axis=1)
@@ -216,10 +219,16 @@ def make_experiment(cfg, env) -> Experiment:
         truncated = jnp.zeros_like(mask)
         if ppo.time_limit == "drop":
             truncated = truncated.at[:, -1].set(next_mask[:, -1])
-        old_logp, floored = log_prob(z, episodes.actions - mu, params["log_std"], beta)
+        # the steps after an end hold the state it ended in, which may be non-finite
+        # (Playground ends an episode whose physics state became NaN): zeroed, so that no
+        # loss, advantage or statistic sees them (they are masked out of all of them)
+        mu, z = (zero_masked(x, mask) for x in episodes.features)
+        obs, actions = zero_masked(episodes.obs, mask), zero_masked(episodes.actions, mask)
+        last_obs = zero_masked(episodes.next_obs[:, -1], next_mask[:, -1])
+        old_logp, floored = log_prob(z, actions - mu, params["log_std"], beta)
         empty = jnp.zeros_like(mask)
-        raw = Batch(episodes.obs, episodes.actions, old_logp, empty, empty, mask,
-                    episodes.rewards * ppo.reward_scale, ended, truncated, episodes.next_obs[:, -1])
+        raw = Batch(obs, actions, old_logp, empty, empty, mask,
+                    episodes.rewards * ppo.reward_scale, ended, truncated, last_obs)
         stats = {
             "reward": jnp.mean(episodes.rewards),
             "return": jnp.mean(jnp.sum(episodes.rewards, axis=-1)),
@@ -228,6 +237,7 @@ def make_experiment(cfg, env) -> Experiment:
             "action_std": masked_mean(jnp.mean(jnp.sqrt(
                 jax.vmap(lambda zz: marginal_variance(ppo, zz, params["log_std"], A))(z)), axis=-1), mask),
             "health_innovation_floor": masked_mean(floored.astype(dtype), mask),
+            "health_nonfinite_obs": jnp.mean(1.0 - jnp.all(jnp.isfinite(episodes.next_obs), axis=(1, 2)).astype(dtype)),
         }
         return raw, stats
 
