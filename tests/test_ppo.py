@@ -189,7 +189,8 @@ class Blowup(Env):
     observation_size, action_size, backend = 2, 1, "analytic"
 
 
-@pytest.mark.parametrize("exploration", ["white", "chain"])
+# the chain's case runs the Kalman filter over the ended steps too; white adds a compile
+@pytest.mark.parametrize("exploration", [pytest.param("white", marks=pytest.mark.slow), "chain"])
 def test_an_episode_that_ends_in_a_non_finite_state_is_counted_and_poisons_no_later_update(exploration):
     """The NaN state an episode ended in stays behind the end (registry.Absorbing); it
     reaches no loss, advantage or observation statistic: every update is applied, the

@@ -461,8 +461,9 @@ def _d_fit_and_lbfgs_reference(f, a, w, mask, beta):
     return d_star, ref, obj(jnp.log(d_star))
 
 
-# beta = 0 compiles a program of its own; the default run checks 0.5 and 1
-@pytest.mark.parametrize("beta", [pytest.param(0.0, marks=pytest.mark.slow), 0.5, 1.0])
+# each beta compiles a program of its own; the default run checks 0.5
+@pytest.mark.parametrize("beta", [pytest.param(0.0, marks=pytest.mark.slow), 0.5,
+                                  pytest.param(1.0, marks=pytest.mark.slow)])
 def test_d_fit_reaches_the_objective_of_an_lbfgs_fit_with_a_zoom_line_search(beta):
     # the jaxopt L-BFGS (gexplore.numerics.solvers.minimize) that fitted D before minimize_few
     f, a, w, mask = ml_batch(m=12, h=10, seed=11)
