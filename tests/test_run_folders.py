@@ -154,7 +154,7 @@ def test_an_overwrite_that_fails_while_removing_writes_nothing_new_and_the_rest_
 @pytest.mark.parametrize("sets", [
     [],                                                   # the same grid
     pytest.param(["--set", "beta=[0,1]", "--set", "alpha=[0.05]"], marks=pytest.mark.slow),  # other labels
-    ["--set", "trials=3"],                                # another size
+    pytest.param(["--set", "trials=3"], marks=pytest.mark.slow),             # another size
 ])
 def test_cli_refuses_a_folder_that_holds_a_run_and_leaves_it_as_it_was(tmp_path, sets):
     finished_run(tmp_path)
